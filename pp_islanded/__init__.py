@@ -1,0 +1,43 @@
+"""pp_islanded: islanded (droop-controlled) AC microgrid power flow for pandapower.
+
+    import pp_islanded as ppi
+    net = ppi.networks.cigre_lv_residential_island()
+    ppi.runpp_droop(net)
+    net.res_island.f_hz, net.res_droop, net.res_bus
+"""
+
+from pp_islanded import networks
+from pp_islanded.create import (
+    create_droop,
+    create_droop_from_limits,
+    create_droops,
+    droop_gains_from_limits,
+)
+from pp_islanded.exceptions import DroopInputError, IslandedNotConverged
+from pp_islanded.run import default_options, runpp_droop
+
+__version__ = "0.1.0"
+
+
+def convergence_history(net):
+    """The iteration history of the last :func:`runpp_droop` call (``net.res_droop_history``).
+
+    One row per Newton iteration (``newton``) or per inner power flow (``nested``); columns
+    ``f_hz_<island>``, ``p_mw_<droop index>``, ``q_mvar_<droop index>``,
+    ``max_mismatch_mva`` and, for ``nested``, the loop and the slack's voltage and power.
+    """
+    return net["res_droop_history"]
+
+
+__all__ = [
+    "DroopInputError",
+    "IslandedNotConverged",
+    "convergence_history",
+    "create_droop",
+    "create_droop_from_limits",
+    "create_droops",
+    "default_options",
+    "droop_gains_from_limits",
+    "networks",
+    "runpp_droop",
+]

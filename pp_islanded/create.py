@@ -1,0 +1,224 @@
+"""The droop element table ``net.droop`` and its ``create_*`` functions.
+
+A droop unit is a grid-forming generator (inverter or machine) whose active and reactive
+injections follow the droop laws
+
+    f  = f_ref_hz  - mp_hz_per_mw   * (P - p_ref_mw)        [Hz]
+    V  = vm_ref_pu - nq_pu_per_mvar * (Q - q_ref_mvar)      [pu of the bus' vn_kv]
+
+with P [MW] and Q [MVAr] the unit's injections in generator sign (like an sgen) and V the
+magnitude of its bus voltage. Every unit of an island sees the island's one frequency f.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import pandas as pd
+from pandapower.auxiliary import pandapowerNet
+
+from pp_islanded.exceptions import input_error
+
+#: Columns of ``net.droop`` and their dtypes (the order is the table's column order).
+DROOP_COLUMNS: dict[str, str] = {
+    "name": "object",
+    "bus": "uint32",
+    "mp_hz_per_mw": "float64",
+    "nq_pu_per_mvar": "float64",
+    "p_ref_mw": "float64",
+    "q_ref_mvar": "float64",
+    "f_ref_hz": "float64",
+    "vm_ref_pu": "float64",
+    "in_service": "bool",
+}
+
+
+def empty_droop_table() -> pd.DataFrame:
+    """An empty ``net.droop`` table with the package's columns and dtypes."""
+    return pd.DataFrame({c: pd.Series(dtype=d) for c, d in DROOP_COLUMNS.items()})
+
+
+def ensure_droop_table(net: pandapowerNet) -> pd.DataFrame:
+    """Return ``net.droop``, creating the empty table first if the net has none."""
+    if "droop" not in net or not isinstance(net["droop"], pd.DataFrame):
+        net["droop"] = empty_droop_table()
+    return net["droop"]
+
+
+def create_droops(
+    net: pandapowerNet,
+    buses: Sequence[int],
+    mp_hz_per_mw: float | Sequence[float],
+    nq_pu_per_mvar: float | Sequence[float],
+    p_ref_mw: float | Sequence[float] = 0.0,
+    q_ref_mvar: float | Sequence[float] = 0.0,
+    f_ref_hz: float | Sequence[float] | None = None,
+    vm_ref_pu: float | Sequence[float] = 1.0,
+    name: str | Sequence[str] | None = None,
+    index: Sequence[int] | None = None,
+    in_service: bool | Sequence[bool] = True,
+    **kwargs,
+) -> np.ndarray:
+    """Add several droop units to ``net.droop`` at once (vectorised :func:`create_droop`).
+
+    Scalars are broadcast to all units. Extra keyword arguments become extra columns.
+
+    Returns:
+        The indices of the new rows (numpy int64 array).
+    """
+    buses = np.atleast_1d(np.asarray(buses))
+    n = len(buses)
+    table = ensure_droop_table(net)
+    if not np.issubdtype(buses.dtype, np.integer):
+        raise input_error("droop", None, "bus", f"bus references must be integers, got {buses!r}")
+    missing = ~np.isin(buses, net.bus.index.values)
+    if missing.any():
+        raise input_error("droop", None, "bus",
+                          f"bus {buses[missing].tolist()} does not exist in net.bus")
+    if index is None:
+        start = int(table.index.max()) + 1 if len(table) else 0
+        index = np.arange(start, start + n, dtype=np.int64)
+    else:
+        index = np.atleast_1d(np.asarray(index, dtype=np.int64))
+        if len(index) != n:
+            raise ValueError(f"{len(index)} indices given for {n} droop units")
+        clash = np.isin(index, table.index.values) | pd.Index(index).duplicated()
+        if clash.any():
+            raise input_error("droop", index[clash].tolist(), None,
+                              "a droop unit with this index already exists")
+    if f_ref_hz is None:
+        f_ref_hz = float(net.f_hz)
+
+    def column(value):
+        arr = np.asarray(value)
+        return np.broadcast_to(arr, (n,)).copy() if arr.ndim == 0 else arr
+
+    entries = {
+        "name": column(np.asarray(name, dtype=object)) if name is not None else [None] * n,
+        "bus": buses,
+        "mp_hz_per_mw": column(mp_hz_per_mw),
+        "nq_pu_per_mvar": column(nq_pu_per_mvar),
+        "p_ref_mw": column(p_ref_mw),
+        "q_ref_mvar": column(q_ref_mvar),
+        "f_ref_hz": column(f_ref_hz),
+        "vm_ref_pu": column(vm_ref_pu),
+        "in_service": column(in_service),
+    }
+    entries.update({k: column(v) for k, v in kwargs.items()})
+    for key, values in entries.items():
+        if len(values) != n:
+            raise ValueError(f"'{key}' has {len(values)} values for {n} droop units")
+    new = pd.DataFrame(entries, index=pd.Index(index))
+    dtypes = {c: d for c, d in DROOP_COLUMNS.items() if c in new.columns}
+    new = new.astype(dtypes)
+    combined = new if len(table) == 0 else pd.concat([table, new], sort=False)
+    extra = [c for c in combined.columns if c not in DROOP_COLUMNS]
+    combined = combined.reindex(columns=list(DROOP_COLUMNS) + extra)
+    net["droop"] = combined.astype({c: d for c, d in DROOP_COLUMNS.items()})
+    return index
+
+
+def create_droop(
+    net: pandapowerNet,
+    bus: int,
+    mp_hz_per_mw: float,
+    nq_pu_per_mvar: float,
+    p_ref_mw: float = 0.0,
+    q_ref_mvar: float = 0.0,
+    f_ref_hz: float | None = None,
+    vm_ref_pu: float = 1.0,
+    name: str | None = None,
+    index: int | None = None,
+    in_service: bool = True,
+    **kwargs,
+) -> int:
+    """Add one droop-controlled grid-forming unit to ``net.droop``.
+
+    Droop laws (P, Q injections in generator sign, V the bus voltage magnitude):
+
+        f = f_ref_hz  - mp_hz_per_mw   * (P - p_ref_mw)
+        V = vm_ref_pu - nq_pu_per_mvar * (Q - q_ref_mvar)
+
+    Args:
+        net: the pandapower net.
+        bus: index of the bus (``net.bus``) the unit is connected to.
+        mp_hz_per_mw: P-f droop gain [Hz/MW], > 0.
+        nq_pu_per_mvar: Q-V droop gain [pu/MVAr], > 0.
+        p_ref_mw: active power set-point [MW] at which the unit runs at ``f_ref_hz``.
+        q_ref_mvar: reactive power set-point [MVAr] at which its voltage is ``vm_ref_pu``.
+        f_ref_hz: frequency [Hz] at ``P = p_ref_mw``; None means ``net.f_hz``.
+        vm_ref_pu: voltage magnitude [pu] at ``Q = q_ref_mvar``.
+        name: optional name.
+        index: index of the new row; None takes the next free one.
+        in_service: whether the unit is in service.
+        **kwargs: stored as extra columns.
+
+    Returns:
+        The index of the new droop unit.
+    """
+    idx = create_droops(net, [bus], mp_hz_per_mw, nq_pu_per_mvar, p_ref_mw=p_ref_mw,
+                        q_ref_mvar=q_ref_mvar, f_ref_hz=f_ref_hz, vm_ref_pu=vm_ref_pu,
+                        name=None if name is None else [name],
+                        index=None if index is None else [index],
+                        in_service=in_service, **kwargs)
+    return int(idx[0])
+
+
+def droop_gains_from_limits(p_max_mw, q_max_mvar, f_max_hz, f_min_hz, vm_max_pu, vm_min_pu):
+    """Droop gains from unit limits as defined in the study (reference page, section 1).
+
+        mp = (f_max - f_min) / P_max      [Hz/MW]
+        nq = (V_max - V_min) / Q_max      [pu/MVAr]
+    """
+    p_max_mw = np.asarray(p_max_mw, dtype=float)
+    q_max_mvar = np.asarray(q_max_mvar, dtype=float)
+    if np.any(p_max_mw <= 0) or np.any(q_max_mvar <= 0):
+        raise ValueError("p_max_mw and q_max_mvar must be > 0")
+    if np.any(np.asarray(f_max_hz) <= np.asarray(f_min_hz)):
+        raise ValueError("f_max_hz must be greater than f_min_hz")
+    if np.any(np.asarray(vm_max_pu) <= np.asarray(vm_min_pu)):
+        raise ValueError("vm_max_pu must be greater than vm_min_pu")
+    mp = (np.asarray(f_max_hz) - np.asarray(f_min_hz)) / p_max_mw
+    nq = (np.asarray(vm_max_pu) - np.asarray(vm_min_pu)) / q_max_mvar
+    return mp, nq
+
+
+def create_droop_from_limits(
+    net: pandapowerNet,
+    bus: int,
+    p_max_mw: float,
+    q_max_mvar: float,
+    f_max_hz: float,
+    f_min_hz: float,
+    vm_max_pu: float,
+    vm_min_pu: float,
+    f_ref_hz: float | None = None,
+    vm_ref_pu: float = 1.0,
+    p_ref_mw: float = 0.0,
+    q_ref_mvar: float = 0.0,
+    name: str | None = None,
+    index: int | None = None,
+    in_service: bool = True,
+    **kwargs,
+) -> int:
+    """Add a droop unit whose gains follow from its ratings, as in the study.
+
+    ``mp_hz_per_mw = (f_max_hz - f_min_hz) / p_max_mw`` and
+    ``nq_pu_per_mvar = (vm_max_pu - vm_min_pu) / q_max_mvar``.
+
+    The study runs each unit at ``f_max`` when it delivers no active power, so ``f_ref_hz``
+    defaults to ``f_max_hz`` (at ``p_ref_mw = 0``): the unit reaches ``f_min_hz`` at
+    ``p_max_mw``. ``vm_ref_pu`` (at ``q_ref_mvar``) defaults to 1.0 pu as in the study's
+    18-bus case. The limits only set the gains; they are not enforced as limits.
+
+    Returns:
+        The index of the new droop unit.
+    """
+    mp, nq = droop_gains_from_limits(p_max_mw, q_max_mvar, f_max_hz, f_min_hz,
+                                     vm_max_pu, vm_min_pu)
+    return create_droop(net, bus, float(mp), float(nq), p_ref_mw=p_ref_mw,
+                        q_ref_mvar=q_ref_mvar,
+                        f_ref_hz=f_max_hz if f_ref_hz is None else f_ref_hz,
+                        vm_ref_pu=vm_ref_pu, name=name, index=index,
+                        in_service=in_service, **kwargs)

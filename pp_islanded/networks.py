@@ -1,0 +1,66 @@
+"""Reference networks."""
+
+from __future__ import annotations
+
+import json
+from importlib.resources import files
+
+import pandapower as pp
+import pandapower.networks as pn
+import pandapower.toolbox as tb
+
+from pp_islanded.create import create_droops
+
+#: Bus names of the CIGRE European LV residential feeder kept in the island.
+CIGRE_RESIDENTIAL_BUSES = [f"Bus R{i}" for i in range(1, 19)]
+
+
+def cigre_lv_psim_reference() -> dict:
+    """The published steady state of the 18-bus case (PSIM time-domain simulation).
+
+    Source: the study restated in ``shared/reference/islanded-droop-power-flow.md``,
+    section 4; stored in ``pp_islanded/data/cigre_lv_residential_psim.json``.
+
+    Returns:
+        ``{"f_hz": float, "units": [{"dg": 1, "bus_name": "Bus R2", "p_kw": ..,
+        "q_kvar": ..., "mp_hz_per_kw": ..., "nq_v_per_kvar": ...}, ...], ...}``
+    """
+    text = files("pp_islanded").joinpath("data/cigre_lv_residential_psim.json").read_text()
+    return json.loads(text)
+
+
+def cigre_lv_residential_island() -> pp.pandapowerNet:
+    """The 18-bus islanded CIGRE LV residential feeder of the reference study.
+
+    ``pandapower.networks.create_cigre_network_lv()`` reduced to the residential buses
+    R1..R18 (no MV side, no transformers, no industrial and commercial feeders, no aggregate
+    load at R1): 17 cable lines, 5 constant-power loads (193.8 kW, pf 0.95) and six droop
+    units with f_ref = 51 Hz at P = 0 and vm_ref = 1.0 pu (400 V) at Q = 0.
+    Gains: mp [Hz/kW] -> mp_hz_per_mw = 1000 mp; nq [V/kVAr] on a 400 V base ->
+    nq_pu_per_mvar = nq * 1000 / 400.
+
+    Returns:
+        The net; ``net.droop`` holds DG1..DG6 in the study's order (index 0..5).
+    """
+    net = pn.create_cigre_network_lv()
+    keep = net.bus.index[net.bus.name.isin(CIGRE_RESIDENTIAL_BUSES)]
+    tb.drop_buses(net, net.bus.index.difference(keep))
+    net.load = net.load.drop(net.load.index[net.load.name == "Load R1"])
+    for table in ("res_bus", "res_line", "res_load", "res_trafo", "res_ext_grid",
+                  "res_switch"):
+        if table in net:
+            net[table] = net[table].iloc[0:0]
+    ref = cigre_lv_psim_reference()
+    by_name = dict(zip(net.bus.name, net.bus.index, strict=True))
+    units = ref["units"]
+    v_base = ref["v_base_v"]
+    create_droops(
+        net,
+        [by_name[u["bus_name"]] for u in units],
+        mp_hz_per_mw=[u["mp_hz_per_kw"] * 1e3 for u in units],
+        nq_pu_per_mvar=[u["nq_v_per_kvar"] * 1e3 / v_base for u in units],
+        f_ref_hz=ref["f_ref_hz"],
+        vm_ref_pu=1.0,
+        name=[f"DG{u['dg']}" for u in units],
+    )
+    return net

@@ -1,0 +1,143 @@
+"""Coupled Newton-Raphson solver with the island frequencies in the unknowns.
+
+Unknowns: the voltage angle of every bus except one reference bus per island (the bus of the
+island's first in-service droop unit in ``net.droop`` order, angle 0), the voltage magnitude
+of every bus, and one frequency f_k per island.
+
+Equations, per bus i (complex, split into P and Q), all in pu:
+
+    F_i = V_i conj(sum_j Y_ij(f) V_j) - S_load,i(|V_i|) - sum_{d at i} (P_d + j Q_d) = 0
+    P_d = p_ref_d + (f_ref_d - f_k) / mp_d,     Q_d = q_ref_d + (vm_ref_d - |V_i|) / nq_d
+
+Jacobian: the usual dS/dVa, dS/dVm (``dSbus_dV``), minus the load and droop derivatives on
+the diagonal (d S_load/d|V| = s_i + 2 s_z |V|, dQ_d/d|V| = -1/nq_d), and one column per
+island: dF/df_k = diag(V) conj(dY/df V) on island k's rows, plus 1/mp_d on the P rows of its
+units. Solved with sparse LU (``scipy.sparse.linalg.spsolve``).
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+
+import numpy as np
+from scipy.sparse import bmat, csr_matrix
+from scipy.sparse.linalg import MatrixRankWarning, spsolve
+
+from pp_islanded.model import IslandModel
+from pp_islanded.solution import Solution, history_frame, history_row
+
+
+def _dsbus_dv(use_numba: bool):
+    if use_numba:
+        try:
+            from pandapower.pf.dSbus_dV_numba import dSbus_dV
+
+            return dSbus_dV
+        except ImportError:  # pragma: no cover - numba missing
+            pass
+    from pandapower.pypower.dSbus_dV import dSbus_dV
+
+    return dSbus_dV
+
+
+def mismatch(model: IslandModel, V: np.ndarray, f_island: np.ndarray, Ybus=None):
+    """Complex bus mismatch F [pu] and the droop units' (P, Q) [pu] at (V, f)."""
+    if Ybus is None:
+        Ybus = model.ybus(f_island)
+    vm = np.abs(V)
+    p_d, q_d = model.droop_pq(vm, f_island)
+    s_spec = model.load_injection(vm) + model.C_droop @ (p_d + 1j * q_d)
+    return V * np.conj(Ybus @ V) - s_spec, p_d, q_d
+
+
+def initial_state(model: IslandModel, init: str, start: dict | None = None):
+    """(vm, va [rad], f_island [Hz]) to start from.
+
+    ``"flat"``: 1 pu, 0 rad, f = net.f_hz. ``"auto"``: 1 pu, 0 rad, f from the lossless
+    power balance of the droop laws (:meth:`IslandModel.lossless_frequency`).
+    ``"results"``: ``start`` (the previous solution) where available, else ``"auto"``.
+    """
+    nb = model.n_bus
+    vm = np.ones(nb)
+    va = np.zeros(nb)
+    if init == "flat":
+        f = np.full(model.n_island, model.f_nom)
+    else:
+        f = model.lossless_frequency()
+    if init == "results" and start is not None:
+        ok = np.isfinite(start["vm"]) & np.isfinite(start["va"])
+        vm[ok] = start["vm"][ok]
+        va[ok] = start["va"][ok]
+        f_prev = start["f_island"]
+        f = np.where(np.isfinite(f_prev), f_prev, f)
+    return vm, va, f
+
+
+def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iteration: int = 30,
+                 init: str = "auto", start: dict | None = None,
+                 numba: bool = True) -> Solution:
+    """Solve the islanded power flow by the coupled Newton method (see module docstring)."""
+    t0 = time.perf_counter()
+    dSbus_dV = _dsbus_dv(numba)
+    nb, ni = model.n_bus, model.n_island
+    base = model.base_mva
+    vm, va, f = initial_state(model, init, start)
+    ref = np.zeros(nb, dtype=bool)
+    ref[model.ref_bus] = True
+    va -= va[model.ref_bus][model.bus_island]  # reference angle 0 in every island
+    pvpq = np.flatnonzero(~ref)
+    npvpq = len(pvpq)
+    inv_nq_bus = model.C_droop @ (1.0 / model.nq)
+    inv_mp_bus = model.C_droop @ (1.0 / model.mp)
+    rows_f = np.arange(nb)
+    history = []
+    converged = False
+    message = ""
+    it = 0
+    while True:
+        V = vm * np.exp(1j * va)
+        Ybus, dY = model.ybus_and_derivative(f)
+        F, p_d, q_d = mismatch(model, V, f, Ybus)
+        absF = np.maximum(np.abs(F.real), np.abs(F.imag))
+        worst = int(np.argmax(absF)) if nb else 0
+        mis = float(absF[worst]) * base if nb else 0.0
+        history.append(history_row(it, f, p_d * base, q_d * base, model.droop_index, mis))
+        if not np.isfinite(mis):
+            message = "the iteration diverged (non-finite mismatch)"
+            break
+        if mis < tolerance_mva:
+            converged = True
+            break
+        if it >= max_iteration:
+            message = f"no convergence after {max_iteration} iterations"
+            break
+        dS_dVm, dS_dVa = dSbus_dV(Ybus, V)
+        diag_vm = model.s_i + 2.0 * model.s_z * vm - 1j * inv_nq_bus
+        dF_dVm = dS_dVm - csr_matrix((diag_vm, (rows_f, rows_f)), shape=(nb, nb))
+        dF_dVa = dS_dVa.tocsc()[:, pvpq]
+        dF_df = csr_matrix((V * np.conj(dY @ V) + inv_mp_bus, (rows_f, model.bus_island)),
+                           shape=(nb, ni))
+        J = bmat([[dF_dVa.real, dF_dVm.real, dF_df.real],
+                  [dF_dVa.imag, dF_dVm.imag, dF_df.imag]], format="csc")
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", MatrixRankWarning)
+            try:
+                dx = spsolve(J, -np.concatenate([F.real, F.imag]))
+            except (MatrixRankWarning, RuntimeError) as err:
+                message = f"singular Jacobian ({err})"
+                break
+        if not np.all(np.isfinite(dx)):
+            message = "singular Jacobian (non-finite Newton step)"
+            break
+        va[pvpq] += dx[:npvpq]
+        vm += dx[npvpq:npvpq + nb]
+        f = f + dx[npvpq + nb:]
+        it += 1
+        if np.any(f <= 0) or np.any(vm <= 0):
+            message = "the iteration diverged (non-positive frequency or voltage)"
+            V = vm * np.exp(1j * va)
+            break
+    return Solution(V=vm * np.exp(1j * va), f_island=f, converged=converged, iterations=it,
+                    max_mismatch_mva=mis, worst_bus=worst, history=history_frame(history),
+                    elapsed_s=time.perf_counter() - t0, algorithm="newton", message=message)

@@ -1,0 +1,166 @@
+"""Write a :class:`~pp_islanded.solution.Solution` into the net's ``res_*`` tables.
+
+Goes through pandapower's own result extraction (``_extract_results``) so that ``res_bus``,
+``res_line``, ``res_trafo``, ``res_load``, ... mean what pandapower users expect; branch
+flows come from the frequency-scaled admittances. Then adds what pandapower does not know:
+the droop units' injections in ``res_bus`` (like an sgen's), the frequency law of shunts in
+``res_shunt``, and the tables ``res_droop``, ``res_island`` and ``res_droop_history``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+from pandapower.auxiliary import _clean_up
+from pandapower.pypower.idx_brch import PF, PT, QF, QT
+from pandapower.pypower.idx_bus import VA, VM
+from pandapower.results import _copy_results_ppci_to_ppc, _extract_results, reset_results
+
+from pp_islanded.model import IslandModel, frequency_factor
+from pp_islanded.solution import Solution
+
+RES_DROOP_COLUMNS = {"p_mw": "float64", "q_mvar": "float64", "vm_pu": "float64",
+                     "va_degree": "float64", "island": "int64"}
+RES_ISLAND_COLUMNS = {"f_hz": "float64", "ref_bus": "int64", "n_bus": "int64",
+                      "n_droop": "int64", "p_droop_mw": "float64", "q_droop_mvar": "float64",
+                      "p_load_mw": "float64", "q_load_mvar": "float64",
+                      "p_loss_mw": "float64", "q_loss_mvar": "float64"}
+
+
+def _empty(columns: dict, index=None) -> pd.DataFrame:
+    frame = pd.DataFrame(index=index if index is not None else pd.Index([], dtype=np.int64),
+                         columns=list(columns))
+    return frame.astype({c: ("float64" if d == "int64" and len(frame) else d)
+                         for c, d in columns.items()})
+
+
+def clear_results(net) -> None:
+    """Empty every result table a call writes and set ``net.converged = False``.
+
+    Run at the start of every call, so a failed call can never leave results of an earlier
+    one behind.
+    """
+    net["converged"] = False
+    reset_results(net, "pf")
+    net["res_droop"] = _empty(RES_DROOP_COLUMNS)
+    net["res_island"] = _empty(RES_ISLAND_COLUMNS)
+    net["res_droop_history"] = pd.DataFrame()
+
+
+def previous_state(net) -> dict | None:
+    """Bus voltages and island frequencies of the previous call, for ``init="results"``."""
+    if not net.get("converged", False) or len(net.get("res_island", [])) == 0:
+        return None
+    return {"res_bus": net.res_bus[["vm_pu", "va_degree"]].copy(),
+            "f_island": net.res_island.f_hz.values.copy()}
+
+
+def start_from_previous(model: IslandModel, prev: dict | None) -> dict | None:
+    """Map a :func:`previous_state` onto the model's ppci buses and islands."""
+    if prev is None:
+        return None
+    res = prev["res_bus"]
+    lookup = model.bus_lookup[res.index.values]
+    ok = lookup < model.n_bus
+    vm = np.full(model.n_bus, np.nan)
+    va = np.full(model.n_bus, np.nan)
+    vm[lookup[ok]] = res.vm_pu.values[ok]
+    va[lookup[ok]] = np.deg2rad(res.va_degree.values[ok])
+    f = np.full(model.n_island, np.nan)
+    n = min(len(f), len(prev["f_island"]))
+    f[:n] = prev["f_island"][:n]
+    return {"vm": vm, "va": va, "f_island": f}
+
+
+def write_results(net, model: IslandModel, sol: Solution) -> None:
+    """Fill ``res_*`` of ``net`` from the converged solution ``sol``."""
+    base = model.base_mva
+    ppci = model.ppci
+    V = sol.V
+    f = sol.f_island
+    ppci["bus"][:, VM] = np.abs(V)
+    ppci["bus"][:, VA] = np.rad2deg(np.angle(V))
+    s_from, s_to = model.branch_flows(V, f)
+    ppci["branch"][:, PF] = s_from.real * base
+    ppci["branch"][:, QF] = s_from.imag * base
+    ppci["branch"][:, PT] = s_to.real * base
+    ppci["branch"][:, QT] = s_to.imag * base
+    ppci["success"] = True
+    ppci["iterations"] = sol.iterations
+    ppci["et"] = sol.elapsed_s
+    ppci["internal"]["Ybus"] = model.ybus(f)
+    ppc = _copy_results_ppci_to_ppc(ppci, model.ppc, "pf")
+    net["_ppc"] = ppc
+    _extract_results(net, ppc)
+    _clean_up(net)
+
+    bus_pos = pd.Index(net.bus.index)
+    res_bus_p = net.res_bus.p_mw.values.copy()
+    res_bus_q = net.res_bus.q_mvar.values.copy()
+
+    # shunts: pandapower evaluates them at f_nom; apply each one's frequency law
+    if len(net.shunt):
+        q_nom = net.res_shunt.q_mvar.values.astype(float)
+        ppci_bus = model.bus_lookup[net.shunt.bus.values.astype(np.int64)]
+        live = (ppci_bus < model.n_bus) & (q_nom != 0)
+        k = np.ones(len(q_nom))
+        k[live] = f[model.bus_island[ppci_bus[live]]] / model.f_nom
+        q_new = q_nom * frequency_factor(-q_nom, k)
+        np.add.at(res_bus_q, bus_pos.get_indexer(net.shunt.bus.values), q_new - q_nom)
+        net.res_shunt["q_mvar"] = q_new
+
+    # droop units, injected like an sgen (res_bus p/q are consumption)
+    p_d, q_d = model.droop_pq(np.abs(V), f)
+    p_d, q_d = p_d * base, q_d * base
+    pos = bus_pos.get_indexer(net.droop.loc[model.droop_index, "bus"].values)
+    np.subtract.at(res_bus_p, pos, p_d)
+    np.subtract.at(res_bus_q, pos, q_d)
+    net.res_bus["p_mw"] = res_bus_p
+    net.res_bus["q_mvar"] = res_bus_q
+
+    res_droop = pd.DataFrame(index=net.droop.index, columns=list(RES_DROOP_COLUMNS))
+    res_droop["p_mw"] = 0.0
+    res_droop["q_mvar"] = 0.0
+    res_droop["vm_pu"] = np.nan
+    res_droop["va_degree"] = np.nan
+    res_droop["island"] = -1
+    res_droop.loc[model.droop_index, "p_mw"] = p_d
+    res_droop.loc[model.droop_index, "q_mvar"] = q_d
+    res_droop.loc[model.droop_index, "vm_pu"] = np.abs(V[model.d_bus])
+    res_droop.loc[model.droop_index, "va_degree"] = np.rad2deg(np.angle(V[model.d_bus]))
+    res_droop.loc[model.droop_index, "island"] = model.d_island
+    net["res_droop"] = res_droop.astype(RES_DROOP_COLUMNS)
+
+    net["res_island"] = island_table(net, model, sol, p_d, q_d, s_from + s_to)
+    net["res_droop_history"] = sol.history
+    net["converged"] = True
+
+
+def island_table(net, model: IslandModel, sol: Solution, p_d, q_d, s_loss) -> pd.DataFrame:
+    """One row per energised island: frequency, size, droop output, load and losses."""
+    ni = model.n_island
+    base = model.base_mva
+    ref_pp = model.ppci_to_pp_bus()[model.ref_bus]
+    load_isl = np.zeros(ni, dtype=complex)
+    if len(net.load):
+        lb = model.bus_lookup[net.load.bus.values.astype(np.int64)]
+        live = lb < model.n_bus
+        s = (net.res_load.p_mw.values + 1j * net.res_load.q_mvar.values)[live]
+        load_isl = np.bincount(model.bus_island[lb[live]], weights=s.real, minlength=ni) + 1j * \
+            np.bincount(model.bus_island[lb[live]], weights=s.imag, minlength=ni)
+    pp_lookup = model.bus_lookup[net.bus.index.values]
+    n_bus = np.bincount(model.bus_island[pp_lookup[pp_lookup < model.n_bus]], minlength=ni)
+    table = pd.DataFrame({
+        "f_hz": sol.f_island,
+        "ref_bus": ref_pp.astype(np.int64),
+        "n_bus": n_bus,
+        "n_droop": np.bincount(model.d_island, minlength=ni),
+        "p_droop_mw": np.bincount(model.d_island, weights=p_d, minlength=ni),
+        "q_droop_mvar": np.bincount(model.d_island, weights=q_d, minlength=ni),
+        "p_load_mw": load_isl.real,
+        "q_load_mvar": load_isl.imag,
+        "p_loss_mw": np.bincount(model.branch_island, weights=s_loss.real, minlength=ni) * base,
+        "q_loss_mvar": np.bincount(model.branch_island, weights=s_loss.imag,
+                                   minlength=ni) * base,
+    }, index=pd.RangeIndex(ni, name="island"))
+    return table.astype(RES_ISLAND_COLUMNS)

@@ -1,0 +1,161 @@
+"""``runpp_droop``: the islanded power flow entry point.
+
+One way through: validate -> island model -> solve -> write.
+"""
+
+from __future__ import annotations
+
+import logging
+import warnings
+
+from pandapower.auxiliary import _init_runpp_options, pandapowerNet
+
+from pp_islanded.conversion import pd2ppc_islanded
+from pp_islanded.exceptions import IslandedNotConverged
+from pp_islanded.model import IslandModel
+from pp_islanded.newton import solve_newton
+from pp_islanded.results import (
+    clear_results,
+    previous_state,
+    start_from_previous,
+    write_results,
+)
+from pp_islanded.validate import validate_net, validate_options
+
+logger = logging.getLogger(__name__)
+
+#: Default options of :func:`runpp_droop` (one dict, like pandapower's ``_options``).
+default_options: dict = {
+    "algorithm": "newton",
+    "tolerance_mva": 1e-8,
+    "max_iteration": 30,
+    "init": "auto",
+    "trafo_model": "t",
+    "trafo_loading": "current",
+    "voltage_depend_loads": True,
+    "consider_line_temperature": False,
+    "numba": True,
+    # nested algorithm
+    "k": 1.0,
+    "slack_bus": None,
+    "tol_p_mw": 1e-5,
+    "tol_q_mvar": 1e-5,
+    "tol_vm_pu": 1e-4,
+    "max_outer_iteration": 200,
+}
+
+#: pandapower runpp keywords this function sets itself (ignored when passed through
+#: ``**kwargs``, e.g. by pandapower's time series or control loop).
+_FIXED_PP_KEYWORDS = {"algorithm", "calculate_voltage_angles", "init", "max_iteration",
+                      "tolerance_mva", "trafo_model", "trafo_loading", "enforce_p_lims",
+                      "enforce_q_lims", "check_connectivity", "voltage_depend_loads",
+                      "consider_line_temperature", "distributed_slack", "tdpf",
+                      "tdpf_delay_s", "passed_parameters", "init_vm_pu", "init_va_degree",
+                      "run_control", "recycle", "only_v_results", "lightsim2grid"}
+
+
+def _hint(algorithm: str) -> str:
+    if algorithm == "nested":
+        return ("raise the damping factor k (e.g. k=2 or 10) or max_iteration, or check the "
+                "load against the droop units' ratings")
+    return ("check the island load against the droop units' ratings and the droop gains; "
+            "try init='flat' or a larger max_iteration")
+
+
+def runpp_droop(
+    net: pandapowerNet,
+    algorithm: str = "newton",
+    tolerance_mva: float = 1e-8,
+    max_iteration: int = 30,
+    init: str = "auto",
+    **kwargs,
+) -> None:
+    """Islanded power flow: droop units set each island's frequency and voltages.
+
+    Solves, for every island that holds at least one in-service ``net.droop`` unit, the
+    bus voltages and the island frequency f such that every bus balances and every droop
+    unit d follows its laws (injections in generator sign)::
+
+        f   = f_ref_hz[d]  - mp_hz_per_mw[d]   * (P_d - p_ref_mw[d])
+        |V| = vm_ref_pu[d] - nq_pu_per_mvar[d] * (Q_d - q_ref_mvar[d])
+
+    with line and transformer reactances and susceptances evaluated at f
+    (:mod:`pp_islanded.model`). Islands without a droop unit are de-energised (NaN results
+    and a warning), like pandapower's unsupplied buses.
+
+    Args:
+        net: pandapower net with a ``droop`` table (see :func:`pp_islanded.create_droop`).
+        algorithm: ``"newton"`` (coupled Newton, f in the unknowns; default) or
+            ``"nested"`` (the study's loops around ``pandapower.runpp``).
+        tolerance_mva: largest bus P or Q mismatch [MVA] accepted (``newton``; the inner
+            power flows of ``nested``).
+        max_iteration: Newton iterations (``newton``) or inner iterations per loop
+            (``nested``).
+        init: ``"auto"`` (flat voltages, f from the lossless droop balance), ``"flat"``
+            (1 pu, 0 deg, f = net.f_hz) or ``"results"`` (start from the previous result).
+        **kwargs: ``trafo_model`` ("t" or "pi", as in pandapower), ``trafo_loading``,
+            ``voltage_depend_loads``, ``numba``; for ``nested``: ``k`` (damping >= 1),
+            ``slack_bus``, ``tol_p_mw``, ``tol_q_mvar``, ``tol_vm_pu``,
+            ``max_outer_iteration``. Other pandapower ``runpp`` keywords are accepted and
+            ignored where they do not apply, so ``run=runpp_droop`` works in
+            ``pandapower.timeseries.run_timeseries``.
+
+    The angle reference of each island (0 degrees) is the bus of its first in-service droop
+    unit in ``net.droop`` order (``net.res_island.ref_bus``).
+
+    Results: ``net.res_island`` (``f_hz`` per island, ...), ``net.res_droop`` (P, Q, vm, va
+    of each unit), the usual ``net.res_bus``, ``res_line``, ``res_trafo``, ``res_load``, ...
+    at the solved frequency, ``net.res_droop_history`` (iterations) and
+    ``net.converged``.
+
+    Raises:
+        DroopInputError: invalid droop table, net or option (names table, row, column).
+        IslandedNotConverged: no convergence (a ``LoadflowNotConverged``); the results
+            are then empty and ``net.converged`` is False.
+    """
+    options = dict(default_options)
+    options.update({k: v for k, v in kwargs.items() if k in default_options})
+    options.update(algorithm=algorithm, tolerance_mva=tolerance_mva,
+                   max_iteration=max_iteration, init=init)
+    prev = previous_state(net) if init == "results" else None
+    clear_results(net)
+    validate_options(options)
+    droop = validate_net(net)
+
+    pp_kwargs = {k: v for k, v in kwargs.items()
+                 if k not in default_options and k not in _FIXED_PP_KEYWORDS}
+    _init_runpp_options(net, algorithm="nr", calculate_voltage_angles=True, init="flat",
+                        max_iteration=max_iteration, tolerance_mva=tolerance_mva,
+                        trafo_model="pi", trafo_loading=options["trafo_loading"],
+                        enforce_p_lims=False, enforce_q_lims=False,
+                        check_connectivity=False,
+                        voltage_depend_loads=options["voltage_depend_loads"],
+                        consider_line_temperature=options["consider_line_temperature"],
+                        numba=options["numba"], **pp_kwargs)
+    ppc, ppci, dead = pd2ppc_islanded(net, droop.bus.values)
+    net._options["trafo_model"] = options["trafo_model"]
+    if len(dead):
+        warnings.warn(f"{len(dead)} in-service buses lie in islands without an in-service "
+                      f"droop unit and are de-energised (NaN results): {list(dead[:10])}"
+                      f"{' ...' if len(dead) > 10 else ''}", UserWarning, stacklevel=2)
+    model = IslandModel(net, ppc, ppci, droop, options["trafo_model"])
+
+    if options["algorithm"] == "newton":
+        sol = solve_newton(model, tolerance_mva=tolerance_mva, max_iteration=max_iteration,
+                           init=init, start=start_from_previous(model, prev),
+                           numba=net._options["numba"])
+    else:
+        from pp_islanded.nested import solve_nested
+
+        sol = solve_nested(net, model, options)
+    if not sol.converged:
+        net["res_droop_history"] = sol.history
+        worst = int(model.ppci_to_pp_bus()[sol.worst_bus]) if model.n_bus else None
+        raise IslandedNotConverged(
+            f"Islanded power flow ({options['algorithm']}) did not converge: {sol.message}; "
+            f"largest mismatch {sol.max_mismatch_mva:.3g} MVA at bus {worst}, "
+            f"island frequencies {[round(float(x), 6) for x in sol.f_island]} Hz.",
+            algorithm=options["algorithm"], iterations=sol.iterations,
+            max_mismatch_mva=sol.max_mismatch_mva, worst_bus=worst, f_hz=sol.f_island,
+            hint=_hint(options["algorithm"]))
+    write_results(net, model, sol)

@@ -1,0 +1,60 @@
+"""The solution object every algorithm returns (it never touches the net)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+
+@dataclass
+class Solution:
+    """Result of an islanded solve, in the model's ppci indexing and per unit.
+
+    Attributes:
+        V: complex bus voltages [pu] (ppci order).
+        f_island: frequency of each island [Hz].
+        converged: whether the tolerance was met.
+        iterations: Newton steps (``newton``) or inner power flows (``nested``).
+        max_mismatch_mva: largest bus power mismatch of the final iterate [MVA].
+        worst_bus: ppci index of the bus with the largest mismatch.
+        history: one row per iteration (see :func:`pp_islanded.convergence_history`).
+        elapsed_s: wall time of the solve [s].
+        algorithm: name of the algorithm.
+        message: why it stopped when it did not converge.
+    """
+
+    V: np.ndarray
+    f_island: np.ndarray
+    converged: bool
+    iterations: int
+    max_mismatch_mva: float
+    worst_bus: int
+    history: pd.DataFrame
+    elapsed_s: float
+    algorithm: str
+    message: str = ""
+    extra: dict = field(default_factory=dict)
+
+
+def history_frame(rows: list[dict]) -> pd.DataFrame:
+    """DataFrame of iteration records (index ``iteration``)."""
+    frame = pd.DataFrame(rows)
+    if len(frame):
+        frame = frame.set_index("iteration")
+    return frame
+
+
+def history_row(iteration: int, f_island, p_mw, q_mvar, droop_index, max_mismatch_mva,
+                **extra) -> dict:
+    """One iteration record: island frequencies, each unit's P and Q, largest mismatch."""
+    row = {"iteration": iteration}
+    for k, f in enumerate(np.atleast_1d(f_island)):
+        row[f"f_hz_{k}"] = float(f)
+    for d, p, q in zip(droop_index, p_mw, q_mvar, strict=True):
+        row[f"p_mw_{d}"] = float(p)
+        row[f"q_mvar_{d}"] = float(q)
+    row["max_mismatch_mva"] = float(max_mismatch_mva)
+    row.update(extra)
+    return row
