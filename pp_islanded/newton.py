@@ -21,6 +21,7 @@ import time
 import warnings
 
 import numpy as np
+from pandapower.pypower.makeBdc import makeBdc
 from scipy.sparse import bmat, csr_matrix
 from scipy.sparse.linalg import MatrixRankWarning, spsolve
 
@@ -54,9 +55,10 @@ def mismatch(model: IslandModel, V: np.ndarray, f_island: np.ndarray, Ybus=None)
 def initial_state(model: IslandModel, init: str, start: dict | None = None):
     """(vm, va [rad], f_island [Hz]) to start from.
 
-    ``"flat"``: 1 pu, 0 rad, f = net.f_hz. ``"auto"``: 1 pu, 0 rad, f from the lossless
-    power balance of the droop laws (:meth:`IslandModel.lossless_frequency`).
-    ``"results"``: ``start`` (the previous solution) where available, else ``"auto"``.
+    ``"flat"``: 1 pu, 0 rad, f = net.f_hz. ``"auto"``: 1 pu, angles of a DC power flow
+    (which also carries transformer phase shifts), f from the lossless power balance of the
+    droop laws (:meth:`IslandModel.lossless_frequency`). ``"results"``: ``start`` (the
+    previous solution) where available, else ``"auto"``.
     """
     nb = model.n_bus
     vm = np.ones(nb)
@@ -65,13 +67,48 @@ def initial_state(model: IslandModel, init: str, start: dict | None = None):
         f = np.full(model.n_island, model.f_nom)
     else:
         f = model.lossless_frequency()
+        va = dc_angles(model, f)
     if init == "results" and start is not None:
         ok = np.isfinite(start["vm"]) & np.isfinite(start["va"])
         vm[ok] = start["vm"][ok]
         va[ok] = start["va"][ok]
+        # buses without a previous result (e.g. pandapower's auxiliary buses at open line
+        # switches) start from a neighbour's voltage
+        fb, tb = model.branches.f_bus, model.branches.t_bus
+        for _ in range(nb):
+            fill_t = ok[fb] & ~ok[tb]
+            fill_f = ok[tb] & ~ok[fb]
+            if not (fill_t.any() or fill_f.any()):
+                break
+            for src, dst, sel in ((fb, tb, fill_t), (tb, fb, fill_f)):
+                vm[dst[sel]] = vm[src[sel]]
+                va[dst[sel]] = va[src[sel]]
+                ok[dst[sel]] = True
         f_prev = start["f_island"]
         f = np.where(np.isfinite(f_prev), f_prev, f)
     return vm, va, f
+
+
+def dc_angles(model: IslandModel, f_island: np.ndarray) -> np.ndarray:
+    """Voltage angles [rad] of a DC power flow at the droop units' lossless dispatch.
+
+    B theta = P - P_shift (pandapower's ``makeBdc``), theta = 0 at each island's reference.
+    """
+    nb = model.n_bus
+    ones = np.ones(nb)
+    p = model.load_injection(ones).real - model.gs
+    p = p + model.C_droop @ model.droop_pq(ones, f_island)[0]
+    Bbus, _, Pbusinj, _, _ = makeBdc(model.ppci["bus"], model.ppci["branch"])
+    pvpq = np.setdiff1d(np.arange(nb), model.ref_bus)
+    va = np.zeros(nb)
+    if len(pvpq):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", MatrixRankWarning)
+            try:
+                va[pvpq] = spsolve(Bbus[pvpq][:, pvpq].tocsc(), (p - Pbusinj)[pvpq])
+            except (MatrixRankWarning, RuntimeError, FloatingPointError):
+                return np.zeros(nb)
+    return va if np.all(np.isfinite(va)) else np.zeros(nb)
 
 
 def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iteration: int = 30,

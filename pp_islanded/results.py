@@ -14,7 +14,7 @@ import pandas as pd
 from pandapower.auxiliary import _clean_up
 from pandapower.pypower.idx_brch import PF, PT, QF, QT
 from pandapower.pypower.idx_bus import VA, VM
-from pandapower.results import _copy_results_ppci_to_ppc, _extract_results, reset_results
+from pandapower.results import _copy_results_ppci_to_ppc, _extract_results, init_results
 
 from pp_islanded.model import IslandModel, frequency_factor
 from pp_islanded.solution import Solution
@@ -35,13 +35,14 @@ def _empty(columns: dict, index=None) -> pd.DataFrame:
 
 
 def clear_results(net) -> None:
-    """Empty every result table a call writes and set ``net.converged = False``.
+    """Reset every result table a call writes (NaN rows, or empty) and set
+    ``net.converged = False``.
 
     Run at the start of every call, so a failed call can never leave results of an earlier
     one behind.
     """
     net["converged"] = False
-    reset_results(net, "pf")
+    init_results(net, "pf")
     net["res_droop"] = _empty(RES_DROOP_COLUMNS)
     net["res_island"] = _empty(RES_ISLAND_COLUMNS)
     net["res_droop_history"] = pd.DataFrame()

@@ -62,6 +62,35 @@ def _hint(algorithm: str) -> str:
             "try init='flat' or a larger max_iteration")
 
 
+def build_island_model(net: pandapowerNet, droop, options: dict, **kwargs) -> IslandModel:
+    """Convert ``net`` with pandapower's builders and build the frequency-aware model.
+
+    Args:
+        net: the validated net (sets ``net._options``, ``net._ppc``... like ``pp.runpp``).
+        droop: the in-service droop rows returned by :func:`validate_net`.
+        options: the merged :data:`default_options`.
+        **kwargs: further pandapower ``runpp`` options (e.g. ``trafo3w_losses``).
+    """
+    pp_kwargs = {k: v for k, v in kwargs.items()
+                 if k not in default_options and k not in _FIXED_PP_KEYWORDS}
+    _init_runpp_options(net, algorithm="nr", calculate_voltage_angles=True, init="flat",
+                        max_iteration=options["max_iteration"],
+                        tolerance_mva=options["tolerance_mva"],
+                        trafo_model="pi", trafo_loading=options["trafo_loading"],
+                        enforce_p_lims=False, enforce_q_lims=False,
+                        check_connectivity=False,
+                        voltage_depend_loads=options["voltage_depend_loads"],
+                        consider_line_temperature=options["consider_line_temperature"],
+                        numba=options["numba"], **pp_kwargs)
+    ppc, ppci, dead = pd2ppc_islanded(net, droop.bus.values)
+    net._options["trafo_model"] = options["trafo_model"]
+    if len(dead):
+        warnings.warn(f"{len(dead)} in-service buses lie in islands without an in-service "
+                      f"droop unit and are de-energised (NaN results): {list(dead[:10])}"
+                      f"{' ...' if len(dead) > 10 else ''}", UserWarning, stacklevel=3)
+    return IslandModel(net, ppc, ppci, droop, options["trafo_model"])
+
+
 def runpp_droop(
     net: pandapowerNet,
     algorithm: str = "newton",
@@ -122,23 +151,7 @@ def runpp_droop(
     validate_options(options)
     droop = validate_net(net)
 
-    pp_kwargs = {k: v for k, v in kwargs.items()
-                 if k not in default_options and k not in _FIXED_PP_KEYWORDS}
-    _init_runpp_options(net, algorithm="nr", calculate_voltage_angles=True, init="flat",
-                        max_iteration=max_iteration, tolerance_mva=tolerance_mva,
-                        trafo_model="pi", trafo_loading=options["trafo_loading"],
-                        enforce_p_lims=False, enforce_q_lims=False,
-                        check_connectivity=False,
-                        voltage_depend_loads=options["voltage_depend_loads"],
-                        consider_line_temperature=options["consider_line_temperature"],
-                        numba=options["numba"], **pp_kwargs)
-    ppc, ppci, dead = pd2ppc_islanded(net, droop.bus.values)
-    net._options["trafo_model"] = options["trafo_model"]
-    if len(dead):
-        warnings.warn(f"{len(dead)} in-service buses lie in islands without an in-service "
-                      f"droop unit and are de-energised (NaN results): {list(dead[:10])}"
-                      f"{' ...' if len(dead) > 10 else ''}", UserWarning, stacklevel=2)
-    model = IslandModel(net, ppc, ppci, droop, options["trafo_model"])
+    model = build_island_model(net, droop, options, **kwargs)
 
     if options["algorithm"] == "newton":
         sol = solve_newton(model, tolerance_mva=tolerance_mva, max_iteration=max_iteration,

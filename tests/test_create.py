@@ -1,0 +1,75 @@
+"""net.droop and its create_* functions."""
+
+import copy
+
+import numpy as np
+import pandapower as pp
+import pytest
+
+import pp_islanded as ppi
+from pp_islanded.create import DROOP_COLUMNS
+
+
+@pytest.fixture
+def net():
+    net = pp.create_empty_network(f_hz=60.0)
+    for _ in range(3):
+        pp.create_bus(net, 0.4)
+    return net
+
+
+def test_create_droop_returns_index_and_stores_values(net):
+    idx = ppi.create_droop(net, 1, mp_hz_per_mw=50.0, nq_pu_per_mvar=4.0, p_ref_mw=0.01,
+                           q_ref_mvar=-0.002, vm_ref_pu=1.02, name="DG", color="red")
+    assert idx == 0 and isinstance(idx, int)
+    row = net.droop.loc[idx]
+    assert row.bus == 1 and row.mp_hz_per_mw == 50.0 and row.nq_pu_per_mvar == 4.0
+    assert row.p_ref_mw == 0.01 and row.q_ref_mvar == -0.002 and row.vm_ref_pu == 1.02
+    assert row.f_ref_hz == 60.0  # None means net.f_hz
+    assert row["name"] == "DG" and row.color == "red" and bool(row.in_service)
+    assert ppi.create_droop(net, 2, 10.0, 1.0, f_ref_hz=61.0, index=7) == 7
+    assert ppi.create_droop(net, 0, 10.0, 1.0) == 8
+    assert {c: str(t) for c, t in net.droop.dtypes.items() if c in DROOP_COLUMNS} == \
+        DROOP_COLUMNS
+
+
+def test_create_droops_vectorised(net):
+    idx = ppi.create_droops(net, [0, 1, 2], mp_hz_per_mw=[1.0, 2.0, 3.0],
+                            nq_pu_per_mvar=0.5, in_service=[True, False, True])
+    np.testing.assert_array_equal(idx, [0, 1, 2])
+    np.testing.assert_array_equal(net.droop.mp_hz_per_mw, [1.0, 2.0, 3.0])
+    np.testing.assert_array_equal(net.droop.nq_pu_per_mvar, [0.5, 0.5, 0.5])
+    assert net.droop.in_service.tolist() == [True, False, True]
+    more = ppi.create_droops(net, [1], 4.0, 0.1, index=[10])
+    assert more.tolist() == [10] and len(net.droop) == 4
+
+
+def test_create_droop_errors_name_table_and_column(net):
+    with pytest.raises(ppi.DroopInputError, match=r"net\.droop.*'bus'.*does not exist"):
+        ppi.create_droop(net, 99, 1.0, 1.0)
+    ppi.create_droop(net, 0, 1.0, 1.0, index=3)
+    with pytest.raises(ppi.DroopInputError, match="already exists"):
+        ppi.create_droop(net, 1, 1.0, 1.0, index=3)
+
+
+def test_create_droop_from_limits_uses_the_study_definition(net):
+    idx = ppi.create_droop_from_limits(net, 0, p_max_mw=0.04, q_max_mvar=0.02, f_max_hz=61.0,
+                                       f_min_hz=59.0, vm_max_pu=1.05, vm_min_pu=0.95)
+    row = net.droop.loc[idx]
+    assert row.mp_hz_per_mw == pytest.approx(2.0 / 0.04)
+    assert row.nq_pu_per_mvar == pytest.approx(0.1 / 0.02)
+    assert row.f_ref_hz == 61.0 and row.p_ref_mw == 0.0 and row.vm_ref_pu == 1.0
+    with pytest.raises(ValueError):
+        ppi.create_droop_from_limits(net, 0, 0.04, 0.02, 59.0, 61.0, 1.05, 0.95)
+
+
+def test_droop_table_round_trips_json_and_deepcopy(net, tmp_path):
+    ppi.create_droops(net, [0, 2], [50.0, 40.0], [4.0, 3.0], name=["a", "b"])
+    for loaded in (pp.from_json_string(pp.to_json(net)), copy.deepcopy(net)):
+        assert loaded.droop.equals(net.droop)
+        assert (loaded.droop.dtypes == net.droop.dtypes).all()
+    path = tmp_path / "net.json"
+    pp.to_json(net, str(path))
+    loaded = pp.from_json(str(path))
+    assert loaded.droop.equals(net.droop)
+    assert (loaded.droop.dtypes == net.droop.dtypes).all()
