@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 from pandapower.auxiliary import LoadflowNotConverged
 
 
@@ -27,6 +28,10 @@ class DroopInputError(ValueError):
 
 def input_error(table: str, row, column: str | None, problem: str) -> DroopInputError:
     """Build a :class:`DroopInputError` whose message names table, row and column."""
+    if isinstance(row, np.generic):
+        row = row.item()
+    elif isinstance(row, list):
+        row = [r.item() if isinstance(r, np.generic) else r for r in row]
     where = f"net.{table}"
     if row is not None:
         where += f" row {row!r}"

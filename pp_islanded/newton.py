@@ -55,16 +55,16 @@ def mismatch(model: IslandModel, V: np.ndarray, f_island: np.ndarray, Ybus=None)
 def initial_state(model: IslandModel, init: str, start: dict | None = None):
     """(vm, va [rad], f_island [Hz]) to start from.
 
-    ``"flat"``: 1 pu, 0 rad, f = net.f_hz. ``"auto"``: 1 pu, angles of a DC power flow
-    (which also carries transformer phase shifts), f from the lossless power balance of the
-    droop laws (:meth:`IslandModel.lossless_frequency`). ``"results"``: ``start`` (the
-    previous solution) where available, else ``"auto"``.
+    ``"flat"``: 1 pu, f = net.f_hz, angles 0 but for the transformers' phase shifts (a DC
+    power flow without load). ``"auto"``: 1 pu, angles of a DC power flow, f from the
+    lossless power balance of the droop laws (:meth:`IslandModel.lossless_frequency`).
+    ``"results"``: ``start`` (the previous solution) where available, else ``"auto"``.
     """
     nb = model.n_bus
     vm = np.ones(nb)
-    va = np.zeros(nb)
     if init == "flat":
         f = np.full(model.n_island, model.f_nom)
+        va = dc_angles(model, f, with_load=False)
     else:
         f = model.lossless_frequency()
         va = dc_angles(model, f)
@@ -89,15 +89,18 @@ def initial_state(model: IslandModel, init: str, start: dict | None = None):
     return vm, va, f
 
 
-def dc_angles(model: IslandModel, f_island: np.ndarray) -> np.ndarray:
+def dc_angles(model: IslandModel, f_island: np.ndarray, with_load: bool = True) -> np.ndarray:
     """Voltage angles [rad] of a DC power flow at the droop units' lossless dispatch.
 
     B theta = P - P_shift (pandapower's ``makeBdc``), theta = 0 at each island's reference.
+    With ``with_load=False`` P = 0: the angles carry only the transformer phase shifts.
     """
     nb = model.n_bus
     ones = np.ones(nb)
-    p = model.load_injection(ones).real - model.gs
-    p = p + model.C_droop @ model.droop_pq(ones, f_island)[0]
+    p = np.zeros(nb)
+    if with_load:
+        p = model.load_injection(ones).real - model.gs
+        p = p + model.C_droop @ model.droop_pq(ones, f_island)[0]
     Bbus, _, Pbusinj, _, _ = makeBdc(model.ppci["bus"], model.ppci["branch"])
     pvpq = np.setdiff1d(np.arange(nb), model.ref_bus)
     va = np.zeros(nb)
