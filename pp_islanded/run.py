@@ -82,7 +82,13 @@ def build_island_model(net: pandapowerNet, droop, options: dict, **kwargs) -> Is
                         voltage_depend_loads=options["voltage_depend_loads"],
                         consider_line_temperature=options["consider_line_temperature"],
                         numba=options["numba"], **pp_kwargs)
-    ppc, ppci, dead = pd2ppc_islanded(net, droop.bus.values)
+    # pandapower fills missing shunt vn_kv in the user's table: put the NaNs back after
+    nan_vn = net.shunt.index[net.shunt.vn_kv.isna()] if len(net.shunt) else []
+    try:
+        ppc, ppci, dead = pd2ppc_islanded(net, droop.bus.values)
+    finally:
+        if len(nan_vn):
+            net.shunt.loc[nan_vn, "vn_kv"] = float("nan")
     net._options["trafo_model"] = options["trafo_model"]
     if len(dead):
         warnings.warn(f"{len(dead)} in-service buses lie in islands without an in-service "

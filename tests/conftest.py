@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import json
 
 import pandapower as pp
@@ -73,9 +74,14 @@ def input_tables_json(net) -> str:
     return json.dumps(json.loads(pp.to_json(clean)), sort_keys=True)
 
 
-@pytest.fixture
-def cigre():
+@pytest.fixture(scope="session")
+def _cigre_base():
     return ppi.networks.cigre_lv_residential_island()
+
+
+@pytest.fixture
+def cigre(_cigre_base):
+    return copy.deepcopy(_cigre_base)
 
 
 @pytest.fixture

@@ -1,0 +1,102 @@
+"""Every bad input gets a DroopInputError naming the table, row and column."""
+
+import numpy as np
+import pandapower as pp
+import pytest
+from conftest import input_tables_json
+
+import pp_islanded as ppi
+
+
+def check(net, match, **kwargs):
+    before = input_tables_json(net)
+    with pytest.raises(ppi.DroopInputError, match=match):
+        ppi.runpp_droop(net, **kwargs)
+    assert not net.converged
+    assert input_tables_json(net) == before
+
+
+def test_droop_on_missing_or_out_of_service_bus(cigre):
+    cigre.droop.loc[2, "bus"] = 999
+    check(cigre, r"net\.droop row 2, column 'bus': bus 999 does not exist")
+    cigre.droop.loc[2, "bus"] = 8
+    cigre.bus.loc[8, "in_service"] = False
+    check(cigre, r"net\.droop row 2, column 'bus': bus 8 is out of service")
+
+
+def test_non_integer_bus_reference(cigre):
+    cigre.droop["bus"] = cigre.droop.bus.astype(object)
+    cigre.droop.loc[1, "bus"] = 6.5
+    check(cigre, r"net\.droop row 1, column 'bus': must be an integer")
+
+
+@pytest.mark.parametrize("column", ["mp_hz_per_mw", "nq_pu_per_mvar", "p_ref_mw",
+                                    "q_ref_mvar", "f_ref_hz", "vm_ref_pu"])
+@pytest.mark.parametrize("value", [np.nan, np.inf, "fast"])
+def test_nan_inf_non_numeric_values(cigre, column, value):
+    if isinstance(value, str):
+        cigre.droop[column] = cigre.droop[column].astype(object)
+    cigre.droop.loc[4, column] = value
+    check(cigre, rf"net\.droop row 4, column '{column}': must be a finite number")
+
+
+@pytest.mark.parametrize("column", ["mp_hz_per_mw", "nq_pu_per_mvar"])
+def test_negative_or_zero_gains(cigre, column):
+    cigre.droop.loc[0, column] = -1.0
+    check(cigre, rf"net\.droop row 0, column '{column}': droop gain must be > 0")
+
+
+def test_implausible_set_points(cigre):
+    cigre.droop.loc[3, "f_ref_hz"] = 314.16  # rad/s typed as Hz
+    check(cigre, r"net\.droop row 3, column 'f_ref_hz': .*outside the plausible band")
+    cigre.droop.loc[3, "f_ref_hz"] = 51.0
+    cigre.droop.loc[5, "vm_ref_pu"] = 0.4  # kV typed as pu
+    check(cigre, r"net\.droop row 5, column 'vm_ref_pu': .*outside the plausible band")
+
+
+def test_out_of_service_rows_are_not_checked(cigre):
+    cigre.droop.loc[5, ["mp_hz_per_mw", "in_service"]] = np.nan, False
+    ppi.runpp_droop(cigre)
+    assert cigre.converged and cigre.res_droop.p_mw.at[5] == 0
+
+
+def test_no_droop_table_or_unit(cigre):
+    del cigre["droop"]
+    check(cigre, r"net\.droop: the net has no droop table")
+    cigre["droop"] = ppi.networks.cigre_lv_residential_island().droop
+    cigre.droop["in_service"] = False
+    check(cigre, r"net\.droop, column 'in_service': no in-service droop unit")
+
+
+def test_missing_column_from_an_older_file(cigre):
+    cigre.droop = cigre.droop.drop(columns="vm_ref_pu")
+    check(cigre, r"net\.droop, column 'vm_ref_pu': required column is missing")
+
+
+def test_bus_with_non_positive_vn_kv(cigre):
+    cigre.bus.loc[10, "vn_kv"] = 0.0
+    check(cigre, r"net\.bus row 10, column 'vn_kv': must be > 0 kV")
+
+
+@pytest.mark.parametrize("option, value, match", [
+    ("algorithm", "fbsw", "option 'algorithm': unknown algorithm"),
+    ("init", "dc", "option 'init': unknown init"),
+    ("trafo_model", "x", "option 'trafo_model'"),
+    ("max_iteration", 0, "option 'max_iteration': must be a positive integer"),
+    ("tolerance_mva", -1.0, "option 'tolerance_mva': must be a finite number > 0"),
+    ("k", 0.5, "option 'k': the damping factor must be"),
+])
+def test_bad_options(cigre, option, value, match):
+    check(cigre, match, **{option: value})
+
+
+def test_unsupported_elements(cigre):
+    pp.create_gen(cigre, 5, p_mw=0.01, vm_pu=1.0)
+    check(cigre, r"net\.gen row 0, column 'in_service': pandapower gen elements")
+
+
+def test_shunt_table_not_modified_by_pandapower_conversion(cigre):
+    pp.create_shunt(cigre, 10, q_mvar=-0.001, vn_kv=np.nan)
+    before = input_tables_json(cigre)
+    ppi.runpp_droop(cigre)
+    assert input_tables_json(cigre) == before
