@@ -1,0 +1,26 @@
+"""A net with droop units and results round-trips through pandapower JSON and deepcopy."""
+
+import copy
+
+import pandapower as pp
+import pandas as pd
+
+import pp_islanded as ppi
+
+
+def test_solved_net_round_trips_and_resolves_identically(meshed, tmp_path):
+    ppi.runpp_droop(meshed)
+    path = tmp_path / "net.json"
+    pp.to_json(meshed, str(path))
+    loaded_nets = [pp.from_json(str(path)), pp.from_json_string(pp.to_json(meshed)),
+                   copy.deepcopy(meshed)]
+    for loaded in loaded_nets:
+        assert loaded.droop.equals(meshed.droop)
+        assert (loaded.droop.dtypes == meshed.droop.dtypes).all()
+        pd.testing.assert_frame_equal(loaded.res_droop, meshed.res_droop, check_dtype=False)
+        pd.testing.assert_frame_equal(loaded.res_island, meshed.res_island,
+                                      check_dtype=False, check_index_type=False)
+        ppi.runpp_droop(loaded)
+        pd.testing.assert_frame_equal(loaded.res_bus, meshed.res_bus, rtol=0, atol=1e-12)
+        pd.testing.assert_frame_equal(loaded.res_droop, meshed.res_droop, rtol=0, atol=1e-12)
+        assert loaded.res_island.f_hz.equals(meshed.res_island.f_hz)
