@@ -39,7 +39,7 @@ def cigre_newton():
 def cigre_nested():
     net = ppi.networks.cigre_lv_residential_island()
     try:
-        ppi.runpp_droop(net, algorithm="nested", k=2)
+        ppi.runpp_droop(net, algorithm="nested")
     except (ImportError, NotImplementedError) as err:
         pytest.skip(f"nested algorithm not available: {err}")
     return net
