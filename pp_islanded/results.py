@@ -27,11 +27,9 @@ RES_ISLAND_COLUMNS = {"f_hz": "float64", "ref_bus": "int64", "n_bus": "int64",
                       "p_loss_mw": "float64", "q_loss_mvar": "float64"}
 
 
-def _empty(columns: dict, index=None) -> pd.DataFrame:
-    frame = pd.DataFrame(index=index if index is not None else pd.Index([], dtype=np.int64),
-                         columns=list(columns))
-    return frame.astype({c: ("float64" if d == "int64" and len(frame) else d)
-                         for c, d in columns.items()})
+def _empty(columns: dict) -> pd.DataFrame:
+    return pd.DataFrame({c: pd.Series(dtype=d) for c, d in columns.items()},
+                        index=pd.Index([], dtype=np.int64))
 
 
 def clear_results(net) -> None:
@@ -119,18 +117,16 @@ def write_results(net, model: IslandModel, sol: Solution) -> None:
     net.res_bus["p_mw"] = res_bus_p
     net.res_bus["q_mvar"] = res_bus_q
 
-    res_droop = pd.DataFrame(index=net.droop.index, columns=list(RES_DROOP_COLUMNS))
-    res_droop["p_mw"] = 0.0
-    res_droop["q_mvar"] = 0.0
-    res_droop["vm_pu"] = np.nan
-    res_droop["va_degree"] = np.nan
-    res_droop["island"] = -1
-    res_droop.loc[model.droop_index, "p_mw"] = p_d
-    res_droop.loc[model.droop_index, "q_mvar"] = q_d
-    res_droop.loc[model.droop_index, "vm_pu"] = np.abs(V[model.d_bus])
-    res_droop.loc[model.droop_index, "va_degree"] = np.rad2deg(np.angle(V[model.d_bus]))
-    res_droop.loc[model.droop_index, "island"] = model.d_island
-    net["res_droop"] = res_droop.astype(RES_DROOP_COLUMNS)
+    pos = net.droop.index.get_indexer(model.droop_index)
+    n = len(net.droop)
+    columns = {"p_mw": np.zeros(n), "q_mvar": np.zeros(n), "vm_pu": np.full(n, np.nan),
+               "va_degree": np.full(n, np.nan), "island": np.full(n, -1, dtype=np.int64)}
+    columns["p_mw"][pos] = p_d
+    columns["q_mvar"][pos] = q_d
+    columns["vm_pu"][pos] = np.abs(V[model.d_bus])
+    columns["va_degree"][pos] = np.rad2deg(np.angle(V[model.d_bus]))
+    columns["island"][pos] = model.d_island
+    net["res_droop"] = pd.DataFrame(columns, index=net.droop.index)
 
     net["res_island"] = island_table(net, model, sol, p_d, q_d, s_from + s_to)
     net["res_droop_history"] = sol.history

@@ -99,48 +99,66 @@ def validate_net(net) -> pd.DataFrame:
         raise input_error("bus", row, "vn_kv", f"must be > 0 kV, got {bus.vn_kv.at[row]!r}")
 
     in_service = droop.in_service
-    for row, value in in_service.items():
-        if not isinstance(value, (bool, np.bool_)):
-            raise input_error("droop", row, "in_service", f"must be True or False, got "
-                                                          f"{value!r}")
+    flags = in_service.map(lambda v: isinstance(v, (bool, np.bool_))).values.astype(bool)
+    if not flags.all():
+        row = droop.index[~flags][0]
+        raise input_error("droop", row, "in_service", f"must be True or False, got "
+                                                      f"{in_service.at[row]!r}")
     active = droop[in_service.values.astype(bool)]
 
-    for row, value in active.bus.items():
-        if isinstance(value, (bool, np.bool_)) or not (
-                isinstance(value, numbers.Integral)
-                or (isinstance(value, numbers.Real) and float(value).is_integer())):
-            raise input_error("droop", row, "bus", f"must be an integer bus index, got "
-                                                   f"{value!r}")
-        if int(value) not in bus.index:
-            raise input_error("droop", row, "bus", f"bus {int(value)} does not exist in "
-                                                   "net.bus")
-        if not bool(bus.in_service.at[int(value)]):
-            raise input_error("droop", row, "bus", f"bus {int(value)} is out of service "
-                                                   "(take the unit out of service too)")
+    raw_bus = active.bus
+    bus_num = pd.to_numeric(raw_bus, errors="coerce").astype(float)
+    is_bool = raw_bus.map(lambda v: isinstance(v, (bool, np.bool_))).values.astype(bool)
+    bad = is_bool | ~np.isfinite(bus_num.values) | (bus_num.values % 1 != 0)
+    if bad.any():
+        row = active.index[bad][0]
+        raise input_error("droop", row, "bus", f"must be an integer bus index, got "
+                                               f"{raw_bus.at[row]!r}")
+    bus_int = bus_num.values.astype(np.int64)
+    exists = np.isin(bus_int, bus.index.values)
+    if not exists.all():
+        row = active.index[~exists][0]
+        raise input_error("droop", row, "bus", f"bus {bus_int[~exists][0]} does not exist in "
+                                               "net.bus")
+    bus_on = bus.in_service.reindex(bus_int).values.astype(bool)
+    if not bus_on.all():
+        row = active.index[~bus_on][0]
+        raise input_error("droop", row, "bus", f"bus {bus_int[~bus_on][0]} is out of service "
+                                               "(take the unit out of service too)")
 
+    numeric = {}
     for column in NUMERIC_DROOP_COLUMNS:
-        values = pd.to_numeric(active[column], errors="coerce")
-        for row in active.index:
-            raw, num = active.at[row, column], values.at[row]
-            if isinstance(raw, (bool, np.bool_)) or not np.isfinite(num):
-                raise input_error("droop", row, column, f"must be a finite number, got "
-                                                        f"{raw!r}")
+        raw = active[column]
+        values = pd.to_numeric(raw, errors="coerce").astype(float).values
+        is_bool = raw.map(lambda v: isinstance(v, (bool, np.bool_))).values.astype(bool) \
+            if raw.dtype == object else np.zeros(len(raw), dtype=bool)
+        bad = is_bool | ~np.isfinite(values)
+        if bad.any():
+            row = active.index[bad][0]
+            raise input_error("droop", row, column, f"must be a finite number, got "
+                                                    f"{raw.at[row]!r}")
+        numeric[column] = values
     for column in ("mp_hz_per_mw", "nq_pu_per_mvar"):
-        values = active[column].astype(float)
-        for row in values.index[values.values <= 0]:
+        bad = numeric[column] <= 0
+        if bad.any():
+            row = active.index[bad][0]
             raise input_error("droop", row, column, f"droop gain must be > 0, got "
-                                                    f"{values.at[row]!r}")
+                                                    f"{numeric[column][bad][0]!r}")
     f_lo, f_hi = F_REF_BAND[0] * net.f_hz, F_REF_BAND[1] * net.f_hz
-    for row, value in active.f_ref_hz.astype(float).items():
-        if not f_lo <= value <= f_hi:
-            raise input_error("droop", row, "f_ref_hz",
-                              f"{value!r} Hz is outside the plausible band [{f_lo:g}, "
-                              f"{f_hi:g}] Hz ({F_REF_BAND[0]:g}..{F_REF_BAND[1]:g} x net.f_hz)")
-    for row, value in active.vm_ref_pu.astype(float).items():
-        if not VM_REF_BAND[0] <= value <= VM_REF_BAND[1]:
-            raise input_error("droop", row, "vm_ref_pu",
-                              f"{value!r} pu is outside the plausible band "
-                              f"[{VM_REF_BAND[0]:g}, {VM_REF_BAND[1]:g}] pu (a value in kV?)")
+    bad = (numeric["f_ref_hz"] < f_lo) | (numeric["f_ref_hz"] > f_hi)
+    if bad.any():
+        row = active.index[bad][0]
+        raise input_error("droop", row, "f_ref_hz",
+                          f"{numeric['f_ref_hz'][bad][0]!r} Hz is outside the plausible band "
+                          f"[{f_lo:g}, {f_hi:g}] Hz ({F_REF_BAND[0]:g}..{F_REF_BAND[1]:g} x "
+                          "net.f_hz)")
+    vm = numeric["vm_ref_pu"]
+    bad = (vm < VM_REF_BAND[0]) | (vm > VM_REF_BAND[1])
+    if bad.any():
+        row = active.index[bad][0]
+        raise input_error("droop", row, "vm_ref_pu",
+                          f"{vm[bad][0]!r} pu is outside the plausible band "
+                          f"[{VM_REF_BAND[0]:g}, {VM_REF_BAND[1]:g}] pu (a value in kV?)")
 
     for table, why in _UNSUPPORTED:
         if table not in net or not len(net[table]):
@@ -158,7 +176,7 @@ def validate_net(net) -> pd.DataFrame:
                                                        "islanded net needs at least one "
                                                        "grid-forming unit per island")
     out = active.copy()
-    out["bus"] = out.bus.astype(np.int64)
-    for column in NUMERIC_DROOP_COLUMNS:
-        out[column] = out[column].astype(float)
+    out["bus"] = bus_int
+    for column, values in numeric.items():
+        out[column] = values
     return out
