@@ -38,10 +38,12 @@ default_options: dict = {
     # nested algorithm
     "k": 1.0,
     "slack_bus": None,
-    "tol_p_mw": 1e-5,
-    "tol_q_mvar": 1e-5,
-    "tol_vm_pu": 1e-4,
+    "tol_p_mw": 1e-7,
+    "tol_q_mvar": 1e-7,
+    "tol_vm_pu": 1e-8,
     "max_outer_iteration": 200,
+    "vm_min_pu": None,
+    "vm_max_pu": None,
 }
 
 #: pandapower runpp keywords this function sets itself (ignored when passed through

@@ -1,0 +1,790 @@
+"""The study's nested-loop method around ``pandapower.runpp`` (``algorithm="nested"``).
+
+A temporary slack (an ``ext_grid``) is placed at one bus of each island of a private working
+copy of the net, the droop units become ``sgen`` elements, and ordinary pandapower power
+flows are repeated while outer loops move the droop set-points until the slack carries no
+power (reference page, section 2; Algorithm 2 with damping k, k = 1 is Algorithm 1).
+
+Per island, with P_sb, Q_sb the slack's injections [MW, MVAr] (generator sign), V_sb its
+voltage set-point [pu] and the units' droop laws (P_d, Q_d in generator sign)::
+
+    f   = f_ref_d  - mp_d * (P_d - p_ref_d)    ->  P_d(f)  = p_ref_d + (f_ref_d - f) / mp_d
+    |V| = vm_ref_d - nq_d * (Q_d - q_ref_d)    ->  Q_dg(V) = q_ref_d + (vm_ref_d - |V_d|) / nq_d
+
+1. Start: f from the lossless droop balance (``init="auto"``; ``"flat"``: f = net.f_hz),
+   P_d = P_d(f), V_sb = V_ub (the top of the search interval [V_lb, V_ub]),
+   Q_d = Q_dg(V_sb) (every bus assumed at V_sb).
+2. P loop: rescale the working copy's reactances and susceptances to f
+   (:func:`scale_net_to_frequency`, the rule of :func:`pp_islanded.model.frequency_factor`),
+   run ``pandapower.runpp``, read P_sb. While |P_sb| >= ``tol_p_mw``: share P_sb among the
+   units in inverse proportion to mp (sum dP_d = P_sb, mp_1 dP_1 = mp_2 dP_2 = ...), i.e.
+   ``f <- f - P_sb / sum_d(1/mp_d)`` and P_d = P_d(f): every unit keeps its own P-f law
+   (f_ref_d, p_ref_d) exactly, and all see the same f.
+3. Q loop (counter c): ``Q^c = Q^(c-1) + (Q_dg(V^(c-1)) - Q^(c-1)) / k`` and a power flow,
+   until the bus voltages of two passes differ by less than tol_v,
+   max_i | |V_i^c| - |V_i^(c-1)| | < tol_v, and every unit's Q-V law holds to tol_v,
+   nq_d |Q_dg(V^c) - Q^c_d| < tol_v. For k = 1 the second test is the first one at the
+   units' buses (nq_d |Q_dg(V^c) - Q_dg(V^(c-1))| = | |V_d^c| - |V_d^(c-1)| |), so Algorithm
+   1 is unchanged; for k > 1 it keeps the damped loop from stopping merely because its steps
+   are 1/k as long (with only the voltage test, k = 2 and 10 at the study's tolerances left
+   Q far from the law and the bisection took wrong turns). tol_v is ``tol_vm_pu``, tightened
+   where needed to ``0.1 * tol_q_mvar / sum_d(1/nq_d)`` [pu]: the loop's residual
+   sum_d |Q_dg - Q_d| then stays below tol_q_mvar / 10, so it cannot flip the sign of Q_sb
+   that the bisection reads.
+4. If |Q_sb| >= ``tol_q_mvar`` (or |P_sb| >= ``tol_p_mw`` again): bisect V_sb on
+   [V_lb, V_ub] (Q_sb > 0, the slack supplies reactive power: V_ub = V_sb,
+   V_sb = (V_sb + V_lb) / 2; Q_sb < 0: V_lb = V_sb, V_sb = (V_sb + V_ub) / 2; the page's
+   corrected bisection) and go back to 2. Otherwise stop.
+
+Design decisions:
+
+* Default slack bus (``slack_bus=None``): the bus of each island's first in-service droop
+  unit in ``net.droop`` order, the island's angle reference of the Newton solver too. Any bus
+  of the island gives the same steady state (the slack carries no power at the end); angles
+  are always reported relative to that reference bus. ``slack_bus`` may be one pandapower
+  bus index (one island) or a sequence with one bus per island. The droop unit at the slack
+  bus stays an sgen with its droop P and Q; the slack's own injection is the mismatch only.
+* Search interval of V_sb (``vm_min_pu``/``vm_max_pu`` = None):
+  [min(vm_ref) - 0.2, max(vm_ref) + 0.2] pu of the island's units, i.e. the study's
+  [0.8, 1.2] pu for vm_ref = 1.
+* Several islands: supported. Each island k has its own f_k, slack and bisection; the working
+  copy is scaled per island (every element with the frequency of its own island) and one
+  pandapower power flow solves all islands at once (they are decoupled). An island that has
+  met its tolerances is left alone (no further f update or bisection) while the others go on.
+* Voltage-dependent loads: pandapower applies one ZIP fraction per bus to the bus's *total*
+  PQ injection (including sgens, hence the droop units) and averages the loads' fractions
+  without weights. At every bus with ZIP loads the working copy therefore gets, before each
+  power flow, common fractions and a compensating shunt that reproduce exactly the model's
+  per-load ZIP injection (:class:`_ZipRewrite`).
+* Tolerances: the defaults (``tol_p_mw = tol_q_mvar = 1e-7``, ``tol_vm_pu = 1e-8``) are
+  tighter than the study's (1e-5 MW, 1e-5 MVAr, 1e-4 pu) so that the result agrees with the
+  Newton solver to about 1e-7 pu, 1e-6 Hz and 1e-7 MW/MVAr; the slack's residual maps to
+  f and V_sb errors of tol_p / sum(1/mp) [Hz] and about tol_q / sum(1/nq) [pu].
+* Iteration limits: ``max_outer_iteration`` passes through steps 2-4; at most
+  ``max_iteration`` power flows per P loop and ``10 * max_iteration * ceil(k)`` per Q loop
+  (a linear iteration; damping by k makes it about k times slower); ``max_iteration`` also
+  bounds pandapower's own Newton iterations. Exceeding one returns ``converged=False``.
+* The final state is checked against the same model as the Newton solver:
+  ``max_mismatch_mva`` is :func:`pp_islanded.newton.mismatch` at the last power flow's
+  voltages and f (droop laws and bus balances), and if a bus without slack or droop unit
+  does not balance in the model (pandapower's power flow and the model disagree), the result
+  is refused.
+
+Not supported (:class:`~pp_islanded.exceptions.DroopInputError`): closed bus-bus switches
+with ``z_ohm > 0`` (pandapower gives them r and x in one global ratio, which cannot be
+rescaled per switch) and transformers with ``tap_dependency_table`` True (vk and vkr come from
+a characteristic table per tap position).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+
+import numpy as np
+import pandapower as pp
+import pandas as pd
+from pandapower.auxiliary import LoadflowNotConverged, pandapowerNet
+from pandapower.pypower.idx_brch import F_BUS, T_BUS
+from pandapower.pypower.idx_bus import VA, VM
+
+from pp_islanded.exceptions import DroopInputError, input_error
+from pp_islanded.model import IslandModel, frequency_factor
+from pp_islanded.newton import mismatch
+from pp_islanded.solution import Solution, history_frame, history_row
+
+#: Half-width [pu] added below min(vm_ref) and above max(vm_ref) for the default V_sb
+#: search interval (the study's [0.8, 1.2] pu for vm_ref = 1).
+VM_SEARCH_MARGIN_PU = 0.2
+
+#: A bus without slack or droop unit may not show a larger model mismatch than this many
+#: times ``tolerance_mva`` (pandapower's power flow and the island model must agree).
+_CONSISTENCY_FACTOR = 1e3
+
+#: pandapower ``_options`` passed through to every inner power flow.
+_PASS_THROUGH = {"trafo3w_losses": "trafo3w_losses", "switch_rx_ratio": "switch_rx_ratio",
+                 "neglect_open_switch_branches": "neglect_open_switch_branches",
+                 "delta": "delta_q", "use_umfpack": "use_umfpack",
+                 "permc_spec": "permc_spec"}
+
+
+def _flag(series: pd.Series) -> np.ndarray:
+    """A boolean column with NaN/None read as False."""
+    return series.astype(object).where(series.notna(), False).astype(bool).values
+
+
+def _set(table: pd.DataFrame, column: str, pos: np.ndarray, values: np.ndarray) -> None:
+    """``table[column].iloc[pos] = values`` as one column assignment (fast, no chaining)."""
+    col = table[column].values.astype(float)
+    col[pos] = values
+    table[column] = col
+
+
+# ---------------------------------------------------------------------- frequency scaling
+class FrequencyScaler:
+    """Rescales the reactances and susceptances of a net, in place, to given frequencies.
+
+    Captures the values at f_nom when built; :meth:`apply` then writes, element by element,
+    value(f) = value(f_nom) * frequency_factor(value, f/f_nom) (positive reactance or
+    susceptance ~ f, negative ~ 1/f), with f the frequency of the element's island:
+
+    * line: ``x_ohm_per_km`` and ``c_nf_per_km``;
+    * trafo: leakage x = sqrt(vk^2 - vkr^2) [%] ~ f (always), ``vk_percent`` recomputed as
+      sqrt(vkr^2 + x(f)^2); magnetising b = sqrt(ym^2 - pfe^2) [MVA] with
+      ym = i0/100 * sn_mva, pfe = pfe_kw/1000, b ~ 1/f (always), ``i0_percent`` recomputed
+      as 100 sqrt(pfe^2 + b(f)^2) / sn_mva;
+    * trafo3w: the same for the winding pairs (``vk_hv/mv/lv_percent``; pandapower's star
+      reduction is linear in the pairs' reactances, so the star windings scale exactly) and
+      for i0 (on the sn of the loss side, ``sn_hv_mva`` for star losses);
+    * impedance: ``xft_pu``, ``xtf_pu``, ``bf_pu``, ``bt_pu``;
+    * shunt: ``q_mvar`` (susceptance = -q; step tables are first resolved to fixed values);
+    * xward: ``x_ohm``.
+
+    Raises DroopInputError for what cannot be scaled element by element (closed bus-bus
+    switches with z_ohm > 0, transformers with ``tap_dependency_table`` True).
+    """
+
+    def __init__(self, net: pandapowerNet, f_nom: float | None = None):
+        self.net = net
+        self.f_nom = float(net.f_hz if f_nom is None else f_nom)
+        self._refuse_unscalable(net)
+        self._resolve_shunt_steps(net)
+        self.bus_index = pd.Index(net.bus.index)
+        self.nominal: dict[str, dict[str, np.ndarray]] = {}
+        self.element_bus: dict[str, np.ndarray] = {}
+        columns = {
+            "line": ("from_bus", ["x_ohm_per_km", "c_nf_per_km"]),
+            "trafo": ("hv_bus", ["vk_percent", "vkr_percent", "i0_percent", "pfe_kw",
+                                 "sn_mva"]),
+            "trafo3w": ("hv_bus", ["vk_hv_percent", "vk_mv_percent", "vk_lv_percent",
+                                   "vkr_hv_percent", "vkr_mv_percent", "vkr_lv_percent",
+                                   "i0_percent", "pfe_kw"]),
+            "impedance": ("from_bus", ["xft_pu", "xtf_pu", "bf_pu", "bt_pu"]),
+            "shunt": ("bus", ["q_mvar"]),
+            "xward": ("bus", ["x_ohm"]),
+        }
+        for table, (bus_col, cols) in columns.items():
+            if table not in net or not len(net[table]):
+                continue
+            tab = net[table]
+            for c in cols:
+                net[table][c] = tab[c].astype(float)
+            self.nominal[table] = {c: tab[c].values.astype(float).copy() for c in cols}
+            self.element_bus[table] = self.bus_index.get_indexer(tab[bus_col].values)
+        if "trafo3w" in self.nominal:
+            self.nominal["trafo3w"]["sn_loss"] = self._trafo3w_loss_sn(net)
+
+    # -- checks and preparation
+    @staticmethod
+    def _refuse_unscalable(net: pandapowerNet) -> None:
+        sw = net.switch
+        if len(sw):
+            z = pd.to_numeric(sw.z_ohm, errors="coerce").fillna(0.0).values
+            bad = (sw.et.values == "b") & _flag(sw.closed) & (z > 0)
+            if bad.any():
+                raise input_error(
+                    "switch", sw.index[bad][0], "z_ohm",
+                    "closed bus-bus switches with z_ohm > 0 cannot be rescaled to the island "
+                    "frequency (pandapower splits z_ohm into r and x by one global "
+                    "switch_rx_ratio); algorithm='nested' does not support them, use "
+                    "algorithm='newton' or model the switch as an impedance or line")
+        for table in ("trafo", "trafo3w"):
+            tab = net[table]
+            if not len(tab) or "tap_dependency_table" not in tab:
+                continue
+            bad = _flag(tab.tap_dependency_table) & _flag(tab.in_service)
+            if bad.any():
+                raise input_error(
+                    table, tab.index[bad][0], "tap_dependency_table",
+                    "transformers whose vk/vkr come from a tap characteristic table cannot be "
+                    "rescaled to the island frequency element by element; algorithm='nested' "
+                    "does not support them, use algorithm='newton'")
+
+    @staticmethod
+    def _resolve_shunt_steps(net: pandapowerNet) -> None:
+        """Replace shunts with ``step_dependency_table`` by their fixed q, p at the step."""
+        s = net.shunt
+        if not len(s) or "step_dependency_table" not in s:
+            return
+        dep = _flag(s.step_dependency_table)
+        if not dep.any():
+            return
+        table = net.shunt_characteristic_table.set_index(["id_characteristic", "step"])
+        keys = pd.MultiIndex.from_arrays([s.id_characteristic_table.values[dep],
+                                          s.step.values[dep]])
+        rows = s.index[dep]
+        net.shunt["q_mvar"] = s.q_mvar.astype(float)
+        net.shunt["p_mw"] = s.p_mw.astype(float)
+        net.shunt.loc[rows, "q_mvar"] = table["q_mvar"].reindex(keys).fillna(0.0).values
+        net.shunt.loc[rows, "p_mw"] = table["p_mw"].reindex(keys).fillna(0.0).values
+        net.shunt.loc[rows, "step"] = 1
+        net.shunt.loc[rows, "step_dependency_table"] = False
+        net.shunt.loc[rows, "id_characteristic_table"] = pd.NA
+
+    @staticmethod
+    def _trafo3w_loss_sn(net: pandapowerNet) -> np.ndarray:
+        t3 = net.trafo3w
+        option = str(net.get("_options", {}).get("trafo3w_losses", "hv")).lower()
+        side = (t3.loss_side.astype(str).str.lower().values if "loss_side" in t3
+                else np.full(len(t3), option))
+        sn = t3.sn_hv_mva.values.astype(float).copy()
+        sn[side == "mv"] = t3.sn_mv_mva.values[side == "mv"]
+        sn[side == "lv"] = t3.sn_lv_mva.values[side == "lv"]
+        return sn
+
+    # -- scaling
+    def element_ratio(self, table: str, bus_ratio: np.ndarray) -> np.ndarray:
+        """f/f_nom of each element of ``table`` (ratio of its bus; 1 for unknown buses)."""
+        pos = self.element_bus[table]
+        return np.where(pos >= 0, bus_ratio[np.clip(pos, 0, None)], 1.0)
+
+    def apply(self, bus_ratio: float | np.ndarray) -> None:
+        """Write the values at f = ratio * f_nom; ``bus_ratio`` per ``net.bus`` row or scalar
+        (each element takes the ratio of its from / hv bus)."""
+        bus_ratio = np.broadcast_to(np.asarray(bus_ratio, dtype=float),
+                                    (len(self.bus_index),))
+        self.apply_elements({t: self.element_ratio(t, bus_ratio) for t in self.nominal})
+
+    def apply_elements(self, ratios: dict[str, np.ndarray]) -> None:
+        """Write the values at f = ratio * f_nom, one ratio per element of each table."""
+        net = self.net
+        for table, nom in self.nominal.items():
+            r = ratios[table]
+            out: dict[str, np.ndarray] = {}
+            if table == "line":
+                out["x_ohm_per_km"] = _scaled(nom["x_ohm_per_km"], r)
+                out["c_nf_per_km"] = _scaled(nom["c_nf_per_km"], r)
+            elif table == "trafo":
+                out["vk_percent"] = _leakage_vk(nom["vk_percent"], nom["vkr_percent"], r)
+                out["i0_percent"] = _magnetising_i0(nom["i0_percent"], nom["pfe_kw"],
+                                                    nom["sn_mva"], r)
+            elif table == "trafo3w":
+                for w in ("hv", "mv", "lv"):
+                    out[f"vk_{w}_percent"] = _leakage_vk(nom[f"vk_{w}_percent"],
+                                                         nom[f"vkr_{w}_percent"], r)
+                out["i0_percent"] = _magnetising_i0(nom["i0_percent"], nom["pfe_kw"],
+                                                    nom["sn_loss"], r)
+            elif table == "impedance":
+                for c in ("xft_pu", "xtf_pu", "bf_pu", "bt_pu"):
+                    out[c] = _scaled(nom[c], r)
+            elif table == "shunt":
+                q = nom["q_mvar"]
+                out["q_mvar"] = q * frequency_factor(-q, r)  # susceptance b = -q
+            elif table == "xward":
+                out["x_ohm"] = _scaled(nom["x_ohm"], r)
+            rows = np.arange(len(r))  # the rows captured at construction (tables may grow)
+            for column, values in out.items():
+                _set(net[table], column, rows, values)
+
+
+def _scaled(value: np.ndarray, ratio: np.ndarray) -> np.ndarray:
+    return value * frequency_factor(value, ratio)
+
+
+def _leakage_vk(vk: np.ndarray, vkr: np.ndarray, ratio: np.ndarray) -> np.ndarray:
+    """vk [%] whose reactive part sqrt(vk^2 - vkr^2) is scaled by f/f_nom (sign of vk kept)."""
+    x = np.sqrt(np.clip(vk * vk - vkr * vkr, 0.0, None)) * ratio
+    out = np.sign(vk) * np.sqrt(vkr * vkr + x * x)
+    return np.where(vk * vk >= vkr * vkr, out, vk)
+
+
+def _magnetising_i0(i0: np.ndarray, pfe_kw: np.ndarray, sn_mva: np.ndarray,
+                    ratio: np.ndarray) -> np.ndarray:
+    """i0 [%] whose magnetising susceptance sqrt(ym^2 - pfe^2) is scaled by f_nom/f."""
+    ym = i0 / 100.0 * sn_mva
+    pfe = pfe_kw / 1000.0
+    b2 = ym * ym - pfe * pfe
+    b = np.sqrt(np.clip(b2, 0.0, None)) / ratio
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = 100.0 * np.sqrt(pfe * pfe + b * b) / sn_mva
+    return np.where(b2 > 0, out, i0)
+
+
+def scale_net_to_frequency(net: pandapowerNet, f_hz: float | pd.Series,
+                           f_nom: float | None = None) -> pandapowerNet:
+    """A deep copy of ``net`` with reactances and susceptances rescaled to ``f_hz``.
+
+    Args:
+        net: the pandapower net (not modified).
+        f_hz: the frequency [Hz] of the whole net, or a Series indexed like ``net.bus``
+            with the frequency of each bus's island (each element takes that of its
+            from / hv bus).
+        f_nom: the frequency [Hz] at which the net's parameters are given; default
+            ``net.f_hz``.
+
+    Returns:
+        The rescaled copy (see :class:`FrequencyScaler` for the rules; the same as
+        :class:`pp_islanded.model.IslandModel`'s). ``pp.runpp`` on it computes the power flow
+        at frequency f.
+    """
+    work = copy.deepcopy(net)
+    scaler = FrequencyScaler(work, f_nom)
+    if isinstance(f_hz, pd.Series):
+        f_bus = f_hz.reindex(work.bus.index).values.astype(float)
+        ratio = np.where(np.isfinite(f_bus), f_bus / scaler.f_nom, 1.0)
+    else:
+        ratio = float(f_hz) / scaler.f_nom
+    scaler.apply(ratio)
+    return work
+
+
+# ---------------------------------------------------------------------- ZIP loads
+class _ZipRewrite:
+    """Make pandapower's per-bus ZIP load model reproduce the island model exactly.
+
+    pandapower evaluates at a bus ``T * ((1 - ci - cz) + ci |V| + cz |V|^2)`` with T the
+    bus's total PQ consumption (loads, minus sgens, hence minus the droop units, ...) and
+    ci, cz the *unweighted* mean of the bus's loads' fractions (each load: ci + cz <= 100 %).
+    The model wants ``A + I |V| + Z |V|^2``: A the constant-power part (any sign, it includes
+    the droop units' injection), I and Z the sums of the loads' own constant-current and
+    constant-impedance shares [MW at 1 pu]. Before each power flow every ZIP bus gets
+
+    * a dummy load D = T - (A + I + Z) that makes the bus total T = sign(A) * m, with m the
+      sum of the magnitudes at the bus (so m >= |A| and 0 <= A/T <= 1),
+    * common fractions on all its loads: ci = I / T, cz = 1 - A / T - ci (so
+      0 <= ci + cz <= 100 %, as pandapower requires),
+    * a shunt consuming Z - cz T at 1 pu (constant impedance outside the fractions),
+
+    so that T (1 - ci - cz) = A, T ci = I and T cz + shunt = Z (likewise for Q).
+    """
+
+    def __init__(self, work: pandapowerNet, model: IslandModel):
+        self.active = (bool(model.net["_options"]["voltage_depend_loads"])
+                       and len(work.load) > 0)
+        zip_bus = np.flatnonzero((model.s_i != 0) | (model.s_z != 0))
+        self.active &= len(zip_bus) > 0
+        if not self.active:
+            return
+        base = model.base_mva
+        s_user = -(model.s_const + model.s_i + model.s_z)[zip_bus] * base  # PD + jQD [MVA]
+        self.s_user = s_user
+        self.s_i = -model.s_i[zip_bus] * base
+        self.s_z = -model.s_z[zip_bus] * base
+        # droop units at these buses (their injection is part of T in pandapower)
+        pos = np.full(model.n_bus, -1, dtype=np.int64)
+        pos[zip_bus] = np.arange(len(zip_bus))
+        self.d_pos = pos[model.d_bus]
+        pp_bus = model.ppci_to_pp_bus()[zip_bus]
+        n = len(zip_bus)
+        names = [f"nested ZIP compensation {b}" for b in pp_bus]
+        dummies = pp.create_loads(work, pp_bus, p_mw=np.zeros(n), q_mvar=np.zeros(n),
+                                  name=names)
+        self.shunts = pp.create_shunts(work, pp_bus, q_mvar=np.zeros(n), p_mw=np.zeros(n),
+                                       vn_kv=work.bus.vn_kv.loc[pp_bus].values, name=names)
+        self.dummy_rows = work.load.index.get_indexer(dummies)
+        self.shunt_rows = work.shunt.index.get_indexer(self.shunts)
+        # every load row at these buses (user loads and dummies)
+        load_ppci = model.bus_lookup[work.load.bus.values.astype(np.int64)]
+        live = load_ppci < model.n_bus
+        load_pos = np.where(live, pos[np.clip(load_ppci, 0, model.n_bus - 1)], -1)
+        self.load_rows = np.flatnonzero(load_pos >= 0)
+        self.load_pos = load_pos[self.load_rows]
+        self.work = work
+
+    @staticmethod
+    def _fractions(a: np.ndarray, i_part: np.ndarray, z_part: np.ndarray, scale: np.ndarray):
+        """(ci [%], cz [%], shunt at 1 pu, bus total T) for P or for Q; see the class doc.
+
+        T = sign(A) * scale with scale >= |A| the sum of the magnitudes at the bus: then
+        0 <= A/T <= 1, so ci + cz = 1 - A/T lies in [0, 1], and T is never tiny (the dummy
+        load's rounding stays at machine precision of the bus's loads).
+        """
+        t = np.where(a < 0, -scale, scale)
+        ci = 100.0 * (i_part / t)
+        cz = 100.0 * (1.0 - a / t) - ci
+        for _ in range(4):  # keep ci + cz <= 100 % despite rounding
+            over = ci + cz > 100.0
+            if not over.any():
+                break
+            cz = np.where(over, np.nextafter(cz, -np.inf), cz)
+        shunt = z_part - cz / 100.0 * t
+        return ci, cz, shunt, t
+
+    def update(self, p_droop_mw: np.ndarray, q_droop_mvar: np.ndarray) -> None:
+        """Set dummies, fractions and shunts for the droop injections of the next flow."""
+        if not self.active:
+            return
+        s_total = self.s_user.copy()  # bus total without dummy, droop units included
+        on = self.d_pos >= 0
+        np.subtract.at(s_total, self.d_pos[on], (p_droop_mw + 1j * q_droop_mvar)[on])
+        a = s_total - self.s_i - self.s_z
+        drp = np.zeros(len(a), dtype=complex)
+        np.add.at(drp, self.d_pos[on], np.abs(p_droop_mw[on]) + 1j * np.abs(q_droop_mvar[on]))
+        mag = (np.abs(self.s_user.real) + np.abs(self.s_i.real) + np.abs(self.s_z.real)
+               + drp.real, np.abs(self.s_user.imag) + np.abs(self.s_i.imag)
+               + np.abs(self.s_z.imag) + drp.imag)
+        mag = (np.where(mag[0] > 0, mag[0], 1.0), np.where(mag[1] > 0, mag[1], 1.0))
+        ci_p, cz_p, sh_p, t_p = self._fractions(a.real, self.s_i.real, self.s_z.real, mag[0])
+        ci_q, cz_q, sh_q, t_q = self._fractions(a.imag, self.s_i.imag, self.s_z.imag, mag[1])
+        load, rows, pos = self.work.load, self.load_rows, self.load_pos
+        _set(load, "const_i_p_percent", rows, ci_p[pos])
+        _set(load, "const_z_p_percent", rows, cz_p[pos])
+        _set(load, "const_i_q_percent", rows, ci_q[pos])
+        _set(load, "const_z_q_percent", rows, cz_q[pos])
+        _set(load, "p_mw", self.dummy_rows, t_p - s_total.real)
+        _set(load, "q_mvar", self.dummy_rows, t_q - s_total.imag)
+        _set(self.work.shunt, "p_mw", self.shunt_rows, sh_p)
+        _set(self.work.shunt, "q_mvar", self.shunt_rows, sh_q)
+
+
+# ---------------------------------------------------------------------- working net
+
+def _slack_buses(net: pandapowerNet, model: IslandModel, slack_bus) -> np.ndarray:
+    """The pandapower bus of each island's temporary slack (validated)."""
+    ref_pp = model.ppci_to_pp_bus()[model.ref_bus]
+    if slack_bus is None:
+        return ref_pp
+    buses = np.atleast_1d(np.asarray(slack_bus, dtype=object))
+    if len(buses) != model.n_island:
+        raise DroopInputError(
+            f"option 'slack_bus': the net has {model.n_island} energised island(s); give "
+            f"{'one bus index' if model.n_island == 1 else 'one bus index per island'} "
+            f"(got {slack_bus!r})", column="slack_bus")
+    out = np.empty(model.n_island, dtype=np.int64)
+    seen = set()
+    for b in buses:
+        ok_type = isinstance(b, (int, np.integer)) and not isinstance(b, (bool, np.bool_))
+        if not ok_type or int(b) not in net.bus.index:
+            raise DroopInputError(f"option 'slack_bus': {b!r} is not a bus index of net.bus",
+                                  column="slack_bus")
+        lk = int(model.bus_lookup[int(b)])
+        if not bool(net.bus.in_service.at[int(b)]) or lk >= model.n_bus:
+            raise DroopInputError(f"option 'slack_bus': bus {int(b)} is out of service or not "
+                                  "energised (no droop unit in its island)", column="slack_bus")
+        isl = int(model.bus_island[lk])
+        if isl in seen:
+            raise DroopInputError(f"option 'slack_bus': two slack buses in island {isl}; give "
+                                  "one bus per island", column="slack_bus")
+        seen.add(isl)
+        out[isl] = int(b)
+    return out
+
+
+def _element_islands(net: pandapowerNet, model: IslandModel,
+                     scaler: FrequencyScaler) -> dict[str, np.ndarray]:
+    """Island of each element the scaler rescales (-1: not energised).
+
+    Branch elements take the island of their in-service ppci branch in the model (row i of a
+    table is ppc branch ``start + i``; for trafo3w the hv-side branch); shunts and xwards
+    that of their bus.
+    """
+    ranges = net["_pd2ppc_lookups"]["branch"]
+    br_is = np.asarray(model.ppci["internal"]["branch_is"], dtype=bool)
+    ppci_row = np.cumsum(br_is) - 1
+    bus_isl = np.full(len(model.bus_lookup), -1, dtype=np.int64)
+    lk = np.asarray(model.bus_lookup)
+    ok = (lk >= 0) & (lk < model.n_bus)
+    bus_isl[ok] = model.bus_island[lk[ok]]
+    out = {}
+    for table in scaler.nominal:
+        n = len(net[table])
+        isl = np.full(n, -1, dtype=np.int64)
+        if table in ranges and table not in ("shunt", "xward"):
+            start = ranges[table][0]
+            rows = start + np.arange(n)
+            live = br_is[rows]
+            isl[live] = model.branch_island[ppci_row[rows[live]]]
+        else:
+            bus = net[table].bus.values.astype(np.int64)
+            isl = bus_isl[bus]
+        out[table] = isl
+    return out
+
+
+def _bus_rows(model: IslandModel, work: pandapowerNet) -> np.ndarray:
+    """Row of the working copy's (reordered) ppc bus table for each model ppci bus.
+
+    Through the bus lookups (pandapower buses and auxiliary trafo3w / xward buses, the same
+    in both nets) and through the end buses of the ppc branches (the same branch rows in
+    both nets), which also covers the auxiliary buses of open line switches.
+    """
+    n = model.n_bus
+    rows = np.full(n, -1, dtype=np.int64)
+    lk_m = np.asarray(model.bus_lookup, dtype=np.int64)
+    lk_w = np.asarray(work["_pd2ppc_lookups"]["bus"], dtype=np.int64)
+    m = min(len(lk_m), len(lk_w))
+    ok = (lk_m[:m] >= 0) & (lk_m[:m] < n)
+    rows[lk_m[:m][ok]] = lk_w[:m][ok]
+    br_m = model.ppc["branch"]
+    br_w = work["_ppc"]["branch"]
+    if br_m.shape[0] == br_w.shape[0]:
+        for col in (F_BUS, T_BUS):
+            bm = br_m[:, col].real.astype(np.int64)
+            bw = br_w[:, col].real.astype(np.int64)
+            ok = (bm >= 0) & (bm < n)
+            rows[bm[ok]] = bw[ok]
+    if np.any(rows < 0):
+        raise RuntimeError("internal error: a model bus has no counterpart in the working net")
+    return rows
+
+
+def _search_interval(model: IslandModel, options: dict) -> tuple[np.ndarray, np.ndarray]:
+    """[V_lb, V_ub] [pu] of each island's slack voltage bisection."""
+    ni = model.n_island
+    lo = np.full(ni, np.inf)
+    hi = np.full(ni, -np.inf)
+    np.minimum.at(lo, model.d_island, model.vm_ref)
+    np.maximum.at(hi, model.d_island, model.vm_ref)
+    lo -= VM_SEARCH_MARGIN_PU
+    hi += VM_SEARCH_MARGIN_PU
+    for name, arr in (("vm_min_pu", lo), ("vm_max_pu", hi)):
+        value = options.get(name)
+        if value is None:
+            continue
+        if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                or not np.isfinite(value) or value <= 0:
+            raise DroopInputError(f"option '{name}': must be a finite number > 0 [pu] or None, "
+                                  f"got {value!r}", column=name)
+        arr[:] = float(value)
+    if np.any(lo >= hi):
+        raise DroopInputError(f"options 'vm_min_pu' < 'vm_max_pu' required, got "
+                              f"[{lo.min():g}, {hi.max():g}] pu", column="vm_min_pu")
+    return lo, hi
+
+
+class _WorkingNet:
+    """The private copy of the net that the inner power flows run on."""
+
+    def __init__(self, net: pandapowerNet, model: IslandModel, options: dict,
+                 slack_pp: np.ndarray):
+        self.model = model
+        work = copy.deepcopy(net)
+        work.pop("user_pf_options", None)  # would overrule the options passed below
+        self.scaler = FrequencyScaler(work, model.f_nom)
+        self.zip = _ZipRewrite(work, model)
+        d_bus_pp = net.droop.loc[model.droop_index, "bus"].values.astype(np.int64)
+        nd = len(d_bus_pp)
+        self.sgens = pp.create_sgens(work, d_bus_pp, p_mw=np.zeros(nd), q_mvar=np.zeros(nd),
+                                     name=[f"droop {d}" for d in model.droop_index])
+        self.ext_grids = np.array([pp.create_ext_grid(work, int(b), vm_pu=1.0, va_degree=0.0,
+                                                      name=f"nested slack island {i}")
+                                   for i, b in enumerate(slack_pp)], dtype=np.int64)
+        self.work = work
+        self.sgen_pos = work.sgen.index.get_indexer(self.sgens)
+        self.eg_pos = work.ext_grid.index.get_indexer(self.ext_grids)
+        self.eg_res_pos = None
+        # island of every scaled element (from the model's branches, so that e.g. a line
+        # whose from end is cut by an open switch follows the island it still belongs to)
+        self.element_island = _element_islands(net, model, self.scaler)
+        self.bus_rows = None  # model ppci bus -> row of the working copy's ppc bus table
+        self.slack_ppci = model.bus_lookup[slack_pp]
+        self.f_applied = None
+        base_opts = net["_options"]
+        self.pf_kwargs = dict(
+            algorithm="nr", calculate_voltage_angles=True,
+            max_iteration=options["max_iteration"], tolerance_mva=options["tolerance_mva"],
+            trafo_model=options["trafo_model"], trafo_loading=options["trafo_loading"],
+            enforce_p_lims=False, enforce_q_lims=False, check_connectivity=True,
+            voltage_depend_loads=bool(base_opts["voltage_depend_loads"]),
+            consider_line_temperature=options["consider_line_temperature"],
+            distributed_slack=False, tdpf=False, run_control=False,
+            numba=bool(base_opts.get("numba", options["numba"])), lightsim2grid=False)
+        for key, kw in _PASS_THROUGH.items():
+            if key in base_opts and base_opts[key] is not None:
+                self.pf_kwargs[kw] = base_opts[key]
+        self.n_pf = 0
+
+    def run(self, f: np.ndarray, p_pu: np.ndarray, q_pu: np.ndarray, vm_sb: np.ndarray):
+        """One pandapower power flow at island frequencies ``f`` [Hz], droop injections
+        ``p_pu``, ``q_pu`` and slack voltages ``vm_sb`` [pu].
+
+        Returns (V [pu, model ppci order, angle 0 at each island's reference bus],
+        P_sb [MW], Q_sb [MVAr]) per island.
+        """
+        model, work = self.model, self.work
+        if self.f_applied is None or np.any(f != self.f_applied):
+            k = f / model.f_nom
+            self.scaler.apply_elements({t: np.where(isl >= 0, k[np.clip(isl, 0, None)], 1.0)
+                                        for t, isl in self.element_island.items()})
+            self.f_applied = f.copy()
+        base = model.base_mva
+        p_mw, q_mvar = p_pu * base, q_pu * base
+        _set(work.sgen, "p_mw", self.sgen_pos, p_mw)
+        _set(work.sgen, "q_mvar", self.sgen_pos, q_mvar)
+        _set(work.ext_grid, "vm_pu", self.eg_pos, vm_sb)
+        self.zip.update(p_mw, q_mvar)
+        init = "results" if self.n_pf else "auto"
+        self.n_pf += 1
+        pp.runpp(work, init=init, **self.pf_kwargs)
+        if self.bus_rows is None:
+            self.bus_rows = _bus_rows(model, work)
+        row = self.bus_rows
+        ppc_bus = work["_ppc"]["bus"]
+        V = ppc_bus[row, VM].real * np.exp(1j * np.deg2rad(ppc_bus[row, VA].real))
+        V *= np.exp(-1j * np.angle(V[model.ref_bus]))[model.bus_island]
+        if self.eg_res_pos is None:
+            self.eg_res_pos = work.res_ext_grid.index.get_indexer(self.ext_grids)
+        eg = work.res_ext_grid
+        return (V, eg.p_mw.values[self.eg_res_pos].astype(float),
+                eg.q_mvar.values[self.eg_res_pos].astype(float))
+
+
+# ---------------------------------------------------------------------- the loops
+def _island_max(values: np.ndarray, island: np.ndarray, n: int) -> np.ndarray:
+    out = np.zeros(n)
+    np.maximum.at(out, island, values)
+    return out
+
+
+def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solution:
+    """Solve the islanded power flow by the study's nested loops (module docstring).
+
+    Args:
+        net: the user's net (read only; all power flows run on a private deep copy).
+        model: the island model of ``net`` (the same as the Newton solver's).
+        options: the merged ``runpp_droop`` options; used here: ``k`` (damping >= 1),
+            ``slack_bus``, ``tol_p_mw`` [MW], ``tol_q_mvar`` [MVAr], ``tol_vm_pu`` [pu],
+            ``vm_min_pu``/``vm_max_pu`` [pu] (V_sb search interval, None = default),
+            ``max_iteration``, ``max_outer_iteration``, ``tolerance_mva``, ``init`` and the
+            pandapower options (``trafo_model``, ...).
+
+    Returns:
+        A :class:`~pp_islanded.solution.Solution`; ``iterations`` is the number of inner
+        ``pandapower.runpp`` calls, ``history`` has one row per inner power flow.
+    """
+    t0 = time.perf_counter()
+    ni, base = model.n_island, model.base_mva
+    k = float(options["k"])
+    tol_p = float(options["tol_p_mw"])
+    tol_q = float(options["tol_q_mvar"])
+    tol_v = float(options["tol_vm_pu"])
+    max_it = int(options["max_iteration"])
+    max_q_it = 10 * max_it * math.ceil(k)
+    max_outer = int(options.get("max_outer_iteration", 200))
+    slack_pp = _slack_buses(net, model, options.get("slack_bus"))
+    lo, hi = _search_interval(model, options)
+    # Q loop tolerance: the loop's residual must not flip the sign of Q_sb the bisection
+    # reads: sum_d |Q_dg - Q_d| <= tol_v * sum_d 1/nq_d  <=  tol_q / 10
+    s_mvar_per_pu = np.bincount(model.d_island, weights=base / model.nq, minlength=ni)
+    tol_v_eff = np.minimum(tol_v, 0.1 * tol_q / s_mvar_per_pu)
+    hi_start = hi.copy()
+    wn = _WorkingNet(net, model, options, slack_pp)
+
+    inv_mp = np.bincount(model.d_island, weights=1.0 / model.mp, minlength=ni)  # pu/Hz
+    if options.get("init") == "flat":
+        f = np.full(ni, model.f_nom)
+    else:
+        f = model.lossless_frequency()
+    vsb = hi.copy()
+    p_d = model.droop_pq(np.ones(model.n_bus), f)[0]
+    q_d = model.droop_pq(vsb[model.bus_island], f)[1]
+
+    history: list[dict] = []
+    state = {"V": vsb[model.bus_island].astype(complex), "p_sb": np.full(ni, np.inf),
+             "q_sb": np.full(ni, np.inf)}
+
+    def power_flow(loop: str):
+        V, p_sb, q_sb = wn.run(f, p_d, q_d, vsb)
+        F, _, _ = mismatch(model, V, f)
+        mis = float(np.max(np.maximum(np.abs(F.real), np.abs(F.imag)))) * base
+        extra = {"loop": loop, "vm_slack_pu": float(vsb[0]), "p_slack_mw": float(p_sb[0]),
+                 "q_slack_mvar": float(q_sb[0])}
+        if ni > 1:
+            for i in range(ni):
+                extra.update({f"vm_slack_pu_{i}": float(vsb[i]), f"p_slack_mw_{i}":
+                              float(p_sb[i]), f"q_slack_mvar_{i}": float(q_sb[i])})
+        history.append(history_row(wn.n_pf - 1, f, p_d * base, q_d * base,
+                                   model.droop_index, mis, **extra))
+        state.update(V=V, p_sb=p_sb, q_sb=q_sb)
+        return V, p_sb, q_sb
+
+    converged = False
+    message = ""
+    outer = 0
+    try:
+        while True:
+            if outer >= max_outer:
+                message = (f"no convergence after {max_outer} outer iterations "
+                           f"(max_outer_iteration; bisection of the slack voltage)")
+                break
+            outer += 1
+            # -- P loop: share the slack's active power, update f
+            for n_p in range(max_it + 1):
+                V, p_sb, q_sb = power_flow("p")
+                open_p = np.abs(p_sb) >= tol_p
+                if not open_p.any():
+                    break
+                if n_p == max_it:
+                    message = f"P loop: |P_slack| >= tol_p_mw after {max_it} power flows"
+                    raise _StopError
+                f = f - np.where(open_p, p_sb / base / inv_mp, 0.0)
+                p_d = model.droop_pq(np.abs(V), f)[0]
+            # -- Q loop: damped droop update until the voltages settle
+            vm_prev = np.abs(V)
+            q_dg = model.droop_pq(vm_prev, f)[1]
+            for n_q in range(max_q_it + 1):
+                if n_q == max_q_it:
+                    message = (f"Q loop: bus voltages still change by >= tol_vm_pu after "
+                               f"{max_q_it} power flows (damping k={k:g})")
+                    raise _StopError
+                q_d = q_d + (q_dg - q_d) / k
+                V, p_sb, q_sb = power_flow("q")
+                vm = np.abs(V)
+                q_dg = model.droop_pq(vm, f)[1]
+                dv = _island_max(np.abs(vm - vm_prev), model.bus_island, ni)
+                law = _island_max(np.abs(q_dg - q_d) * model.nq, model.d_island, ni)
+                vm_prev = vm
+                if np.all(np.maximum(dv, law) < tol_v_eff):
+                    break
+            # -- outer check and bisection of the slack voltage
+            open_q = np.abs(q_sb) >= tol_q
+            if not open_q.any() and np.all(np.abs(p_sb) < tol_p):
+                converged = True
+                break
+            stuck = open_q & (q_sb < 0) & (vsb >= hi_start)
+            if stuck.any():
+                message = (f"Q_slack < 0 at the top of the slack-voltage search interval "
+                           f"({hi_start[stuck][0]:.4g} pu) in island "
+                           f"{int(np.flatnonzero(stuck)[0])}: raise vm_max_pu")
+                break
+            pos = open_q & (q_sb > 0)
+            neg = open_q & (q_sb < 0)
+            hi = np.where(pos, vsb, hi)
+            lo = np.where(neg, vsb, lo)
+            collapsed = open_q & (hi - lo <= 1e-13 * np.maximum(hi, 1.0))
+            if collapsed.any():
+                message = (f"the slack-voltage bisection interval collapsed at "
+                           f"{vsb[collapsed][0]:.6g} pu with Q_slack = "
+                           f"{q_sb[collapsed][0]:.3g} MVAr: the solution lies outside "
+                           f"[vm_min_pu, vm_max_pu] or tol_q_mvar is below the inner power "
+                           f"flows' accuracy")
+                break
+            vsb = np.where(open_q, 0.5 * (lo + hi), vsb)
+    except _StopError:
+        pass
+    except LoadflowNotConverged as err:
+        message = f"an inner pandapower power flow did not converge ({err})"
+
+    V = state["V"]
+    F, _, _ = mismatch(model, V, f)
+    absF = np.maximum(np.abs(F.real), np.abs(F.imag))
+    finite = np.all(np.isfinite(absF))
+    worst = int(np.argmax(np.where(np.isfinite(absF), absF, np.inf))) if model.n_bus else 0
+    mis = float(absF[worst]) * base if model.n_bus else 0.0
+    if converged:
+        # every bus without slack or droop unit must balance in the model too
+        plain = np.ones(model.n_bus, dtype=bool)
+        plain[wn.slack_ppci] = False
+        plain[model.d_bus] = False
+        check_p = absF.copy()
+        check_p[~plain] = np.abs(F.real[~plain])
+        check_p[wn.slack_ppci] = 0.0
+        limit = _CONSISTENCY_FACTOR * float(options["tolerance_mva"]) / base
+        if not finite or np.any(check_p > limit):
+            converged = False
+            bad = int(np.argmax(check_p))
+            message = (f"pandapower's power flow and the island model disagree at bus "
+                       f"{int(model.ppci_to_pp_bus()[bad])} ({check_p[bad] * base:.3g} MVA): "
+                       f"a network feature the frequency scaling does not reproduce")
+    return Solution(
+        V=V, f_island=np.asarray(f, dtype=float), converged=converged, iterations=wn.n_pf,
+        max_mismatch_mva=mis, worst_bus=worst, history=history_frame(history),
+        elapsed_s=time.perf_counter() - t0, algorithm="nested", message=message,
+        extra={"outer_iterations": outer, "slack_bus": slack_pp, "vm_slack_pu": vsb,
+               "search_interval_pu": (lo, hi), "p_slack_mw": state["p_sb"],
+               "q_slack_mvar": state["q_sb"], "k": k})
+
+
+class _StopError(Exception):
+    """Internal: an iteration limit was reached (the message is set)."""
