@@ -93,10 +93,6 @@ def write_results(net, model: IslandModel, sol: Solution) -> None:
     _extract_results(net, ppc)
     _clean_up(net)
 
-    bus_pos = pd.Index(net.bus.index)
-    res_bus_p = net.res_bus.p_mw.values.copy()
-    res_bus_q = net.res_bus.q_mvar.values.copy()
-
     # shunts: pandapower evaluates them at f_nom; apply each one's frequency law
     if len(net.shunt):
         q_nom = net.res_shunt.q_mvar.values.astype(float)
@@ -104,13 +100,13 @@ def write_results(net, model: IslandModel, sol: Solution) -> None:
         live = (ppci_bus < model.n_bus) & (q_nom != 0)
         k = np.ones(len(q_nom))
         k[live] = f[model.bus_island[ppci_bus[live]]] / model.f_nom
-        q_new = q_nom * frequency_factor(-q_nom, k)
-        np.add.at(res_bus_q, bus_pos.get_indexer(net.shunt.bus.values), q_new - q_nom)
-        net.res_shunt["q_mvar"] = q_new
+        net.res_shunt["q_mvar"] = q_nom * frequency_factor(-q_nom, k)
 
     # droop units, injected like an sgen (res_bus p/q are consumption)
     p_d, q_d = model.droop_pq(np.abs(V), f)
     p_d, q_d = p_d * base, q_d * base
+    res_bus_p, res_bus_q = _element_bus_sums(net)
+    bus_pos = pd.Index(net.bus.index)
     pos = bus_pos.get_indexer(net.droop.loc[model.droop_index, "bus"].values)
     np.subtract.at(res_bus_p, pos, p_d)
     np.subtract.at(res_bus_q, pos, q_d)
@@ -131,6 +127,34 @@ def write_results(net, model: IslandModel, sol: Solution) -> None:
     net["res_island"] = island_table(net, model, sol, p_d, q_d, s_from + s_to)
     net["res_droop_history"] = sol.history
     net["converged"] = True
+
+
+#: Element tables summed into res_bus p/q (consumption sign), as pandapower does.
+_BUS_ELEMENTS = (("load", 1.0), ("motor", 1.0), ("storage", 1.0), ("ward", 1.0),
+                 ("xward", 1.0), ("shunt", 1.0), ("asymmetric_load", 1.0), ("sgen", -1.0),
+                 ("asymmetric_sgen", -1.0))
+
+
+def _element_bus_sums(net) -> tuple[np.ndarray, np.ndarray]:
+    """res_bus p/q [MW, MVAr] as the sum of the element results at each bus.
+
+    pandapower sums these itself, but a voltage-dependent load at an unsupplied bus
+    (NaN voltage) poisons its cumulative sums for other buses; unsupplied loads draw 0.
+    """
+    bus_pos = pd.Index(net.bus.index)
+    p = np.zeros(len(bus_pos))
+    q = np.zeros(len(bus_pos))
+    if len(net.load):
+        net.res_load[["p_mw", "q_mvar"]] = net.res_load[["p_mw", "q_mvar"]].fillna(0.0)
+    for table, sign in _BUS_ELEMENTS:
+        res = net.get(f"res_{table}")
+        if table not in net or not len(net[table]) or res is None or not len(res):
+            continue
+        pos = bus_pos.get_indexer(net[table].bus.values)
+        np.add.at(p, pos, sign * np.nan_to_num(res.p_mw.values.astype(float)))
+        if "q_mvar" in res:
+            np.add.at(q, pos, sign * np.nan_to_num(res.q_mvar.values.astype(float)))
+    return p, q
 
 
 def island_table(net, model: IslandModel, sol: Solution, p_d, q_d, s_loss) -> pd.DataFrame:
