@@ -340,10 +340,11 @@ class _ZipRewrite:
     the droop units' injection), I and Z the sums of the loads' own constant-current and
     constant-impedance shares [MW at 1 pu]. Before each power flow every ZIP bus gets
 
-    * a dummy load D = T - (A + I + Z) that makes the bus total T = sign(A) * m, with m the
-      sum of the magnitudes at the bus (so m >= |A| and 0 <= A/T <= 1),
+    * a dummy load D = T - (A + I + Z) that sets the bus total to T = A + I (or, where that
+      would need ci > 100 %, to T = sign(A) * m with m >= |A| the sum of the magnitudes at
+      the bus, so that 0 <= A/T <= 1),
     * common fractions on all its loads: ci = I / T, cz = 1 - A / T - ci (so
-      0 <= ci + cz <= 100 %, as pandapower requires),
+      0 <= ci + cz <= 100 %, as pandapower requires; cz = 0 for T = A + I),
     * a shunt consuming Z - cz T at 1 pu (constant impedance outside the fractions),
 
     so that T (1 - ci - cz) = A, T ci = I and T cz + shunt = Z (likewise for Q).
@@ -386,13 +387,17 @@ class _ZipRewrite:
     def _fractions(a: np.ndarray, i_part: np.ndarray, z_part: np.ndarray, scale: np.ndarray):
         """(ci [%], cz [%], shunt at 1 pu, bus total T) for P or for Q; see the class doc.
 
-        T = sign(A) * scale with scale >= |A| the sum of the magnitudes at the bus: then
-        0 <= A/T <= 1, so ci + cz = 1 - A/T lies in [0, 1], and T is never tiny (the dummy
-        load's rounding stays at machine precision of the bus's loads).
+        Preferred T = A + I: then cz = 0 and the whole Z part is the shunt, which pandapower
+        puts into Y_bus (its Newton Jacobian ignores the load fractions' voltage derivative,
+        so fewer fractions converge faster). Valid when 0 <= A/T (ci = I/T <= 1) and T is
+        not tiny. Otherwise T = sign(A) * scale with scale >= |A| the sum of the magnitudes
+        at the bus: 0 <= A/T <= 1, so ci + cz = 1 - A/T lies in [0, 1].
         """
-        t = np.where(a < 0, -scale, scale)
+        t = a + i_part
+        ok = (a * t >= 0) & (np.abs(t) >= 1e-6 * scale)
+        t = np.where(ok, t, np.where(a < 0, -scale, scale))
         ci = 100.0 * (i_part / t)
-        cz = 100.0 * (1.0 - a / t) - ci
+        cz = np.where(ok, 0.0, 100.0 * (1.0 - a / t) - ci)
         for _ in range(4):  # keep ci + cz <= 100 % despite rounding
             over = ci + cz > 100.0
             if not over.any():
@@ -774,9 +779,12 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
         if not finite or np.any(check_p > limit):
             converged = False
             bad = int(np.argmax(check_p))
-            message = (f"pandapower's power flow and the island model disagree at bus "
-                       f"{int(model.ppci_to_pp_bus()[bad])} ({check_p[bad] * base:.3g} MVA): "
-                       f"a network feature the frequency scaling does not reproduce")
+            pp_bad = int(model.ppci_to_pp_bus()[bad])
+            where = f"bus {pp_bad}" if pp_bad >= 0 else f"an auxiliary bus (ppci {bad})"
+            message = (f"pandapower's power flow on the frequency-scaled copy and the island "
+                       f"model disagree at {where} ({check_p[bad] * base:.3g} MVA): the net "
+                       f"holds an element the two do not model alike (e.g. an xward, whose "
+                       f"internal voltage source pandapower treats as a PV bus)")
     return Solution(
         V=V, f_island=np.asarray(f, dtype=float), converged=converged, iterations=wn.n_pf,
         max_mismatch_mva=mis, worst_bus=worst, history=history_frame(history),
