@@ -11,7 +11,7 @@ voltage set-point [pu] and the units' droop laws (P_d, Q_d in generator sign)::
     f   = f_ref_d  - mp_d * (P_d - p_ref_d)    ->  P_d(f)  = p_ref_d + (f_ref_d - f) / mp_d
     |V| = vm_ref_d - nq_d * (Q_d - q_ref_d)    ->  Q_dg(V) = q_ref_d + (vm_ref_d - |V_d|) / nq_d
 
-1. Start: f from the lossless droop balance (``init="auto"``; ``"flat"``: f = net.f_hz),
+1. Start: f from the lossless droop balance (``init="flat"``: f = net.f_hz),
    P_d = P_d(f), V_sb = V_ub (the top of the search interval [V_lb, V_ub]),
    Q_d = Q_dg(V_sb) (every bus assumed at V_sb).
 2. P loop: rescale the working copy's reactances and susceptances to f
@@ -60,6 +60,13 @@ Design decisions:
   tighter than the study's (1e-5 MW, 1e-5 MVAr, 1e-4 pu) so that the result agrees with the
   Newton solver to about 1e-7 pu, 1e-6 Hz and 1e-7 MW/MVAr; the slack's residual maps to
   f and V_sb errors of tol_p / sum(1/mp) [Hz] and about tol_q / sum(1/nq) [pu].
+* History (``net.res_droop_history``): one row per inner power flow with
+  :func:`pp_islanded.solution.history_row`'s columns (f per island, every unit's injected P
+  and Q, the model's largest mismatch at that state) plus ``loop`` ("p" or "q"),
+  ``vm_slack_pu``, ``p_slack_mw``, ``q_slack_mvar`` (island 0; with several islands also
+  ``vm_slack_pu_<k>``, ``p_slack_mw_<k>``, ``q_slack_mvar_<k>`` for every island k).
+* Start: ``init="flat"`` starts from f = net.f_hz, ``"auto"`` and ``"results"`` from the
+  lossless droop balance (the loops always start at V_sb = V_ub, as in the study).
 * Iteration limits: ``max_outer_iteration`` passes through steps 2-4; at most
   ``max_iteration`` power flows per P loop and ``10 * max_iteration * ceil(k)`` per Q loop
   (a linear iteration; damping by k makes it about k times slower); ``max_iteration`` also
@@ -80,6 +87,7 @@ from __future__ import annotations
 
 import copy
 import math
+import numbers
 import time
 
 import numpy as np
@@ -477,22 +485,17 @@ def _element_islands(net: pandapowerNet, model: IslandModel,
     ranges = net["_pd2ppc_lookups"]["branch"]
     br_is = np.asarray(model.ppci["internal"]["branch_is"], dtype=bool)
     ppci_row = np.cumsum(br_is) - 1
-    bus_isl = np.full(len(model.bus_lookup), -1, dtype=np.int64)
-    lk = np.asarray(model.bus_lookup)
-    ok = (lk >= 0) & (lk < model.n_bus)
-    bus_isl[ok] = model.bus_island[lk[ok]]
+    lk = np.asarray(model.bus_lookup)[net.bus.index.values.astype(np.int64)]
+    live = (lk >= 0) & (lk < model.n_bus)
+    island_of_bus_row = np.where(live, model.bus_island[np.where(live, lk, 0)], -1)
     out = {}
     for table in scaler.nominal:
-        n = len(net[table])
-        isl = np.full(n, -1, dtype=np.int64)
+        pos = scaler.element_bus[table]
+        isl = np.where(pos >= 0, island_of_bus_row[np.clip(pos, 0, None)], -1)
         if table in ranges and table not in ("shunt", "xward"):
-            start = ranges[table][0]
-            rows = start + np.arange(n)
-            live = br_is[rows]
-            isl[live] = model.branch_island[ppci_row[rows[live]]]
-        else:
-            bus = net[table].bus.values.astype(np.int64)
-            isl = bus_isl[bus]
+            rows = ranges[table][0] + np.arange(len(net[table]))
+            on = br_is[rows]
+            isl[on] = model.branch_island[ppci_row[rows[on]]]
         out[table] = isl
     return out
 
@@ -537,7 +540,7 @@ def _search_interval(model: IslandModel, options: dict) -> tuple[np.ndarray, np.
         value = options.get(name)
         if value is None:
             continue
-        if isinstance(value, bool) or not isinstance(value, (int, float)) \
+        if isinstance(value, bool) or not isinstance(value, numbers.Real) \
                 or not np.isfinite(value) or value <= 0:
             raise DroopInputError(f"option '{name}': must be a finite number > 0 [pu] or None, "
                                   f"got {value!r}", column=name)
@@ -676,8 +679,8 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
     q_d = model.droop_pq(vsb[model.bus_island], f)[1]
 
     history: list[dict] = []
-    state = {"V": vsb[model.bus_island].astype(complex), "p_sb": np.full(ni, np.inf),
-             "q_sb": np.full(ni, np.inf)}
+    state = {"V": vsb[model.bus_island].astype(complex), "f": f.copy(),
+             "p_sb": np.full(ni, np.inf), "q_sb": np.full(ni, np.inf)}
 
     def power_flow(loop: str):
         V, p_sb, q_sb = wn.run(f, p_d, q_d, vsb)
@@ -691,7 +694,7 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
                               float(p_sb[i]), f"q_slack_mvar_{i}": float(q_sb[i])})
         history.append(history_row(wn.n_pf - 1, f, p_d * base, q_d * base,
                                    model.droop_index, mis, **extra))
-        state.update(V=V, p_sb=p_sb, q_sb=q_sb)
+        state.update(V=V, f=f.copy(), p_sb=p_sb, q_sb=q_sb)
         return V, p_sb, q_sb
 
     converged = False
@@ -761,7 +764,7 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
     except LoadflowNotConverged as err:
         message = f"an inner pandapower power flow did not converge ({err})"
 
-    V = state["V"]
+    V, f = state["V"], state["f"]  # the last power flow's state
     F, _, _ = mismatch(model, V, f)
     absF = np.maximum(np.abs(F.real), np.abs(F.imag))
     finite = np.all(np.isfinite(absF))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pandapower as pp
+import pandas as pd
 import pytest
 from conftest import input_tables_json, meshed_mv_lv_net, two_island_net
 
@@ -150,6 +151,20 @@ def test_scaling_rules_element_by_element():
     np.testing.assert_allclose(work.line.r_ohm_per_km, net.line.r_ohm_per_km)
 
 
+def test_shunt_step_table_is_resolved_then_scaled():
+    net = ppi.networks.cigre_lv_residential_island()
+    net["shunt_characteristic_table"] = pd.DataFrame(
+        {"id_characteristic": [0, 0, 0], "step": [1, 2, 3], "q_mvar": [-0.005, -0.01, -0.015],
+         "p_mw": [0.0, 0.0001, 0.0002]})
+    pp.create_shunt(net, int(net.load.bus.iloc[2]), q_mvar=-0.004, step=2, max_step=3,
+                    step_dependency_table=True, id_characteristic_table=0, vn_kv=0.4)
+    work = scale_net_to_frequency(net, 49.0)
+    assert work.shunt.q_mvar.iloc[0] == pytest.approx(-0.01 * 49.0 / 50.0)
+    assert work.shunt.p_mw.iloc[0] == pytest.approx(0.0001)
+    assert not work.shunt.step_dependency_table.iloc[0]
+    assert net.shunt.step_dependency_table.iloc[0]  # the input is untouched
+
+
 def test_unscalable_features_are_refused():
     net = ppi.networks.cigre_lv_residential_island()
     b0, b1 = net.bus.index[:2]
@@ -231,20 +246,31 @@ def test_bad_slack_bus_is_refused():
 
 
 # ---------------------------------------------------------------- several islands
-def test_multi_island_scales_and_solves_each_island():
+def two_islands_with_capacitors() -> pp.pandapowerNet:
+    """:func:`two_island_net` with cable capacitance and a capacitor bank in each island, so
+    that scaling an island with the other island's frequency would show."""
     net = two_island_net()
-    newton, _ = shared(two_island_net, "newton")
+    net.line["c_nf_per_km"] = 300.0
+    pp.create_shunt(net, 1, q_mvar=-0.01, vn_kv=0.4)
+    pp.create_shunt(net, 5, q_mvar=-0.02, vn_kv=0.4)
+    return net
+
+
+def test_multi_island_scales_and_solves_each_island():
+    newton, _ = shared(two_islands_with_capacitors, "newton")
     # one slack per island, given explicitly (island order of res_island)
-    nested = solved(two_island_net, "nested", slack_bus=[1, 7])
+    nested = solved(two_islands_with_capacitors, "nested", slack_bus=[1, 7])
     assert_agree(newton, nested)
     f = nested.res_island.f_hz.values
-    assert len(f) == 2 and abs(f[0] - f[1]) > 0.1  # really different frequencies
+    assert len(f) == 2 and abs(f[0] - f[1]) > 0.5  # really different frequencies
+    # each capacitor at its own island's frequency (q ~ f): a 1 % error would be 1e-4 MVAr
+    np.testing.assert_allclose(nested.res_shunt.q_mvar, newton.res_shunt.q_mvar, rtol=0,
+                               atol=1e-6)
     history = nested.res_droop_history
     for col in ("f_hz_0", "f_hz_1", "p_slack_mw_0", "p_slack_mw_1", "vm_slack_pu_1"):
         assert col in history.columns
     with pytest.raises(DroopInputError, match="two slack buses in island"):
         solved(two_island_net, "nested", slack_bus=[1, 2])
-    assert net.bus.index.equals(nested.bus.index)
 
 
 # ---------------------------------------------------------------- history and counting
