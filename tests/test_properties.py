@@ -125,3 +125,18 @@ def test_lossless_sharing_and_gain_scaling(net, factor):
     if not solve_or_check_failure(scaled):
         return
     assert 50.5 - scaled.res_island.f_hz.iloc[0] == pytest.approx(drop * factor, rel=1e-8)
+
+
+@given(islanded_nets())
+def test_more_load_lowers_the_frequency(net):
+    if not solve_or_check_failure(net):
+        return
+    f0 = net.res_island.f_hz.values
+    heavier = copy.deepcopy(net)
+    heavier.load["p_mw"] *= 1.1
+    if not solve_or_check_failure(heavier):
+        return
+    f1 = heavier.res_island.f_hz.values
+    loaded = net.res_island.p_load_mw.values > 1e-9  # loads of de-energised buses count not
+    assert np.all(f1[loaded] < f0[loaded])
+    np.testing.assert_allclose(f1[~loaded], f0[~loaded], rtol=0, atol=1e-9)
