@@ -54,8 +54,8 @@ Design decisions:
 * Voltage-dependent loads: pandapower applies one ZIP fraction per bus to the bus's *total*
   PQ injection (including sgens, hence the droop units) and averages the loads' fractions
   without weights. At every bus with ZIP loads the working copy therefore gets, before each
-  power flow, common fractions and a compensating shunt that reproduce exactly the model's
-  per-load ZIP injection (:class:`_ZipRewrite`).
+  power flow, a dummy load, common fractions and a shunt (the constant-impedance part, in
+  Y_bus) that reproduce exactly the model's per-load ZIP injection (:class:`_ZipRewrite`).
 * Tolerances: the defaults (``tol_p_mw = tol_q_mvar = 1e-7``, ``tol_vm_pu = 1e-8``) are
   tighter than the study's (1e-5 MW, 1e-5 MVAr, 1e-4 pu) so that the result agrees with the
   Newton solver to about 1e-7 pu, 1e-6 Hz and 1e-7 MW/MVAr; the slack's residual maps to
@@ -593,7 +593,8 @@ class _WorkingNet:
                 self.pf_kwargs[kw] = base_opts[key]
         self.n_pf = 0
 
-    def run(self, f: np.ndarray, p_pu: np.ndarray, q_pu: np.ndarray, vm_sb: np.ndarray):
+    def run(self, f: np.ndarray, p_pu: np.ndarray, q_pu: np.ndarray,
+            vm_sb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One pandapower power flow at island frequencies ``f`` [Hz], droop injections
         ``p_pu``, ``q_pu`` and slack voltages ``vm_sb`` [pu].
 

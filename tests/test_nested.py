@@ -119,8 +119,8 @@ def test_scaled_copy_ybus_equals_model(make, pp_kwargs, trafo_model):
     before = input_tables_json(net)
     y_model, y_pp = _ybus_both(net, trafo_model, 49.0, **pp_kwargs)
     assert input_tables_json(net) == before  # scale_net_to_frequency works on a copy
+    np.testing.assert_allclose(y_pp, y_model, rtol=1e-12, atol=1e-12)
     scale = np.abs(y_model).max()
-    assert np.abs(y_pp - y_model).max() <= 1e-12 * scale
     # and the scaling did something: at 50 Hz the matrices differ
     assert np.abs(y_model - _ybus_both(make(), trafo_model, 50.0, **pp_kwargs)[0]).max() \
         > 1e-6 * scale
