@@ -6,7 +6,7 @@
     net.res_island.f_hz, net.res_droop, net.res_bus
 """
 
-from pp_islanded import networks
+from pp_islanded import networks, plotting
 from pp_islanded.create import (
     create_droop,
     create_droop_from_limits,
@@ -39,5 +39,6 @@ __all__ = [
     "default_options",
     "droop_gains_from_limits",
     "networks",
+    "plotting",
     "runpp_droop",
 ]

@@ -58,8 +58,9 @@ _FIXED_PP_KEYWORDS = {"algorithm", "calculate_voltage_angles", "init", "max_iter
 
 def _hint(algorithm: str) -> str:
     if algorithm == "nested":
-        return ("raise the damping factor k (e.g. k=2 or 10) or max_iteration, or check the "
-                "load against the droop units' ratings")
+        return ("if the loops ran out of iterations, raise the damping factor k (e.g. k=2 or "
+                "10) or max_outer_iteration; check the load against the droop units' ratings; "
+                "compare with algorithm='newton'")
     return ("check the island load against the droop units' ratings and the droop gains; "
             "try init='flat' or a larger max_iteration")
 
@@ -172,9 +173,13 @@ def runpp_droop(
     if not sol.converged:
         net["res_droop_history"] = sol.history
         worst = int(model.ppci_to_pp_bus()[sol.worst_bus]) if model.n_bus else None
+        where = f"bus {worst}" if worst is not None and worst >= 0 else (
+            "an internal auxiliary bus (open-switch or 3-winding transformer star point)")
+        if worst is not None and worst < 0:
+            worst = None
         raise IslandedNotConverged(
             f"Islanded power flow ({options['algorithm']}) did not converge: {sol.message}; "
-            f"largest mismatch {sol.max_mismatch_mva:.3g} MVA at bus {worst}, "
+            f"largest mismatch {sol.max_mismatch_mva:.3g} MVA at {where}, "
             f"island frequencies {[round(float(x), 6) for x in sol.f_island]} Hz.",
             algorithm=options["algorithm"], iterations=sol.iterations,
             max_mismatch_mva=sol.max_mismatch_mva, worst_bus=worst, f_hz=sol.f_island,

@@ -35,6 +35,8 @@ _UNSUPPORTED = (
                  "operation is not supported yet (set it out of service to study the island)"),
     ("gen", "pandapower gen elements (voltage-controlled or slack) are not supported in "
             "islands yet; model grid-forming units as net.droop rows"),
+    ("xward", "extended wards hold their internal bus voltage like a generator; they are not "
+              "supported in islands yet (use a ward and an impedance)"),
     ("dcline", "DC lines are not supported in islanded operation"),
     ("svc", "FACTS devices are not supported in islanded operation"),
     ("tcsc", "FACTS devices are not supported in islanded operation"),
@@ -166,7 +168,7 @@ def validate_net(net) -> pd.DataFrame:
         tab = net[table]
         on = tab.in_service.values.astype(bool) if "in_service" in tab else np.ones(len(tab),
                                                                                       bool)
-        if table in ("ext_grid", "gen", "svc", "ssc", "vsc") and "bus" in tab:
+        if "bus" in tab:
             on &= np.isin(tab.bus.values, bus.index[bus.in_service.values])
         if on.any():
             raise input_error(table, tab.index[on][0], "in_service", why)

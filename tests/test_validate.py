@@ -100,3 +100,9 @@ def test_shunt_table_not_modified_by_pandapower_conversion(cigre):
     before = input_tables_json(cigre)
     ppi.runpp_droop(cigre)
     assert input_tables_json(cigre) == before
+
+
+def test_xward_is_refused(cigre):
+    pp.create_xward(cigre, 10, ps_mw=0.0, qs_mvar=0.0, pz_mw=0.0, qz_mvar=0.0, r_ohm=0.1,
+                    x_ohm=0.1, vm_pu=1.0)
+    check(cigre, r"net\.xward row 0, column 'in_service': extended wards")
