@@ -292,7 +292,8 @@ def test_merge_nets_with_a_net_without_droop_table():
     # pandapower renumbers only net2's clashing buses 0, 1, 2 (to 8, 9, 10)
     assert {b: lookups["bus"][b] for b in (0, 1, 2, 6)} == {0: 8, 1: 9, 2: 10, 6: 6}
     assert merged.droop.bus.tolist() == [8, 10, 6]
-    solved(merged)
+    with pytest.warns(UserWarning, match="de-energised"):  # net1's buses: no droop unit
+        solved(merged)
     assert_droop_dtypes(merged)
     merged = ptb.merge_nets(two_island_net(), net1)
     assert merged.droop.bus.tolist() == [0, 2, 6]
