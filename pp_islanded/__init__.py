@@ -13,7 +13,7 @@ from pp_islanded.create import (
     create_droops,
     droop_gains_from_limits,
 )
-from pp_islanded.exceptions import DroopInputError, IslandedNotConverged
+from pp_islanded.exceptions import DroopInputError, IslandedNotConverged, IslandInfeasible
 from pp_islanded.run import default_options, runpp_droop
 
 __version__ = "0.1.0"
@@ -31,6 +31,7 @@ def convergence_history(net):
 
 __all__ = [
     "DroopInputError",
+    "IslandInfeasible",
     "IslandedNotConverged",
     "convergence_history",
     "create_droop",

@@ -8,6 +8,11 @@ injections follow the droop laws
 
 with P [MW] and Q [MVAr] the unit's injections in generator sign (like an sgen) and V the
 magnitude of its bus voltage. Every unit of an island sees the island's one frequency f.
+
+Optional limits (NaN = no limit; see :meth:`pp_islanded.model.IslandModel.limit_droop`):
+``p_min_mw <= P <= p_max_mw``, ``q_min_mvar <= Q <= q_max_mvar`` and the apparent power
+``sqrt(P^2 + Q^2) <= sn_mva`` (P priority). Where the law asks for more, the unit holds the
+limit.
 """
 
 from __future__ import annotations
@@ -31,7 +36,17 @@ DROOP_COLUMNS: dict[str, str] = {
     "f_ref_hz": "float64",
     "vm_ref_pu": "float64",
     "in_service": "bool",
+    "p_min_mw": "float64",
+    "p_max_mw": "float64",
+    "q_min_mvar": "float64",
+    "q_max_mvar": "float64",
+    "sn_mva": "float64",
 }
+
+#: Optional limit columns of ``net.droop`` (NaN = no limit). Nets saved before they existed
+#: lack them; validation then reads them as NaN.
+LIMIT_COLUMNS: tuple[str, ...] = ("p_min_mw", "p_max_mw", "q_min_mvar", "q_max_mvar",
+                                  "sn_mva")
 
 
 def empty_droop_table() -> pd.DataFrame:
@@ -58,11 +73,17 @@ def create_droops(
     name: str | Sequence[str] | None = None,
     index: Sequence[int] | None = None,
     in_service: bool | Sequence[bool] = True,
+    p_min_mw: float | Sequence[float] | None = None,
+    p_max_mw: float | Sequence[float] | None = None,
+    q_min_mvar: float | Sequence[float] | None = None,
+    q_max_mvar: float | Sequence[float] | None = None,
+    sn_mva: float | Sequence[float] | None = None,
     **kwargs,
 ) -> np.ndarray:
     """Add several droop units to ``net.droop`` at once (vectorised :func:`create_droop`).
 
-    Scalars are broadcast to all units. Extra keyword arguments become extra columns.
+    Scalars are broadcast to all units; None (and NaN) limits mean no limit. Extra keyword
+    arguments become extra columns.
 
     Returns:
         The indices of the new rows (numpy int64 array).
@@ -105,6 +126,10 @@ def create_droops(
         "vm_ref_pu": column(vm_ref_pu),
         "in_service": column(in_service),
     }
+    for key, value in (("p_min_mw", p_min_mw), ("p_max_mw", p_max_mw),
+                       ("q_min_mvar", q_min_mvar), ("q_max_mvar", q_max_mvar),
+                       ("sn_mva", sn_mva)):
+        entries[key] = column(np.nan if value is None else value)
     entries.update({k: column(v) for k, v in kwargs.items()})
     for key, values in entries.items():
         if len(values) != n:
@@ -131,6 +156,11 @@ def create_droop(
     name: str | None = None,
     index: int | None = None,
     in_service: bool = True,
+    p_min_mw: float | None = None,
+    p_max_mw: float | None = None,
+    q_min_mvar: float | None = None,
+    q_max_mvar: float | None = None,
+    sn_mva: float | None = None,
     **kwargs,
 ) -> int:
     """Add one droop-controlled grid-forming unit to ``net.droop``.
@@ -152,6 +182,12 @@ def create_droop(
         name: optional name.
         index: index of the new row; None takes the next free one.
         in_service: whether the unit is in service.
+        p_min_mw, p_max_mw: active power limits [MW] (None: no limit). A unit whose law
+            asks for more holds the limit and no longer sets the frequency.
+        q_min_mvar, q_max_mvar: reactive power limits [MVAr] (None: no limit). A unit whose
+            law asks for more holds the limit and no longer sets its bus voltage.
+        sn_mva: apparent power rating [MVA] (None: no limit), sqrt(P^2 + Q^2) <= sn_mva
+            with P priority: |Q| <= sqrt(sn_mva^2 - P^2).
         **kwargs: stored as extra columns.
 
     Returns:
@@ -161,7 +197,9 @@ def create_droop(
                         q_ref_mvar=q_ref_mvar, f_ref_hz=f_ref_hz, vm_ref_pu=vm_ref_pu,
                         name=None if name is None else [name],
                         index=None if index is None else [index],
-                        in_service=in_service, **kwargs)
+                        in_service=in_service, p_min_mw=p_min_mw, p_max_mw=p_max_mw,
+                        q_min_mvar=q_min_mvar, q_max_mvar=q_max_mvar, sn_mva=sn_mva,
+                        **kwargs)
     return int(idx[0])
 
 
@@ -200,6 +238,7 @@ def create_droop_from_limits(
     name: str | None = None,
     index: int | None = None,
     in_service: bool = True,
+    enforce_limits: bool = True,
     **kwargs,
 ) -> int:
     """Add a droop unit whose gains follow from its ratings, as in the study.
@@ -210,13 +249,21 @@ def create_droop_from_limits(
     The study runs each unit at ``f_max`` when it delivers no active power, so ``f_ref_hz``
     defaults to ``f_max_hz`` (at ``p_ref_mw = 0``): the unit reaches ``f_min_hz`` at
     ``p_max_mw``. ``vm_ref_pu`` (at ``q_ref_mvar``) defaults to 1.0 pu as in the study's
-    18-bus case. The limits only set the gains; they are not enforced as limits.
+    18-bus case.
+
+    The ratings define the gains and, with ``enforce_limits=True`` (default), are also
+    stored as the unit's limits: ``p_max_mw`` and ``q_max_mvar`` in the columns of the same
+    name (nothing else is assumed; give ``p_min_mw``, ``q_min_mvar`` or ``sn_mva`` as
+    keyword arguments to limit more). ``enforce_limits=False`` sets the gains only (the
+    behaviour before limits existed).
 
     Returns:
         The index of the new droop unit.
     """
     mp, nq = droop_gains_from_limits(p_max_mw, q_max_mvar, f_max_hz, f_min_hz,
                                      vm_max_pu, vm_min_pu)
+    if enforce_limits:
+        kwargs.update(p_max_mw=float(p_max_mw), q_max_mvar=float(q_max_mvar))
     return create_droop(net, bus, float(mp), float(nq), p_ref_mw=p_ref_mw,
                         q_ref_mvar=q_ref_mvar,
                         f_ref_hz=f_max_hz if f_ref_hz is None else f_ref_hz,

@@ -68,3 +68,50 @@ class IslandedNotConverged(LoadflowNotConverged):
         self.worst_bus = worst_bus
         self.f_hz = list(f_hz) if f_hz is not None else []
         self.hint = hint
+
+
+class IslandInfeasible(IslandedNotConverged):
+    """An island's load cannot be balanced within its droop units' active power limits.
+
+    Raised when every unit of the island would sit at a P limit (no unit left to set the
+    frequency) and the units' limits cannot cover the island's demand: before iterating when
+    the lossless balance (loads at 1 pu) already lies outside [sum p_min, sum p_max], or
+    during the iteration when losses push the demand over.
+
+    Attributes (besides :class:`IslandedNotConverged`'s):
+        island: the island number (``net.res_island`` order).
+        shortfall_mw: demand minus what the limited units can give [MW]; > 0 generation is
+            missing (demand above sum of p_max), < 0 surplus (demand below sum of p_min).
+        demand_mw: the island's active power demand used for the check [MW] (lossless
+            before iterating; load plus losses during the iteration).
+        limit_mw: the sum of the units' active power limits that bounds it [MW].
+    """
+
+    def __init__(self, message: str, *, island: int, shortfall_mw: float, demand_mw: float,
+                 limit_mw: float, **kwargs):
+        super().__init__(message, **kwargs)
+        self.island = island
+        self.shortfall_mw = shortfall_mw
+        self.demand_mw = demand_mw
+        self.limit_mw = limit_mw
+
+
+def island_infeasible(island: int, demand_mw: float, limit_mw: float, lossless: bool, *,
+                      algorithm: str, iterations: int, f_hz=None) -> IslandInfeasible:
+    """Build an :class:`IslandInfeasible` whose message names the island and the shortfall."""
+    shortfall = demand_mw - limit_mw
+    what = "load without losses (loads at 1 pu)" if lossless else "load plus losses"
+    if shortfall > 0:
+        text = (f"exceeds the sum of its droop units' p_max_mw ({limit_mw:.6g} MW) by "
+                f"{shortfall:.6g} MW (shortfall)")
+        hint = "raise p_max_mw / sn_mva of the island's units, add a unit or shed load"
+    else:
+        text = (f"is below the sum of its droop units' p_min_mw ({limit_mw:.6g} MW) by "
+                f"{-shortfall:.6g} MW (surplus)")
+        hint = "lower p_min_mw of the island's units or add load"
+    return IslandInfeasible(
+        f"Island {island} cannot be balanced within the droop units' active power limits: "
+        f"its {what}, {demand_mw:.6g} MW, {text}; every unit would sit at its limit and none "
+        f"would set the frequency.", island=island, shortfall_mw=shortfall,
+        demand_mw=demand_mw, limit_mw=limit_mw, algorithm=algorithm, iterations=iterations,
+        f_hz=f_hz, hint=hint)

@@ -15,7 +15,8 @@ everything that depends on the frequency f (f_nom = ``net.f_hz``, ratio k = f / 
 
 It provides Y_bus(f), the analytic dY_bus/df, the branch admittances for results, the
 voltage-dependent load model per bus (correct per load, see :class:`IslandModel`), the
-droop units mapped to internal bus indices and the island partition.
+droop units mapped to internal bus indices and the island partition, and the droop units'
+limit rule (:meth:`IslandModel.limit_droop`, the one place both algorithms take it from).
 
 The same scaling rule is exposed as :func:`frequency_factor` and used, element by element,
 by :func:`scale_net_to_frequency` for the nested algorithm (which runs pandapower itself on a
@@ -46,6 +47,8 @@ from pandapower.pypower.idx_bus import BASE_KV, BS, GS, PD, QD
 from scipy.sparse import csr_matrix
 
 from pp_islanded.conversion import connected_islands
+from pp_islanded.create import LIMIT_COLUMNS
+from pp_islanded.exceptions import island_infeasible
 
 
 def frequency_factor(value, ratio):
@@ -109,6 +112,65 @@ class Branches:
     x_ratio: np.ndarray
 
 
+@dataclass
+class DroopLimits:
+    """Limits of the droop units [pu of ``net.sn_mva``]; no limit is -inf / +inf.
+
+    ``p_lo``, ``p_hi`` are the active power bounds including the apparent power rating:
+    with q0 = max(q_min, -q_max, 0) the smallest |Q| the Q limits allow,
+    p_hi = min(p_max, sqrt(sn^2 - q0^2)), p_lo = max(p_min, -sqrt(sn^2 - q0^2)) (so that
+    every P in [p_lo, p_hi] leaves room for a Q within [q_min, q_max]).
+    """
+
+    p_lo: np.ndarray
+    p_hi: np.ndarray
+    q_min: np.ndarray
+    q_max: np.ndarray
+    sn: np.ndarray
+    any: bool
+
+    @classmethod
+    def from_table(cls, droop: pd.DataFrame, base_mva: float) -> DroopLimits:
+        n = len(droop)
+        raw = {c: (droop[c].values.astype(float) if c in droop.columns else np.full(n, np.nan))
+               / base_mva for c in LIMIT_COLUMNS}
+        given = any(np.isfinite(v).any() for v in raw.values())
+
+        def bound(v, default):
+            return np.where(np.isfinite(v), v, default)
+
+        q_min = bound(raw["q_min_mvar"], -np.inf)
+        q_max = bound(raw["q_max_mvar"], np.inf)
+        sn = bound(raw["sn_mva"], np.inf)
+        q0 = np.maximum(np.maximum(q_min, -q_max), 0.0)
+        p_cap = np.sqrt(np.maximum(sn * sn - q0 * q0, 0.0))
+        p_hi = np.minimum(bound(raw["p_max_mw"], np.inf), p_cap)
+        p_lo = np.maximum(bound(raw["p_min_mw"], -np.inf), -p_cap)
+        return cls(p_lo=p_lo, p_hi=p_hi, q_min=q_min, q_max=q_max, sn=sn, any=given)
+
+
+@dataclass
+class DroopState:
+    """Droop units' injections [pu] and active set: state -1 at the lower limit, 0 on the
+    droop law, +1 at the upper limit (``p_state`` for P, ``q_state`` for Q)."""
+
+    p: np.ndarray
+    q: np.ndarray
+    p_state: np.ndarray
+    q_state: np.ndarray
+
+
+def _next_state(law: np.ndarray, lo: np.ndarray, hi: np.ndarray, state: np.ndarray,
+                tol: float) -> np.ndarray:
+    """Active set for one quantity: a unit at a limit stays there while its law asks for at
+    least the limit (within ``tol``); otherwise it is at the limit its law exceeds by more
+    than ``tol``, or on its law."""
+    out = np.where(law > hi + tol, 1, np.where(law < lo - tol, -1, 0)).astype(np.int8)
+    keep_hi = (state == 1) & (law >= hi - tol)
+    keep_lo = (state == -1) & (law <= lo + tol)
+    return np.where(keep_hi, 1, np.where(keep_lo, -1, out)).astype(np.int8)
+
+
 class IslandModel:
     """Frequency-aware model of the energised islands of a net (ppci indexing, per unit).
 
@@ -117,7 +179,8 @@ class IslandModel:
     pandapower's per-bus average of fractions, which is wrong when a bus mixes loads).
 
     Droop unit d at bus b_d, island k_d (all in pu of ``net.sn_mva``):
-        P_d = p_ref_d + (f_ref_d - f_k) / mp_d,   Q_d = q_ref_d + (vm_ref_d - |V_b|) / nq_d.
+        P_d = p_ref_d + (f_ref_d - f_k) / mp_d,   Q_d = q_ref_d + (vm_ref_d - |V_b|) / nq_d
+    within its limits (:meth:`limit_droop`).
     """
 
     def __init__(self, net, ppc: dict, ppci: dict, droop: pd.DataFrame, trafo_model: str):
@@ -158,6 +221,7 @@ class IslandModel:
         self.q_ref = droop.q_ref_mvar.values / self.base_mva
         self.f_ref = droop.f_ref_hz.values.astype(float)
         self.vm_ref = droop.vm_ref_pu.values.astype(float)
+        self.limits = DroopLimits.from_table(droop, self.base_mva)
         nd = len(d_bus)
         self.C_droop = csr_matrix((np.ones(nd), (d_bus, np.arange(nd))), shape=(nb, nd))
 
@@ -404,15 +468,214 @@ class IslandModel:
         q = self.q_ref + (self.vm_ref - vm[self.d_bus]) / self.nq
         return p, q
 
+    # ------------------------------------------------------------------ limits
+    def q_bounds(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Reactive power bounds [pu] of each unit at active power ``p`` [pu] (P priority).
+
+            q_hi = min(q_max, sqrt(sn^2 - P^2)),   q_lo = max(q_min, -sqrt(sn^2 - P^2))
+
+        Returns (q_lo, q_hi, d q_lo/dP, d q_hi/dP); the derivatives are nonzero where the
+        rating's circle is the binding bound.
+        """
+        lim = self.limits
+        cap = np.sqrt(np.maximum(lim.sn * lim.sn - p * p, 0.0))
+        on_hi = cap < lim.q_max
+        on_lo = -cap > lim.q_min
+        with np.errstate(divide="ignore", invalid="ignore"):
+            dcap = np.where(np.isfinite(cap) & (cap > 0), -p / cap, 0.0)
+        return (np.where(on_lo, -cap, lim.q_min), np.where(on_hi, cap, lim.q_max),
+                np.where(on_lo, -dcap, 0.0), np.where(on_hi, dcap, 0.0))
+
+    def _apply_states(self, p_law, q_law, p_state, q_state):
+        """Injections for a given active set: P, Q at the limit the state names, else on
+        the law; also d Q/d P of the units whose Q is held at the rating's circle."""
+        lim = self.limits
+        p = np.where(p_state > 0, lim.p_hi, np.where(p_state < 0, lim.p_lo, p_law))
+        q_lo, q_hi, dlo, dhi = self.q_bounds(p)
+        q = np.where(q_state > 0, q_hi, np.where(q_state < 0, q_lo, q_law))
+        dq_dp = np.where(q_state > 0, dhi, np.where(q_state < 0, dlo, 0.0))
+        return p, q, dq_dp
+
+    def limit_droop(self, p_law: np.ndarray, q_law: np.ndarray, p_state=None, q_state=None,
+                    tol: float = 0.0) -> DroopState:
+        """The limit rule of the droop units, given their law values ``p_law``, ``q_law``
+        [pu] (:meth:`droop_pq`); the one place both algorithms take it from.
+
+        P first: a unit whose law asks for more than p_hi (less than p_lo) holds that limit,
+        else it follows its law. Then Q within the bounds at that P (:meth:`q_bounds`, the
+        apparent power rating with P priority), likewise. With ``tol = 0`` and no states
+        this is P = clip(P_law, p_lo, p_hi), Q = clip(Q_law, q_lo(P), q_hi(P)).
+
+        ``p_state``, ``q_state`` (the current active set, see :class:`DroopState`) add
+        hysteresis: a unit at a limit stays there while its law asks for at least the limit
+        minus ``tol`` [pu]; a unit on its law moves to a limit only when its law exceeds it
+        by more than ``tol``. A state this returns for the same law values is its own fixed
+        point, so an active-set iteration ends when it stops changing the state.
+        """
+        nd = len(p_law)
+        zero = np.zeros(nd, dtype=np.int8)
+        lim = self.limits
+        ps = _next_state(p_law, lim.p_lo, lim.p_hi, zero if p_state is None else p_state, tol)
+        p = np.where(ps > 0, lim.p_hi, np.where(ps < 0, lim.p_lo, p_law))
+        q_lo, q_hi, _, _ = self.q_bounds(p)
+        qs = _next_state(q_law, q_lo, q_hi, zero if q_state is None else q_state, tol)
+        p, q, _ = self._apply_states(p_law, q_law, ps, qs)
+        return DroopState(p=p, q=q, p_state=ps, q_state=qs)
+
+    def droop_injection(self, vm: np.ndarray, f_island: np.ndarray, p_state=None,
+                        q_state=None):
+        """P, Q [pu] of each unit for a fixed active set and their derivatives.
+
+        ``p_state``/``q_state`` None: the active set of :meth:`limit_droop` at (vm, f).
+
+        Returns (p, q, dP/df [pu/Hz], dQ/d|V| [pu/pu], dQ/df [pu/Hz]): on the laws
+        dP/df = -1/mp and dQ/d|V| = -1/nq; at a limit 0, except that a Q held at the
+        rating's circle moves with a P on its law: dQ/df = dQ/dP * dP/df.
+        """
+        p_law, q_law = self.droop_pq(vm, f_island)
+        if p_state is None or q_state is None:
+            st = self.limit_droop(p_law, q_law)
+            p_state, q_state = st.p_state, st.q_state
+        p, q, dq_dp = self._apply_states(p_law, q_law, p_state, q_state)
+        dp_df = np.where(p_state == 0, -1.0 / self.mp, 0.0)
+        dq_dvm = np.where(q_state == 0, -1.0 / self.nq, 0.0)
+        return p, q, dp_df, dq_dvm, dq_dp * dp_df
+
+    def _p_clipped_sum(self, f: np.ndarray, island: np.ndarray) -> np.ndarray:
+        """sum over the units of island[i] of clip(P_law(f[i]), p_lo, p_hi) [pu]."""
+        law = (self.p_ref + (self.f_ref - f[:, None]) / self.mp)
+        val = np.clip(law, self.limits.p_lo, self.limits.p_hi)
+        return np.where(self.d_island == island[:, None], val, 0.0).sum(axis=1)
+
+    def balance_frequency(self, p_demand: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Island frequencies [Hz] at which the limited units supply ``p_demand`` [pu].
+
+        Solves sum_d clip(p_ref_d + (f_ref_d - f)/mp_d, p_lo_d, p_hi_d) = p_demand per
+        island exactly: the left side is continuous, non-increasing and piecewise linear in
+        f with breakpoints where a law meets a limit; the root lies on the segment between
+        the last breakpoint above and the first below the demand. Without limits this is
+        f = (sum (p_ref + f_ref/mp) - p_demand) / sum 1/mp. It is the sharing rule of the
+        nested P loop too: every unit still on its law takes its share in inverse
+        proportion to mp.
+
+        Returns:
+            (f, shortfall [pu]): shortfall = demand - sum p_hi > 0 where the demand exceeds
+            the units' limits, demand - sum p_lo < 0 below them, else 0; there f is the
+            frequency at which every unit has just reached that limit.
+        """
+        ni = self.n_island
+        lim = self.limits
+        isl = self.d_island
+        demand = np.asarray(p_demand, dtype=float)
+        inv = 1.0 / self.mp
+        num = np.bincount(isl, weights=self.p_ref + self.f_ref * inv, minlength=ni)
+        f_free = (num - demand) / np.bincount(isl, weights=inv, minlength=ni)
+        if not np.isfinite(lim.p_lo).any() and not np.isfinite(lim.p_hi).any():
+            return f_free, np.zeros(ni)
+        sum_hi = np.bincount(isl, weights=lim.p_hi, minlength=ni)
+        sum_lo = np.bincount(isl, weights=lim.p_lo, minlength=ni)
+        shortfall = np.where(demand > sum_hi, demand - sum_hi,
+                             np.where(demand < sum_lo, demand - sum_lo, 0.0))
+        with np.errstate(invalid="ignore"):
+            f_hi = self.f_ref - self.mp * (lim.p_hi - self.p_ref)  # law = p_hi here, -inf
+            f_lo = self.f_ref - self.mp * (lim.p_lo - self.p_ref)  # law = p_lo here, +inf
+        bp = np.concatenate([f_hi, f_lo])
+        bp_isl = np.concatenate([isl, isl])
+        keep = np.isfinite(bp)
+        bp, bp_isl = bp[keep], bp_isl[keep]
+        g_bp = self._p_clipped_sum(bp, bp_isl)
+        above = g_bp >= demand[bp_isl]
+        below = g_bp <= demand[bp_isl]
+        left = np.full(ni, -np.inf)
+        right = np.full(ni, np.inf)
+        np.maximum.at(left, bp_isl[above], bp[above])
+        np.minimum.at(right, bp_isl[below], bp[below])
+        fl, fr = np.isfinite(left), np.isfinite(right)
+        islands = np.arange(ni)
+        g_left = self._p_clipped_sum(np.where(fl, left, 0.0), islands)
+        g_right = self._p_clipped_sum(np.where(fr, right, 0.0), islands)
+        s_left = np.bincount(isl, weights=np.where(np.isinf(lim.p_hi), inv, 0.0), minlength=ni)
+        s_right = np.bincount(isl, weights=np.where(np.isinf(lim.p_lo), inv, 0.0),
+                              minlength=ni)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            denom = g_left - g_right
+            inner = np.where(denom > 0, left + (g_left - demand) / denom * (right - left), left)
+            f = np.where(fl & fr, inner,
+                         np.where(fr, right - (demand - g_right) / s_left,
+                                  np.where(fl, left + (g_left - demand) / s_right, f_free)))
+        sat_hi = np.full(ni, np.inf)
+        sat_lo = np.full(ni, -np.inf)
+        np.minimum.at(sat_hi, isl, f_hi)
+        np.maximum.at(sat_lo, isl, f_lo)
+        f = np.where(shortfall > 0, sat_hi, np.where(shortfall < 0, sat_lo, f))
+        return f, shortfall
+
+    def lossless_demand(self) -> np.ndarray:
+        """Active power demand [pu] of each island without losses (loads at 1 pu)."""
+        return -np.bincount(self.bus_island, weights=(self.s_const + self.s_i + self.s_z).real,
+                            minlength=self.n_island)
+
     def lossless_frequency(self) -> np.ndarray:
         """Island frequencies [Hz] that balance the constant-power load without losses.
 
         sum_d (p_ref_d + (f_ref_d - f)/mp_d) = P_load  ->  f = (sum (p_ref + f_ref/mp)
-        - P_load) / sum 1/mp. A good initial guess for any algorithm.
+        - P_load) / sum 1/mp, with the units' P limits (:meth:`balance_frequency`). A good
+        initial guess for any algorithm.
+        """
+        return self.balance_frequency(self.lossless_demand())[0]
+
+    def check_lossless_balance(self, algorithm: str) -> None:
+        """Fail fast, before iterating, where an island's lossless demand (loads at 1 pu)
+        lies outside [sum p_min, sum p_max] of its units.
+
+        Raises:
+            IslandInfeasible: naming the first such island and the shortfall in MW.
+        """
+        if not self.limits.any:
+            return
+        demand = self.lossless_demand()
+        f, shortfall = self.balance_frequency(demand)
+        bad = np.flatnonzero(np.abs(shortfall) > 1e-12 * np.maximum(np.abs(demand), 1.0))
+        if len(bad):
+            k = int(bad[0])
+            base = self.base_mva
+            raise island_infeasible(k, demand[k] * base, (demand[k] - shortfall[k]) * base,
+                                    lossless=True, algorithm=algorithm, iterations=0, f_hz=f)
+
+    def check_saturation(self, p_state: np.ndarray, p: np.ndarray, *, algorithm: str,
+                         iterations: int, f_hz) -> None:
+        """Raise where every unit of an island sits at a P limit (none sets f).
+
+        ``p`` [pu] are the injections of the state just solved, so their island sum is the
+        load plus losses there; the shortfall is that minus the sum of the limits.
+
+        Raises:
+            IslandInfeasible: naming the first such island and the shortfall in MW.
         """
         ni = self.n_island
-        p_load = -np.bincount(self.bus_island, weights=(self.s_const + self.s_i
-                                                        + self.s_z).real, minlength=ni)
-        inv = np.bincount(self.d_island, weights=1.0 / self.mp, minlength=ni)
-        num = np.bincount(self.d_island, weights=self.p_ref + self.f_ref / self.mp, minlength=ni)
-        return (num - p_load) / inv
+        free = np.bincount(self.d_island, weights=(p_state == 0), minlength=ni)
+        bad = np.flatnonzero(free == 0)
+        if not len(bad):
+            return
+        k = int(bad[0])
+        lim = self.limits
+        at = np.where(p_state > 0, lim.p_hi, lim.p_lo)
+        unit = self.d_island == k
+        base = self.base_mva
+        raise island_infeasible(k, float(p[unit].sum()) * base, float(at[unit].sum()) * base,
+                                lossless=False, algorithm=algorithm, iterations=iterations,
+                                f_hz=f_hz)
+
+    def q_saturation_note(self, q_state: np.ndarray, q: np.ndarray) -> str:
+        """A sentence for a failure message when every unit of an island sits at a Q limit
+        (nobody sets the voltage; the reactive demand may exceed the limits), else ""."""
+        ni = self.n_island
+        free = np.bincount(self.d_island, weights=(q_state == 0), minlength=ni)
+        bad = np.flatnonzero(free == 0)
+        if not self.limits.any or not len(bad):
+            return ""
+        k = int(bad[0])
+        total = float(q[self.d_island == k].sum()) * self.base_mva
+        return (f"; every droop unit of island {k} sits at a reactive power limit (together "
+                f"{total:.6g} MVAr), so none sets the voltage: the island's reactive demand "
+                f"may exceed its units' Q limits")

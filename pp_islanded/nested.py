@@ -36,6 +36,20 @@ voltage set-point [pu] and the units' droop laws (P_d, Q_d in generator sign)::
    V_sb = (V_sb + V_lb) / 2; Q_sb < 0: V_lb = V_sb, V_sb = (V_sb + V_ub) / 2; the page's
    corrected bisection) and go back to 2. Otherwise stop.
 
+Droop limits (``p_min_mw``, ``p_max_mw``, ``q_min_mvar``, ``q_max_mvar``, ``sn_mva``): the
+units inject the limit rule of :meth:`pp_islanded.model.IslandModel.limit_droop` (the one
+shared with the Newton solver) instead of the bare laws: P_d = clip(P_d(f), p_lo, p_hi),
+Q_dg = clip(Q_dg(V), q_lo(P_d), q_hi(P_d)). The P loop's sharing becomes
+:meth:`~pp_islanded.model.IslandModel.balance_frequency`: f such that the limited units
+supply the demand D = sum_d P_d + P_sb (load plus losses of the last power flow), i.e.
+P_sb is shared among the units still on their laws in inverse proportion to mp (without
+limits exactly ``f - P_sb / sum_d(1/mp_d)``). Where D lies beyond the units' limits every
+unit holds its limit, the P loop leaves that island, and if the island still carries
+|P_sb| >= tol_p_mw once its Q loop and bisection are done, it is infeasible
+(:class:`~pp_islanded.exceptions.IslandInfeasible`, shortfall = P_sb); the lossless balance
+is checked before the first power flow. The final state (f, V of the last power flow)
+satisfies the limit rule by construction.
+
 Design decisions:
 
 * Default slack bus (``slack_bus=None``): the bus of each island's first in-service droop
@@ -97,7 +111,12 @@ from pandapower.auxiliary import LoadflowNotConverged, pandapowerNet
 from pandapower.pypower.idx_brch import F_BUS, T_BUS
 from pandapower.pypower.idx_bus import VA, VM
 
-from pp_islanded.exceptions import DroopInputError, input_error
+from pp_islanded.exceptions import (
+    DroopInputError,
+    IslandInfeasible,
+    input_error,
+    island_infeasible,
+)
 from pp_islanded.model import IslandModel, frequency_factor
 from pp_islanded.newton import mismatch
 from pp_islanded.solution import Solution, history_frame, history_row
@@ -653,6 +672,7 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
         ``pandapower.runpp`` calls, ``history`` has one row per inner power flow.
     """
     t0 = time.perf_counter()
+    model.check_lossless_balance("nested")
     ni, base = model.n_island, model.base_mva
     k = float(options["k"])
     tol_p = float(options["tol_p_mw"])
@@ -670,14 +690,13 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
     hi_start = hi.copy()
     wn = _WorkingNet(net, model, options, slack_pp)
 
-    inv_mp = np.bincount(model.d_island, weights=1.0 / model.mp, minlength=ni)  # pu/Hz
     if options.get("init") == "flat":
         f = np.full(ni, model.f_nom)
     else:
         f = model.lossless_frequency()
     vsb = hi.copy()
-    p_d = model.droop_pq(np.ones(model.n_bus), f)[0]
-    q_d = model.droop_pq(vsb[model.bus_island], f)[1]
+    start = model.limit_droop(*model.droop_pq(vsb[model.bus_island], f))
+    p_d, q_d = start.p, start.q
 
     history: list[dict] = []
     state = {"V": vsb[model.bus_island].astype(complex), "f": f.copy(),
@@ -709,19 +728,23 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
                 break
             outer += 1
             # -- P loop: share the slack's active power, update f
+            saturated = np.zeros(ni, dtype=bool)  # every unit at a P limit, P_sb left over
             for n_p in range(max_it + 1):
                 V, p_sb, q_sb = power_flow("p")
-                open_p = np.abs(p_sb) >= tol_p
+                open_p = (np.abs(p_sb) >= tol_p) & ~saturated
                 if not open_p.any():
                     break
                 if n_p == max_it:
                     message = f"P loop: |P_slack| >= tol_p_mw after {max_it} power flows"
                     raise _StopError
-                f = f - np.where(open_p, p_sb / base / inv_mp, 0.0)
-                p_d = model.droop_pq(np.abs(V), f)[0]
+                demand = np.bincount(model.d_island, weights=p_d, minlength=ni) + p_sb / base
+                f_new, shortfall = model.balance_frequency(demand)
+                f = np.where(open_p, f_new, f)
+                saturated |= open_p & (shortfall != 0)
+                p_d = model.limit_droop(*model.droop_pq(np.abs(V), f)).p
             # -- Q loop: damped droop update until the voltages settle
             vm_prev = np.abs(V)
-            q_dg = model.droop_pq(vm_prev, f)[1]
+            q_dg = model.limit_droop(*model.droop_pq(vm_prev, f)).q
             for n_q in range(max_q_it + 1):
                 if n_q == max_q_it:
                     message = (f"Q loop: bus voltages still change by >= tol_vm_pu after "
@@ -730,7 +753,7 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
                 q_d = q_d + (q_dg - q_d) / k
                 V, p_sb, q_sb = power_flow("q")
                 vm = np.abs(V)
-                q_dg = model.droop_pq(vm, f)[1]
+                q_dg = model.limit_droop(*model.droop_pq(vm, f)).q
                 dv = _island_max(np.abs(vm - vm_prev), model.bus_island, ni)
                 law = _island_max(np.abs(q_dg - q_d) * model.nq, model.d_island, ni)
                 vm_prev = vm
@@ -741,6 +764,12 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
             if not open_q.any() and np.all(np.abs(p_sb) < tol_p):
                 converged = True
                 break
+            short = saturated & ~open_q & (np.abs(p_sb) >= tol_p)
+            if short.any():  # every unit at its P limit and the slack still supplies P_sb
+                i = int(np.flatnonzero(short)[0])
+                p_units = float(p_d[model.d_island == i].sum()) * base
+                raise island_infeasible(i, p_units + float(p_sb[i]), p_units, lossless=False,
+                                        algorithm="nested", iterations=wn.n_pf, f_hz=f)
             stuck = open_q & (q_sb < 0) & (vsb >= hi_start)
             if stuck.any():
                 message = (f"Q_slack < 0 at the top of the slack-voltage search interval "
@@ -762,6 +791,8 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
             vsb = np.where(open_q, 0.5 * (lo + hi), vsb)
     except _StopError:
         pass
+    except IslandInfeasible:
+        raise
     except LoadflowNotConverged as err:
         message = f"an inner pandapower power flow did not converge ({err})"
 
@@ -771,6 +802,7 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
     finite = np.all(np.isfinite(absF))
     worst = int(np.argmax(np.where(np.isfinite(absF), absF, np.inf))) if model.n_bus else 0
     mis = float(absF[worst]) * base if model.n_bus else 0.0
+    final = model.limit_droop(*model.droop_pq(np.abs(V), f))
     if converged:
         # every bus without slack or droop unit must balance in the model too
         plain = np.ones(model.n_bus, dtype=bool)
@@ -789,10 +821,13 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
                        f"model disagree at {where} ({check_p[bad] * base:.3g} MVA): the net "
                        f"holds an element the two do not model alike (e.g. an xward, whose "
                        f"internal voltage source pandapower treats as a PV bus)")
+    if not converged:
+        message += model.q_saturation_note(final.q_state, final.q)
     return Solution(
         V=V, f_island=np.asarray(f, dtype=float), converged=converged, iterations=wn.n_pf,
         max_mismatch_mva=mis, worst_bus=worst, history=history_frame(history),
         elapsed_s=time.perf_counter() - t0, algorithm="nested", message=message,
+        p_state=final.p_state, q_state=final.q_state,
         extra={"outer_iterations": outer, "slack_bus": slack_pp, "vm_slack_pu": vsb,
                "search_interval_pu": (lo, hi), "p_slack_mw": state["p_sb"],
                "q_slack_mvar": state["q_sb"], "k": k})

@@ -13,6 +13,20 @@ Jacobian: the usual dS/dVa, dS/dVm (``dSbus_dV``), minus the load and droop deri
 the diagonal (d S_load/d|V| = s_i + 2 s_z |V|, dQ_d/d|V| = -1/nq_d), and one column per
 island: dF/df_k = diag(V) conj(dY/df V) on island k's rows, plus 1/mp_d on the P rows of its
 units. Solved with sparse LU (``scipy.sparse.linalg.spsolve``).
+
+Droop limits (``p_min_mw``, ``p_max_mw``, ``q_min_mvar``, ``q_max_mvar``, ``sn_mva``): an
+active-set loop around the Newton solve, like pandapower's ``enforce_q_lims`` but in both
+directions. The active set (:class:`pp_islanded.model.DroopState`) starts from the limit rule
+(:meth:`~pp_islanded.model.IslandModel.limit_droop`) at the initial state; a unit at a P
+limit injects the limit (its 1/mp leaves the frequency column), a unit at a Q limit injects
+the limit (its 1/nq leaves the diagonal; a Q held at the rating's circle
+sqrt(sn^2 - P^2) gets dQ/dP * dP/df in the frequency column). After each converged solve
+the rule is applied to the law values with hysteresis ``tolerance_mva``; when it changes the
+set, the next solve starts from the last state. If a set repeats, only the unit farthest
+from its rule changes per pass (no chattering). Ends when the set is its own fixed point:
+every unit on its law within its limits, or at a limit with its law asking beyond it.
+Before iterating, and whenever every unit of an island would sit at a P limit, an
+infeasible island raises :class:`~pp_islanded.exceptions.IslandInfeasible`.
 """
 
 from __future__ import annotations
@@ -42,12 +56,17 @@ def _dsbus_dv(use_numba: bool):
     return dSbus_dV
 
 
-def mismatch(model: IslandModel, V: np.ndarray, f_island: np.ndarray, Ybus=None):
-    """Complex bus mismatch F [pu] and the droop units' (P, Q) [pu] at (V, f)."""
+def mismatch(model: IslandModel, V: np.ndarray, f_island: np.ndarray, Ybus=None,
+             p_state=None, q_state=None):
+    """Complex bus mismatch F [pu] and the droop units' (P, Q) [pu] at (V, f).
+
+    The units inject per the active set ``p_state``, ``q_state``; None: the limit rule at
+    (V, f) (:meth:`~pp_islanded.model.IslandModel.limit_droop`).
+    """
     if Ybus is None:
         Ybus = model.ybus(f_island)
     vm = np.abs(V)
-    p_d, q_d = model.droop_pq(vm, f_island)
+    p_d, q_d = model.droop_injection(vm, f_island, p_state, q_state)[:2]
     s_spec = model.load_injection(vm) + model.C_droop @ (p_d + 1j * q_d)
     return V * np.conj(Ybus @ V) - s_spec, p_d, q_d
 
@@ -100,7 +119,7 @@ def dc_angles(model: IslandModel, f_island: np.ndarray, with_load: bool = True) 
     p = np.zeros(nb)
     if with_load:
         p = model.load_injection(ones).real - model.gs
-        p = p + model.C_droop @ model.droop_pq(ones, f_island)[0]
+        p = p + model.C_droop @ model.limit_droop(*model.droop_pq(ones, f_island)).p
     Bbus, _, Pbusinj, _, _ = makeBdc(model.ppci["bus"], model.ppci["branch"])
     pvpq = np.setdiff1d(np.arange(nb), model.ref_bus)
     va = np.zeros(nb)
@@ -117,8 +136,16 @@ def dc_angles(model: IslandModel, f_island: np.ndarray, with_load: bool = True) 
 def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iteration: int = 30,
                  init: str = "auto", start: dict | None = None,
                  numba: bool = True) -> Solution:
-    """Solve the islanded power flow by the coupled Newton method (see module docstring)."""
+    """Solve the islanded power flow by the coupled Newton method (see module docstring).
+
+    ``max_iteration`` bounds each Newton solve of the active-set loop; ``iterations`` of the
+    result counts the Newton steps of all passes, ``extra["limit_passes"]`` the passes.
+
+    Raises:
+        IslandInfeasible: an island cannot be balanced within its units' P limits.
+    """
     t0 = time.perf_counter()
+    model.check_lossless_balance("newton")
     dSbus_dV = _dsbus_dv(numba)
     nb, ni = model.n_bus, model.n_island
     base = model.base_mva
@@ -128,56 +155,92 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
     va -= va[model.ref_bus][model.bus_island]  # reference angle 0 in every island
     pvpq = np.flatnonzero(~ref)
     npvpq = len(pvpq)
-    inv_nq_bus = model.C_droop @ (1.0 / model.nq)
-    inv_mp_bus = model.C_droop @ (1.0 / model.mp)
     rows_f = np.arange(nb)
+    tol_state = tolerance_mva / base
+    state = model.limit_droop(*model.droop_pq(vm, f), tol=tol_state)
+    p_state, q_state = state.p_state, state.q_state
+    max_passes = 2 * len(model.d_bus) + 10
+    seen: set[bytes] = set()
+    one_at_a_time = False
     history = []
     converged = False
     message = ""
     it = 0
-    while True:
-        V = vm * np.exp(1j * va)
-        Ybus, dY = model.ybus_and_derivative(f)
-        F, p_d, q_d = mismatch(model, V, f, Ybus)
-        absF = np.maximum(np.abs(F.real), np.abs(F.imag))
-        worst = int(np.argmax(absF)) if nb else 0
-        mis = float(absF[worst]) * base if nb else 0.0
-        history.append(history_row(it, f, p_d * base, q_d * base, model.droop_index, mis))
-        if not np.isfinite(mis):
-            message = "the iteration diverged (non-finite mismatch)"
-            break
-        if mis < tolerance_mva:
-            converged = True
-            break
-        if it >= max_iteration:
-            message = f"no convergence after {max_iteration} iterations"
-            break
-        dS_dVm, dS_dVa = dSbus_dV(Ybus, V)
-        diag_vm = model.s_i + 2.0 * model.s_z * vm - 1j * inv_nq_bus
-        dF_dVm = dS_dVm - csr_matrix((diag_vm, (rows_f, rows_f)), shape=(nb, nb))
-        dF_dVa = dS_dVa.tocsc()[:, pvpq]
-        dF_df = csr_matrix((V * np.conj(dY @ V) + inv_mp_bus, (rows_f, model.bus_island)),
-                           shape=(nb, ni))
-        J = bmat([[dF_dVa.real, dF_dVm.real, dF_df.real],
-                  [dF_dVa.imag, dF_dVm.imag, dF_df.imag]], format="csc")
-        with warnings.catch_warnings():
-            warnings.simplefilter("error", MatrixRankWarning)
-            try:
-                dx = spsolve(J, -np.concatenate([F.real, F.imag]))
-            except (MatrixRankWarning, RuntimeError) as err:
-                message = f"singular Jacobian ({err})"
-                break
-        if not np.all(np.isfinite(dx)):
-            message = "singular Jacobian (non-finite Newton step)"
-            break
-        va[pvpq] += dx[:npvpq]
-        vm += dx[npvpq:npvpq + nb]
-        f = f + dx[npvpq + nb:]
-        it += 1
-        if np.any(f <= 0) or np.any(vm <= 0):
-            message = "the iteration diverged (non-positive frequency or voltage)"
+    passes = 0
+    while True:  # active-set loop over Newton solves
+        passes += 1
+        it_pass = 0
+        converged = False
+        while True:
             V = vm * np.exp(1j * va)
+            Ybus, dY = model.ybus_and_derivative(f)
+            p_d, q_d, dp_df, dq_dvm, dq_df = model.droop_injection(vm, f, p_state, q_state)
+            s_spec = model.load_injection(vm) + model.C_droop @ (p_d + 1j * q_d)
+            F = V * np.conj(Ybus @ V) - s_spec
+            absF = np.maximum(np.abs(F.real), np.abs(F.imag))
+            worst = int(np.argmax(absF)) if nb else 0
+            mis = float(absF[worst]) * base if nb else 0.0
+            history.append(history_row(it, f, p_d * base, q_d * base, model.droop_index, mis))
+            if not np.isfinite(mis):
+                message = "the iteration diverged (non-finite mismatch)"
+                break
+            if mis < tolerance_mva:
+                converged = True
+                break
+            if it_pass >= max_iteration:
+                message = f"no convergence after {max_iteration} iterations"
+                break
+            dS_dVm, dS_dVa = dSbus_dV(Ybus, V)
+            diag_vm = model.s_i + 2.0 * model.s_z * vm + 1j * (model.C_droop @ dq_dvm)
+            dF_dVm = dS_dVm - csr_matrix((diag_vm, (rows_f, rows_f)), shape=(nb, nb))
+            dF_dVa = dS_dVa.tocsc()[:, pvpq]
+            dF_df = csr_matrix((V * np.conj(dY @ V) - model.C_droop @ (dp_df + 1j * dq_df),
+                                (rows_f, model.bus_island)), shape=(nb, ni))
+            J = bmat([[dF_dVa.real, dF_dVm.real, dF_df.real],
+                      [dF_dVa.imag, dF_dVm.imag, dF_df.imag]], format="csc")
+            with warnings.catch_warnings():
+                warnings.simplefilter("error", MatrixRankWarning)
+                try:
+                    dx = spsolve(J, -np.concatenate([F.real, F.imag]))
+                except (MatrixRankWarning, RuntimeError) as err:
+                    message = f"singular Jacobian ({err})"
+                    break
+            if not np.all(np.isfinite(dx)):
+                message = "singular Jacobian (non-finite Newton step)"
+                break
+            va[pvpq] += dx[:npvpq]
+            vm += dx[npvpq:npvpq + nb]
+            f = f + dx[npvpq + nb:]
+            it += 1
+            it_pass += 1
+            if np.any(f <= 0) or np.any(vm <= 0):
+                message = "the iteration diverged (non-positive frequency or voltage)"
+                break
+        if not converged or not model.limits.any:
             break
+        # -- active set: the limit rule at the solved state (hysteresis tolerance_mva)
+        new = model.limit_droop(*model.droop_pq(vm, f), p_state, q_state, tol=tol_state)
+        changed = (new.p_state != p_state) | (new.q_state != q_state)
+        if not changed.any():
+            break
+        model.check_saturation(new.p_state, p_d, algorithm="newton", iterations=it, f_hz=f)
+        seen.add(p_state.tobytes() + q_state.tobytes())
+        if one_at_a_time or (new.p_state.tobytes() + new.q_state.tobytes()) in seen:
+            one_at_a_time = True  # a set repeats: change only the unit farthest off its rule
+            gap = np.where(changed, np.abs(new.p - p_d) + np.abs(new.q - q_d), -1.0)
+            pick = np.zeros(len(changed), dtype=bool)
+            pick[int(np.argmax(gap))] = True
+            new.p_state = np.where(pick, new.p_state, p_state).astype(np.int8)
+            new.q_state = np.where(pick, new.q_state, q_state).astype(np.int8)
+        if passes >= max_passes:
+            converged = False
+            message = (f"the droop units' active set (limits) still changes after {passes} "
+                       f"Newton solves")
+            break
+        p_state, q_state = new.p_state, new.q_state
+    if not converged:
+        message += model.q_saturation_note(q_state, q_d)
     return Solution(V=vm * np.exp(1j * va), f_island=f, converged=converged, iterations=it,
                     max_mismatch_mva=mis, worst_bus=worst, history=history_frame(history),
-                    elapsed_s=time.perf_counter() - t0, algorithm="newton", message=message)
+                    elapsed_s=time.perf_counter() - t0, algorithm="newton", message=message,
+                    p_state=p_state, q_state=q_state, extra={"limit_passes": passes})

@@ -20,7 +20,8 @@ from pp_islanded.model import IslandModel, frequency_factor
 from pp_islanded.solution import Solution
 
 RES_DROOP_COLUMNS = {"p_mw": "float64", "q_mvar": "float64", "vm_pu": "float64",
-                     "va_degree": "float64", "island": "int64"}
+                     "va_degree": "float64", "island": "int64", "at_p_min": "bool",
+                     "at_p_max": "bool", "at_q_min": "bool", "at_q_max": "bool"}
 RES_ISLAND_COLUMNS = {"f_hz": "float64", "ref_bus": "int64", "n_bus": "int64",
                       "n_droop": "int64", "p_droop_mw": "float64", "q_droop_mvar": "float64",
                       "p_load_mw": "float64", "q_load_mvar": "float64",
@@ -103,7 +104,10 @@ def write_results(net, model: IslandModel, sol: Solution) -> None:
         net.res_shunt["q_mvar"] = q_nom * frequency_factor(-q_nom, k)
 
     # droop units, injected like an sgen (res_bus p/q are consumption)
-    p_d, q_d = model.droop_pq(np.abs(V), f)
+    nd = len(model.d_bus)
+    p_state = sol.p_state if sol.p_state is not None else np.zeros(nd, dtype=np.int8)
+    q_state = sol.q_state if sol.q_state is not None else np.zeros(nd, dtype=np.int8)
+    p_d, q_d = model.droop_injection(np.abs(V), f, p_state, q_state)[:2]
     p_d, q_d = p_d * base, q_d * base
     res_bus_p, res_bus_q = _element_bus_sums(net)
     bus_pos = pd.Index(net.bus.index)
@@ -122,6 +126,10 @@ def write_results(net, model: IslandModel, sol: Solution) -> None:
     columns["vm_pu"][pos] = np.abs(V[model.d_bus])
     columns["va_degree"][pos] = np.rad2deg(np.angle(V[model.d_bus]))
     columns["island"][pos] = model.d_island
+    for name, st, side in (("at_p_min", p_state, -1), ("at_p_max", p_state, 1),
+                           ("at_q_min", q_state, -1), ("at_q_max", q_state, 1)):
+        columns[name] = np.zeros(n, dtype=bool)
+        columns[name][pos] = st == side
     net["res_droop"] = pd.DataFrame(columns, index=net.droop.index)
 
     net["res_island"] = island_table(net, model, sol, p_d, q_d, s_from + s_to)

@@ -23,6 +23,10 @@ class Solution:
         elapsed_s: wall time of the solve [s].
         algorithm: name of the algorithm.
         message: why it stopped when it did not converge.
+        p_state, q_state: the droop units' active set at the solution (int8 per unit: -1 at
+            the lower limit, 0 on the droop law, +1 at the upper limit); None: all on their
+            laws.
+        extra: algorithm-specific details.
     """
 
     V: np.ndarray
@@ -36,6 +40,8 @@ class Solution:
     algorithm: str
     message: str = ""
     extra: dict = field(default_factory=dict)
+    p_state: np.ndarray | None = None
+    q_state: np.ndarray | None = None
 
 
 def history_frame(rows: list[dict]) -> pd.DataFrame:

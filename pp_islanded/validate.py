@@ -11,7 +11,7 @@ import numbers
 import numpy as np
 import pandas as pd
 
-from pp_islanded.create import DROOP_COLUMNS
+from pp_islanded.create import DROOP_COLUMNS, LIMIT_COLUMNS
 from pp_islanded.exceptions import DroopInputError, input_error
 
 ALGORITHMS = ("newton", "nested")
@@ -86,7 +86,7 @@ def validate_net(net) -> pd.DataFrame:
                                                "units with pp_islanded.create_droop")
     droop = net["droop"]
     for column in DROOP_COLUMNS:
-        if column not in droop.columns:
+        if column not in droop.columns and column not in LIMIT_COLUMNS:
             raise input_error("droop", None, column, "required column is missing (a net "
                                                      "saved by an older version?)")
     if droop.index.has_duplicates:
@@ -162,6 +162,8 @@ def validate_net(net) -> pd.DataFrame:
                           f"{vm[bad][0]!r} pu is outside the plausible band "
                           f"[{VM_REF_BAND[0]:g}, {VM_REF_BAND[1]:g}] pu (a value in kV?)")
 
+    limits = _validate_limits(active)
+
     for table, why in _UNSUPPORTED:
         if table not in net or not len(net[table]):
             continue
@@ -181,4 +183,64 @@ def validate_net(net) -> pd.DataFrame:
     out["bus"] = bus_int
     for column, values in numeric.items():
         out[column] = values
+    for column, values in limits.items():
+        out[column] = values
     return out
+
+
+def _validate_limits(active: pd.DataFrame) -> dict[str, np.ndarray]:
+    """Check the optional limit columns of the in-service droop rows.
+
+    A missing column (a net saved before limits existed) and NaN mean "no limit". Refused:
+    non-numeric values, booleans, +-inf (write NaN for no limit: an infinite bound on the
+    wrong side would be a contradiction, so inf is not read as "no limit"),
+    ``p_min_mw > p_max_mw``, ``q_min_mvar > q_max_mvar``, ``sn_mva <= 0`` and limits that
+    leave the unit no operating point inside its rating (|Q| forced above ``sn_mva`` by
+    ``q_min_mvar > 0`` or ``q_max_mvar < 0``, or no P in [p_min, p_max] with room for it).
+
+    Returns:
+        The limit columns as float arrays (NaN = no limit).
+    """
+    n = len(active)
+    values: dict[str, np.ndarray] = {}
+    for column in LIMIT_COLUMNS:
+        if column not in active.columns:
+            values[column] = np.full(n, np.nan)
+            continue
+        raw = active[column]
+        num = pd.to_numeric(raw, errors="coerce").astype(float).values
+        is_bool = raw.map(lambda v: isinstance(v, (bool, np.bool_))).values.astype(bool) \
+            if raw.dtype == object else np.zeros(n, dtype=bool)
+        given = raw.notna().values
+        bad = is_bool | (given & ~np.isfinite(num))
+        if bad.any():
+            row = active.index[bad][0]
+            raise input_error("droop", row, column, f"must be a finite number or NaN (no "
+                                                    f"limit), got {raw.at[row]!r}")
+        values[column] = num
+
+    def refuse(bad: np.ndarray, column: str, problem) -> None:
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise input_error("droop", active.index[i], column, problem(i))
+
+    p_min, p_max = values["p_min_mw"], values["p_max_mw"]
+    q_min, q_max = values["q_min_mvar"], values["q_max_mvar"]
+    sn = values["sn_mva"]
+    refuse(p_min > p_max, "p_min_mw",
+           lambda i: f"p_min_mw = {p_min[i]:g} MW is greater than p_max_mw = {p_max[i]:g} MW")
+    refuse(q_min > q_max, "q_min_mvar",
+           lambda i: f"q_min_mvar = {q_min[i]:g} MVAr is greater than q_max_mvar = "
+                     f"{q_max[i]:g} MVAr")
+    refuse(sn <= 0, "sn_mva", lambda i: f"the apparent power rating must be > 0 MVA, got "
+                                        f"{sn[i]:g}")
+    q0 = np.fmax(np.fmax(q_min, -q_max), 0.0)  # smallest |Q| the Q limits allow
+    refuse(q0 > sn, "sn_mva", lambda i: f"{sn[i]:g} MVA is below the |Q| = {q0[i]:g} MVAr "
+                                        "that q_min_mvar / q_max_mvar demand")
+    with np.errstate(invalid="ignore"):
+        p_cap = np.sqrt(sn * sn - q0 * q0)
+    refuse((p_min > p_cap) | (p_max < -p_cap), "sn_mva",
+           lambda i: f"{sn[i]:g} MVA leaves no active power within [p_min_mw, p_max_mw] = "
+                     f"[{p_min[i]:g}, {p_max[i]:g}] MW (|P| <= {p_cap[i]:.6g} MW with the "
+                     "Q limits)")
+    return values

@@ -73,3 +73,39 @@ def test_droop_table_round_trips_json_and_deepcopy(net, tmp_path):
     loaded = pp.from_json(str(path))
     assert loaded.droop.equals(net.droop)
     assert (loaded.droop.dtypes == net.droop.dtypes).all()
+
+
+def test_create_droop_stores_limits_nan_means_none(net):
+    idx = ppi.create_droop(net, 0, 50.0, 4.0, p_max_mw=0.03, q_min_mvar=-0.01, sn_mva=0.04)
+    row = net.droop.loc[idx]
+    assert row.p_max_mw == 0.03 and row.q_min_mvar == -0.01 and row.sn_mva == 0.04
+    assert np.isnan(row.p_min_mw) and np.isnan(row.q_max_mvar)
+    more = ppi.create_droops(net, [1, 2], 50.0, 4.0, p_min_mw=[0.0, np.nan], q_max_mvar=0.02)
+    np.testing.assert_array_equal(net.droop.loc[more, "p_min_mw"], [0.0, np.nan])
+    np.testing.assert_array_equal(net.droop.loc[more, "q_max_mvar"], [0.02, 0.02])
+    assert {c: str(t) for c, t in net.droop.dtypes.items() if c in DROOP_COLUMNS} == \
+        DROOP_COLUMNS
+    for loaded in (pp.from_json_string(pp.to_json(net)), copy.deepcopy(net)):
+        assert loaded.droop.equals(net.droop)
+        assert (loaded.droop.dtypes == net.droop.dtypes).all()
+
+
+def test_create_droop_from_limits_stores_its_ratings_as_limits(net):
+    idx = ppi.create_droop_from_limits(net, 0, p_max_mw=0.04, q_max_mvar=0.02, f_max_hz=61.0,
+                                       f_min_hz=59.0, vm_max_pu=1.05, vm_min_pu=0.95,
+                                       sn_mva=0.045)
+    row = net.droop.loc[idx]
+    assert row.p_max_mw == 0.04 and row.q_max_mvar == 0.02 and row.sn_mva == 0.045
+    assert np.isnan(row.p_min_mw) and np.isnan(row.q_min_mvar)
+    idx = ppi.create_droop_from_limits(net, 1, 0.04, 0.02, 61.0, 59.0, 1.05, 0.95,
+                                       enforce_limits=False)
+    assert net.droop.loc[idx, ["p_max_mw", "q_max_mvar"]].isna().all()
+    assert net.droop.at[idx, "mp_hz_per_mw"] == pytest.approx(2.0 / 0.04)
+
+
+def test_older_table_without_limit_columns_gains_them_on_create(net):
+    ppi.create_droop(net, 0, 50.0, 4.0)
+    net.droop = net.droop.drop(columns=["p_min_mw", "sn_mva"])
+    ppi.create_droop(net, 1, 50.0, 4.0, sn_mva=0.1)
+    assert list(net.droop.columns) == list(DROOP_COLUMNS)
+    np.testing.assert_array_equal(net.droop.sn_mva, [np.nan, 0.1])

@@ -106,3 +106,71 @@ def test_xward_is_refused(cigre):
     pp.create_xward(cigre, 10, ps_mw=0.0, qs_mvar=0.0, pz_mw=0.0, qz_mvar=0.0, r_ohm=0.1,
                     x_ohm=0.1, vm_pu=1.0)
     check(cigre, r"net\.xward row 0, column 'in_service': extended wards")
+
+
+# ---------------------------------------------------------------- limits
+LIMITS = ["p_min_mw", "p_max_mw", "q_min_mvar", "q_max_mvar", "sn_mva"]
+
+
+def test_nan_limits_mean_no_limit(cigre):
+    assert cigre.droop[LIMITS].isna().all().all()  # the create functions' default
+    ppi.runpp_droop(cigre)
+    assert cigre.converged and not cigre.res_droop.at_p_max.any()
+
+
+def test_net_without_limit_columns_is_accepted(cigre):
+    cigre.droop = cigre.droop.drop(columns=LIMITS)  # a file saved before limits existed
+    before = input_tables_json(cigre)
+    ppi.runpp_droop(cigre)
+    assert cigre.converged and input_tables_json(cigre) == before
+    assert list(cigre.droop.columns).count("p_max_mw") == 0
+
+
+@pytest.mark.parametrize("column", LIMITS)
+@pytest.mark.parametrize("value", [np.inf, -np.inf])
+def test_infinite_limit_is_refused(cigre, column, value):
+    cigre.droop.loc[2, column] = value
+    check(cigre, rf"net\.droop row 2, column '{column}': must be a finite number or NaN "
+                 r"\(no limit\)")
+
+
+@pytest.mark.parametrize("column", LIMITS)
+@pytest.mark.parametrize("value", ["big", True])
+def test_non_numeric_limit_is_refused(cigre, column, value):
+    cigre.droop[column] = cigre.droop[column].astype(object)
+    cigre.droop.loc[1, column] = value
+    check(cigre, rf"net\.droop row 1, column '{column}': must be a finite number or NaN")
+
+
+def test_p_min_above_p_max_is_refused(cigre):
+    cigre.droop.loc[4, ["p_min_mw", "p_max_mw"]] = 0.03, 0.02
+    check(cigre, r"net\.droop row 4, column 'p_min_mw': p_min_mw = 0\.03 MW is greater than "
+                 r"p_max_mw = 0\.02 MW")
+
+
+def test_q_min_above_q_max_is_refused(cigre):
+    cigre.droop.loc[0, ["q_min_mvar", "q_max_mvar"]] = 0.01, -0.01
+    check(cigre, r"net\.droop row 0, column 'q_min_mvar': q_min_mvar = 0\.01 MVAr is greater "
+                 r"than q_max_mvar = -0\.01 MVAr")
+
+
+@pytest.mark.parametrize("value", [-0.05, 0.0])
+def test_non_positive_sn_mva_is_refused(cigre, value):
+    cigre.droop.loc[5, "sn_mva"] = value
+    check(cigre, r"net\.droop row 5, column 'sn_mva': the apparent power rating must be > 0")
+
+
+def test_rating_below_the_q_limits_is_refused(cigre):
+    cigre.droop.loc[3, ["q_min_mvar", "sn_mva"]] = 0.02, 0.01  # |Q| >= 20 kVAr > 10 kVA
+    check(cigre, r"net\.droop row 3, column 'sn_mva': 0\.01 MVA is below the \|Q\| = 0\.02")
+
+
+def test_rating_leaving_no_active_power_is_refused(cigre):
+    cigre.droop.loc[3, ["p_min_mw", "sn_mva"]] = 0.05, 0.04
+    check(cigre, r"net\.droop row 3, column 'sn_mva': 0\.04 MVA leaves no active power")
+
+
+def test_out_of_service_rows_limits_are_not_checked(cigre):
+    cigre.droop.loc[5, ["p_min_mw", "p_max_mw", "in_service"]] = 1.0, 0.0, False
+    ppi.runpp_droop(cigre)
+    assert cigre.converged

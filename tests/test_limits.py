@@ -1,0 +1,281 @@
+"""Droop unit limits (p_min/p_max, q_min/q_max, sn_mva) in both algorithms.
+
+Every case runs the coupled Newton solver and the study's nested loops; they must agree to
+1e-6 pu, 1e-5 Hz and 1e-5 MW / MVAr, and the final state must be consistent for every unit:
+on its law and within its limits, or at a limit with its law asking beyond it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandapower as pp
+import pytest
+from conftest import two_island_net
+
+import pp_islanded as ppi
+from pp_islanded.model import IslandModel
+
+ALGORITHMS = ["newton", "nested"]
+DG4 = 3  # net.droop index of DG4 (bus R10) in the CIGRE island
+
+
+def cigre(**limits) -> pp.pandapowerNet:
+    """The CIGRE island with ``{column: value}`` limits set on DG4."""
+    net = ppi.networks.cigre_lv_residential_island()
+    for column, value in limits.items():
+        net.droop.loc[DG4, column] = value
+    return net
+
+
+def solve(net, algorithm, **kwargs):
+    ppi.runpp_droop(net, algorithm=algorithm, **kwargs)
+    assert net.converged
+    return net
+
+
+def both(make, **kwargs):
+    newton = solve(make(), "newton", **kwargs)
+    nested = solve(make(), "nested", **kwargs)
+    assert_agree(newton, nested)
+    return newton, nested
+
+
+def assert_agree(a, b):
+    np.testing.assert_allclose(b.res_island.f_hz, a.res_island.f_hz, rtol=0, atol=1e-5)
+    np.testing.assert_allclose(b.res_bus.vm_pu, a.res_bus.vm_pu, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(b.res_droop.p_mw, a.res_droop.p_mw, rtol=0, atol=1e-5)
+    np.testing.assert_allclose(b.res_droop.q_mvar, a.res_droop.q_mvar, rtol=0, atol=1e-5)
+    for column in ("at_p_min", "at_p_max", "at_q_min", "at_q_max"):
+        assert b.res_droop[column].tolist() == a.res_droop[column].tolist(), column
+
+
+def law_values(net):
+    """(P_law, Q_law) [MW, MVAr] of each unit at the solved f and bus voltage."""
+    d, r = net.droop, net.res_droop
+    f = net.res_island.f_hz.values[r.island.values]
+    p_law = d.p_ref_mw + (d.f_ref_hz - f) / d.mp_hz_per_mw
+    q_law = d.q_ref_mvar + (d.vm_ref_pu - r.vm_pu) / d.nq_pu_per_mvar
+    return p_law.values, q_law.values
+
+
+def assert_consistent(net, atol=1e-6):
+    """Every unit on its law within its limits, or at a limit with its law beyond it."""
+    d, r = net.droop, net.res_droop
+    p_law, q_law = law_values(net)
+    p, q = r.p_mw.values, r.q_mvar.values
+    inf = np.inf
+    p_lo = d.p_min_mw.fillna(-inf).values
+    p_hi = d.p_max_mw.fillna(inf).values
+    sn = d.sn_mva.fillna(inf).values
+    p_hi, p_lo = np.minimum(p_hi, sn), np.maximum(p_lo, -sn)
+    cap = np.sqrt(np.maximum(sn ** 2 - p ** 2, 0))
+    q_hi = np.minimum(d.q_max_mvar.fillna(inf).values, cap)
+    q_lo = np.maximum(d.q_min_mvar.fillna(-inf).values, -cap)
+    for law, x, lo, hi, at_lo, at_hi in ((p_law, p, p_lo, p_hi, r.at_p_min, r.at_p_max),
+                                         (q_law, q, q_lo, q_hi, r.at_q_min, r.at_q_max)):
+        free = ~(at_lo.values | at_hi.values)
+        np.testing.assert_allclose(x[free], law[free], rtol=0, atol=atol)
+        assert np.all(x[free] <= hi[free] + atol) and np.all(x[free] >= lo[free] - atol)
+        np.testing.assert_allclose(x[at_hi.values], hi[at_hi.values], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(x[at_lo.values], lo[at_lo.values], rtol=0, atol=1e-9)
+        assert np.all(law[at_hi.values] >= hi[at_hi.values] - atol)
+        assert np.all(law[at_lo.values] <= lo[at_lo.values] + atol)
+
+
+@pytest.fixture(scope="module")
+def unlimited():
+    return {a: solve(cigre(), a) for a in ALGORITHMS}
+
+
+# ---------------------------------------------------------------- P limit
+def test_p_max_holds_the_unit_and_lowers_the_frequency(unlimited):
+    nets = both(lambda: cigre(p_max_mw=0.030))
+    for algorithm, net in zip(ALGORITHMS, nets, strict=True):
+        r = net.res_droop
+        assert r.p_mw.at[DG4] == pytest.approx(0.030, abs=1e-12)
+        assert r.at_p_max.tolist() == [i == DG4 for i in r.index]
+        assert not (r.at_p_min | r.at_q_min | r.at_q_max).any()
+        assert_consistent(net)
+        # the limited unit no longer sets f: its law asks for more than it gives
+        assert law_values(net)[0][DG4] > 0.030 + 1e-3
+        f_free = unlimited[algorithm].res_island.f_hz.iloc[0]
+        assert net.res_island.f_hz.iloc[0] < f_free - 0.05
+        # the island is still balanced by the others
+        assert r.p_mw.sum() == pytest.approx(net.res_island.p_load_mw.iloc[0]
+                                             + net.res_island.p_loss_mw.iloc[0], abs=1e-6)
+
+
+def test_p_limit_newton_iterations_stay_few():
+    net = solve(cigre(p_max_mw=0.030), "newton")
+    # the limit-aware lossless start already holds DG4 at p_max: one Newton solve
+    assert len(net.res_droop_history) - 1 <= 4
+    assert (net.res_droop_history.p_mw_3 == 0.030).all()
+
+
+# ---------------------------------------------------------------- Q limit
+def test_q_max_holds_the_unit_and_frees_its_voltage(unlimited):
+    newton, nested = both(lambda: cigre(q_max_mvar=0.010))
+    for net in (newton, nested):
+        r, d = net.res_droop, net.droop
+        assert r.q_mvar.at[DG4] == pytest.approx(0.010, abs=1e-12)
+        assert r.at_q_max.tolist() == [i == DG4 for i in r.index]
+        assert_consistent(net)
+        # its bus voltage no longer follows its Q-V law: the law would give a higher V
+        v_law = d.vm_ref_pu.at[DG4] - d.nq_pu_per_mvar.at[DG4] * (0.010 - d.q_ref_mvar.at[DG4])
+        assert v_law - r.vm_pu.at[DG4] > 0.01
+        assert r.vm_pu.at[DG4] < unlimited["newton"].res_droop.vm_pu.at[DG4]
+    # the others pick up the reactive power DG4 no longer gives
+    others = newton.res_droop.index != DG4
+    assert (newton.res_droop.q_mvar[others]
+            > unlimited["newton"].res_droop.q_mvar[others]).all()
+
+
+# ---------------------------------------------------------------- apparent power
+def test_sn_mva_limits_q_with_p_priority():
+    newton, nested = both(lambda: cigre(sn_mva=0.042))
+    for net in (newton, nested):
+        r = net.res_droop
+        assert_consistent(net)
+        assert not r.at_p_max.at[DG4] and r.at_q_max.at[DG4]
+        assert np.hypot(r.p_mw.at[DG4], r.q_mvar.at[DG4]) == pytest.approx(0.042, abs=1e-12)
+        # P stays on its law (P priority)
+        assert r.p_mw.at[DG4] == pytest.approx(law_values(net)[0][DG4], abs=1e-8)
+
+
+def test_sn_mva_below_the_p_law_holds_p_at_sn_and_q_at_zero():
+    newton, nested = both(lambda: cigre(sn_mva=0.035))
+    for net in (newton, nested):
+        r = net.res_droop
+        assert_consistent(net)
+        assert r.at_p_max.at[DG4] and r.at_q_max.at[DG4]
+        assert r.p_mw.at[DG4] == pytest.approx(0.035, abs=1e-12)
+        assert r.q_mvar.at[DG4] == pytest.approx(0.0, abs=1e-12)
+
+
+# ---------------------------------------------------------------- leaving a limit
+def test_unit_starting_at_its_limits_leaves_them_again(unlimited):
+    """From a flat start (f = 50 Hz, 1 pu) DG4's laws ask for P = 25 kW, Q = 0, below its
+    minima; both algorithms start with it at p_min and q_min and release it, ending at the
+    unlimited solution."""
+    for algorithm in ALGORITHMS:
+        net = solve(cigre(p_min_mw=0.035, q_min_mvar=0.005), algorithm, init="flat")
+        first = net.res_droop_history.iloc[0]
+        assert first.p_mw_3 == pytest.approx(0.035) and first.q_mvar_3 == pytest.approx(0.005)
+        assert not net.res_droop[["at_p_min", "at_p_max", "at_q_min", "at_q_max"]].any().any()
+        assert_consistent(net)
+        ref = unlimited[algorithm]
+        np.testing.assert_allclose(net.res_droop.p_mw, ref.res_droop.p_mw, rtol=0, atol=1e-6)
+        np.testing.assert_allclose(net.res_droop.q_mvar, ref.res_droop.q_mvar, rtol=0,
+                                   atol=1e-6)
+        assert net.res_island.f_hz.iloc[0] == pytest.approx(ref.res_island.f_hz.iloc[0],
+                                                            abs=1e-6)
+
+
+def test_newton_releases_a_unit_from_a_previous_result():
+    """init='results' from an overloaded state starts DG4 at p_max; with the load back to
+    normal its law falls inside the limit and the active-set loop releases it."""
+    net = cigre(p_max_mw=0.045)
+    net.load["scaling"] = 1.3
+    solve(net, "newton")
+    assert net.res_droop.at_p_max.at[DG4]
+    net.load["scaling"] = 1.0
+    solve(net, "newton", init="results")
+    assert net.res_droop_history.p_mw_3.iloc[0] == 0.045
+    assert not net.res_droop.at_p_max.any()
+    assert_consistent(net)
+    ref = ppi.networks.cigre_lv_residential_island()
+    solve(ref, "newton")
+    np.testing.assert_allclose(net.res_bus.vm_pu, ref.res_bus.vm_pu, rtol=0, atol=1e-9)
+
+
+# ---------------------------------------------------------------- infeasible islands
+def _count_calls(monkeypatch):
+    calls = {"newton": 0, "runpp": 0}
+    real_ybus = IslandModel.ybus_and_derivative
+    real_runpp = pp.runpp
+
+    def ybus(self, f):
+        calls["newton"] += 1
+        return real_ybus(self, f)
+
+    def runpp(net, **kwargs):
+        calls["runpp"] += 1
+        return real_runpp(net, **kwargs)
+
+    monkeypatch.setattr(IslandModel, "ybus_and_derivative", ybus)
+    monkeypatch.setattr(pp, "runpp", runpp)
+    return calls
+
+
+@pytest.mark.parametrize("algorithm", ALGORITHMS)
+def test_overloaded_island_fails_fast_with_the_shortfall(monkeypatch, algorithm):
+    net = ppi.networks.cigre_lv_residential_island()
+    net.droop["p_max_mw"] = 0.030  # 180 kW for 193.8 kW of load
+    calls = _count_calls(monkeypatch)
+    with pytest.raises(ppi.IslandInfeasible, match=r"Island 0 .* by 0\.0138 MW") as info:
+        ppi.runpp_droop(net, algorithm=algorithm)
+    err = info.value
+    assert isinstance(err, ppi.IslandedNotConverged)
+    assert err.island == 0 and err.iterations == 0
+    assert err.shortfall_mw == pytest.approx(0.0138, abs=1e-12)
+    assert err.limit_mw == pytest.approx(0.18) and err.demand_mw == pytest.approx(0.1938)
+    assert calls == {"newton": 0, "runpp": 0}  # no Newton step, no inner power flow
+    assert not net.converged and len(net.res_droop) == 0
+
+
+@pytest.mark.parametrize("algorithm", ALGORITHMS)
+def test_surplus_below_p_min_fails_fast(algorithm):
+    net = ppi.networks.cigre_lv_residential_island()
+    net.droop["p_min_mw"] = 0.04  # 240 kW minimum for 193.8 kW of load
+    with pytest.raises(ppi.IslandInfeasible, match=r"below .*p_min_mw.*\(surplus\)") as info:
+        ppi.runpp_droop(net, algorithm=algorithm)
+    assert info.value.shortfall_mw == pytest.approx(0.1938 - 0.24, abs=1e-12)
+
+
+@pytest.mark.parametrize("algorithm", ALGORITHMS)
+def test_losses_push_the_island_over_its_limits(algorithm):
+    """sum p_max lies between the lossless load (193.8 kW) and load plus losses (~195.8 kW):
+    the fast check passes and the iteration finds every unit at p_max."""
+    net = ppi.networks.cigre_lv_residential_island()
+    share = 1.0 / net.droop.mp_hz_per_mw
+    net.droop["p_max_mw"] = 0.1946 * share / share.sum()
+    with pytest.raises(ppi.IslandInfeasible, match="load plus losses") as info:
+        ppi.runpp_droop(net, algorithm=algorithm)
+    err = info.value
+    assert err.island == 0 and err.iterations > 0
+    if algorithm == "newton":  # found after the first Newton solve, not at max_iteration
+        assert err.iterations < 10
+    assert err.limit_mw == pytest.approx(0.1946)
+    assert 1e-3 < err.shortfall_mw < 2e-3  # the losses, ~1.95 kW, minus the 0.8 kW margin
+
+
+# ---------------------------------------------------------------- two islands, old nets
+def test_limits_per_island():
+    def make():
+        net = two_island_net()
+        net.droop.loc[0, "p_max_mw"] = 0.02  # island 0: load 0.08 MW, unit 0 saturates
+        return net
+
+    newton, nested = both(make)
+    for net in (newton, nested):
+        assert net.res_droop.at_p_max.tolist() == [True, False, False]
+        assert_consistent(net)
+
+
+def test_net_without_limit_columns_solves_as_before(unlimited):
+    net = ppi.networks.cigre_lv_residential_island()
+    net.droop = net.droop.drop(columns=["p_min_mw", "p_max_mw", "q_min_mvar", "q_max_mvar",
+                                        "sn_mva"])
+    solve(net, "newton")
+    ref = unlimited["newton"]
+    np.testing.assert_allclose(net.res_bus.vm_pu, ref.res_bus.vm_pu, rtol=0, atol=1e-12)
+    assert not net.res_droop[["at_p_min", "at_p_max", "at_q_min", "at_q_max"]].any().any()
+
+
+@pytest.mark.parametrize("algorithm", ALGORITHMS)
+def test_all_units_at_q_limits_fail_with_the_reason(algorithm):
+    net = ppi.networks.cigre_lv_residential_island()
+    net.droop["q_max_mvar"] = 0.0105  # 63 kVAr for 63.7 kVAr of load plus line losses
+    with pytest.raises(ppi.IslandedNotConverged,
+                       match="every droop unit of island 0 sits at a reactive power limit"):
+        ppi.runpp_droop(net, algorithm=algorithm)
