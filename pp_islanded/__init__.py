@@ -24,7 +24,8 @@ def convergence_history(net):
 
     One row per Newton iteration (``newton``) or per inner power flow (``nested``); columns
     ``f_hz_<island>``, ``p_mw_<droop index>``, ``q_mvar_<droop index>``,
-    ``max_mismatch_mva`` and, for ``nested``, the loop and the slack's voltage and power.
+    ``max_mismatch_mva``; for ``newton`` the active-set pass of the droop limits
+    (``limit_pass``), for ``nested`` the loop and the slack's voltage and power.
     """
     return net["res_droop_history"]
 

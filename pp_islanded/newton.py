@@ -139,7 +139,10 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
     """Solve the islanded power flow by the coupled Newton method (see module docstring).
 
     ``max_iteration`` bounds each Newton solve of the active-set loop; ``iterations`` of the
-    result counts the Newton steps of all passes, ``extra["limit_passes"]`` the passes.
+    result counts the Newton steps of all passes, ``extra["limit_passes"]`` the passes. The
+    history has one row per iterate (``iterations + 1``), its column ``limit_pass`` the
+    pass (1, 2, ...) whose active set the row's injections follow; where a pass changes the
+    set, the row of that iterate shows the new set.
 
     Raises:
         IslandInfeasible: an island cannot be balanced within its units' P limits.
@@ -180,7 +183,12 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
             absF = np.maximum(np.abs(F.real), np.abs(F.imag))
             worst = int(np.argmax(absF)) if nb else 0
             mis = float(absF[worst]) * base if nb else 0.0
-            history.append(history_row(it, f, p_d * base, q_d * base, model.droop_index, mis))
+            row = history_row(it, f, p_d * base, q_d * base, model.droop_index, mis,
+                              limit_pass=passes)
+            if it_pass == 0 and passes > 1:
+                history[-1] = row  # the same iterate, now with the new active set
+            else:
+                history.append(row)
             if not np.isfinite(mis):
                 message = "the iteration diverged (non-finite mismatch)"
                 break

@@ -117,7 +117,9 @@ def runpp_droop(
         f   = f_ref_hz[d]  - mp_hz_per_mw[d]   * (P_d - p_ref_mw[d])
         |V| = vm_ref_pu[d] - nq_pu_per_mvar[d] * (Q_d - q_ref_mvar[d])
 
-    with line and transformer reactances and susceptances evaluated at f
+    or holds the limit its law asks to exceed (``p_min_mw``, ``p_max_mw``, ``q_min_mvar``,
+    ``q_max_mvar``, ``sn_mva``; :meth:`pp_islanded.model.IslandModel.limit_droop`), with
+    line and transformer reactances and susceptances evaluated at f
     (:mod:`pp_islanded.model`). Islands without a droop unit are de-energised (NaN results
     and a warning), like pandapower's unsupplied buses.
 
@@ -150,6 +152,9 @@ def runpp_droop(
         DroopInputError: invalid droop table, net or option (names table, row, column).
         IslandedNotConverged: no convergence (a ``LoadflowNotConverged``); the results
             are then empty and ``net.converged`` is False.
+        IslandInfeasible: (an ``IslandedNotConverged``) an island's demand lies outside its
+            droop units' active power limits (``net.droop`` p_min_mw / p_max_mw /
+            sn_mva); names the island and the shortfall in MW.
     """
     options = dict(default_options)
     options.update({k: v for k, v in kwargs.items() if k in default_options})

@@ -124,6 +124,12 @@ def test_q_max_holds_the_unit_and_frees_its_voltage(unlimited):
         v_law = d.vm_ref_pu.at[DG4] - d.nq_pu_per_mvar.at[DG4] * (0.010 - d.q_ref_mvar.at[DG4])
         assert v_law - r.vm_pu.at[DG4] > 0.01
         assert r.vm_pu.at[DG4] < unlimited["newton"].res_droop.vm_pu.at[DG4]
+    # newton found the limit after its first solve: a second pass, one history row per
+    # iterate, the last rows with DG4 at the limit
+    history = newton.res_droop_history
+    assert history.index.is_unique and history.limit_pass.tolist()[-1] == 2
+    assert history.q_mvar_3.iloc[-1] == pytest.approx(0.010)
+    assert len(history) - 1 <= 8
     # the others pick up the reactive power DG4 no longer gives
     others = newton.res_droop.index != DG4
     assert (newton.res_droop.q_mvar[others]
@@ -279,3 +285,21 @@ def test_all_units_at_q_limits_fail_with_the_reason(algorithm):
     with pytest.raises(ppi.IslandedNotConverged,
                        match="every droop unit of island 0 sits at a reactive power limit"):
         ppi.runpp_droop(net, algorithm=algorithm)
+
+
+def test_newton_active_set_that_keeps_flipping_ends_with_a_clear_failure(monkeypatch):
+    """A rule that flips DG4's Q state after every solve (a stand-in for chattering): the
+    loop changes one unit per pass once a set repeats and stops after its pass limit."""
+    real = IslandModel.limit_droop
+
+    def flipping(self, p_law, q_law, p_state=None, q_state=None, tol=0.0):
+        st = real(self, p_law, q_law, p_state, q_state, tol)
+        if q_state is not None:
+            st.q_state = st.q_state.copy()
+            st.q_state[DG4] = 1 - q_state[DG4]
+        return st
+
+    monkeypatch.setattr(IslandModel, "limit_droop", flipping)
+    net = cigre(q_max_mvar=0.010)
+    with pytest.raises(ppi.IslandedNotConverged, match="active set .* still changes after 22"):
+        ppi.runpp_droop(net)
