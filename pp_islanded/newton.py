@@ -17,7 +17,8 @@ units. Solved with sparse LU (``scipy.sparse.linalg.spsolve``).
 Droop limits (``p_min_mw``, ``p_max_mw``, ``q_min_mvar``, ``q_max_mvar``, ``sn_mva``): an
 active-set loop around the Newton solve, like pandapower's ``enforce_q_lims`` but in both
 directions. The active set (:class:`pp_islanded.model.DroopState`) starts from the limit rule
-(:meth:`~pp_islanded.model.IslandModel.limit_droop`) at the initial state; a unit at a P
+(:meth:`~pp_islanded.model.IslandModel.limit_droop`) at the initial state (an island left
+without a unit on its P law starts with all its units on their laws); a unit at a P
 limit injects the limit (its 1/mp leaves the frequency column), a unit at a Q limit injects
 the limit (its 1/nq leaves the diagonal; a Q held at the rating's circle
 sqrt(sn^2 - P^2) gets dQ/dP * dP/df in the frequency column). After each converged solve
@@ -162,6 +163,10 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
     tol_state = tolerance_mva / base
     state = model.limit_droop(*model.droop_pq(vm, f), tol=tol_state)
     p_state, q_state = state.p_state, state.q_state
+    # an island without a unit on its P law has no frequency equation: start its units on
+    # their laws (e.g. init="flat", f = net.f_hz, below every unit's p_min)
+    free = np.bincount(model.d_island, weights=(p_state == 0), minlength=ni)
+    p_state = np.where(free[model.d_island] == 0, 0, p_state).astype(np.int8)
     max_passes = 2 * len(model.d_bus) + 10
     seen: set[bytes] = set()
     one_at_a_time = False

@@ -7,13 +7,19 @@ on its law and within its limits, or at a limit with its law asking beyond it.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pandapower as pp
 import pytest
 from conftest import two_island_net
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import pp_islanded as ppi
-from pp_islanded.model import IslandModel
+from pp_islanded.model import DroopLimits, IslandModel
+from pp_islanded.run import build_island_model, default_options
+from pp_islanded.validate import validate_net
 
 ALGORITHMS = ["newton", "nested"]
 DG4 = 3  # net.droop index of DG4 (bus R10) in the CIGRE island
@@ -177,6 +183,22 @@ def test_unit_starting_at_its_limits_leaves_them_again(unlimited):
                                                             abs=1e-6)
 
 
+def test_flat_start_below_every_p_min_still_solves():
+    """At init='flat' (f = 50 Hz) every unit's law is below p_min = 30 kW: the start must
+    not hold all of them (no unit would set f)."""
+    def make():
+        net = ppi.networks.cigre_lv_residential_island()
+        net.droop["p_min_mw"] = 0.030
+        return net
+
+    newton, nested = both(make, init="flat")
+    auto = solve(make(), "newton")
+    assert newton.res_droop.at_p_min.tolist() == [False, True, False, False, False, True]
+    np.testing.assert_allclose(newton.res_bus.vm_pu, auto.res_bus.vm_pu, rtol=0, atol=1e-7)
+    for net in (newton, nested):
+        assert_consistent(net)
+
+
 def test_newton_releases_a_unit_from_a_previous_result():
     """init='results' from an overloaded state starts DG4 at p_max; with the load back to
     normal its law falls inside the limit and the active-set loop releases it."""
@@ -303,3 +325,49 @@ def test_newton_active_set_that_keeps_flipping_ends_with_a_clear_failure(monkeyp
     net = cigre(q_max_mvar=0.010)
     with pytest.raises(ppi.IslandedNotConverged, match="active set .* still changes after 22"):
         ppi.runpp_droop(net)
+
+
+# ---------------------------------------------------------------- the P balance rule
+@functools.cache
+def _cigre_model() -> IslandModel:
+    net = ppi.networks.cigre_lv_residential_island()
+    return build_island_model(net, validate_net(net), dict(default_options))
+
+
+_limit = st.one_of(st.none(), st.floats(0.0, 0.06))
+
+
+@settings(max_examples=60, deadline=None)
+@given(p_lo=st.lists(st.one_of(st.none(), st.floats(-0.02, 0.03)), min_size=6, max_size=6),
+       width=st.lists(_limit, min_size=6, max_size=6),
+       demand=st.floats(-0.1, 0.4))
+def test_balance_frequency_solves_the_clipped_balance(p_lo, width, demand):
+    """For random P limits the returned f makes the clipped laws sum to the demand, or, if
+    the demand is out of reach, every unit sits at the limit and the shortfall is the gap."""
+    model = _cigre_model()
+    lo = np.array([-np.inf if v is None else v for v in p_lo])
+    hi = np.array([np.inf if w is None else (0.0 if v is None else v) + w
+                   for v, w in zip(p_lo, width, strict=True)])
+    model.limits = DroopLimits(p_lo=lo / model.base_mva, p_hi=hi / model.base_mva,
+                               q_min=np.full(6, -np.inf), q_max=np.full(6, np.inf),
+                               sn=np.full(6, np.inf), any=True)
+    d = demand / model.base_mva
+    f, shortfall = model.balance_frequency(np.array([d]))
+    p_law, _ = model.droop_pq(np.ones(model.n_bus), f)
+    p = np.clip(p_law, model.limits.p_lo, model.limits.p_hi)
+    assert np.isfinite(f[0])
+    if shortfall[0] == 0:
+        assert p.sum() == pytest.approx(d, abs=1e-12)
+    else:
+        assert p.sum() + shortfall[0] == pytest.approx(d, abs=1e-12)
+        limit = model.limits.p_hi if shortfall[0] > 0 else model.limits.p_lo
+        np.testing.assert_allclose(p, limit, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("algorithm", ALGORITHMS)
+def test_infeasible_second_island_is_named(algorithm):
+    net = two_island_net()
+    net.droop.loc[2, "p_max_mw"] = 0.05  # island 1 alone: 0.08 MW of load
+    with pytest.raises(ppi.IslandInfeasible, match=r"Island 1 .* by 0\.03 MW") as info:
+        ppi.runpp_droop(net, algorithm=algorithm)
+    assert info.value.island == 1 and info.value.iterations == 0
