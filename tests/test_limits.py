@@ -12,7 +12,7 @@ import functools
 import numpy as np
 import pandapower as pp
 import pytest
-from conftest import two_island_net
+from conftest import meshed_mv_lv_net, two_island_net
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -371,3 +371,23 @@ def test_infeasible_second_island_is_named(algorithm):
     with pytest.raises(ppi.IslandInfeasible, match=r"Island 1 .* by 0\.03 MW") as info:
         ppi.runpp_droop(net, algorithm=algorithm)
     assert info.value.island == 1 and info.value.iterations == 0
+
+
+def test_meshed_net_with_p_q_and_sn_limits_at_once():
+    """ZIP loads, a transformer and shunts: G1 at p_max, G0 at q_min (it absorbs reactive
+    power), G2 at its rating's circle with P on its law; both algorithms agree."""
+    def make():
+        net = meshed_mv_lv_net()
+        net.droop.loc[1, "p_max_mw"] = 0.5
+        net.droop.loc[0, "q_min_mvar"] = -0.1
+        net.droop.loc[2, "sn_mva"] = 0.145
+        return net
+
+    newton, nested = both(make)
+    for net in (newton, nested):
+        r = net.res_droop
+        assert r.at_p_max.tolist() == [False, True, False]
+        assert r.at_q_min.tolist() == [True, False, False]
+        assert r.at_q_max.tolist() == [False, False, True]
+        assert np.hypot(r.p_mw.at[2], r.q_mvar.at[2]) == pytest.approx(0.145, abs=1e-12)
+        assert_consistent(net)
