@@ -13,12 +13,11 @@ from __future__ import annotations
 
 import argparse
 import copy
-import statistics
-import time
 
 import numpy as np
 import pandapower as pp
 import pandapower.networks as pn
+from bench_runpp import median_time  # same folder: run as a script
 
 import pp_islanded as ppi
 
@@ -37,15 +36,6 @@ def islanded(case) -> pp.pandapowerNet:
                       nq_pu_per_mvar=0.05 / rating, p_ref_mw=p0, f_ref_hz=net.f_hz,
                       vm_ref_pu=np.concatenate([ext.vm_pu.values, gens.vm_pu.values]))
     return net
-
-
-def median_time(func, repeat: int) -> float:
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        func()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
 
 
 def main() -> None:
