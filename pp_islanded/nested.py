@@ -590,7 +590,6 @@ class _WorkingNet:
         self.work = work
         self.sgen_pos = work.sgen.index.get_indexer(self.sgens)
         self.eg_pos = work.ext_grid.index.get_indexer(self.ext_grids)
-        self.eg_res_pos = None
         # island of every scaled element (from the model's branches, so that e.g. a line
         # whose from end is cut by an open switch follows the island it still belongs to)
         self.element_island = _element_islands(net, model, self.scaler)
@@ -641,11 +640,13 @@ class _WorkingNet:
         ppc_bus = work["_ppc"]["bus"]
         V = ppc_bus[row, VM].real * np.exp(1j * np.deg2rad(ppc_bus[row, VA].real))
         V *= np.exp(-1j * np.angle(V[model.ref_bus]))[model.bus_island]
-        if self.eg_res_pos is None:
-            self.eg_res_pos = work.res_ext_grid.index.get_indexer(self.ext_grids)
-        eg = work.res_ext_grid
-        return (V, eg.p_mw.values[self.eg_res_pos].astype(float),
-                eg.q_mvar.values[self.eg_res_pos].astype(float))
+        # the slack's injection, from the model at the solved voltages (pandapower's
+        # res_ext_grid counts the loads at the slack bus at their 1 pu power, ignoring their
+        # voltage dependence, which would bias both loops when a ZIP load sits there)
+        s_bus = (V * np.conj(model.ybus(f) @ V) - model.load_injection(np.abs(V))
+                 - model.C_droop @ (p_pu + 1j * q_pu))
+        s_sb = s_bus[self.slack_ppci] * base
+        return V, s_sb.real, s_sb.imag
 
 
 # ---------------------------------------------------------------------- the loops

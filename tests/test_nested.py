@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pandapower as pp
 import pandas as pd
@@ -318,3 +320,28 @@ def test_bad_search_interval_is_refused():
     with pytest.raises(DroopInputError, match="vm_min_pu"):
         solved(ppi.networks.cigre_lv_residential_island, "nested", vm_min_pu=1.1,
                vm_max_pu=1.0)
+
+
+def test_voltage_dependent_load_at_the_slack_bus():
+    """pandapower's res_ext_grid counts a ZIP load at the slack bus at its 1 pu power; the
+    nested loops read the slack's power from the model instead (found by hypothesis)."""
+    net = pp.create_empty_network()
+    buses = [pp.create_bus(net, 0.4) for _ in range(4)]
+    dead = pp.create_bus(net, 0.4)  # no unit in its island: de-energised
+    for a, b in [(0, 1), (1, 2), (1, 3)]:
+        pp.create_line_from_parameters(net, buses[a], buses[b], 0.2, 0.7, 0.3, 280.0, 0.3)
+    pp.create_load(net, buses[2], p_mw=0.0128, q_mvar=0.0061, const_z_p_percent=67,
+                   const_i_q_percent=65)
+    pp.create_load(net, buses[3], p_mw=0.01, q_mvar=0.002)
+    pp.create_load(net, dead, p_mw=0.01, q_mvar=0.002, const_z_p_percent=50)
+    ppi.create_droop(net, buses[2], mp_hz_per_mw=78.0, nq_pu_per_mvar=2.6, f_ref_hz=50.9,
+                     vm_ref_pu=1.02)
+    newton = copy.deepcopy(net)
+    with pytest.warns(UserWarning, match="de-energised"):
+        ppi.runpp_droop(newton)
+    with pytest.warns(UserWarning, match="de-energised"):
+        ppi.runpp_droop(net, algorithm="nested")
+    live = net.bus.index[:4]
+    np.testing.assert_allclose(net.res_bus.vm_pu[live], newton.res_bus.vm_pu[live], atol=1e-6)
+    assert abs(net.res_island.f_hz.iloc[0] - newton.res_island.f_hz.iloc[0]) < 1e-5
+    np.testing.assert_allclose(net.res_droop.q_mvar, newton.res_droop.q_mvar, atol=1e-5)

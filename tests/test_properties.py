@@ -27,10 +27,10 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 
 @st.composite
-def islanded_nets(draw, lossless: bool = False, zip_loads: bool = True):
+def islanded_nets(draw, lossless: bool = False, zip_loads: bool = True, max_buses: int = 60):
     """A random LV island (0.4 kV), radial or meshed, 5..60 buses, sometimes fed through a
     20/0.4 kV transformer from an MV bus, with 1..8 droop units."""
-    n = draw(st.integers(5, 60))
+    n = draw(st.integers(5, max_buses))
     net = pp.create_empty_network(sn_mva=1.0, f_hz=50.0)
     with_trafo = not lossless and draw(st.booleans())
     buses = [pp.create_bus(net, 20.0 if (with_trafo and i == 0) else 0.4) for i in range(n)]
@@ -140,3 +140,21 @@ def test_more_load_lowers_the_frequency(net):
     loaded = net.res_island.p_load_mw.values > 1e-9  # loads of de-energised buses count not
     assert np.all(f1[loaded] < f0[loaded])
     np.testing.assert_allclose(f1[~loaded], f0[~loaded], rtol=0, atol=1e-9)
+
+
+@settings(max_examples=4 if os.environ.get("HYPOTHESIS_PROFILE", "ci") == "ci" else 60)
+@given(islanded_nets(max_buses=20))
+def test_newton_and_nested_agree(net):
+    if not solve_or_check_failure(net):
+        return
+    nested = copy.deepcopy(net)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            ppi.runpp_droop(nested, algorithm="nested")
+    except ppi.IslandedNotConverged:
+        return  # the nested loops may fail where Newton converges (documented); not the reverse
+    np.testing.assert_allclose(nested.res_island.f_hz, net.res_island.f_hz, atol=1e-5)
+    np.testing.assert_allclose(nested.res_bus.vm_pu, net.res_bus.vm_pu, atol=1e-6)
+    np.testing.assert_allclose(nested.res_droop.p_mw, net.res_droop.p_mw, atol=1e-5)
+    np.testing.assert_allclose(nested.res_droop.q_mvar, net.res_droop.q_mvar, atol=1e-5)

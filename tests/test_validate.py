@@ -2,6 +2,7 @@
 
 import numpy as np
 import pandapower as pp
+import pandas as pd
 import pytest
 from conftest import input_tables_json
 
@@ -174,3 +175,8 @@ def test_out_of_service_rows_limits_are_not_checked(cigre):
     cigre.droop.loc[5, ["p_min_mw", "p_max_mw", "in_service"]] = 1.0, 0.0, False
     ppi.runpp_droop(cigre)
     assert cigre.converged
+
+
+def test_duplicate_droop_index(cigre):
+    cigre.droop = pd.concat([cigre.droop, cigre.droop.loc[[3]]])
+    check(cigre, r"net\.droop row 3: duplicate row index")
