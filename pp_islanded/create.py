@@ -173,8 +173,10 @@ def create_droop(
     Args:
         net: the pandapower net.
         bus: index of the bus (``net.bus``) the unit is connected to.
-        mp_hz_per_mw: P-f droop gain [Hz/MW], > 0.
-        nq_pu_per_mvar: Q-V droop gain [pu/MVAr], > 0.
+        mp_hz_per_mw: P-f droop gain [Hz/MW], >= 0 (0: isochronous, the unit holds its
+            island's f at f_ref_hz; at most one per island).
+        nq_pu_per_mvar: Q-V droop gain [pu/MVAr], >= 0 (0: the unit holds its bus voltage
+            at vm_ref_pu; at most one per bus).
         p_ref_mw: active power set-point [MW] at which the unit runs at ``f_ref_hz``.
         q_ref_mvar: reactive power set-point [MVAr] at which its voltage is ``vm_ref_pu``.
         f_ref_hz: frequency [Hz] at ``P = p_ref_mw``; None means ``net.f_hz``.

@@ -48,7 +48,7 @@ from scipy.sparse import csr_matrix
 
 from pp_islanded.conversion import connected_islands
 from pp_islanded.create import LIMIT_COLUMNS
-from pp_islanded.exceptions import island_infeasible
+from pp_islanded.exceptions import input_error, island_infeasible
 
 
 def frequency_factor(value, ratio):
@@ -168,7 +168,11 @@ def _next_state(law: np.ndarray, lo: np.ndarray, hi: np.ndarray, state: np.ndarr
     out = np.where(law > hi + tol, 1, np.where(law < lo - tol, -1, 0)).astype(np.int8)
     keep_hi = (state == 1) & (law >= hi - tol)
     keep_lo = (state == -1) & (law <= lo + tol)
-    return np.where(keep_hi, 1, np.where(keep_lo, -1, out)).astype(np.int8)
+    out = np.where(keep_hi, 1, np.where(keep_lo, -1, out))
+    # an isochronous / voltage-holding unit at a limit (law +-inf, see droop_pq) whose law
+    # turns away from that limit returns to holding f / |V|, not to the opposite limit
+    back = np.isinf(law) & (state != 0) & (np.sign(law) != state)
+    return np.where(back, 0, out).astype(np.int8)
 
 
 class IslandModel:
@@ -180,7 +184,9 @@ class IslandModel:
 
     Droop unit d at bus b_d, island k_d (all in pu of ``net.sn_mva``):
         P_d = p_ref_d + (f_ref_d - f_k) / mp_d,   Q_d = q_ref_d + (vm_ref_d - |V_b|) / nq_d
-    within its limits (:meth:`limit_droop`).
+    within its limits (:meth:`limit_droop`). mp_d = 0 (isochronous): f_k = f_ref_d and P_d
+    balances the island; nq_d = 0: |V_b| = vm_ref_d and Q_d balances the bus
+    (:meth:`droop_pq`; ``inv_mp``, ``inv_nq`` hold 1/mp, 1/nq with 0 for those units).
     """
 
     def __init__(self, net, ppc: dict, ppci: dict, droop: pd.DataFrame, trafo_model: str):
@@ -217,12 +223,34 @@ class IslandModel:
         self.d_island = self.bus_island[d_bus]
         self.mp = droop.mp_hz_per_mw.values * self.base_mva  # Hz per pu
         self.nq = droop.nq_pu_per_mvar.values * self.base_mva  # pu V per pu Q
+        # isochronous units (mp = 0) hold f at f_ref, voltage-holding units (nq = 0) hold
+        # |V| at vm_ref; 1/mp, 1/nq are 0 for them (never divide by mp or nq elsewhere)
+        self.iso = self.mp == 0
+        self.vfix = self.nq == 0
+        with np.errstate(divide="ignore"):
+            self.inv_mp = np.where(self.iso, 0.0, 1.0 / np.where(self.iso, 1.0, self.mp))
+            self.inv_nq = np.where(self.vfix, 0.0, 1.0 / np.where(self.vfix, 1.0, self.nq))
         self.p_ref = droop.p_ref_mw.values / self.base_mva
         self.q_ref = droop.q_ref_mvar.values / self.base_mva
         self.f_ref = droop.f_ref_hz.values.astype(float)
         self.vm_ref = droop.vm_ref_pu.values.astype(float)
         self.limits = DroopLimits.from_table(droop, self.base_mva)
         nd = len(d_bus)
+        # at most one isochronous unit per island (validate.py checks nq = 0 per bus)
+        iso_pos = np.flatnonzero(self.iso)
+        _, first_iso = np.unique(self.d_island[iso_pos], return_index=True)
+        second = np.setdiff1d(np.arange(len(iso_pos)), first_iso)
+        if len(second):
+            u = int(iso_pos[second[0]])
+            other = int(iso_pos[first_iso[np.searchsorted(
+                np.unique(self.d_island[iso_pos]), self.d_island[u])]])
+            raise input_error("droop", self.droop_index[u], "mp_hz_per_mw",
+                              f"a second isochronous unit (mp_hz_per_mw = 0) in the island of "
+                              f"row {self.droop_index[other]!r}: at most one unit per island "
+                              "can hold the frequency")
+        #: per island: the position of its isochronous unit, -1 if none
+        self.island_iso = np.full(self.n_island, -1, dtype=np.int64)
+        self.island_iso[self.d_island[iso_pos]] = iso_pos
         self.C_droop = csr_matrix((np.ones(nd), (d_bus, np.arange(nd))), shape=(nb, nd))
 
         # -- bus shunts: pandapower's GS/BS minus the elements with a frequency law
@@ -462,10 +490,33 @@ class IslandModel:
         """Injection of loads and other PQ elements per bus [pu, generator sign]."""
         return self.s_const + self.s_i * vm + self.s_z * vm * vm
 
-    def droop_pq(self, vm: np.ndarray, f_island: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """P and Q [pu] of each droop unit from its droop laws."""
-        p = self.p_ref + (self.f_ref - np.asarray(f_island)[self.d_island]) / self.mp
-        q = self.q_ref + (self.vm_ref - vm[self.d_bus]) / self.nq
+    def droop_pq(self, vm: np.ndarray, f_island: np.ndarray, p_fix=None,
+                 q_fix=None) -> tuple[np.ndarray, np.ndarray]:
+        """P and Q [pu] of each droop unit from its droop laws.
+
+            P_d = p_ref_d + (f_ref_d - f_k) / mp_d,   Q_d = q_ref_d + (vm_ref_d - |V_b|) / nq_d
+
+        An isochronous unit (mp = 0) holding its island's f at f_ref has no P law: its P is
+        whatever balances the island, ``p_fix`` [pu] (per unit, NaN where not given). Without
+        it (the unit at a P limit, f free) its law is the limit of mp -> 0: +inf where
+        f < f_ref (it asks for more), -inf where f > f_ref, p_ref at f = f_ref. Likewise a
+        voltage-holding unit (nq = 0): Q = ``q_fix`` while it holds |V| = vm_ref, else +inf
+        where |V| < vm_ref, -inf where |V| > vm_ref.
+        """
+        f_d = np.asarray(f_island, dtype=float)[self.d_island]
+        v_d = vm[self.d_bus]
+        p = self.p_ref + (self.f_ref - f_d) * self.inv_mp
+        q = self.q_ref + (self.vm_ref - v_d) * self.inv_nq
+        if self.iso.any():
+            edge = np.where(f_d < self.f_ref, np.inf, np.where(f_d > self.f_ref, -np.inf,
+                                                               self.p_ref))
+            fix = np.full(len(p), np.nan) if p_fix is None else np.asarray(p_fix, float)
+            p = np.where(self.iso, np.where(np.isfinite(fix), fix, edge), p)
+        if self.vfix.any():
+            edge = np.where(v_d < self.vm_ref, np.inf, np.where(v_d > self.vm_ref, -np.inf,
+                                                                self.q_ref))
+            fix = np.full(len(q), np.nan) if q_fix is None else np.asarray(q_fix, float)
+            q = np.where(self.vfix, np.where(np.isfinite(fix), fix, edge), q)
         return p, q
 
     # ------------------------------------------------------------------ limits
@@ -491,8 +542,12 @@ class IslandModel:
         the law; also d Q/d P of the units whose Q is held at the rating's circle."""
         lim = self.limits
         p = np.where(p_state > 0, lim.p_hi, np.where(p_state < 0, lim.p_lo, p_law))
+        # an isochronous / voltage-holding unit without its unknown P / Q has an infinite
+        # law (droop_pq): inject p_ref / q_ref rather than an infinite power
+        p = np.where(np.isfinite(p), p, self.p_ref)
         q_lo, q_hi, dlo, dhi = self.q_bounds(p)
         q = np.where(q_state > 0, q_hi, np.where(q_state < 0, q_lo, q_law))
+        q = np.where(np.isfinite(q), q, self.q_ref)
         dq_dp = np.where(q_state > 0, dhi, np.where(q_state < 0, dlo, 0.0))
         return p, q, dq_dp
 
@@ -516,74 +571,78 @@ class IslandModel:
         zero = np.zeros(nd, dtype=np.int8)
         lim = self.limits
         ps = _next_state(p_law, lim.p_lo, lim.p_hi, zero if p_state is None else p_state, tol)
+        # an isochronous / voltage-holding unit back from a limit (infinite law, see
+        # droop_pq) keeps that limit's value until its P / Q becomes the unknown again
+        old_p = zero if p_state is None else p_state
+        p_law = np.where(np.isinf(p_law) & (ps == 0),
+                         np.where(old_p > 0, lim.p_hi, np.where(old_p < 0, lim.p_lo, p_law)),
+                         p_law)
         p = np.where(ps > 0, lim.p_hi, np.where(ps < 0, lim.p_lo, p_law))
-        q_lo, q_hi, _, _ = self.q_bounds(p)
+        q_lo, q_hi, _, _ = self.q_bounds(np.where(np.isfinite(p), p, self.p_ref))
         qs = _next_state(q_law, q_lo, q_hi, zero if q_state is None else q_state, tol)
+        old_q = zero if q_state is None else q_state
+        q_law = np.where(np.isinf(q_law) & (qs == 0),
+                         np.where(old_q > 0, q_hi, np.where(old_q < 0, q_lo, q_law)), q_law)
         p, q, _ = self._apply_states(p_law, q_law, ps, qs)
         return DroopState(p=p, q=q, p_state=ps, q_state=qs)
 
     def droop_injection(self, vm: np.ndarray, f_island: np.ndarray, p_state=None,
-                        q_state=None):
+                        q_state=None, p_fix=None, q_fix=None):
         """P, Q [pu] of each unit for a fixed active set and their derivatives.
 
         ``p_state``/``q_state`` None: the active set of :meth:`limit_droop` at (vm, f).
 
-        Returns (p, q, dP/df [pu/Hz], dQ/d|V| [pu/pu], dQ/df [pu/Hz]): on the laws
-        dP/df = -1/mp and dQ/d|V| = -1/nq; at a limit 0, except that a Q held at the
-        rating's circle moves with a P on its law: dQ/df = dQ/dP * dP/df.
+        ``p_fix``, ``q_fix``: the P of isochronous and the Q of voltage-holding units
+        (:meth:`droop_pq`).
+
+        Returns (p, q, dP/df [pu/Hz], dQ/d|V| [pu/pu], dQ/df [pu/Hz], dQ/dP): on the laws
+        dP/df = -1/mp and dQ/d|V| = -1/nq (0 for mp = 0 / nq = 0); at a limit 0, except
+        that a Q held at the rating's circle moves with a P on its law: dQ/df = dQ/dP *
+        dP/df.
         """
-        p_law, q_law = self.droop_pq(vm, f_island)
+        p_law, q_law = self.droop_pq(vm, f_island, p_fix, q_fix)
         if p_state is None or q_state is None:
             st = self.limit_droop(p_law, q_law)
             p_state, q_state = st.p_state, st.q_state
         p, q, dq_dp = self._apply_states(p_law, q_law, p_state, q_state)
-        dp_df = np.where(p_state == 0, -1.0 / self.mp, 0.0)
-        dq_dvm = np.where(q_state == 0, -1.0 / self.nq, 0.0)
-        return p, q, dp_df, dq_dvm, dq_dp * dp_df
+        dp_df = np.where(p_state == 0, -self.inv_mp, 0.0)
+        dq_dvm = np.where(q_state == 0, -self.inv_nq, 0.0)
+        return p, q, dp_df, dq_dvm, dq_dp * dp_df, dq_dp
 
-    def _p_clipped_sum(self, f: np.ndarray, island: np.ndarray) -> np.ndarray:
-        """sum over the units of island[i] of clip(P_law(f[i]), p_lo, p_hi) [pu]."""
-        law = (self.p_ref + (self.f_ref - f[:, None]) / self.mp)
+    def _p_clipped_sum(self, f: np.ndarray, island: np.ndarray,
+                       droop: np.ndarray) -> np.ndarray:
+        """sum over the units of island[i] with ``droop`` True (mp > 0) of
+        clip(P_law(f[i]), p_lo, p_hi) [pu]."""
+        law = (self.p_ref + (self.f_ref - f[:, None]) * self.inv_mp)
         val = np.clip(law, self.limits.p_lo, self.limits.p_hi)
-        return np.where(self.d_island == island[:, None], val, 0.0).sum(axis=1)
+        take = (self.d_island == island[:, None]) & droop
+        return np.where(take, val, 0.0).sum(axis=1)
 
-    def balance_frequency(self, p_demand: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Island frequencies [Hz] at which the limited units supply ``p_demand`` [pu].
-
-        Solves sum_d clip(p_ref_d + (f_ref_d - f)/mp_d, p_lo_d, p_hi_d) = p_demand per
-        island exactly: the left side is continuous, non-increasing and piecewise linear in
-        f with breakpoints where a law meets a limit; the root lies on the segment between
-        the last breakpoint above and the first below the demand. Without limits this is
-        f = (sum (p_ref + f_ref/mp) - p_demand) / sum 1/mp. It is the sharing rule of the
-        nested P loop too: every unit still on its law takes its share in inverse
-        proportion to mp.
-
-        Returns:
-            (f, shortfall [pu]): shortfall = demand - sum p_hi > 0 where the demand exceeds
-            the units' limits, demand - sum p_lo < 0 below them, else 0; there f is the
-            frequency at which every unit has just reached that limit.
-        """
+    def _balance_drooping(self, demand: np.ndarray,
+                          droop: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`balance_frequency` over the drooping units ``droop`` (mp > 0) only."""
         ni = self.n_island
         lim = self.limits
         isl = self.d_island
-        demand = np.asarray(p_demand, dtype=float)
-        inv = 1.0 / self.mp
-        num = np.bincount(isl, weights=self.p_ref + self.f_ref * inv, minlength=ni)
-        f_free = (num - demand) / np.bincount(isl, weights=inv, minlength=ni)
-        if not np.isfinite(lim.p_lo).any() and not np.isfinite(lim.p_hi).any():
-            return f_free, np.zeros(ni)
-        sum_hi = np.bincount(isl, weights=lim.p_hi, minlength=ni)
-        sum_lo = np.bincount(isl, weights=lim.p_lo, minlength=ni)
+        w = droop.astype(float)
+        inv = self.inv_mp
+        num = np.bincount(isl, weights=w * (self.p_ref + self.f_ref * inv), minlength=ni)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            f_free = (num - demand) / np.bincount(isl, weights=w * inv, minlength=ni)
+        sum_hi = np.bincount(isl, weights=np.where(droop, lim.p_hi, 0.0), minlength=ni)
+        sum_lo = np.bincount(isl, weights=np.where(droop, lim.p_lo, 0.0), minlength=ni)
         shortfall = np.where(demand > sum_hi, demand - sum_hi,
                              np.where(demand < sum_lo, demand - sum_lo, 0.0))
+        if not np.isfinite(lim.p_lo[droop]).any() and not np.isfinite(lim.p_hi[droop]).any():
+            return f_free, shortfall
         with np.errstate(invalid="ignore"):
-            f_hi = self.f_ref - self.mp * (lim.p_hi - self.p_ref)  # law = p_hi here, -inf
-            f_lo = self.f_ref - self.mp * (lim.p_lo - self.p_ref)  # law = p_lo here, +inf
+            f_hi = np.where(droop, self.f_ref - self.mp * (lim.p_hi - self.p_ref), np.inf)
+            f_lo = np.where(droop, self.f_ref - self.mp * (lim.p_lo - self.p_ref), -np.inf)
         bp = np.concatenate([f_hi, f_lo])
         bp_isl = np.concatenate([isl, isl])
         keep = np.isfinite(bp)
         bp, bp_isl = bp[keep], bp_isl[keep]
-        g_bp = self._p_clipped_sum(bp, bp_isl)
+        g_bp = self._p_clipped_sum(bp, bp_isl, droop)
         above = g_bp >= demand[bp_isl]
         below = g_bp <= demand[bp_isl]
         left = np.full(ni, -np.inf)
@@ -592,10 +651,11 @@ class IslandModel:
         np.minimum.at(right, bp_isl[below], bp[below])
         fl, fr = np.isfinite(left), np.isfinite(right)
         islands = np.arange(ni)
-        g_left = self._p_clipped_sum(np.where(fl, left, 0.0), islands)
-        g_right = self._p_clipped_sum(np.where(fr, right, 0.0), islands)
-        s_left = np.bincount(isl, weights=np.where(np.isinf(lim.p_hi), inv, 0.0), minlength=ni)
-        s_right = np.bincount(isl, weights=np.where(np.isinf(lim.p_lo), inv, 0.0),
+        g_left = self._p_clipped_sum(np.where(fl, left, 0.0), islands, droop)
+        g_right = self._p_clipped_sum(np.where(fr, right, 0.0), islands, droop)
+        s_left = np.bincount(isl, weights=np.where(np.isinf(lim.p_hi), w * inv, 0.0),
+                             minlength=ni)
+        s_right = np.bincount(isl, weights=np.where(np.isinf(lim.p_lo), w * inv, 0.0),
                               minlength=ni)
         with np.errstate(divide="ignore", invalid="ignore"):
             denom = g_left - g_right
@@ -609,6 +669,53 @@ class IslandModel:
         np.maximum.at(sat_lo, isl, f_lo)
         f = np.where(shortfall > 0, sat_hi, np.where(shortfall < 0, sat_lo, f))
         return f, shortfall
+
+    def balance_frequency(self, p_demand: np.ndarray, return_p_fix: bool = False):
+        """Island frequencies [Hz] at which the limited units supply ``p_demand`` [pu].
+
+        Solves sum_d clip(p_ref_d + (f_ref_d - f)/mp_d, p_lo_d, p_hi_d) = p_demand per
+        island exactly: the left side is continuous, non-increasing and piecewise linear in
+        f with breakpoints where a law meets a limit; the root lies on the segment between
+        the last breakpoint above and the first below the demand. Without limits this is
+        f = (sum (p_ref + f_ref/mp) - p_demand) / sum 1/mp. It is the sharing rule of the
+        nested P loop too: every unit still on its law takes its share in inverse
+        proportion to mp.
+
+        An island with an isochronous unit u (mp = 0, the limit mp -> 0 of its law: a step
+        from p_hi below f_ref_u to p_lo above): f = f_ref_u and P_u = p_demand - sum of the
+        drooping units at f_ref_u when that lies within [p_lo_u, p_hi_u]; otherwise u holds
+        the limit it exceeds and the drooping units balance the rest (f free).
+
+        Returns:
+            (f, shortfall [pu]) and, with ``return_p_fix``, p_fix [pu] per unit (the P of
+            each isochronous unit that holds f, NaN elsewhere): shortfall = demand - sum
+            p_hi > 0 where the demand exceeds the units' limits, demand - sum p_lo < 0 below
+            them, else 0; there f is the frequency at which every unit has just reached
+            that limit.
+        """
+        demand = np.asarray(p_demand, dtype=float)
+        nd = len(self.d_bus)
+        p_fix = np.full(nd, np.nan)
+        droop = ~self.iso
+        if not self.iso.any():
+            f, shortfall = self._balance_drooping(demand, droop)
+            return (f, shortfall, p_fix) if return_p_fix else (f, shortfall)
+        lim = self.limits
+        has = self.island_iso >= 0
+        u = np.where(has, self.island_iso, 0)
+        islands = np.arange(self.n_island)
+        f_ref = np.where(has, self.f_ref[u], np.nan)
+        rest = demand - self._p_clipped_sum(np.where(has, f_ref, 0.0), islands, droop)
+        lo, hi = lim.p_lo[u], lim.p_hi[u]
+        holds = has & (rest >= lo) & (rest <= hi)
+        fixed = np.where(has & (rest > hi), hi, np.where(has & (rest < lo), lo, 0.0))
+        f, shortfall = self._balance_drooping(demand - np.where(holds, 0.0, fixed), droop)
+        f = np.where(holds, f_ref, f)
+        shortfall = np.where(holds, 0.0, shortfall)
+        # an island whose only unit is a limited isochronous one: f undefined, report f_ref
+        f = np.where(has & ~np.isfinite(f), f_ref, f)
+        p_fix[u[holds]] = rest[holds]
+        return (f, shortfall, p_fix) if return_p_fix else (f, shortfall)
 
     def lossless_demand(self) -> np.ndarray:
         """Active power demand [pu] of each island without losses (loads at 1 pu)."""

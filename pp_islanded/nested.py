@@ -50,6 +50,17 @@ unit holds its limit, the P loop leaves that island, and if the island still car
 is checked before the first power flow. The final state (f, V of the last power flow)
 satisfies the limit rule by construction.
 
+Isochronous units (``mp_hz_per_mw = 0``): the island's f stays at the unit's f_ref and the P
+loop gives the slack's P to the isochronous unit (the same
+:meth:`~pp_islanded.model.IslandModel.balance_frequency`, whose rule is the mp -> 0 limit of
+the droop law: P_iso = demand - sum of the drooping units at f_ref within [p_lo, p_hi]; at a
+limit the unit holds it and f follows the drooping units). Voltage-holding units
+(``nq_pu_per_mvar = 0``): the island's temporary slack is placed at the unit's bus with
+V_sb = vm_ref (no bisection in that island) and the Q loop adds the slack's Q to the unit's
+injection (Q_dg = Q_d + Q_sb) until |Q_sb| < tol_q_mvar / 10 and the other units' voltages
+settle. Refused (DroopInputError; use ``algorithm="newton"``): two such units in one island,
+and Q limits on such a unit.
+
 Design decisions:
 
 * Default slack bus (``slack_bus=None``): the bus of each island's first in-service droop
@@ -462,6 +473,33 @@ class _ZipRewrite:
 
 # ---------------------------------------------------------------------- working net
 
+def _voltage_holding_units(model: IslandModel) -> tuple[np.ndarray, np.ndarray]:
+    """The voltage-holding units (nq = 0) and their islands, for the nested method.
+
+    It places each island's slack at the bus of its nq = 0 unit with V_sb = vm_ref (no
+    bisection) and gives the slack's Q to that unit, so it supports one such unit per island
+    and no Q limits on it (``q_min_mvar``, ``q_max_mvar``, ``sn_mva``): refused otherwise.
+    """
+    units = np.flatnonzero(model.vfix)
+    isl = model.d_island[units]
+    _, first = np.unique(isl, return_index=True)
+    if len(first) < len(units):
+        u = int(units[np.setdiff1d(np.arange(len(units)), first)[0]])
+        raise input_error("droop", model.droop_index[u], "nq_pu_per_mvar",
+                          "algorithm='nested' supports one unit with nq_pu_per_mvar = 0 per "
+                          "island (its bus holds the temporary slack); use algorithm='newton'")
+    lim = model.limits
+    limited = np.isfinite(lim.q_min[units]) | np.isfinite(lim.q_max[units]) | \
+        np.isfinite(lim.sn[units])
+    if limited.any():
+        u = int(units[np.flatnonzero(limited)[0]])
+        raise input_error("droop", model.droop_index[u], "nq_pu_per_mvar",
+                          "algorithm='nested' does not support Q limits (q_min_mvar, "
+                          "q_max_mvar, sn_mva) on a unit with nq_pu_per_mvar = 0; use "
+                          "algorithm='newton'")
+    return units, isl
+
+
 def _slack_buses(net: pandapowerNet, model: IslandModel, slack_bus) -> np.ndarray:
     """The pandapower bus of each island's temporary slack (validated)."""
     ref_pp = model.ppci_to_pp_bus()[model.ref_bus]
@@ -682,22 +720,34 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
     max_it = int(options["max_iteration"])
     max_q_it = 10 * max_it * math.ceil(k)
     max_outer = int(options.get("max_outer_iteration", 200))
+    vfix_u, vfix_isl = _voltage_holding_units(model)
     slack_pp = _slack_buses(net, model, options.get("slack_bus"))
+    # an island with a voltage-holding unit (nq = 0): the slack sits at its bus at vm_ref
+    slack_pp[vfix_isl] = model.ppci_to_pp_bus()[model.d_bus[vfix_u]]
+    has_vfix = np.zeros(ni, dtype=bool)
+    has_vfix[vfix_isl] = True
     lo, hi = _search_interval(model, options)
     # Q loop tolerance: the loop's residual must not flip the sign of Q_sb the bisection
     # reads: sum_d |Q_dg - Q_d| <= tol_v * sum_d 1/nq_d  <=  tol_q / 10
-    s_mvar_per_pu = np.bincount(model.d_island, weights=base / model.nq, minlength=ni)
-    tol_v_eff = np.minimum(tol_v, 0.1 * tol_q / s_mvar_per_pu)
+    s_mvar_per_pu = np.bincount(model.d_island, weights=base * model.inv_nq, minlength=ni)
+    with np.errstate(divide="ignore"):
+        tol_v_eff = np.minimum(tol_v, 0.1 * tol_q / s_mvar_per_pu)
     hi_start = hi.copy()
     wn = _WorkingNet(net, model, options, slack_pp)
 
+    f, _, p_fix = model.balance_frequency(model.lossless_demand(), return_p_fix=True)
     if options.get("init") == "flat":
-        f = np.full(ni, model.f_nom)
-    else:
-        f = model.lossless_frequency()
+        f = np.where(model.island_iso >= 0, f, model.f_nom)
     vsb = hi.copy()
-    start = model.limit_droop(*model.droop_pq(vsb[model.bus_island], f))
+    vsb[vfix_isl] = model.vm_ref[vfix_u]
+    q_fix = np.where(model.vfix, model.q_ref, np.nan)
+    start = model.limit_droop(*model.droop_pq(vsb[model.bus_island], f, p_fix, q_fix))
     p_d, q_d = start.p, start.q
+
+    def vfix_q(q_now: np.ndarray, q_sb: np.ndarray) -> np.ndarray:
+        """Q [pu] of the nq = 0 units: their injection plus their island slack's Q (the
+        slack sits at their bus; NaN for the other units)."""
+        return np.where(model.vfix, q_now + q_sb[model.d_island] / base, np.nan)
 
     history: list[dict] = []
     state = {"V": vsb[model.bus_island].astype(complex), "f": f.copy(),
@@ -705,7 +755,7 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
 
     def power_flow(loop: str):
         V, p_sb, q_sb = wn.run(f, p_d, q_d, vsb)
-        F, _, _ = mismatch(model, V, f)
+        F, _, _ = mismatch(model, V, f, p_fix=p_fix, q_fix=vfix_q(q_d, q_sb))
         mis = float(np.max(np.maximum(np.abs(F.real), np.abs(F.imag)))) * base
         extra = {"loop": loop, "vm_slack_pu": float(vsb[0]), "p_slack_mw": float(p_sb[0]),
                  "q_slack_mvar": float(q_sb[0])}
@@ -739,13 +789,16 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
                     message = f"P loop: |P_slack| >= tol_p_mw after {max_it} power flows"
                     raise _StopError
                 demand = np.bincount(model.d_island, weights=p_d, minlength=ni) + p_sb / base
-                f_new, shortfall = model.balance_frequency(demand)
+                f_new, shortfall, p_fix_new = model.balance_frequency(demand,
+                                                                      return_p_fix=True)
                 f = np.where(open_p, f_new, f)
+                p_fix = np.where(open_p[model.d_island], p_fix_new, p_fix)
                 saturated |= open_p & (shortfall != 0)
-                p_d = model.limit_droop(*model.droop_pq(np.abs(V), f)).p
+                p_d = model.limit_droop(*model.droop_pq(np.abs(V), f, p_fix)).p
             # -- Q loop: damped droop update until the voltages settle
             vm_prev = np.abs(V)
-            q_dg = model.limit_droop(*model.droop_pq(vm_prev, f)).q
+            q_fix = vfix_q(q_d, q_sb)  # the slack's Q to the nq = 0 unit
+            q_dg = model.limit_droop(*model.droop_pq(vm_prev, f, p_fix, q_fix)).q
             for n_q in range(max_q_it + 1):
                 if n_q == max_q_it:
                     message = (f"Q loop: bus voltages still change by >= tol_vm_pu after "
@@ -754,11 +807,13 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
                 q_d = q_d + (q_dg - q_d) / k
                 V, p_sb, q_sb = power_flow("q")
                 vm = np.abs(V)
-                q_dg = model.limit_droop(*model.droop_pq(vm, f)).q
+                q_fix = vfix_q(q_d, q_sb)
+                q_dg = model.limit_droop(*model.droop_pq(vm, f, p_fix, q_fix)).q
                 dv = _island_max(np.abs(vm - vm_prev), model.bus_island, ni)
                 law = _island_max(np.abs(q_dg - q_d) * model.nq, model.d_island, ni)
                 vm_prev = vm
-                if np.all(np.maximum(dv, law) < tol_v_eff):
+                q_open = has_vfix & (np.abs(q_sb) >= 0.1 * tol_q)
+                if np.all(np.maximum(dv, law) < tol_v_eff) and not q_open.any():
                     break
             # -- outer check and bisection of the slack voltage
             open_q = np.abs(q_sb) >= tol_q
@@ -771,6 +826,9 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
                 p_units = float(p_d[model.d_island == i].sum()) * base
                 raise island_infeasible(i, p_units + float(p_sb[i]), p_units, lossless=False,
                                         algorithm="nested", iterations=wn.n_pf, f_hz=f)
+            open_q &= ~has_vfix  # V_sb = vm_ref of the nq = 0 unit: no bisection there
+            if not open_q.any():
+                continue  # only the P loop or an nq = 0 island's Q loop is still open
             stuck = open_q & (q_sb < 0) & (vsb >= hi_start)
             if stuck.any():
                 message = (f"Q_slack < 0 at the top of the slack-voltage search interval "
@@ -798,12 +856,13 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
         message = f"an inner pandapower power flow did not converge ({err})"
 
     V, f = state["V"], state["f"]  # the last power flow's state
-    F, _, _ = mismatch(model, V, f)
+    q_fix = vfix_q(q_d, state["q_sb"])
+    F, _, _ = mismatch(model, V, f, p_fix=p_fix, q_fix=q_fix)
     absF = np.maximum(np.abs(F.real), np.abs(F.imag))
     finite = np.all(np.isfinite(absF))
     worst = int(np.argmax(np.where(np.isfinite(absF), absF, np.inf))) if model.n_bus else 0
     mis = float(absF[worst]) * base if model.n_bus else 0.0
-    final = model.limit_droop(*model.droop_pq(np.abs(V), f))
+    final = model.limit_droop(*model.droop_pq(np.abs(V), f, p_fix, q_fix))
     if converged:
         # every bus without slack or droop unit must balance in the model too
         plain = np.ones(model.n_bus, dtype=bool)
@@ -829,7 +888,8 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
         max_mismatch_mva=mis, worst_bus=worst, history=history_frame(history),
         elapsed_s=time.perf_counter() - t0, algorithm="nested", message=message,
         p_state=final.p_state, q_state=final.q_state,
-        extra={"outer_iterations": outer, "slack_bus": slack_pp, "vm_slack_pu": vsb,
+        extra={"p_fix": p_fix, "q_fix": np.where(model.vfix, final.q, np.nan),
+               "outer_iterations": outer, "slack_bus": slack_pp, "vm_slack_pu": vsb,
                "search_interval_pu": (lo, hi), "p_slack_mw": state["p_sb"],
                "q_slack_mvar": state["q_sb"], "k": k})
 

@@ -14,6 +14,15 @@ the diagonal (d S_load/d|V| = s_i + 2 s_z |V|, dQ_d/d|V| = -1/nq_d), and one col
 island: dF/df_k = diag(V) conj(dY/df V) on island k's rows, plus 1/mp_d on the P rows of its
 units. Solved with sparse LU (``scipy.sparse.linalg.spsolve``).
 
+Isochronous units (``mp_hz_per_mw = 0``, at most one per island) and voltage-holding units
+(``nq_pu_per_mvar = 0``, at most one per bus): while an isochronous unit is off its P limits
+its island's f_k is fixed at its f_ref and its P (pu) takes f_k's place in the unknowns (the
+column dF_P/dP_iso = -1 at its bus, -j dQ/dP on the Q row where its Q sits on its rating's
+circle; no dY/df term, f being fixed); while a voltage-holding unit is off its Q limits its
+bus |V| is fixed at vm_ref and its Q takes |V|'s place (dF_Q/dQ = -1 at its bus). At a limit
+the unit injects the limit and f_k (|V|) is an unknown again; the active set below decides,
+with the rule of :meth:`~pp_islanded.model.IslandModel.limit_droop`.
+
 Droop limits (``p_min_mw``, ``p_max_mw``, ``q_min_mvar``, ``q_max_mvar``, ``sn_mva``): an
 active-set loop around the Newton solve, like pandapower's ``enforce_q_lims`` but in both
 directions. The active set (:class:`pp_islanded.model.DroopState`) starts from the limit rule
@@ -58,16 +67,17 @@ def _dsbus_dv(use_numba: bool):
 
 
 def mismatch(model: IslandModel, V: np.ndarray, f_island: np.ndarray, Ybus=None,
-             p_state=None, q_state=None):
+             p_state=None, q_state=None, p_fix=None, q_fix=None):
     """Complex bus mismatch F [pu] and the droop units' (P, Q) [pu] at (V, f).
 
     The units inject per the active set ``p_state``, ``q_state``; None: the limit rule at
-    (V, f) (:meth:`~pp_islanded.model.IslandModel.limit_droop`).
+    (V, f) (:meth:`~pp_islanded.model.IslandModel.limit_droop`). ``p_fix``, ``q_fix`` [pu]:
+    the P of isochronous and the Q of voltage-holding units (NaN where not holding).
     """
     if Ybus is None:
         Ybus = model.ybus(f_island)
     vm = np.abs(V)
-    p_d, q_d = model.droop_injection(vm, f_island, p_state, q_state)[:2]
+    p_d, q_d = model.droop_injection(vm, f_island, p_state, q_state, p_fix, q_fix)[:2]
     s_spec = model.load_injection(vm) + model.C_droop @ (p_d + 1j * q_d)
     return V * np.conj(Ybus @ V) - s_spec, p_d, q_d
 
@@ -86,8 +96,8 @@ def initial_state(model: IslandModel, init: str, start: dict | None = None):
         f = np.full(model.n_island, model.f_nom)
         va = dc_angles(model, f, with_load=False)
     else:
-        f = model.lossless_frequency()
-        va = dc_angles(model, f)
+        f, _, p_fix = model.balance_frequency(model.lossless_demand(), return_p_fix=True)
+        va = dc_angles(model, f, p_fix=p_fix)
     if init == "results" and start is not None:
         ok = np.isfinite(start["vm"]) & np.isfinite(start["va"])
         vm[ok] = start["vm"][ok]
@@ -109,7 +119,8 @@ def initial_state(model: IslandModel, init: str, start: dict | None = None):
     return vm, va, f
 
 
-def dc_angles(model: IslandModel, f_island: np.ndarray, with_load: bool = True) -> np.ndarray:
+def dc_angles(model: IslandModel, f_island: np.ndarray, with_load: bool = True,
+              p_fix=None) -> np.ndarray:
     """Voltage angles [rad] of a DC power flow at the droop units' lossless dispatch.
 
     B theta = P - P_shift (pandapower's ``makeBdc``), theta = 0 at each island's reference.
@@ -120,7 +131,7 @@ def dc_angles(model: IslandModel, f_island: np.ndarray, with_load: bool = True) 
     p = np.zeros(nb)
     if with_load:
         p = model.load_injection(ones).real - model.gs
-        p = p + model.C_droop @ model.limit_droop(*model.droop_pq(ones, f_island)).p
+        p = p + model.C_droop @ model.limit_droop(*model.droop_pq(ones, f_island, p_fix)).p
     Bbus, _, Pbusinj, _, _ = makeBdc(model.ppci["bus"], model.ppci["branch"])
     pvpq = np.setdiff1d(np.arange(nb), model.ref_bus)
     va = np.zeros(nb)
@@ -161,12 +172,38 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
     npvpq = len(pvpq)
     rows_f = np.arange(nb)
     tol_state = tolerance_mva / base
-    state = model.limit_droop(*model.droop_pq(vm, f), tol=tol_state)
+    # isochronous units (mp = 0) holding f: their P replaces f_k in the unknowns; units
+    # with nq = 0 holding |V|: their Q replaces |V| of their bus (validate.py: at most one
+    # per bus). p_fix / q_fix hold those unknowns (NaN for units not holding).
+    iso_u = np.flatnonzero(model.iso)
+    vfix_u = np.flatnonzero(model.vfix)
+    p_fix = model.balance_frequency(model.lossless_demand(), return_p_fix=True)[2]
+    q_fix = np.where(model.vfix, model.q_ref, np.nan)
+    state = model.limit_droop(*model.droop_pq(vm, f, p_fix, q_fix), tol=tol_state)
     p_state, q_state = state.p_state, state.q_state
     # an island without a unit on its P law has no frequency equation: start its units on
     # their laws (e.g. init="flat", f = net.f_hz, below every unit's p_min)
     free = np.bincount(model.d_island, weights=(p_state == 0), minlength=ni)
     p_state = np.where(free[model.d_island] == 0, 0, p_state).astype(np.int8)
+    hold_isl = np.zeros(ni, dtype=bool)
+    hold_bus = np.zeros(nb, dtype=bool)
+
+    def hold(p_now, q_now):
+        """Fix f / |V| where an isochronous / voltage-holding unit is off its limits;
+        its P / Q (from ``p_now`` / ``q_now`` where not yet known) becomes the unknown."""
+        nonlocal p_fix, q_fix
+        on_p = model.iso & (p_state == 0)
+        on_q = model.vfix & (q_state == 0)
+        p_fix = np.where(on_p, np.where(np.isfinite(p_fix), p_fix, p_now), np.nan)
+        q_fix = np.where(on_q, np.where(np.isfinite(q_fix), q_fix, q_now), np.nan)
+        hold_isl[:] = False
+        hold_isl[model.d_island[on_p]] = True
+        f[model.d_island[on_p]] = model.f_ref[on_p]
+        hold_bus[:] = False
+        hold_bus[model.d_bus[on_q]] = True
+        vm[model.d_bus[on_q]] = model.vm_ref[on_q]
+
+    hold(model.p_ref, model.q_ref)
     max_passes = 2 * len(model.d_bus) + 10
     seen: set[bytes] = set()
     one_at_a_time = False
@@ -182,7 +219,8 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
         while True:
             V = vm * np.exp(1j * va)
             Ybus, dY = model.ybus_and_derivative(f)
-            p_d, q_d, dp_df, dq_dvm, dq_df = model.droop_injection(vm, f, p_state, q_state)
+            p_d, q_d, dp_df, dq_dvm, dq_df, dq_dp = model.droop_injection(
+                vm, f, p_state, q_state, p_fix, q_fix)
             s_spec = model.load_injection(vm) + model.C_droop @ (p_d + 1j * q_d)
             F = V * np.conj(Ybus @ V) - s_spec
             absF = np.maximum(np.abs(F.real), np.abs(F.imag))
@@ -206,9 +244,19 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
             dS_dVm, dS_dVa = dSbus_dV(Ybus, V)
             diag_vm = model.s_i + 2.0 * model.s_z * vm + 1j * (model.C_droop @ dq_dvm)
             dF_dVm = dS_dVm - csr_matrix((diag_vm, (rows_f, rows_f)), shape=(nb, nb))
+            if hold_bus.any():  # |V_b| fixed: the column of Q_b, dF_Q/dQ_b = -1
+                keep = csr_matrix(((~hold_bus).astype(float), (rows_f, rows_f)),
+                                  shape=(nb, nb))
+                dF_dVm = dF_dVm @ keep - csr_matrix((1j * hold_bus, (rows_f, rows_f)),
+                                                    shape=(nb, nb))
             dF_dVa = dS_dVa.tocsc()[:, pvpq]
-            dF_df = csr_matrix((V * np.conj(dY @ V) - model.C_droop @ (dp_df + 1j * dq_df),
-                                (rows_f, model.bus_island)), shape=(nb, ni))
+            col_f = V * np.conj(dY @ V) - model.C_droop @ (dp_df + 1j * dq_df)
+            col_f = np.where(hold_isl[model.bus_island], 0.0, col_f)  # f_k fixed there
+            on_p = iso_u[p_state[iso_u] == 0]  # dF/dP_iso = -(1 + j dQ/dP) at its bus
+            dF_df = csr_matrix((np.concatenate([col_f, -(1.0 + 1j * dq_dp[on_p])]),
+                                (np.concatenate([rows_f, model.d_bus[on_p]]),
+                                 np.concatenate([model.bus_island, model.d_island[on_p]]))),
+                               shape=(nb, ni))
             J = bmat([[dF_dVa.real, dF_dVm.real, dF_df.real],
                       [dF_dVa.imag, dF_dVm.imag, dF_df.imag]], format="csc")
             with warnings.catch_warnings():
@@ -222,8 +270,12 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
                 message = "singular Jacobian (non-finite Newton step)"
                 break
             va[pvpq] += dx[:npvpq]
-            vm += dx[npvpq:npvpq + nb]
-            f = f + dx[npvpq + nb:]
+            d_vm = dx[npvpq:npvpq + nb]
+            d_f = dx[npvpq + nb:]
+            vm += np.where(hold_bus, 0.0, d_vm)
+            f = f + np.where(hold_isl, 0.0, d_f)
+            p_fix[iso_u] += d_f[model.d_island[iso_u]]  # NaN stays NaN (not holding)
+            q_fix[vfix_u] += d_vm[model.d_bus[vfix_u]]
             it += 1
             it_pass += 1
             if np.any(f <= 0) or np.any(vm <= 0):
@@ -232,7 +284,8 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
         if not converged or not model.limits.any:
             break
         # -- active set: the limit rule at the solved state (hysteresis tolerance_mva)
-        new = model.limit_droop(*model.droop_pq(vm, f), p_state, q_state, tol=tol_state)
+        new = model.limit_droop(*model.droop_pq(vm, f, p_fix, q_fix), p_state, q_state,
+                                tol=tol_state)
         changed = (new.p_state != p_state) | (new.q_state != q_state)
         if not changed.any():
             break
@@ -251,9 +304,11 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
                        f"Newton solves")
             break
         p_state, q_state = new.p_state, new.q_state
+        hold(p_d, q_d)
     if not converged:
         message += model.q_saturation_note(q_state, q_d)
     return Solution(V=vm * np.exp(1j * va), f_island=f, converged=converged, iterations=it,
                     max_mismatch_mva=mis, worst_bus=worst, history=history_frame(history),
                     elapsed_s=time.perf_counter() - t0, algorithm="newton", message=message,
-                    p_state=p_state, q_state=q_state, extra={"limit_passes": passes})
+                    p_state=p_state, q_state=q_state,
+                    extra={"limit_passes": passes, "p_fix": p_fix, "q_fix": q_fix})

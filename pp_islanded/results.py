@@ -107,7 +107,8 @@ def write_results(net, model: IslandModel, sol: Solution) -> None:
     nd = len(model.d_bus)
     p_state = sol.p_state if sol.p_state is not None else np.zeros(nd, dtype=np.int8)
     q_state = sol.q_state if sol.q_state is not None else np.zeros(nd, dtype=np.int8)
-    p_d, q_d = model.droop_injection(np.abs(V), f, p_state, q_state)[:2]
+    p_d, q_d = model.droop_injection(np.abs(V), f, p_state, q_state,
+                                     sol.extra.get("p_fix"), sol.extra.get("q_fix"))[:2]
     p_d, q_d = p_d * base, q_d * base
     res_bus_p, res_bus_q = _element_bus_sums(net)
     bus_pos = pd.Index(net.bus.index)

@@ -117,9 +117,11 @@ def runpp_droop(
         f   = f_ref_hz[d]  - mp_hz_per_mw[d]   * (P_d - p_ref_mw[d])
         |V| = vm_ref_pu[d] - nq_pu_per_mvar[d] * (Q_d - q_ref_mvar[d])
 
-    or holds the limit its law asks to exceed (``p_min_mw``, ``p_max_mw``, ``q_min_mvar``,
-    ``q_max_mvar``, ``sn_mva``; :meth:`pp_islanded.model.IslandModel.limit_droop`), with
-    line and transformer reactances and susceptances evaluated at f
+    (``mp_hz_per_mw = 0``: the unit holds f = f_ref_hz, ``nq_pu_per_mvar = 0``: it holds
+    |V| = vm_ref_pu at its bus) or holds the limit its law asks to exceed (``p_min_mw``,
+    ``p_max_mw``, ``q_min_mvar``, ``q_max_mvar``, ``sn_mva``;
+    :meth:`pp_islanded.model.IslandModel.limit_droop`), with line and transformer
+    reactances and susceptances evaluated at f
     (:mod:`pp_islanded.model`). Islands without a droop unit are de-energised (NaN results
     and a warning), like pandapower's unsupplied buses.
 

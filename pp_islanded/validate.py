@@ -141,11 +141,13 @@ def validate_net(net) -> pd.DataFrame:
                                                     f"{raw.at[row]!r}")
         numeric[column] = values
     for column in ("mp_hz_per_mw", "nq_pu_per_mvar"):
-        bad = numeric[column] <= 0
+        bad = numeric[column] < 0
         if bad.any():
             row = active.index[bad][0]
-            raise input_error("droop", row, column, f"droop gain must be > 0, got "
+            raise input_error("droop", row, column, f"droop gain must be >= 0 (0: the unit "
+                                                    f"holds f_ref_hz / vm_ref_pu), got "
                                                     f"{numeric[column][bad][0]!r}")
+    _validate_voltage_holding(active, bus_int, numeric)
     f_lo, f_hi = F_REF_BAND[0] * net.f_hz, F_REF_BAND[1] * net.f_hz
     bad = (numeric["f_ref_hz"] < f_lo) | (numeric["f_ref_hz"] > f_hi)
     if bad.any():
@@ -186,6 +188,32 @@ def validate_net(net) -> pd.DataFrame:
     for column, values in limits.items():
         out[column] = values
     return out
+
+
+def _validate_voltage_holding(active: pd.DataFrame, bus_int: np.ndarray,
+                              numeric: dict[str, np.ndarray]) -> None:
+    """At most one unit with ``nq_pu_per_mvar = 0`` (it holds its bus at vm_ref_pu) per bus.
+
+    Two at one bus with different vm_ref_pu contradict each other; two with the same
+    vm_ref_pu leave their Q split undetermined, which is not supported either. (At most one
+    isochronous unit per island is checked by the island model, which knows the islands.)
+    """
+    hold = np.flatnonzero(numeric["nq_pu_per_mvar"] == 0)
+    if len(hold) < 2:
+        return
+    _, first = np.unique(bus_int[hold], return_index=True)
+    second = np.setdiff1d(np.arange(len(hold)), first)
+    if not len(second):
+        return
+    i = int(hold[second[0]])
+    j = int(hold[np.flatnonzero(bus_int[hold] == bus_int[i])[0]])
+    vm_i, vm_j = numeric["vm_ref_pu"][i], numeric["vm_ref_pu"][j]
+    why = (f"holds bus {bus_int[i]} at vm_ref_pu = {vm_i:g} pu, row {active.index[j]!r} at "
+           f"{vm_j:g} pu: contradictory voltage set-points" if vm_i != vm_j else
+           f"a second unit with nq_pu_per_mvar = 0 at bus {bus_int[i]} (row "
+           f"{active.index[j]!r}): their reactive power split is undetermined; give one of "
+           "them nq_pu_per_mvar > 0 or merge them")
+    raise input_error("droop", active.index[i], "nq_pu_per_mvar", why)
 
 
 def _validate_limits(active: pd.DataFrame) -> dict[str, np.ndarray]:

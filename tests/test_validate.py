@@ -42,9 +42,12 @@ def test_nan_inf_non_numeric_values(cigre, column, value):
 
 
 @pytest.mark.parametrize("column", ["mp_hz_per_mw", "nq_pu_per_mvar"])
-def test_negative_or_zero_gains(cigre, column):
+def test_negative_gains_refused_zero_accepted(cigre, column):
     cigre.droop.loc[0, column] = -1.0
-    check(cigre, rf"net\.droop row 0, column '{column}': droop gain must be > 0")
+    check(cigre, rf"net\.droop row 0, column '{column}': droop gain must be >= 0")
+    cigre.droop.loc[0, column] = 0.0  # isochronous / voltage-holding unit
+    ppi.runpp_droop(cigre)
+    assert cigre.converged
 
 
 def test_implausible_set_points(cigre):
