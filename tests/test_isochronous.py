@@ -241,3 +241,31 @@ def test_isochronous_only_unit_infeasible(algorithm):
     net.droop.loc[DG4, "p_max_mw"] = 0.1
     with pytest.raises(ppi.IslandInfeasible, match=r"by 0\.0938 MW"):
         ppi.runpp_droop(net, algorithm=algorithm)
+
+
+@pytest.mark.parametrize("changes", [
+    # isochronous DG4 holding 50 Hz with its Q on its rating's circle (dQ/dP_iso column)
+    {(DG4, "mp_hz_per_mw"): 0.0, (DG4, "f_ref_hz"): 50.0, (DG4, "sn_mva"): 0.1012},
+    # isochronous DG4 holding 50 Hz at q_max
+    {(DG4, "mp_hz_per_mw"): 0.0, (DG4, "f_ref_hz"): 50.0, (DG4, "q_max_mvar"): 0.005},
+    # a voltage-holding unit at p_max
+    {(2, "nq_pu_per_mvar"): 0.0, (2, "p_max_mw"): 0.02},
+    # isochronous DG4, voltage-holding DG1 and DG2 at p_max
+    {(DG4, "mp_hz_per_mw"): 0.0, (DG4, "f_ref_hz"): 50.0, (0, "nq_pu_per_mvar"): 0.0,
+     (0, "vm_ref_pu"): 1.01, (1, "p_max_mw"): 0.01},
+], ids=["iso-sn-circle", "iso-q-max", "vfix-p-max", "iso-vfix-p-max"])
+def test_combinations_with_limits_agree(changes):
+    def make():
+        net = ppi.networks.cigre_lv_residential_island()
+        for (row, column), value in changes.items():
+            net.droop.loc[row, column] = value
+        return net
+
+    for net in solve_both(make).values():
+        d, r = net.droop, net.res_droop
+        free_p = ~(r.at_p_max | r.at_p_min).values
+        assert law_error_hz(net)[free_p].max() < 1e-9
+        hold = (d.nq_pu_per_mvar == 0).values & ~(r.at_q_max | r.at_q_min).values
+        assert np.abs(r.vm_pu.values[hold] - d.vm_ref_pu.values[hold]).max(initial=0) < 1e-12
+        if (d.mp_hz_per_mw == 0).any() and not r.at_p_max.at[DG4]:
+            assert net.res_island.f_hz.iloc[0] == 50.0
