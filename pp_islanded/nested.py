@@ -114,6 +114,7 @@ import copy
 import math
 import numbers
 import time
+import warnings
 
 import numpy as np
 import pandapower as pp
@@ -723,7 +724,13 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
     vfix_u, vfix_isl = _voltage_holding_units(model)
     slack_pp = _slack_buses(net, model, options.get("slack_bus"))
     # an island with a voltage-holding unit (nq = 0): the slack sits at its bus at vm_ref
-    slack_pp[vfix_isl] = model.ppci_to_pp_bus()[model.d_bus[vfix_u]]
+    vfix_bus = model.ppci_to_pp_bus()[model.d_bus[vfix_u]]
+    moved = slack_pp[vfix_isl] != vfix_bus
+    if options.get("slack_bus") is not None and moved.any():
+        warnings.warn(f"option 'slack_bus' ignored in island(s) {vfix_isl[moved].tolist()}: "
+                      f"the temporary slack sits at the voltage-holding (nq = 0) unit's bus "
+                      f"{vfix_bus[moved].tolist()}", UserWarning, stacklevel=3)
+    slack_pp[vfix_isl] = vfix_bus
     has_vfix = np.zeros(ni, dtype=bool)
     has_vfix[vfix_isl] = True
     lo, hi = _search_interval(model, options)

@@ -345,3 +345,10 @@ def test_voltage_dependent_load_at_the_slack_bus():
     np.testing.assert_allclose(net.res_bus.vm_pu[live], newton.res_bus.vm_pu[live], atol=1e-6)
     assert abs(net.res_island.f_hz.iloc[0] - newton.res_island.f_hz.iloc[0]) < 1e-5
     np.testing.assert_allclose(net.res_droop.q_mvar, newton.res_droop.q_mvar, atol=1e-5)
+
+
+def test_slack_bus_option_yields_to_a_voltage_holding_unit(cigre):
+    cigre.droop.loc[2, "nq_pu_per_mvar"] = 0.0  # DG3 holds its bus voltage
+    with pytest.warns(UserWarning, match="'slack_bus' ignored"):
+        ppi.runpp_droop(cigre, algorithm="nested", slack_bus=int(cigre.droop.bus.iloc[0]))
+    assert cigre.res_bus.vm_pu.at[cigre.droop.bus.iloc[2]] == pytest.approx(1.0, abs=1e-9)
