@@ -11,6 +11,8 @@ from pp_islanded.create import (
     create_droop,
     create_droop_from_limits,
     create_droops,
+    create_load_dependencies,
+    create_load_dependency,
     droop_gains_from_limits,
 )
 from pp_islanded.exceptions import DroopInputError, IslandedNotConverged, IslandInfeasible
@@ -38,6 +40,8 @@ __all__ = [
     "create_droop",
     "create_droop_from_limits",
     "create_droops",
+    "create_load_dependencies",
+    "create_load_dependency",
     "default_options",
     "droop_gains_from_limits",
     "networks",

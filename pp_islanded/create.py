@@ -271,3 +271,85 @@ def create_droop_from_limits(
                         f_ref_hz=f_max_hz if f_ref_hz is None else f_ref_hz,
                         vm_ref_pu=vm_ref_pu, name=name, index=index,
                         in_service=in_service, **kwargs)
+
+
+# ---------------------------------------------------------------------- load dependencies
+
+#: Columns of ``net.load_dependency`` and their dtypes.
+LOAD_DEPENDENCY_COLUMNS = {
+    "load": "uint32",
+    "vm_exponent_p": "float64",
+    "vm_exponent_q": "float64",
+    "kpf": "float64",
+    "kqf": "float64",
+    "in_service": "bool",
+}
+
+
+def empty_load_dependency_table() -> pd.DataFrame:
+    """An empty ``net.load_dependency`` table with the package's columns and dtypes."""
+    return pd.DataFrame({c: pd.Series(dtype=d) for c, d in LOAD_DEPENDENCY_COLUMNS.items()})
+
+
+def create_load_dependencies(
+    net: pandapowerNet,
+    loads: Sequence[int],
+    vm_exponent_p: float | Sequence[float] = 0.0,
+    vm_exponent_q: float | Sequence[float] = 0.0,
+    kpf: float | Sequence[float] = 0.0,
+    kqf: float | Sequence[float] = 0.0,
+    index: Sequence[int] | None = None,
+    in_service: bool | Sequence[bool] = True,
+) -> np.ndarray:
+    """Make pandapower loads voltage- and frequency-dependent (rows of
+    ``net.load_dependency``, at most one per load). Such a load draws
+
+        P = p_mw * scaling * vm^vm_exponent_p * (1 + kpf * (f - f_nom) / f_nom)   [MW]
+        Q = q_mvar * scaling * vm^vm_exponent_q * (1 + kqf * (f - f_nom) / f_nom)  [MVAr]
+
+    with vm [pu] the voltage of its bus and f [Hz] its island's frequency; this replaces the
+    load's ZIP fractions (``const_i_*_percent``, ``const_z_*_percent``). Exponent 0, 1, 2:
+    constant power, current, impedance; kpf, kqf [pu/pu] are the relative frequency
+    sensitivities.
+
+    Returns:
+        The indices of the new rows.
+    """
+    loads = np.atleast_1d(np.asarray(loads, dtype=np.int64))
+    n = len(loads)
+    if "load_dependency" not in net or not isinstance(net["load_dependency"], pd.DataFrame):
+        net["load_dependency"] = empty_load_dependency_table()
+    table = net["load_dependency"]
+    if index is None:
+        start = int(table.index.max()) + 1 if len(table) else 0
+        index = np.arange(start, start + n, dtype=np.int64)
+    index = np.atleast_1d(np.asarray(index, dtype=np.int64))
+    entries = {
+        "load": loads.astype("uint32"),
+        "vm_exponent_p": np.broadcast_to(np.asarray(vm_exponent_p, dtype=float), n),
+        "vm_exponent_q": np.broadcast_to(np.asarray(vm_exponent_q, dtype=float), n),
+        "kpf": np.broadcast_to(np.asarray(kpf, dtype=float), n),
+        "kqf": np.broadcast_to(np.asarray(kqf, dtype=float), n),
+        "in_service": np.broadcast_to(np.asarray(in_service, dtype=bool), n),
+    }
+    new = pd.DataFrame(entries, index=pd.Index(index))
+    out = pd.concat([table, new]) if len(table) else new
+    net["load_dependency"] = out.astype(LOAD_DEPENDENCY_COLUMNS)
+    return index
+
+
+def create_load_dependency(
+    net: pandapowerNet,
+    load: int,
+    vm_exponent_p: float = 0.0,
+    vm_exponent_q: float = 0.0,
+    kpf: float = 0.0,
+    kqf: float = 0.0,
+    index: int | None = None,
+    in_service: bool = True,
+) -> int:
+    """One row of ``net.load_dependency``; see :func:`create_load_dependencies`."""
+    idx = create_load_dependencies(net, [load], vm_exponent_p, vm_exponent_q, kpf, kqf,
+                                   index=None if index is None else [index],
+                                   in_service=in_service)
+    return int(idx[0])

@@ -181,6 +181,11 @@ class IslandModel:
     Loads: each bus carries its injection ``S_spec(V) = s_const + s_i*|V| + s_z*|V|^2``
     [pu, generator sign], summed over the loads *with their own* ZIP fractions (not
     pandapower's per-bus average of fractions, which is wrong when a bus mixes loads).
+    Loads with a row in ``net.load_dependency`` (:func:`pp_islanded.create_load_dependencies`)
+    instead draw, each on its own (arrays ``dep_*`` over those loads, not per bus),
+    P_l = p0_l |V_b|^ep_l (1 + kpf_l (f_k - f_nom)/f_nom), Q_l likewise with eq_l, kqf_l
+    (p0, q0 = p_mw, q_mvar * scaling [pu]); :meth:`load_injection` adds them and
+    :meth:`dependent_injection` gives the Jacobian's d/d|V| and d/df terms.
 
     Droop unit d at bus b_d, island k_d (all in pu of ``net.sn_mva``):
         P_d = p_ref_d + (f_ref_d - f_k) / mp_d,   Q_d = q_ref_d + (vm_ref_d - |V_b|) / nq_d
@@ -272,8 +277,9 @@ class IslandModel:
         self.s_const = -(bus[:, PD] + 1j * bus[:, QD]) / self.base_mva
         self.s_i = np.zeros(nb, dtype=complex)
         self.s_z = np.zeros(nb, dtype=complex)
+        dep_rows = self._load_dependencies(net, lookup)
         if net["_options"]["voltage_depend_loads"] and len(net.load):
-            self._voltage_dependent_loads(net, lookup)
+            self._voltage_dependent_loads(net, lookup, dep_rows)
 
         self._ybus_structure()
 
@@ -352,9 +358,86 @@ class IslandModel:
         np.add.at(out, aux[ok], -(q * v_ratio)[ok])
         return out
 
-    def _voltage_dependent_loads(self, net, lookup):
+    def _load_dependencies(self, net, lookup) -> np.ndarray:
+        """Per-load exponent / frequency loads of ``net.load_dependency`` (arrays over the
+        dependent loads; see :meth:`dependent_loads`). Their p0 = p_mw * scaling is taken
+        out of s_const (pandapower's PD/QD hold it). Returns the positions in ``net.load``
+        of the dependent loads (in service or not), which the ZIP model must skip."""
+        nb = self.n_bus
+        self.dep_bus = np.zeros(0, dtype=np.int64)
+        self.dep_load = np.zeros(0, dtype=np.int64)
+        self.dep_p0 = self.dep_q0 = self.dep_ep = self.dep_eq = np.zeros(0)
+        self.dep_kpf = self.dep_kqf = np.zeros(0)
+        table = net.get("load_dependency")
+        if not isinstance(table, pd.DataFrame) or not len(table) or not len(net.load):
+            return np.zeros(0, dtype=np.int64)
+        dep = table[table.in_service.values.astype(bool)]
+        pos = net.load.index.get_indexer(dep["load"].values.astype(np.int64))
         load = net.load
-        active = net["_is_elements"]["load"].astype(bool)
+        active = net["_is_elements"]["load"].astype(bool)[pos]
+        bus = lookup[load.bus.values.astype(np.int64)[pos]]
+        active &= bus < nb
+        self.dep_load = pos[active]
+        self.dep_bus = bus[active]
+        scale = load.scaling.values[pos][active].astype(float)
+        self.dep_p0 = load.p_mw.values[pos][active].astype(float) * scale / self.base_mva
+        self.dep_q0 = load.q_mvar.values[pos][active].astype(float) * scale / self.base_mva
+        self.dep_ep = dep.vm_exponent_p.values[active].astype(float)
+        self.dep_eq = dep.vm_exponent_q.values[active].astype(float)
+        self.dep_kpf = dep.kpf.values[active].astype(float)
+        self.dep_kqf = dep.kqf.values[active].astype(float)
+        self.s_const += (np.bincount(self.dep_bus, weights=self.dep_p0, minlength=nb)
+                         + 1j * np.bincount(self.dep_bus, weights=self.dep_q0, minlength=nb))
+        return pos
+
+    def dependent_loads(self, vm: np.ndarray, f_island=None, derivative: bool = False):
+        """Draw [pu, consumption sign] of each dependent load at bus voltages ``vm`` [pu]
+        and island frequencies ``f_island`` [Hz] (None: f_nom):
+
+            P_l = p0_l vm_b^ep_l (1 + kpf_l (f_k - f_nom)/f_nom),  likewise Q_l with eq, kqf
+
+        With ``derivative`` also d(P + jQ)/d|V_b| and d(P + jQ)/df_k per load.
+        """
+        v = vm[self.dep_bus]
+        if f_island is None:
+            df = np.zeros(len(v))
+        else:
+            df = (np.asarray(f_island, dtype=float)[self.bus_island[self.dep_bus]]
+                  - self.f_nom) / self.f_nom
+        vp = v ** self.dep_ep
+        vq = v ** self.dep_eq
+        fp = 1.0 + self.dep_kpf * df
+        fq = 1.0 + self.dep_kqf * df
+        s = self.dep_p0 * vp * fp + 1j * self.dep_q0 * vq * fq
+        if not derivative:
+            return s
+        with np.errstate(divide="ignore", invalid="ignore"):
+            dvp = np.where(self.dep_ep == 0, 0.0, self.dep_ep * vp / v)
+            dvq = np.where(self.dep_eq == 0, 0.0, self.dep_eq * vq / v)
+        ds_dvm = self.dep_p0 * dvp * fp + 1j * self.dep_q0 * dvq * fq
+        ds_df = (self.dep_p0 * vp * self.dep_kpf
+                 + 1j * self.dep_q0 * vq * self.dep_kqf) / self.f_nom
+        return s, ds_dvm, ds_df
+
+    def _per_bus(self, values: np.ndarray) -> np.ndarray:
+        nb = self.n_bus
+        return (np.bincount(self.dep_bus, weights=values.real, minlength=nb)
+                + 1j * np.bincount(self.dep_bus, weights=values.imag, minlength=nb))
+
+    def dependent_injection(self, vm: np.ndarray, f_island=None):
+        """Injection of the dependent loads per bus [pu, generator sign] and its
+        derivatives: (S, dS/d|V_b| per bus (the Jacobian's diagonal), dS/df per bus (in
+        the column of the bus's island))."""
+        if not len(self.dep_bus):
+            z = np.zeros(self.n_bus, dtype=complex)
+            return z, z, z
+        s, dv, dfk = self.dependent_loads(vm, f_island, derivative=True)
+        return -self._per_bus(s), -self._per_bus(dv), -self._per_bus(dfk)
+
+    def _voltage_dependent_loads(self, net, lookup, skip: np.ndarray):
+        load = net.load
+        active = net["_is_elements"]["load"].astype(bool).copy()
+        active[skip] = False  # dependent loads follow net.load_dependency instead
         bus = lookup[load.bus.values.astype(np.int64)]
         active &= bus < self.n_bus
         p0 = (load.p_mw.values * load.scaling.values)[active] / self.base_mva
@@ -486,9 +569,15 @@ class IslandModel:
         return vf * np.conj(yff * vf + yft * vt), vt * np.conj(ytf * vf + ytt * vt)
 
     # ------------------------------------------------------------------ injections
-    def load_injection(self, vm: np.ndarray) -> np.ndarray:
-        """Injection of loads and other PQ elements per bus [pu, generator sign]."""
-        return self.s_const + self.s_i * vm + self.s_z * vm * vm
+    def load_injection(self, vm: np.ndarray, f_island=None) -> np.ndarray:
+        """Injection of loads and other PQ elements per bus [pu, generator sign] at bus
+        voltages ``vm`` [pu] and island frequencies ``f_island`` [Hz] (None: f_nom):
+        s_const + s_i |V| + s_z |V|^2 minus the dependent loads' draw
+        (:meth:`dependent_loads`)."""
+        s = self.s_const + self.s_i * vm + self.s_z * vm * vm
+        if len(self.dep_bus):
+            s = s - self._per_bus(self.dependent_loads(vm, f_island))
+        return s
 
     def droop_pq(self, vm: np.ndarray, f_island: np.ndarray, p_fix=None,
                  q_fix=None) -> tuple[np.ndarray, np.ndarray]:
@@ -719,8 +808,8 @@ class IslandModel:
 
     def lossless_demand(self) -> np.ndarray:
         """Active power demand [pu] of each island without losses (loads at 1 pu)."""
-        return -np.bincount(self.bus_island, weights=(self.s_const + self.s_i + self.s_z).real,
-                            minlength=self.n_island)
+        s = self.load_injection(np.ones(self.n_bus))
+        return -np.bincount(self.bus_island, weights=s.real, minlength=self.n_island)
 
     def lossless_frequency(self) -> np.ndarray:
         """Island frequencies [Hz] that balance the constant-power load without losses.

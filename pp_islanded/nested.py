@@ -81,6 +81,16 @@ Design decisions:
   without weights. At every bus with ZIP loads the working copy therefore gets, before each
   power flow, a dummy load, common fractions and a shunt (the constant-impedance part, in
   Y_bus) that reproduce exactly the model's per-load ZIP injection (:class:`_ZipRewrite`).
+* Voltage- and frequency-dependent loads (``net.load_dependency``): pandapower has no
+  exponent or frequency law, so before each power flow every dependent load of the working
+  copy carries its draw at the last voltages and the current f,
+  ``p0 vm^ep (1 + kpf (f - f_nom)/f_nom)`` (likewise Q), as constant power (scaling 1, no
+  ZIP fractions; at a ZIP bus it joins the constant-power share A of :class:`_ZipRewrite`).
+  The flow is repeated with the new voltages until |V| moves less than ``_DEP_VM_TOL``
+  (at most ``_DEP_MAX_PASSES`` flows), so every inner flow is the model's fixed point at
+  its (f, P, Q) and the loops converge to the model's solution; the final mismatch check
+  below keeps that honest. Each of those flows counts in ``iterations`` (the history
+  keeps one row per loop step).
 * Tolerances: the defaults (``tol_p_mw = tol_q_mvar = 1e-7``, ``tol_vm_pu = 1e-8``) are
   tighter than the study's (1e-5 MW, 1e-5 MVAr, 1e-4 pu) so that the result agrees with the
   Newton solver to about 1e-7 pu, 1e-6 Hz and 1e-7 MW/MVAr; the slack's residual maps to
@@ -369,6 +379,12 @@ def scale_net_to_frequency(net: pandapowerNet, f_hz: float | pd.Series,
 
 
 # ---------------------------------------------------------------------- ZIP loads
+#: Dependent loads (net.load_dependency) in the nested method: at most this many power
+#: flows per call of _WorkingNet.run, until |V| moves less than _DEP_VM_TOL [pu].
+_DEP_MAX_PASSES = 50
+_DEP_VM_TOL = 1e-12
+
+
 class _ZipRewrite:
     """Make pandapower's per-bus ZIP load model reproduce the island model exactly.
 
@@ -401,6 +417,7 @@ class _ZipRewrite:
         self.s_user = s_user
         self.s_i = -model.s_i[zip_bus] * base
         self.s_z = -model.s_z[zip_bus] * base
+        self.zip_bus = zip_bus
         # droop units at these buses (their injection is part of T in pandapower)
         pos = np.full(model.n_bus, -1, dtype=np.int64)
         pos[zip_bus] = np.arange(len(zip_bus))
@@ -445,11 +462,19 @@ class _ZipRewrite:
         shunt = z_part - cz / 100.0 * t
         return ci, cz, shunt, t
 
-    def update(self, p_droop_mw: np.ndarray, q_droop_mvar: np.ndarray) -> None:
-        """Set dummies, fractions and shunts for the droop injections of the next flow."""
+    def update(self, p_droop_mw: np.ndarray, q_droop_mvar: np.ndarray,
+               s_dep_mva: np.ndarray | None = None) -> None:
+        """Set dummies, fractions and shunts for the droop injections of the next flow.
+
+        ``s_dep_mva`` [MVA, consumption, per model ppci bus]: the dependent loads' draw
+        (``net.load_dependency``) that the working copy carries as their constant p/q; it
+        is part of the constant-power share A of the bus.
+        """
         if not self.active:
             return
         s_total = self.s_user.copy()  # bus total without dummy, droop units included
+        if s_dep_mva is not None:
+            s_total += s_dep_mva[self.zip_bus]
         on = self.d_pos >= 0
         np.subtract.at(s_total, self.d_pos[on], (p_droop_mw + 1j * q_droop_mvar)[on])
         a = s_total - self.s_i - self.s_z
@@ -619,6 +644,16 @@ class _WorkingNet:
         work.pop("user_pf_options", None)  # would overrule the options passed below
         self.scaler = FrequencyScaler(work, model.f_nom)
         self.zip = _ZipRewrite(work, model)
+        # dependent loads (net.load_dependency): each carries its draw at the last voltages
+        # and f as constant power (scaling 1, no ZIP fractions of its own; see run)
+        self.dep_rows = model.dep_load.copy()
+        if len(self.dep_rows):
+            for column in ("const_i_p_percent", "const_z_p_percent", "const_i_q_percent",
+                           "const_z_q_percent"):
+                if column in work.load:
+                    _set(work.load, column, self.dep_rows, np.zeros(len(self.dep_rows)))
+            _set(work.load, "scaling", self.dep_rows, np.ones(len(self.dep_rows)))
+        self.vm_last = np.ones(model.n_bus)
         d_bus_pp = net.droop.loc[model.droop_index, "bus"].values.astype(np.int64)
         nd = len(d_bus_pp)
         self.sgens = pp.create_sgens(work, d_bus_pp, p_mw=np.zeros(nd), q_mvar=np.zeros(nd),
@@ -669,20 +704,36 @@ class _WorkingNet:
         _set(work.sgen, "p_mw", self.sgen_pos, p_mw)
         _set(work.sgen, "q_mvar", self.sgen_pos, q_mvar)
         _set(work.ext_grid, "vm_pu", self.eg_pos, vm_sb)
-        self.zip.update(p_mw, q_mvar)
-        init = "results" if self.n_pf else "auto"
-        self.n_pf += 1
-        pp.runpp(work, init=init, **self.pf_kwargs)
-        if self.bus_rows is None:
-            self.bus_rows = _bus_rows(model, work)
-        row = self.bus_rows
-        ppc_bus = work["_ppc"]["bus"]
+        # dependent loads: constant power at the last voltages and f, repeated until the
+        # voltages stop moving, so that each flow is the model's fixed point at (f, P, Q)
+        for _ in range(_DEP_MAX_PASSES if len(self.dep_rows) else 1):
+            s_dep = None
+            if len(self.dep_rows):
+                draw = model.dependent_loads(self.vm_last, f) * base
+                _set(work.load, "p_mw", self.dep_rows, draw.real)
+                _set(work.load, "q_mvar", self.dep_rows, draw.imag)
+                s_dep = (np.bincount(model.dep_bus, weights=draw.real, minlength=model.n_bus)
+                         + 1j * np.bincount(model.dep_bus, weights=draw.imag,
+                                            minlength=model.n_bus))
+            self.zip.update(p_mw, q_mvar, s_dep)
+            init = "results" if self.n_pf else "auto"
+            self.n_pf += 1
+            pp.runpp(work, init=init, **self.pf_kwargs)
+            if self.bus_rows is None:
+                self.bus_rows = _bus_rows(model, work)
+            row = self.bus_rows
+            ppc_bus = work["_ppc"]["bus"]
+            vm = ppc_bus[row, VM].real
+            moved = np.max(np.abs(vm - self.vm_last)) if len(vm) else 0.0
+            self.vm_last = vm.copy()
+            if moved < _DEP_VM_TOL:
+                break
         V = ppc_bus[row, VM].real * np.exp(1j * np.deg2rad(ppc_bus[row, VA].real))
         V *= np.exp(-1j * np.angle(V[model.ref_bus]))[model.bus_island]
         # the slack's injection, from the model at the solved voltages (pandapower's
         # res_ext_grid counts the loads at the slack bus at their 1 pu power, ignoring their
         # voltage dependence, which would bias both loops when a ZIP load sits there)
-        s_bus = (V * np.conj(model.ybus(f) @ V) - model.load_injection(np.abs(V))
+        s_bus = (V * np.conj(model.ybus(f) @ V) - model.load_injection(np.abs(V), f)
                  - model.C_droop @ (p_pu + 1j * q_pu))
         s_sb = s_bus[self.slack_ppci] * base
         return V, s_sb.real, s_sb.imag

@@ -78,7 +78,7 @@ def mismatch(model: IslandModel, V: np.ndarray, f_island: np.ndarray, Ybus=None,
         Ybus = model.ybus(f_island)
     vm = np.abs(V)
     p_d, q_d = model.droop_injection(vm, f_island, p_state, q_state, p_fix, q_fix)[:2]
-    s_spec = model.load_injection(vm) + model.C_droop @ (p_d + 1j * q_d)
+    s_spec = model.load_injection(vm, f_island) + model.C_droop @ (p_d + 1j * q_d)
     return V * np.conj(Ybus @ V) - s_spec, p_d, q_d
 
 
@@ -221,7 +221,7 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
             Ybus, dY = model.ybus_and_derivative(f)
             p_d, q_d, dp_df, dq_dvm, dq_df, dq_dp = model.droop_injection(
                 vm, f, p_state, q_state, p_fix, q_fix)
-            s_spec = model.load_injection(vm) + model.C_droop @ (p_d + 1j * q_d)
+            s_spec = model.load_injection(vm, f) + model.C_droop @ (p_d + 1j * q_d)
             F = V * np.conj(Ybus @ V) - s_spec
             absF = np.maximum(np.abs(F.real), np.abs(F.imag))
             worst = int(np.argmax(absF)) if nb else 0
@@ -242,7 +242,11 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
                 message = f"no convergence after {max_iteration} iterations"
                 break
             dS_dVm, dS_dVa = dSbus_dV(Ybus, V)
-            diag_vm = model.s_i + 2.0 * model.s_z * vm + 1j * (model.C_droop @ dq_dvm)
+            # dependent loads (net.load_dependency): dS/d|V| on the diagonal, dS/df in the
+            # island's frequency column
+            _, dep_dvm, dep_df = model.dependent_injection(vm, f)
+            diag_vm = (model.s_i + 2.0 * model.s_z * vm + dep_dvm
+                       + 1j * (model.C_droop @ dq_dvm))
             dF_dVm = dS_dVm - csr_matrix((diag_vm, (rows_f, rows_f)), shape=(nb, nb))
             if hold_bus.any():  # |V_b| fixed: the column of Q_b, dF_Q/dQ_b = -1
                 keep = csr_matrix(((~hold_bus).astype(float), (rows_f, rows_f)),
@@ -250,7 +254,7 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
                 dF_dVm = dF_dVm @ keep - csr_matrix((1j * hold_bus, (rows_f, rows_f)),
                                                     shape=(nb, nb))
             dF_dVa = dS_dVa.tocsc()[:, pvpq]
-            col_f = V * np.conj(dY @ V) - model.C_droop @ (dp_df + 1j * dq_df)
+            col_f = V * np.conj(dY @ V) - model.C_droop @ (dp_df + 1j * dq_df) - dep_df
             col_f = np.where(hold_isl[model.bus_island], 0.0, col_f)  # f_k fixed there
             on_p = iso_u[p_state[iso_u] == 0]  # dF/dP_iso = -(1 + j dQ/dP) at its bus
             dF_df = csr_matrix((np.concatenate([col_f, -(1.0 + 1j * dq_dp[on_p])]),

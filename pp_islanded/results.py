@@ -103,6 +103,13 @@ def write_results(net, model: IslandModel, sol: Solution) -> None:
         k[live] = f[model.bus_island[ppci_bus[live]]] / model.f_nom
         net.res_shunt["q_mvar"] = q_nom * frequency_factor(-q_nom, k)
 
+    # dependent loads (net.load_dependency): what each actually draws at its bus's |V| and
+    # its island's f (pandapower's res_load holds p0 or its ZIP model); res_bus sums these
+    if len(model.dep_load):
+        draw = model.dependent_loads(np.abs(V), f) * base
+        net.res_load.iloc[model.dep_load, net.res_load.columns.get_loc("p_mw")] = draw.real
+        net.res_load.iloc[model.dep_load, net.res_load.columns.get_loc("q_mvar")] = draw.imag
+
     # droop units, injected like an sgen (res_bus p/q are consumption)
     nd = len(model.d_bus)
     p_state = sol.p_state if sol.p_state is not None else np.zeros(nd, dtype=np.int8)

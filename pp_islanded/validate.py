@@ -165,6 +165,7 @@ def validate_net(net) -> pd.DataFrame:
                           f"[{VM_REF_BAND[0]:g}, {VM_REF_BAND[1]:g}] pu (a value in kV?)")
 
     limits = _validate_limits(active)
+    _validate_load_dependency(net)
 
     for table, why in _UNSUPPORTED:
         if table not in net or not len(net[table]):
@@ -272,3 +273,43 @@ def _validate_limits(active: pd.DataFrame) -> dict[str, np.ndarray]:
                      f"[{p_min[i]:g}, {p_max[i]:g}] MW (|P| <= {p_cap[i]:.6g} MW with the "
                      "Q limits)")
     return values
+
+
+def _validate_load_dependency(net) -> None:
+    """``net.load_dependency`` (optional; nets without it work unchanged): every row names
+    an existing load, at most one row per load, finite numeric exponents and k's."""
+    table = net.get("load_dependency")
+    if not isinstance(table, pd.DataFrame) or not len(table):
+        return
+    for column in ("load", "vm_exponent_p", "vm_exponent_q", "kpf", "kqf"):
+        if column not in table:
+            raise input_error("load_dependency", None, column, "required column is missing")
+    raw = table["load"]
+    numeric_load = pd.to_numeric(raw, errors="coerce")
+    as_float = numeric_load.values.astype(float)
+    bad = ~np.isfinite(as_float) | (as_float != np.round(as_float))
+    if bad.any():
+        row = table.index[np.flatnonzero(bad)[0]]
+        raise input_error("load_dependency", row, "load",
+                          f"must be an integer load index, got {raw.at[row]!r}")
+    loads = as_float.astype(np.int64)
+    missing = ~np.isin(loads, net.load.index.values)
+    if missing.any():
+        i = int(np.flatnonzero(missing)[0])
+        raise input_error("load_dependency", table.index[i], "load",
+                          f"load {loads[i]} does not exist in net.load")
+    dup = pd.Index(loads).duplicated()
+    if dup.any():
+        i = int(np.flatnonzero(dup)[0])
+        first = table.index[int(np.flatnonzero(loads == loads[i])[0])]
+        first = first.item() if isinstance(first, np.generic) else first
+        raise input_error("load_dependency", table.index[i], "load",
+                          f"load {loads[i]} already has a dependency (row {first!r}): at "
+                          "most one row per load")
+    for column in ("vm_exponent_p", "vm_exponent_q", "kpf", "kqf"):
+        values = pd.to_numeric(table[column], errors="coerce").values.astype(float)
+        bad = ~np.isfinite(values)
+        if bad.any():
+            row = table.index[np.flatnonzero(bad)[0]]
+            raise input_error("load_dependency", row, column,
+                              f"must be a finite number, got {table[column].at[row]!r}")

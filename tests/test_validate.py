@@ -183,3 +183,34 @@ def test_out_of_service_rows_limits_are_not_checked(cigre):
 def test_duplicate_droop_index(cigre):
     cigre.droop = pd.concat([cigre.droop, cigre.droop.loc[[3]]])
     check(cigre, r"net\.droop row 3: duplicate row index")
+
+
+def test_load_dependency_on_missing_load(cigre):
+    ppi.create_load_dependency(cigre, cigre.load.index[0], vm_exponent_p=1.0)
+    ppi.create_load_dependency(cigre, 999, vm_exponent_p=1.0, index=7)
+    check(cigre, r"net\.load_dependency row 7, column 'load': load 999 does not exist in "
+                 r"net\.load")
+
+
+def test_load_dependency_duplicate_load(cigre):
+    load = int(cigre.load.index[0])
+    ppi.create_load_dependencies(cigre, [load, load], kpf=[1.0, 2.0], index=[3, 5])
+    check(cigre, rf"net\.load_dependency row 5, column 'load': load {load} already has a "
+                 r"dependency \(row 3\)")
+
+
+@pytest.mark.parametrize("column", ["vm_exponent_p", "vm_exponent_q", "kpf", "kqf"])
+@pytest.mark.parametrize("value", [np.nan, np.inf, "steep"])
+def test_load_dependency_nan_inf_non_numeric(cigre, column, value):
+    ppi.create_load_dependencies(cigre, cigre.load.index[:2], index=[0, 1])
+    if isinstance(value, str):
+        cigre.load_dependency[column] = cigre.load_dependency[column].astype(object)
+    cigre.load_dependency.loc[1, column] = value
+    check(cigre, rf"net\.load_dependency row 1, column '{column}': must be a finite number")
+
+
+def test_load_dependency_non_integer_load(cigre):
+    ppi.create_load_dependency(cigre, cigre.load.index[0])
+    cigre.load_dependency["load"] = cigre.load_dependency["load"].astype(object)
+    cigre.load_dependency.loc[0, "load"] = "first"
+    check(cigre, r"net\.load_dependency row 0, column 'load': must be an integer load")
