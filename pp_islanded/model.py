@@ -811,15 +811,6 @@ class IslandModel:
         s = self.load_injection(np.ones(self.n_bus))
         return -np.bincount(self.bus_island, weights=s.real, minlength=self.n_island)
 
-    def lossless_frequency(self) -> np.ndarray:
-        """Island frequencies [Hz] that balance the constant-power load without losses.
-
-        sum_d (p_ref_d + (f_ref_d - f)/mp_d) = P_load  ->  f = (sum (p_ref + f_ref/mp)
-        - P_load) / sum 1/mp, with the units' P limits (:meth:`balance_frequency`). A good
-        initial guess for any algorithm.
-        """
-        return self.balance_frequency(self.lossless_demand())[0]
-
     def check_lossless_balance(self, algorithm: str) -> None:
         """Fail fast, before iterating, where an island's lossless demand (loads at 1 pu)
         lies outside [sum p_min, sum p_max] of its units.

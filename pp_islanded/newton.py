@@ -83,20 +83,24 @@ def mismatch(model: IslandModel, V: np.ndarray, f_island: np.ndarray, Ybus=None,
 
 
 def initial_state(model: IslandModel, init: str, start: dict | None = None):
-    """(vm, va [rad], f_island [Hz]) to start from.
+    """(vm, va [rad], f_island [Hz], p_fix [pu]) to start from.
+
+    ``p_fix``: the isochronous units' P of the lossless balance
+    (:meth:`IslandModel.balance_frequency`; NaN for the other units).
 
     ``"flat"``: 1 pu, f = net.f_hz, angles 0 but for the transformers' phase shifts (a DC
     power flow without load). ``"auto"``: 1 pu, angles of a DC power flow, f from the
-    lossless power balance of the droop laws (:meth:`IslandModel.lossless_frequency`).
+    lossless power balance of the droop laws (:meth:`IslandModel.balance_frequency`).
     ``"results"``: ``start`` (the previous solution) where available, else ``"auto"``.
     """
     nb = model.n_bus
     vm = np.ones(nb)
+    f_lossless, _, p_fix = model.balance_frequency(model.lossless_demand(), return_p_fix=True)
     if init == "flat":
         f = np.full(model.n_island, model.f_nom)
         va = dc_angles(model, f, with_load=False)
     else:
-        f, _, p_fix = model.balance_frequency(model.lossless_demand(), return_p_fix=True)
+        f = f_lossless
         va = dc_angles(model, f, p_fix=p_fix)
     if init == "results" and start is not None:
         ok = np.isfinite(start["vm"]) & np.isfinite(start["va"])
@@ -116,7 +120,7 @@ def initial_state(model: IslandModel, init: str, start: dict | None = None):
                 ok[dst[sel]] = True
         f_prev = start["f_island"]
         f = np.where(np.isfinite(f_prev), f_prev, f)
-    return vm, va, f
+    return vm, va, f, p_fix
 
 
 def dc_angles(model: IslandModel, f_island: np.ndarray, with_load: bool = True,
@@ -164,7 +168,7 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
     dSbus_dV = _dsbus_dv(numba)
     nb, ni = model.n_bus, model.n_island
     base = model.base_mva
-    vm, va, f = initial_state(model, init, start)
+    vm, va, f, p_fix = initial_state(model, init, start)
     ref = np.zeros(nb, dtype=bool)
     ref[model.ref_bus] = True
     va -= va[model.ref_bus][model.bus_island]  # reference angle 0 in every island
@@ -177,7 +181,6 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
     # per bus). p_fix / q_fix hold those unknowns (NaN for units not holding).
     iso_u = np.flatnonzero(model.iso)
     vfix_u = np.flatnonzero(model.vfix)
-    p_fix = model.balance_frequency(model.lossless_demand(), return_p_fix=True)[2]
     q_fix = np.where(model.vfix, model.q_ref, np.nan)
     state = model.limit_droop(*model.droop_pq(vm, f, p_fix, q_fix), tol=tol_state)
     p_state, q_state = state.p_state, state.q_state
