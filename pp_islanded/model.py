@@ -186,6 +186,9 @@ class IslandModel:
     P_l = p0_l |V_b|^ep_l (1 + kpf_l (f_k - f_nom)/f_nom), Q_l likewise with eq_l, kqf_l
     (p0, q0 = p_mw, q_mvar * scaling [pu]); :meth:`load_injection` adds them and
     :meth:`dependent_injection` gives the Jacobian's d/d|V| and d/df terms.
+    With ``load_z_model="series_rl"`` the constant-impedance share of each load is not in
+    ``s_z`` (pandapower's |V|^2 law, frequency independent) but a series R-L of its own
+    whose reactance follows f (:meth:`series_rl_loads`; also in those two methods).
 
     Droop unit d at bus b_d, island k_d (all in pu of ``net.sn_mva``):
         P_d = p_ref_d + (f_ref_d - f_k) / mp_d,   Q_d = q_ref_d + (vm_ref_d - |V_b|) / nq_d
@@ -194,7 +197,8 @@ class IslandModel:
     (:meth:`droop_pq`; ``inv_mp``, ``inv_nq`` hold 1/mp, 1/nq with 0 for those units).
     """
 
-    def __init__(self, net, ppc: dict, ppci: dict, droop: pd.DataFrame, trafo_model: str):
+    def __init__(self, net, ppc: dict, ppci: dict, droop: pd.DataFrame, trafo_model: str,
+                 load_z_model: str = "admittance"):
         self.net = net
         self.ppc = ppc
         self.ppci = ppci
@@ -278,8 +282,10 @@ class IslandModel:
         self.s_i = np.zeros(nb, dtype=complex)
         self.s_z = np.zeros(nb, dtype=complex)
         dep_rows = self._load_dependencies(net, lookup)
+        self.rl_load = self.rl_bus = np.zeros(0, dtype=np.int64)
+        self.rl_z = self.rl_c0 = self.rl_ci = np.zeros(0, dtype=complex)
         if net["_options"]["voltage_depend_loads"] and len(net.load):
-            self._voltage_dependent_loads(net, lookup, dep_rows)
+            self._voltage_dependent_loads(net, lookup, dep_rows, load_z_model)
 
         self._ybus_structure()
 
@@ -419,22 +425,63 @@ class IslandModel:
                  + 1j * self.dep_q0 * vq * self.dep_kqf) / self.f_nom
         return s, ds_dvm, ds_df
 
-    def _per_bus(self, values: np.ndarray) -> np.ndarray:
+    def _per_bus(self, values: np.ndarray, bus: np.ndarray | None = None) -> np.ndarray:
+        """Sum per ppci bus of per-load complex ``values`` at ``bus`` (default: the
+        dependent loads' buses)."""
         nb = self.n_bus
-        return (np.bincount(self.dep_bus, weights=values.real, minlength=nb)
-                + 1j * np.bincount(self.dep_bus, weights=values.imag, minlength=nb))
+        bus = self.dep_bus if bus is None else bus
+        return (np.bincount(bus, weights=values.real, minlength=nb)
+                + 1j * np.bincount(bus, weights=values.imag, minlength=nb))
+
+    def series_rl_loads(self, vm: np.ndarray, f_island=None, derivative: bool = False):
+        """Draw [pu, consumption sign] of the loads' constant-impedance shares modelled as
+        a series R-L (``load_z_model="series_rl"``) at bus voltages ``vm`` [pu] and island
+        frequencies ``f_island`` [Hz] (None: f_nom), one value per such load:
+
+            Z_l(f) = R_l + j X_l * frequency_factor(X_l, f/f_nom),   S_l = |V_b|^2 / conj(Z_l(f))
+
+        (R_l + j X_l = 1 / conj(S_z,l), S_z,l = p_mw cz_p + j q_mvar cz_q [pu, at 1 pu and
+        f_nom]: an inductive share's reactance grows with f, a capacitive one's magnitude
+        falls). With ``derivative`` also dS/d|V_b| = 2 |V_b| / conj(Z) and
+        dS/df_k = -|V_b|^2 conj(j X dk/df) / conj(Z)^2.
+        """
+        v = vm[self.rl_bus]
+        if f_island is None:
+            k = np.ones(len(v))
+        else:
+            k = np.asarray(f_island, dtype=float)[self.bus_island[self.rl_bus]] / self.f_nom
+        x = self.rl_z.imag
+        y = 1.0 / np.conj(self.rl_z.real + 1j * x * frequency_factor(x, k))
+        s = v * v * y
+        if not derivative:
+            return s
+        dz = 1j * x * frequency_factor_derivative(x, k, self.f_nom)
+        return s, 2.0 * v * y, -v * v * np.conj(dz) * y * y
+
+    def load_draw(self, vm: np.ndarray, f_island=None) -> np.ndarray:
+        """Draw [pu, consumption sign] of each load with a series R-L impedance share
+        (positions ``rl_load`` in ``net.load``): constant power + current + R-L parts."""
+        v = vm[self.rl_bus]
+        return self.rl_c0 + self.rl_ci * v + self.series_rl_loads(vm, f_island)
 
     def dependent_injection(self, vm: np.ndarray, f_island=None):
-        """Injection of the dependent loads per bus [pu, generator sign] and its
-        derivatives: (S, dS/d|V_b| per bus (the Jacobian's diagonal), dS/df per bus (in
-        the column of the bus's island))."""
-        if not len(self.dep_bus):
-            z = np.zeros(self.n_bus, dtype=complex)
-            return z, z, z
-        s, dv, dfk = self.dependent_loads(vm, f_island, derivative=True)
-        return -self._per_bus(s), -self._per_bus(dv), -self._per_bus(dfk)
+        """Injection of the dependent loads and of the series R-L load shares per bus
+        [pu, generator sign] and its derivatives: (S, dS/d|V_b| per bus (the Jacobian's
+        diagonal), dS/df per bus (in the column of the bus's island))."""
+        z = np.zeros(self.n_bus, dtype=complex)
+        s_bus, dv_bus, df_bus = z, z.copy(), z.copy()
+        if len(self.dep_bus):
+            s, dv, dfk = self.dependent_loads(vm, f_island, derivative=True)
+            s_bus, dv_bus, df_bus = -self._per_bus(s), -self._per_bus(dv), -self._per_bus(dfk)
+        if len(self.rl_bus):
+            s, dv, dfk = self.series_rl_loads(vm, f_island, derivative=True)
+            s_bus = s_bus - self._per_bus(s, self.rl_bus)
+            dv_bus = dv_bus - self._per_bus(dv, self.rl_bus)
+            df_bus = df_bus - self._per_bus(dfk, self.rl_bus)
+        return s_bus, dv_bus, df_bus
 
-    def _voltage_dependent_loads(self, net, lookup, skip: np.ndarray):
+    def _voltage_dependent_loads(self, net, lookup, skip: np.ndarray,
+                                 load_z_model: str = "admittance"):
         load = net.load
         active = net["_is_elements"]["load"].astype(bool).copy()
         active[skip] = False  # dependent loads follow net.load_dependency instead
@@ -455,7 +502,17 @@ class IslandModel:
         # pandapower's PD/QD hold the full p0, q0: move the I and Z shares out of s_const
         self.s_const += per_bus(p0 * (ci_p + cz_p)) + 1j * per_bus(q0 * (ci_q + cz_q))
         self.s_i -= per_bus(p0 * ci_p) + 1j * per_bus(q0 * ci_q)
-        self.s_z -= per_bus(p0 * cz_p) + 1j * per_bus(q0 * cz_q)
+        s_z = p0 * cz_p + 1j * q0 * cz_q  # consumption at 1 pu and f_nom
+        if load_z_model == "series_rl":
+            # the Z share as a physical series R-L (series_rl_loads), per load
+            rl = s_z != 0
+            self.rl_load = np.flatnonzero(active)[rl]
+            self.rl_bus = b[rl]
+            self.rl_z = 1.0 / np.conj(s_z[rl])
+            self.rl_c0 = (p0 * (1 - ci_p - cz_p) + 1j * q0 * (1 - ci_q - cz_q))[rl]
+            self.rl_ci = (p0 * ci_p + 1j * q0 * ci_q)[rl]
+            s_z = np.where(rl, 0.0, s_z)
+        self.s_z -= per_bus(s_z.real) + 1j * per_bus(s_z.imag)
 
     def _ybus_structure(self):
         nb = self.n_bus
@@ -573,10 +630,12 @@ class IslandModel:
         """Injection of loads and other PQ elements per bus [pu, generator sign] at bus
         voltages ``vm`` [pu] and island frequencies ``f_island`` [Hz] (None: f_nom):
         s_const + s_i |V| + s_z |V|^2 minus the dependent loads' draw
-        (:meth:`dependent_loads`)."""
+        (:meth:`dependent_loads`) and the series R-L load shares' (:meth:`series_rl_loads`)."""
         s = self.s_const + self.s_i * vm + self.s_z * vm * vm
         if len(self.dep_bus):
             s = s - self._per_bus(self.dependent_loads(vm, f_island))
+        if len(self.rl_bus):
+            s = s - self._per_bus(self.series_rl_loads(vm, f_island), self.rl_bus)
         return s
 
     def droop_pq(self, vm: np.ndarray, f_island: np.ndarray, p_fix=None,

@@ -643,6 +643,7 @@ class _WorkingNet:
         work = copy.deepcopy(net)
         work.pop("user_pf_options", None)  # would overrule the options passed below
         self.scaler = FrequencyScaler(work, model.f_nom)
+        self.rl_shunts = self._series_rl_shunts(work, model)
         self.zip = _ZipRewrite(work, model)
         # dependent loads (net.load_dependency): each carries its draw at the last voltages
         # and f as constant power (scaling 1, no ZIP fractions of its own; see run)
@@ -685,6 +686,34 @@ class _WorkingNet:
                 self.pf_kwargs[kw] = base_opts[key]
         self.n_pf = 0
 
+    @staticmethod
+    def _series_rl_shunts(work: pandapowerNet, model: IslandModel) -> np.ndarray:
+        """``load_z_model="series_rl"``: take the constant-impedance share out of those
+        loads of the working copy (p_mw (1 - cz), the current share kept as a fraction of
+        the rest) and give each of their buses a shunt that :meth:`run` sets to the R-L
+        admittance at the island frequency (created after the scaler, so never rescaled by
+        it). Returns the shunts' positions in ``work.shunt``."""
+        rows = model.rl_load
+        if not len(rows):
+            return np.zeros(0, dtype=np.int64)
+        load = work.load
+        for part in ("p", "q"):
+            cz = load[f"const_z_{part}_percent"].values[rows].astype(float) / 100.0
+            ci = load[f"const_i_{part}_percent"].values[rows].astype(float) / 100.0
+            rest = 1.0 - cz
+            value = "p_mw" if part == "p" else "q_mvar"
+            _set(load, value, rows, load[value].values[rows].astype(float) * rest)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                share = np.where(rest > 0, 100.0 * ci / rest, 0.0)
+            _set(load, f"const_i_{part}_percent", rows, share)
+            _set(load, f"const_z_{part}_percent", rows, np.zeros(len(rows)))
+        pp_bus = model.ppci_to_pp_bus()[np.unique(model.rl_bus)]
+        n = len(pp_bus)
+        idx = pp.create_shunts(work, pp_bus, q_mvar=np.zeros(n), p_mw=np.zeros(n),
+                               vn_kv=work.bus.vn_kv.loc[pp_bus].values,
+                               name=[f"nested series R-L loads {b}" for b in pp_bus])
+        return work.shunt.index.get_indexer(idx)
+
     def run(self, f: np.ndarray, p_pu: np.ndarray, q_pu: np.ndarray,
             vm_sb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One pandapower power flow at island frequencies ``f`` [Hz], droop injections
@@ -698,6 +727,11 @@ class _WorkingNet:
             k = f / model.f_nom
             self.scaler.apply_elements({t: np.where(isl >= 0, k[np.clip(isl, 0, None)], 1.0)
                                         for t, isl in self.element_island.items()})
+            if len(self.rl_shunts):  # S at 1 pu of each bus's series R-L load shares
+                y = model._per_bus(model.series_rl_loads(np.ones(model.n_bus), f),
+                                   model.rl_bus)[np.unique(model.rl_bus)] * model.base_mva
+                _set(work.shunt, "p_mw", self.rl_shunts, y.real)
+                _set(work.shunt, "q_mvar", self.rl_shunts, y.imag)
             self.f_applied = f.copy()
         base = model.base_mva
         p_mw, q_mvar = p_pu * base, q_pu * base

@@ -110,6 +110,13 @@ def write_results(net, model: IslandModel, sol: Solution) -> None:
         net.res_load.iloc[model.dep_load, net.res_load.columns.get_loc("p_mw")] = draw.real
         net.res_load.iloc[model.dep_load, net.res_load.columns.get_loc("q_mvar")] = draw.imag
 
+    # loads whose constant-impedance share is a series R-L (load_z_model="series_rl"):
+    # pandapower's res_load has that share at |V|^2 times its f_nom power
+    if len(model.rl_load):
+        draw = model.load_draw(np.abs(V), f) * base
+        net.res_load.iloc[model.rl_load, net.res_load.columns.get_loc("p_mw")] = draw.real
+        net.res_load.iloc[model.rl_load, net.res_load.columns.get_loc("q_mvar")] = draw.imag
+
     # droop units, injected like an sgen (res_bus p/q are consumption)
     nd = len(model.d_bus)
     p_state = sol.p_state if sol.p_state is not None else np.zeros(nd, dtype=np.int8)

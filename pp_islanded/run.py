@@ -33,6 +33,7 @@ default_options: dict = {
     "trafo_model": "t",
     "trafo_loading": "current",
     "voltage_depend_loads": True,
+    "load_z_model": "admittance",
     "consider_line_temperature": False,
     "numba": True,
     # nested algorithm
@@ -97,7 +98,8 @@ def build_island_model(net: pandapowerNet, droop, options: dict, **kwargs) -> Is
         warnings.warn(f"{len(dead)} in-service buses lie in islands without an in-service "
                       f"droop unit and are de-energised (NaN results): {list(dead[:10])}"
                       f"{' ...' if len(dead) > 10 else ''}", UserWarning, stacklevel=3)
-    return IslandModel(net, ppc, ppci, droop, options["trafo_model"])
+    return IslandModel(net, ppc, ppci, droop, options["trafo_model"],
+                       load_z_model=options["load_z_model"])
 
 
 def runpp_droop(
@@ -136,7 +138,11 @@ def runpp_droop(
         init: ``"auto"`` (flat voltages, f from the lossless droop balance), ``"flat"``
             (1 pu, 0 deg, f = net.f_hz) or ``"results"`` (start from the previous result).
         **kwargs: ``trafo_model`` ("t" or "pi", as in pandapower), ``trafo_loading``,
-            ``voltage_depend_loads``, ``numba``; for ``nested``: ``k`` (damping >= 1),
+            ``voltage_depend_loads``, ``numba``, ``load_z_model`` (``"admittance"``,
+            default: the constant-impedance share of loads (``const_z_*_percent``) draws
+            its nominal power times |V|^2 at any f, pandapower's law; ``"series_rl"``: it
+            is a series R-L, R + jX = 1/conj(S_z) at f_nom, whose X scales with f, so it
+            draws |V|^2 / conj(R + jX f/f_nom)); for ``nested``: ``k`` (damping >= 1),
             ``slack_bus``, ``tol_p_mw``, ``tol_q_mvar``, ``tol_vm_pu``,
             ``max_outer_iteration``. Other pandapower ``runpp`` keywords are accepted and
             ignored where they do not apply, so ``run=runpp_droop`` works in

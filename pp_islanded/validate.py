@@ -17,6 +17,9 @@ from pp_islanded.exceptions import DroopInputError, input_error
 ALGORITHMS = ("newton", "nested")
 INITS = ("auto", "flat", "results")
 TRAFO_MODELS = ("t", "pi")
+#: ``load_z_model``: the constant-impedance share of loads as pandapower's |V|^2 law
+#: (frequency independent) or as a series R-L whose reactance follows f.
+LOAD_Z_MODELS = ("admittance", "series_rl")
 
 #: Plausible band for f_ref_hz, as a multiple of net.f_hz. Reactances are rescaled with
 #: f/f_nom; droop set-points half or one and a half times the nominal frequency are far
@@ -70,6 +73,9 @@ def validate_options(options: dict) -> None:
         value = options[name]
         if not isinstance(value, numbers.Real) or not np.isfinite(value) or value <= 0:
             raise bad(name, f"must be a finite number > 0, got {value!r}")
+    if options["load_z_model"] not in LOAD_Z_MODELS:
+        raise bad("load_z_model", f"unknown load_z_model {options['load_z_model']!r}; "
+                                  f"choose one of {LOAD_Z_MODELS}")
     k = options["k"]
     if not isinstance(k, numbers.Real) or not np.isfinite(k) or k < 1:
         raise bad("k", f"the damping factor must be a finite number >= 1, got {k!r}")

@@ -1,0 +1,20 @@
+"""The README's worked examples run: every ```python block that imports pp_islanded is
+executed on its own (blocks that continue an earlier snippet are reference, not examples)."""
+
+import re
+from pathlib import Path
+
+import pytest
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+BLOCKS = [b for b in re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
+          if re.search(r"^import pp_islanded", b, flags=re.M)]
+
+
+def test_readme_has_examples():
+    assert len(BLOCKS) >= 2
+
+
+@pytest.mark.parametrize("code", BLOCKS, ids=[f"block{i}" for i in range(len(BLOCKS))])
+def test_readme_example_runs(code, capsys):
+    exec(compile(code, str(README), "exec"), {"__name__": "readme_example"})
