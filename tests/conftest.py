@@ -63,6 +63,18 @@ def two_island_net() -> pp.pandapowerNet:
     return net
 
 
+def solve_each_algorithm(base, prepare, **kwargs) -> dict:
+    """{algorithm: (net, prepare(net))} for a copy of ``base`` per algorithm, ``prepare``
+    applied to each copy before ``runpp_droop(net, algorithm=..., **kwargs)``."""
+    out = {}
+    for algorithm in ("newton", "nested"):
+        net = copy.deepcopy(base)
+        extra = prepare(net)
+        ppi.runpp_droop(net, algorithm=algorithm, **kwargs)
+        out[algorithm] = (net, extra)
+    return out
+
+
 def input_tables_json(net) -> str:
     """The net without results and private keys, as pandapower JSON (for 'unchanged')."""
     clean = pp.create_empty_network()

@@ -4,6 +4,7 @@ import copy
 
 import numpy as np
 import pytest
+from conftest import solve_each_algorithm
 
 import pp_islanded as ppi
 
@@ -30,13 +31,7 @@ def expected_draw(net, loads, ep=EP, eq=EQ, kpf=KPF, kqf=KQF):
 
 @pytest.fixture(scope="module")
 def solved(_cigre_base):
-    out = {}
-    for algorithm in ALGORITHMS:
-        net = copy.deepcopy(_cigre_base)
-        loads = dependent_cigre(net)
-        ppi.runpp_droop(net, algorithm=algorithm)
-        out[algorithm] = (net, loads)
-    return out
+    return solve_each_algorithm(_cigre_base, dependent_cigre)
 
 
 def test_create_table_dtypes_and_index(cigre):

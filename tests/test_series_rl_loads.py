@@ -11,7 +11,7 @@ import copy
 import numpy as np
 import pandapower as pp
 import pytest
-from conftest import input_tables_json, meshed_mv_lv_net
+from conftest import input_tables_json, meshed_mv_lv_net, solve_each_algorithm
 from test_selfconsistency import frozen_pandapower_net
 
 import pp_islanded as ppi
@@ -50,13 +50,7 @@ def expected_draw(net, loads):
 
 @pytest.fixture(scope="module")
 def solved(_cigre_base):
-    out = {}
-    for algorithm in ALGORITHMS:
-        net = copy.deepcopy(_cigre_base)
-        loads = rl_cigre(net)
-        ppi.runpp_droop(net, algorithm=algorithm, load_z_model="series_rl")
-        out[algorithm] = (net, loads)
-    return out
+    return solve_each_algorithm(_cigre_base, rl_cigre, load_z_model="series_rl")
 
 
 @pytest.mark.parametrize("algorithm", ALGORITHMS)
