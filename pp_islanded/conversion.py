@@ -44,6 +44,12 @@ from pandapower.pypower.idx_bus import BUS_TYPE, NONE
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
+from pp_islanded.virtual_impedance import (
+    VirtualImpedances,
+    append_internal_buses,
+    locate_in_ppci,
+)
+
 
 def connected_islands(n_bus: int, f_bus: np.ndarray, t_bus: np.ndarray) -> np.ndarray:
     """Label of the connected component of each bus (0..n-1 buses, branches f->t)."""
@@ -51,12 +57,16 @@ def connected_islands(n_bus: int, f_bus: np.ndarray, t_bus: np.ndarray) -> np.nd
     return connected_components(graph, directed=False)[1]
 
 
-def pd2ppc_islanded(net, droop_buses_pp: np.ndarray) -> tuple[dict, dict, np.ndarray]:
+def pd2ppc_islanded(net, droop_buses_pp: np.ndarray,
+                    virtual: VirtualImpedances | None = None) -> tuple[dict, dict, np.ndarray]:
     """Convert ``net`` to ppc and ppci, energising the islands that hold a droop unit.
 
     Args:
         net: pandapower net whose ``_options`` were initialised (``_init_runpp_options``).
         droop_buses_pp: pandapower bus indices of the in-service droop units.
+        virtual: the droop units' virtual impedances: their internal buses and series
+            branches are appended to the ppc (:mod:`pp_islanded.virtual_impedance`) and
+            located in the ppci (``virtual.bus``, ``virtual.branch``).
 
     Returns:
         ``(ppc, ppci, dead_buses_pp)`` where ``dead_buses_pp`` lists the in-service
@@ -102,5 +112,9 @@ def pd2ppc_islanded(net, droop_buses_pp: np.ndarray) -> tuple[dict, dict, np.nda
 
     _build_gen_ppc(net, ppc)
     _replace_nans_with_default_limits(net, ppc)
+    if virtual is not None:
+        append_internal_buses(net, ppc, virtual)
     ppci = _ppc2ppci(ppc, net)  # reorders buses and updates the lookups to ppci indices
+    if virtual is not None:
+        locate_in_ppci(ppci, virtual)
     return ppc, ppci, dead

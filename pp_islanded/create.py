@@ -13,6 +13,11 @@ Optional limits (NaN = no limit; see :meth:`pp_islanded.model.IslandModel.limit_
 ``p_min_mw <= P <= p_max_mw``, ``q_min_mvar <= Q <= q_max_mvar`` and the apparent power
 ``sqrt(P^2 + Q^2) <= sn_mva`` (P priority). Where the law asks for more, the unit holds the
 limit.
+
+Optional virtual impedance (``r_virtual_ohm``, ``x_virtual_ohm``, NaN/0 = none): the droop
+laws then act on the unit's internal voltage E behind Z_v(f) = r_v + j x_v f/f_nom, and P, Q,
+V above are the power leaving that internal source and |E| (see
+:mod:`pp_islanded.virtual_impedance`).
 """
 
 from __future__ import annotations
@@ -41,12 +46,19 @@ DROOP_COLUMNS: dict[str, str] = {
     "q_min_mvar": "float64",
     "q_max_mvar": "float64",
     "sn_mva": "float64",
+    "r_virtual_ohm": "float64",
+    "x_virtual_ohm": "float64",
 }
 
 #: Optional limit columns of ``net.droop`` (NaN = no limit). Nets saved before they existed
 #: lack them; validation then reads them as NaN.
 LIMIT_COLUMNS: tuple[str, ...] = ("p_min_mw", "p_max_mw", "q_min_mvar", "q_max_mvar",
                                   "sn_mva")
+
+#: Optional virtual impedance columns of ``net.droop`` [ohm at the unit's bus vn_kv; the
+#: reactance is given at net.f_hz and scales with f]; NaN or 0 (both) = no virtual impedance.
+#: Nets saved before they existed lack them; validation then reads them as NaN.
+VIRTUAL_IMPEDANCE_COLUMNS: tuple[str, ...] = ("r_virtual_ohm", "x_virtual_ohm")
 
 
 def empty_droop_table() -> pd.DataFrame:
@@ -78,12 +90,14 @@ def create_droops(
     q_min_mvar: float | Sequence[float] | None = None,
     q_max_mvar: float | Sequence[float] | None = None,
     sn_mva: float | Sequence[float] | None = None,
+    r_virtual_ohm: float | Sequence[float] | None = None,
+    x_virtual_ohm: float | Sequence[float] | None = None,
     **kwargs,
 ) -> np.ndarray:
     """Add several droop units to ``net.droop`` at once (vectorised :func:`create_droop`).
 
-    Scalars are broadcast to all units; None (and NaN) limits mean no limit. Extra keyword
-    arguments become extra columns.
+    Scalars are broadcast to all units; None (and NaN) limits mean no limit, None (and NaN
+    or 0) virtual impedances mean none. Extra keyword arguments become extra columns.
 
     Returns:
         The indices of the new rows (numpy int64 array).
@@ -128,7 +142,8 @@ def create_droops(
     }
     for key, value in (("p_min_mw", p_min_mw), ("p_max_mw", p_max_mw),
                        ("q_min_mvar", q_min_mvar), ("q_max_mvar", q_max_mvar),
-                       ("sn_mva", sn_mva)):
+                       ("sn_mva", sn_mva), ("r_virtual_ohm", r_virtual_ohm),
+                       ("x_virtual_ohm", x_virtual_ohm)):
         entries[key] = column(np.nan if value is None else value)
     entries.update({k: column(v) for k, v in kwargs.items()})
     for key, values in entries.items():
@@ -161,6 +176,8 @@ def create_droop(
     q_min_mvar: float | None = None,
     q_max_mvar: float | None = None,
     sn_mva: float | None = None,
+    r_virtual_ohm: float | None = None,
+    x_virtual_ohm: float | None = None,
     **kwargs,
 ) -> int:
     """Add one droop-controlled grid-forming unit to ``net.droop``.
@@ -190,6 +207,11 @@ def create_droop(
             law asks for more holds the limit and no longer sets its bus voltage.
         sn_mva: apparent power rating [MVA] (None: no limit), sqrt(P^2 + Q^2) <= sn_mva
             with P priority: |Q| <= sqrt(sn_mva^2 - P^2).
+        r_virtual_ohm, x_virtual_ohm: virtual impedance [ohm, at the bus's vn_kv; the
+            reactance at net.f_hz, scaled with f/f_nom] between the unit's internal voltage
+            E and its bus (None, NaN or both 0: none). The droop laws then act on the power
+            leaving E and on |E|; the limits apply there too (the droop controller's power
+            references); ``res_droop.p_mw``/``q_mvar`` are at the bus.
         **kwargs: stored as extra columns.
 
     Returns:
@@ -201,6 +223,7 @@ def create_droop(
                         index=None if index is None else [index],
                         in_service=in_service, p_min_mw=p_min_mw, p_max_mw=p_max_mw,
                         q_min_mvar=q_min_mvar, q_max_mvar=q_max_mvar, sn_mva=sn_mva,
+                        r_virtual_ohm=r_virtual_ohm, x_virtual_ohm=x_virtual_ohm,
                         **kwargs)
     return int(idx[0])
 

@@ -49,6 +49,7 @@ from scipy.sparse import csr_matrix
 from pp_islanded.conversion import connected_islands
 from pp_islanded.create import LIMIT_COLUMNS
 from pp_islanded.exceptions import input_error, island_infeasible
+from pp_islanded.virtual_impedance import VirtualImpedances
 
 
 def frequency_factor(value, ratio):
@@ -194,7 +195,8 @@ class IslandModel:
     (:meth:`droop_pq`; ``inv_mp``, ``inv_nq`` hold 1/mp, 1/nq with 0 for those units).
     """
 
-    def __init__(self, net, ppc: dict, ppci: dict, droop: pd.DataFrame, trafo_model: str):
+    def __init__(self, net, ppc: dict, ppci: dict, droop: pd.DataFrame, trafo_model: str,
+                 virtual: VirtualImpedances | None = None):
         self.net = net
         self.ppc = ppc
         self.ppci = ppci
@@ -219,10 +221,16 @@ class IslandModel:
             raise RuntimeError("internal error: energised island without droop unit")
         self.n_island = len(first_units)
         _, first = np.unique(self.bus_island[d_bus], return_index=True)
-        self.ref_bus = d_bus[first]  # bus of the first droop unit of each island
         self.branch_island = self.bus_island[br.f_bus]
 
-        # -- droop units
+        # -- droop units; one with a virtual impedance (pp_islanded.virtual_impedance)
+        # injects at its internal bus, whose |V| is its laws' |E|; d_term_bus: its own bus
+        self.virtual = virtual
+        self.d_term_bus = d_bus
+        if virtual is not None:
+            d_bus = d_bus.copy()
+            d_bus[virtual.unit] = virtual.bus
+        self.ref_bus = self.d_term_bus[first]  # bus of the first droop unit of each island
         self.droop_index = droop.index.values
         self.d_bus = d_bus
         self.d_island = self.bus_island[d_bus]

@@ -142,6 +142,12 @@ from pp_islanded.exceptions import (
 from pp_islanded.model import IslandModel, frequency_factor
 from pp_islanded.newton import mismatch
 from pp_islanded.solution import Solution, history_frame, history_row
+from pp_islanded.virtual_impedance import (
+    add_to_working_net,
+    internal_bus_start,
+    working_bus_to_ppci,
+    working_buses,
+)
 
 #: Half-width [pu] added below min(vm_ref) and above max(vm_ref) for the default V_sb
 #: search interval (the study's [0.8, 1.2] pu for vm_ref = 1).
@@ -578,7 +584,8 @@ def _element_islands(net: pandapowerNet, model: IslandModel,
         if table in ranges and table not in ("shunt", "xward"):
             rows = ranges[table][0] + np.arange(len(net[table]))
             on = br_is[rows]
-            isl[on] = model.branch_island[ppci_row[rows[on]]]
+            # (the working copy's extra rows, virtual impedances, take their bus's island)
+            isl[np.flatnonzero(on)] = model.branch_island[ppci_row[rows[on]]]
         out[table] = isl
     return out
 
@@ -586,23 +593,45 @@ def _element_islands(net: pandapowerNet, model: IslandModel,
 def _bus_rows(model: IslandModel, work: pandapowerNet) -> np.ndarray:
     """Row of the working copy's (reordered) ppc bus table for each model ppci bus.
 
-    Through the bus lookups (pandapower buses and auxiliary trafo3w / xward buses, the same
-    in both nets) and through the end buses of the ppc branches (the same branch rows in
-    both nets), which also covers the auxiliary buses of open line switches.
+    Through the bus lookups of the net's own buses (the same indices in both nets), of the
+    auxiliary trafo3w / xward buses (element by element), of the internal buses behind
+    virtual impedances (:func:`pp_islanded.virtual_impedance.add_to_working_net`) and
+    through the end buses of the ppc branches of each element (the same rows of each
+    element's range in both nets; the working copy may hold more impedances), which also
+    covers the auxiliary buses of open line switches.
     """
     n = model.n_bus
+    net = model.net
     rows = np.full(n, -1, dtype=np.int64)
     lk_m = np.asarray(model.bus_lookup, dtype=np.int64)
     lk_w = np.asarray(work["_pd2ppc_lookups"]["bus"], dtype=np.int64)
-    m = min(len(lk_m), len(lk_w))
-    ok = (lk_m[:m] >= 0) & (lk_m[:m] < n)
-    rows[lk_m[:m][ok]] = lk_w[:m][ok]
+
+    def take(idx_m: np.ndarray, idx_w: np.ndarray) -> None:
+        m_i = lk_m[idx_m]
+        ok = (m_i >= 0) & (m_i < n)
+        rows[m_i[ok]] = lk_w[idx_w[ok]]
+
+    pp_bus = net.bus.index.values.astype(np.int64)
+    take(pp_bus, pp_bus)
+    aux_w = work["_pd2ppc_lookups"].get("aux", {})
+    for element, idx_m in net["_pd2ppc_lookups"].get("aux", {}).items():
+        idx_w = aux_w.get(element)
+        if idx_w is not None and len(idx_w) == len(idx_m):
+            take(np.asarray(idx_m, dtype=np.int64), np.asarray(idx_w, dtype=np.int64))
+    vi = model.virtual
+    if vi is not None:
+        rows[vi.bus] = lk_w[internal_bus_start(net) + np.arange(len(vi))]
     br_m = model.ppc["branch"]
     br_w = work["_ppc"]["branch"]
-    if br_m.shape[0] == br_w.shape[0]:
+    ranges_w = work["_pd2ppc_lookups"]["branch"]
+    for element, (f_m, t_m) in net["_pd2ppc_lookups"]["branch"].items():
+        if element not in ranges_w:
+            continue
+        f_w, t_w = ranges_w[element]
+        count = min(t_m - f_m, t_w - f_w)
         for col in (F_BUS, T_BUS):
-            bm = br_m[:, col].real.astype(np.int64)
-            bw = br_w[:, col].real.astype(np.int64)
+            bm = br_m[f_m:f_m + count, col].real.astype(np.int64)
+            bw = br_w[f_w:f_w + count, col].real.astype(np.int64)
             ok = (bm >= 0) & (bm < n)
             rows[bm[ok]] = bw[ok]
     if np.any(rows < 0):
@@ -642,6 +671,9 @@ class _WorkingNet:
         self.model = model
         work = copy.deepcopy(net)
         work.pop("user_pf_options", None)  # would overrule the options passed below
+        # internal buses and impedances of virtual impedances, before the scaler captures
+        # the nominal reactances (it rescales the impedances' xft_pu, xtf_pu with f)
+        work_bus = add_to_working_net(work, model, float(net.sn_mva))
         self.scaler = FrequencyScaler(work, model.f_nom)
         self.zip = _ZipRewrite(work, model)
         # dependent loads (net.load_dependency): each carries its draw at the last voltages
@@ -655,6 +687,8 @@ class _WorkingNet:
             _set(work.load, "scaling", self.dep_rows, np.ones(len(self.dep_rows)))
         self.vm_last = np.ones(model.n_bus)
         d_bus_pp = net.droop.loc[model.droop_index, "bus"].values.astype(np.int64)
+        if model.virtual is not None:  # units with a virtual impedance: at the internal bus
+            d_bus_pp[model.virtual.unit] = work_bus[model.virtual.bus]
         nd = len(d_bus_pp)
         self.sgens = pp.create_sgens(work, d_bus_pp, p_mw=np.zeros(nd), q_mvar=np.zeros(nd),
                                      name=[f"droop {d}" for d in model.droop_index])
@@ -668,7 +702,7 @@ class _WorkingNet:
         # whose from end is cut by an open switch follows the island it still belongs to)
         self.element_island = _element_islands(net, model, self.scaler)
         self.bus_rows = None  # model ppci bus -> row of the working copy's ppc bus table
-        self.slack_ppci = model.bus_lookup[slack_pp]
+        self.slack_ppci = working_bus_to_ppci(net, model, slack_pp)
         self.f_applied = None
         base_opts = net["_options"]
         self.pf_kwargs = dict(
@@ -684,6 +718,10 @@ class _WorkingNet:
             if key in base_opts and base_opts[key] is not None:
                 self.pf_kwargs[kw] = base_opts[key]
         self.n_pf = 0
+        # pandapower's DC start divides by every branch's x: a purely resistive virtual
+        # impedance (x_virtual_ohm = 0) needs a flat first power flow
+        vi = model.virtual
+        self.first_init = "flat" if vi is not None and np.any(vi.x_pu == 0) else "auto"
 
     def run(self, f: np.ndarray, p_pu: np.ndarray, q_pu: np.ndarray,
             vm_sb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -716,7 +754,7 @@ class _WorkingNet:
                          + 1j * np.bincount(model.dep_bus, weights=draw.imag,
                                             minlength=model.n_bus))
             self.zip.update(p_mw, q_mvar, s_dep)
-            init = "results" if self.n_pf else "auto"
+            init = "results" if self.n_pf else self.first_init
             self.n_pf += 1
             pp.runpp(work, init=init, **self.pf_kwargs)
             if self.bus_rows is None:
@@ -775,7 +813,7 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
     vfix_u, vfix_isl = _voltage_holding_units(model)
     slack_pp = _slack_buses(net, model, options.get("slack_bus"))
     # an island with a voltage-holding unit (nq = 0): the slack sits at its bus at vm_ref
-    vfix_bus = model.ppci_to_pp_bus()[model.d_bus[vfix_u]]
+    vfix_bus = working_buses(net, model)[model.d_bus[vfix_u]]  # internal bus with a Z_v
     moved = slack_pp[vfix_isl] != vfix_bus
     if options.get("slack_bus") is not None and moved.any():
         warnings.warn(f"option 'slack_bus' ignored in island(s) {vfix_isl[moved].tolist()}: "

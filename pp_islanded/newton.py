@@ -45,12 +45,16 @@ import time
 import warnings
 
 import numpy as np
+from pandapower.pypower.idx_brch import BR_X
 from pandapower.pypower.makeBdc import makeBdc
 from scipy.sparse import bmat, csr_matrix
 from scipy.sparse.linalg import MatrixRankWarning, spsolve
 
 from pp_islanded.model import IslandModel
 from pp_islanded.solution import Solution, history_frame, history_row
+
+#: Reactance [pu] the DC start gives branches without one (makeBdc divides by x).
+_DC_ZERO_X_PU = 1e-6
 
 
 def _dsbus_dv(use_numba: bool):
@@ -136,7 +140,12 @@ def dc_angles(model: IslandModel, f_island: np.ndarray, with_load: bool = True,
     if with_load:
         p = model.load_injection(ones).real - model.gs
         p = p + model.C_droop @ model.limit_droop(*model.droop_pq(ones, f_island, p_fix)).p
-    Bbus, _, Pbusinj, _, _ = makeBdc(model.ppci["bus"], model.ppci["branch"])
+    branch = model.ppci["branch"]
+    zero_x = branch[:, BR_X].real == 0  # e.g. a purely resistive virtual impedance
+    if zero_x.any():  # no angle drop across it in the DC approximation
+        branch = branch.copy()
+        branch[zero_x, BR_X] = _DC_ZERO_X_PU
+    Bbus, _, Pbusinj, _, _ = makeBdc(model.ppci["bus"], branch)
     pvpq = np.setdiff1d(np.arange(nb), model.ref_bus)
     va = np.zeros(nb)
     if len(pvpq):

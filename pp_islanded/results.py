@@ -18,10 +18,13 @@ from pandapower.results import _copy_results_ppci_to_ppc, _extract_results, init
 
 from pp_islanded.model import IslandModel, frequency_factor
 from pp_islanded.solution import Solution
+from pp_islanded.virtual_impedance import terminal_power
 
 RES_DROOP_COLUMNS = {"p_mw": "float64", "q_mvar": "float64", "vm_pu": "float64",
                      "va_degree": "float64", "island": "int64", "at_p_min": "bool",
-                     "at_p_max": "bool", "at_q_min": "bool", "at_q_max": "bool"}
+                     "at_p_max": "bool", "at_q_min": "bool", "at_q_max": "bool",
+                     "p_internal_mw": "float64", "q_internal_mvar": "float64",
+                     "vm_internal_pu": "float64", "va_internal_degree": "float64"}
 RES_ISLAND_COLUMNS = {"f_hz": "float64", "ref_bus": "int64", "n_bus": "int64",
                       "n_droop": "int64", "p_droop_mw": "float64", "q_droop_mvar": "float64",
                       "p_load_mw": "float64", "q_load_mvar": "float64",
@@ -51,8 +54,12 @@ def previous_state(net) -> dict | None:
     """Bus voltages and island frequencies of the previous call, for ``init="results"``."""
     if not net.get("converged", False) or len(net.get("res_island", [])) == 0:
         return None
-    return {"res_bus": net.res_bus[["vm_pu", "va_degree"]].copy(),
+    prev = {"res_bus": net.res_bus[["vm_pu", "va_degree"]].copy(),
             "f_island": net.res_island.f_hz.values.copy()}
+    res_droop = net.get("res_droop")
+    if isinstance(res_droop, pd.DataFrame) and "vm_internal_pu" in res_droop:
+        prev["internal"] = res_droop[["vm_internal_pu", "va_internal_degree"]].copy()
+    return prev
 
 
 def start_from_previous(model: IslandModel, prev: dict | None) -> dict | None:
@@ -66,6 +73,11 @@ def start_from_previous(model: IslandModel, prev: dict | None) -> dict | None:
     va = np.full(model.n_bus, np.nan)
     vm[lookup[ok]] = res.vm_pu.values[ok]
     va[lookup[ok]] = np.deg2rad(res.va_degree.values[ok])
+    vi = model.virtual
+    if vi is not None and "internal" in prev:  # internal buses behind virtual impedances
+        e = prev["internal"].reindex(model.droop_index[vi.unit])
+        vm[vi.bus] = e.vm_internal_pu.values
+        va[vi.bus] = np.deg2rad(e.va_internal_degree.values)
     f = np.full(model.n_island, np.nan)
     n = min(len(f), len(prev["f_island"]))
     f[:n] = prev["f_island"][:n]
@@ -114,9 +126,11 @@ def write_results(net, model: IslandModel, sol: Solution) -> None:
     nd = len(model.d_bus)
     p_state = sol.p_state if sol.p_state is not None else np.zeros(nd, dtype=np.int8)
     q_state = sol.q_state if sol.q_state is not None else np.zeros(nd, dtype=np.int8)
-    p_d, q_d = model.droop_injection(np.abs(V), f, p_state, q_state,
-                                     sol.extra.get("p_fix"), sol.extra.get("q_fix"))[:2]
-    p_d, q_d = p_d * base, q_d * base
+    p_int, q_int = model.droop_injection(np.abs(V), f, p_state, q_state,
+                                         sol.extra.get("p_fix"), sol.extra.get("q_fix"))[:2]
+    # at the terminal bus (differs from the internal source's with a virtual impedance)
+    p_d, q_d = terminal_power(model, V, f, p_int, q_int)
+    p_d, q_d, p_int, q_int = p_d * base, q_d * base, p_int * base, q_int * base
     res_bus_p, res_bus_q = _element_bus_sums(net)
     bus_pos = pd.Index(net.bus.index)
     pos = bus_pos.get_indexer(net.droop.loc[model.droop_index, "bus"].values)
@@ -131,16 +145,26 @@ def write_results(net, model: IslandModel, sol: Solution) -> None:
                "va_degree": np.full(n, np.nan), "island": np.full(n, -1, dtype=np.int64)}
     columns["p_mw"][pos] = p_d
     columns["q_mvar"][pos] = q_d
-    columns["vm_pu"][pos] = np.abs(V[model.d_bus])
-    columns["va_degree"][pos] = np.rad2deg(np.angle(V[model.d_bus]))
+    columns["vm_pu"][pos] = np.abs(V[model.d_term_bus])
+    columns["va_degree"][pos] = np.rad2deg(np.angle(V[model.d_term_bus]))
     columns["island"][pos] = model.d_island
     for name, st, side in (("at_p_min", p_state, -1), ("at_p_max", p_state, 1),
                            ("at_q_min", q_state, -1), ("at_q_max", q_state, 1)):
         columns[name] = np.zeros(n, dtype=bool)
         columns[name][pos] = st == side
+    # the internal source the droop laws act on (= the terminal without virtual impedance)
+    for name, values in (("p_internal_mw", p_int), ("q_internal_mvar", q_int),
+                         ("vm_internal_pu", np.abs(V[model.d_bus])),
+                         ("va_internal_degree", np.rad2deg(np.angle(V[model.d_bus])))):
+        columns[name] = np.zeros(n) if name.startswith(("p_", "q_")) else np.full(n, np.nan)
+        columns[name][pos] = values
     net["res_droop"] = pd.DataFrame(columns, index=net.droop.index)
 
-    net["res_island"] = island_table(net, model, sol, p_d, q_d, s_from + s_to)
+    s_loss = s_from + s_to
+    if model.virtual is not None:  # the virtual impedances are the units', not the net's
+        s_loss = s_loss.copy()
+        s_loss[model.virtual.branch] = 0.0
+    net["res_island"] = island_table(net, model, sol, p_d, q_d, s_loss)
     net["res_droop_history"] = sol.history
     net["converged"] = True
 

@@ -21,6 +21,7 @@ from pp_islanded.results import (
     write_results,
 )
 from pp_islanded.validate import validate_net, validate_options
+from pp_islanded.virtual_impedance import virtual_impedances
 
 logger = logging.getLogger(__name__)
 
@@ -87,8 +88,9 @@ def build_island_model(net: pandapowerNet, droop, options: dict, **kwargs) -> Is
                         numba=options["numba"], **pp_kwargs)
     # pandapower fills missing shunt vn_kv in the user's table: put the NaNs back after
     nan_vn = net.shunt.index[net.shunt.vn_kv.isna()] if len(net.shunt) else []
+    virtual = virtual_impedances(net, droop)
     try:
-        ppc, ppci, dead = pd2ppc_islanded(net, droop.bus.values)
+        ppc, ppci, dead = pd2ppc_islanded(net, droop.bus.values, virtual)
     finally:
         if len(nan_vn):
             net.shunt.loc[nan_vn, "vn_kv"] = float("nan")
@@ -97,7 +99,7 @@ def build_island_model(net: pandapowerNet, droop, options: dict, **kwargs) -> Is
         warnings.warn(f"{len(dead)} in-service buses lie in islands without an in-service "
                       f"droop unit and are de-energised (NaN results): {list(dead[:10])}"
                       f"{' ...' if len(dead) > 10 else ''}", UserWarning, stacklevel=3)
-    return IslandModel(net, ppc, ppci, droop, options["trafo_model"])
+    return IslandModel(net, ppc, ppci, droop, options["trafo_model"], virtual=virtual)
 
 
 def runpp_droop(
@@ -181,7 +183,8 @@ def runpp_droop(
         net["res_droop_history"] = sol.history
         worst = int(model.ppci_to_pp_bus()[sol.worst_bus]) if model.n_bus else None
         where = f"bus {worst}" if worst is not None and worst >= 0 else (
-            "an internal auxiliary bus (open-switch or 3-winding transformer star point)")
+            "an internal auxiliary bus (open-switch or 3-winding transformer star point, or "
+            "a droop unit's internal bus behind its virtual impedance)")
         if worst is not None and worst < 0:
             worst = None
         raise IslandedNotConverged(

@@ -11,7 +11,7 @@ import numbers
 import numpy as np
 import pandas as pd
 
-from pp_islanded.create import DROOP_COLUMNS, LIMIT_COLUMNS
+from pp_islanded.create import DROOP_COLUMNS, LIMIT_COLUMNS, VIRTUAL_IMPEDANCE_COLUMNS
 from pp_islanded.exceptions import DroopInputError, input_error
 
 ALGORITHMS = ("newton", "nested")
@@ -86,7 +86,8 @@ def validate_net(net) -> pd.DataFrame:
                                                "units with pp_islanded.create_droop")
     droop = net["droop"]
     for column in DROOP_COLUMNS:
-        if column not in droop.columns and column not in LIMIT_COLUMNS:
+        if column not in droop.columns and column not in LIMIT_COLUMNS \
+                and column not in VIRTUAL_IMPEDANCE_COLUMNS:
             raise input_error("droop", None, column, "required column is missing (a net "
                                                      "saved by an older version?)")
     if droop.index.has_duplicates:
@@ -147,7 +148,8 @@ def validate_net(net) -> pd.DataFrame:
             raise input_error("droop", row, column, f"droop gain must be >= 0 (0: the unit "
                                                     f"holds f_ref_hz / vm_ref_pu), got "
                                                     f"{numeric[column][bad][0]!r}")
-    _validate_voltage_holding(active, bus_int, numeric)
+    virtual = _validate_virtual_impedance(active)
+    _validate_voltage_holding(active, bus_int, numeric, virtual)
     f_lo, f_hi = F_REF_BAND[0] * net.f_hz, F_REF_BAND[1] * net.f_hz
     bad = (numeric["f_ref_hz"] < f_lo) | (numeric["f_ref_hz"] > f_hi)
     if bad.any():
@@ -188,18 +190,26 @@ def validate_net(net) -> pd.DataFrame:
         out[column] = values
     for column, values in limits.items():
         out[column] = values
+    for column, values in virtual.items():
+        out[column] = values
     return out
 
 
 def _validate_voltage_holding(active: pd.DataFrame, bus_int: np.ndarray,
-                              numeric: dict[str, np.ndarray]) -> None:
+                              numeric: dict[str, np.ndarray],
+                              virtual: dict[str, np.ndarray] | None = None) -> None:
     """At most one unit with ``nq_pu_per_mvar = 0`` (it holds its bus at vm_ref_pu) per bus.
 
     Two at one bus with different vm_ref_pu contradict each other; two with the same
     vm_ref_pu leave their Q split undetermined, which is not supported either. (At most one
     isochronous unit per island is checked by the island model, which knows the islands.)
+    A unit with a virtual impedance holds its own internal voltage |E|, not its bus: it is
+    not counted.
     """
-    hold = np.flatnonzero(numeric["nq_pu_per_mvar"] == 0)
+    hold_mask = numeric["nq_pu_per_mvar"] == 0
+    if virtual is not None:
+        hold_mask &= (virtual["r_virtual_ohm"] == 0) & (virtual["x_virtual_ohm"] == 0)
+    hold = np.flatnonzero(hold_mask)
     if len(hold) < 2:
         return
     _, first = np.unique(bus_int[hold], return_index=True)
@@ -215,6 +225,45 @@ def _validate_voltage_holding(active: pd.DataFrame, bus_int: np.ndarray,
            f"{active.index[j]!r}): their reactive power split is undetermined; give one of "
            "them nq_pu_per_mvar > 0 or merge them")
     raise input_error("droop", active.index[i], "nq_pu_per_mvar", why)
+
+
+def _validate_virtual_impedance(active: pd.DataFrame) -> dict[str, np.ndarray]:
+    """Check the optional ``r_virtual_ohm``, ``x_virtual_ohm`` of the in-service droop rows.
+
+    A missing column (a net saved before they existed), NaN and 0 mean "no virtual
+    impedance" (r and x both 0: none). Refused: non-numeric values, booleans, +-inf and
+    negative values (a negative resistance or a capacitive virtual reactance).
+
+    Returns:
+        The two columns as float arrays with NaN read as 0 [ohm].
+    """
+    n = len(active)
+    values: dict[str, np.ndarray] = {}
+    for column in VIRTUAL_IMPEDANCE_COLUMNS:
+        if column not in active.columns:
+            values[column] = np.zeros(n)
+            continue
+        raw = active[column]
+        num = pd.to_numeric(raw, errors="coerce").astype(float).values
+        is_bool = raw.map(lambda v: isinstance(v, (bool, np.bool_))).values.astype(bool) \
+            if raw.dtype == object else np.zeros(n, dtype=bool)
+        given = raw.notna().values
+        bad = is_bool | (given & ~np.isfinite(num))
+        if bad.any():
+            row = active.index[bad][0]
+            raise input_error("droop", row, column, f"must be a finite number >= 0 [ohm] or "
+                                                    f"NaN (no virtual impedance), got "
+                                                    f"{raw.at[row]!r}")
+        num = np.where(given, num, 0.0)
+        neg = num < 0
+        if neg.any():
+            row = active.index[neg][0]
+            what = ("a negative virtual resistance" if column == "r_virtual_ohm" else
+                    "a negative (capacitive) virtual reactance")
+            raise input_error("droop", row, column, f"must be >= 0 ohm ({what} is not "
+                                                    f"supported), got {num[neg][0]!r}")
+        values[column] = num
+    return values
 
 
 def _validate_limits(active: pd.DataFrame) -> dict[str, np.ndarray]:
