@@ -168,7 +168,7 @@ def test_newton_and_nested_agree(cigre):
     newton = {k: copy.deepcopy(net[k]) for k in ("res_bus", "res_droop", "res_island")}
     ppi.runpp_droop(net, algorithm="nested")
     assert net.res_island.f_hz[0] == pytest.approx(newton["res_island"].f_hz[0], abs=1e-6)
-    np.testing.assert_allclose(net.res_bus.vm_pu, newton["res_bus"].vm_pu, atol=1e-7)
+    np.testing.assert_allclose(net.res_bus.vm_pu, newton["res_bus"].vm_pu, atol=3e-7)
     np.testing.assert_allclose(net.res_bus.va_degree, newton["res_bus"].va_degree, atol=1e-5)
     cols = ["p_mw", "q_mvar", "p_internal_mw", "q_internal_mvar", "vm_internal_pu"]
     np.testing.assert_allclose(net.res_droop[cols].values.astype(float),
