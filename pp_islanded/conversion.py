@@ -8,6 +8,11 @@ builders, with two differences that islanded operation needs:
   holds at least one in-service droop unit. Buses of islands without one are treated like
   pandapower's unsupplied buses: set out of service in the ppc (NaN results).
 
+Droop units with a virtual impedance get an internal bus and a series branch appended to the
+ppc before pandapower's ppc -> ppci step (:mod:`pp_islanded.virtual_impedance`); the
+lookups of the net's own buses and branches are unchanged, so pandapower's result
+extraction never sees them.
+
 Transformers are always converted with ``trafo_model="pi"`` here, so that the ppc branch
 holds the raw T-circuit data (total series r + jx, total magnetising g + jb); the
 frequency-aware model (:mod:`pp_islanded.model`) applies the T-to-pi conversion itself at each

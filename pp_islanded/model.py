@@ -193,6 +193,12 @@ class IslandModel:
     within its limits (:meth:`limit_droop`). mp_d = 0 (isochronous): f_k = f_ref_d and P_d
     balances the island; nq_d = 0: |V_b| = vm_ref_d and Q_d balances the bus
     (:meth:`droop_pq`; ``inv_mp``, ``inv_nq`` hold 1/mp, 1/nq with 0 for those units).
+
+    Virtual impedance (``virtual``, :mod:`pp_islanded.virtual_impedance`): b_d is then the
+    unit's internal bus (``d_bus``; its own bus is ``d_term_bus``), joined to its terminal by
+    an appended ppci branch r_v + j x_v k that the branch arrays treat like any line, so
+    |V_b| above is the internal |E| and P_d, Q_d the power leaving E. Island references
+    (``ref_bus``) stay at the terminal bus of each island's first unit.
     """
 
     def __init__(self, net, ppc: dict, ppci: dict, droop: pd.DataFrame, trafo_model: str,

@@ -112,6 +112,14 @@ Design decisions:
   does not balance in the model (pandapower's power flow and the model disagree), the result
   is refused.
 
+Virtual impedances (``r_virtual_ohm``, ``x_virtual_ohm``; :mod:`pp_islanded.virtual_impedance`):
+the working copy gets, per such unit, an internal pandapower bus and a pandapower
+``impedance`` to the unit's bus carrying z_v (before the frequency scaler captures it, so its
+reactance is rescaled with f like every impedance), and the unit's sgen sits at the internal
+bus; the loops then act on |E| and the internal powers exactly as on a bus voltage. A
+voltage-holding unit's slack sits at its internal bus (V_sb = |E| = vm_ref). With a purely
+resistive z_v the first inner power flow starts flat (pandapower's DC start divides by x).
+
 Not supported (:class:`~pp_islanded.exceptions.DroopInputError`): closed bus-bus switches
 with ``z_ohm > 0`` (pandapower gives them r and x in one global ratio, which cannot be
 rescaled per switch) and transformers with ``tap_dependency_table`` True (vk and vkr come from

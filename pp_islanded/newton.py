@@ -1,5 +1,8 @@
 """Coupled Newton-Raphson solver with the island frequencies in the unknowns.
 
+Buses include the internal buses of droop units with a virtual impedance, which are ordinary
+buses of the model (:mod:`pp_islanded.virtual_impedance`): no special case here.
+
 Unknowns: the voltage angle of every bus except one reference bus per island (the bus of the
 island's first in-service droop unit in ``net.droop`` order, angle 0), the voltage magnitude
 of every bus, and one frequency f_k per island.

@@ -147,10 +147,14 @@ def runpp_droop(
     The angle reference of each island (0 degrees) is the bus of its first in-service droop
     unit in ``net.droop`` order (``net.res_island.ref_bus``).
 
+    A unit with a virtual impedance (``r_virtual_ohm``, ``x_virtual_ohm``;
+    :mod:`pp_islanded.virtual_impedance`) follows these laws with the power leaving its
+    internal voltage E and |E| in place of its bus voltage.
+
     Results: ``net.res_island`` (``f_hz`` per island, ...), ``net.res_droop`` (P, Q, vm, va
-    of each unit), the usual ``net.res_bus``, ``res_line``, ``res_trafo``, ``res_load``, ...
-    at the solved frequency, ``net.res_droop_history`` (iterations) and
-    ``net.converged``.
+    of each unit at its bus; ``*_internal_*`` behind a virtual impedance), the usual
+    ``net.res_bus``, ``res_line``, ``res_trafo``, ``res_load``, ... at the solved frequency,
+    ``net.res_droop_history`` (iterations) and ``net.converged``.
 
     Raises:
         DroopInputError: invalid droop table, net or option (names table, row, column).
