@@ -726,10 +726,9 @@ class _WorkingNet:
             if key in base_opts and base_opts[key] is not None:
                 self.pf_kwargs[kw] = base_opts[key]
         self.n_pf = 0
-        # pandapower's DC start divides by every branch's x: a purely resistive virtual
-        # impedance (x_virtual_ohm = 0) needs a flat first power flow
-        vi = model.virtual
-        self.first_init = "flat" if vi is not None and np.any(vi.x_pu == 0) else "auto"
+        # pandapower's DC start divides by every branch's x: a branch without reactance
+        # (e.g. a purely resistive virtual impedance) needs a flat first power flow
+        self.first_init = "flat" if np.any(model.branches.x == 0) else "auto"
 
     def run(self, f: np.ndarray, p_pu: np.ndarray, q_pu: np.ndarray,
             vm_sb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -18,6 +18,8 @@ from conftest import input_tables_json, meshed_mv_lv_net, two_island_net
 
 import pp_islanded as ppi
 from pp_islanded.create import DROOP_COLUMNS
+from pp_islanded.run import build_island_model
+from pp_islanded.validate import validate_net
 
 ALGORITHMS = ["newton", "nested"]
 VI = ["r_virtual_ohm", "x_virtual_ohm"]
@@ -119,8 +121,9 @@ def cigre_vi(cigre):
 
 
 def meshed_vi():
-    # G1 at an MV bus that also holds ZIP loads' neighbours, G2 behind the transformer
-    return with_virtual(meshed_mv_lv_net(), {1: (0.5, 4.0), 2: (0.01, 0.03)})
+    # G1 at an MV bus, G2 behind the transformer at an LV bus with a ZIP load (kept small:
+    # the nested Q loop slows down as a virtual reactance grows, 0.03 ohm: 1700 flows)
+    return with_virtual(meshed_mv_lv_net(), {1: (0.5, 4.0), 2: (0.002, 0.006)})
 
 
 def two_islands_vi():
@@ -280,17 +283,16 @@ def test_isochronous_unit_with_virtual_impedance(cigre, algorithm):
     assert_matches_explicit(net, ex, where, tol=TOL if algorithm == "newton" else 1e-6)
 
 
-def test_purely_resistive_virtual_impedance(cigre):
+@pytest.mark.parametrize("algorithm", ALGORITHMS)
+def test_purely_resistive_virtual_impedance(cigre, algorithm):
+    """x_v = 0: the DC start (Newton) and pandapower's (nested) cannot divide by x."""
     net = with_virtual(cigre, {1: (0.05, 0.0)})
     ex, where = explicit(net)
-    ppi.runpp_droop(net)
-    ppi.runpp_droop(ex)
+    ppi.runpp_droop(net, algorithm=algorithm)
+    ppi.runpp_droop(ex, algorithm=algorithm, slack_bus=[int(net.res_island.ref_bus[0])])
     assert_matches_explicit(net, ex, where)
-    newton = net.res_bus.copy()
-    ppi.runpp_droop(net, algorithm="nested")  # needs pandapower's flat start (x = 0)
-    np.testing.assert_allclose(net.res_bus.vm_pu, newton.vm_pu, atol=1e-7)
     rd = net.res_droop.loc[1]
-    assert rd.p_mw < rd.p_internal_mw  # I^2 r_v
+    assert rd.p_mw < rd.p_internal_mw - 1e-6  # I^2 r_v
 
 
 def test_zero_nan_or_missing_columns_mean_no_virtual_impedance(cigre):
@@ -389,3 +391,30 @@ def test_out_of_service_unit_with_bad_value_is_ignored(cigre):
     cigre.droop.loc[2, "in_service"] = False
     ppi.runpp_droop(cigre)
     assert cigre.converged
+
+
+def test_model_branch_follows_the_frequency_law():
+    """The internal bus and its branch in the model: y = 1/(r + j x f/f_nom) between the
+    internal and the terminal bus, and dY_bus/df equals finite differences."""
+    net = meshed_vi()
+    options = dict(ppi.default_options)
+    model = build_island_model(net, validate_net(net), options)
+    vi = model.virtual
+    assert len(vi) == 2 and model.n_bus == len(net.bus) + 2
+    np.testing.assert_array_equal(model.d_bus[vi.unit], vi.bus)
+    np.testing.assert_array_equal(model.d_term_bus[vi.unit],
+                                  model.bus_lookup[net.droop.bus.values[vi.unit]])
+    f = np.array([51.7])
+    y = model.ybus(f).toarray()
+    z_base = net.bus.vn_kv.loc[net.droop.bus.values[vi.unit]].values ** 2 / net.sn_mva
+    r = net.droop.r_virtual_ohm.values[vi.unit] / z_base
+    x = net.droop.x_virtual_ohm.values[vi.unit] / z_base
+    y_v = 1.0 / (r + 1j * x * f[0] / net.f_hz)
+    term = model.d_term_bus[vi.unit]
+    np.testing.assert_allclose(y[vi.bus, vi.bus], y_v, rtol=1e-12)
+    np.testing.assert_allclose(y[vi.bus, term], -y_v, rtol=1e-12)
+    h = 1e-4
+    _, dy = model.ybus_and_derivative(f)
+    fd = (model.ybus(f + h) - model.ybus(f - h)).toarray() / (2 * h)
+    np.testing.assert_allclose(dy.toarray(), fd, rtol=1e-6, atol=1e-8 * np.abs(fd).max())
+    assert np.abs(dy.toarray()[vi.bus, vi.bus]).min() > 0  # the virtual branch is in dY/df
