@@ -244,11 +244,16 @@ def _validate_virtual_impedance(active: pd.DataFrame) -> dict[str, np.ndarray]:
             values[column] = np.zeros(n)
             continue
         raw = active[column]
-        num = pd.to_numeric(raw, errors="coerce").astype(float).values
-        is_bool = raw.map(lambda v: isinstance(v, (bool, np.bool_))).values.astype(bool) \
-            if raw.dtype == object else np.zeros(n, dtype=bool)
-        given = raw.notna().values
-        bad = is_bool | (given & ~np.isfinite(num))
+        if raw.dtype.kind == "f":  # the usual float64 column: no conversion needed
+            num = raw.values
+            given = ~np.isnan(num)
+            bad = given & ~np.isfinite(num)
+        else:
+            num = pd.to_numeric(raw, errors="coerce").astype(float).values
+            is_bool = raw.map(lambda v: isinstance(v, (bool, np.bool_))).values.astype(bool) \
+                if raw.dtype == object else np.zeros(n, dtype=bool)
+            given = raw.notna().values
+            bad = is_bool | (given & ~np.isfinite(num))
         if bad.any():
             row = active.index[bad][0]
             raise input_error("droop", row, column, f"must be a finite number >= 0 [ohm] or "
