@@ -21,6 +21,7 @@ from pp_islanded.results import (
     write_results,
 )
 from pp_islanded.validate import validate_net, validate_options
+from pp_islanded.virtual_impedance import virtual_impedances
 
 logger = logging.getLogger(__name__)
 
@@ -88,8 +89,9 @@ def build_island_model(net: pandapowerNet, droop, options: dict, **kwargs) -> Is
                         numba=options["numba"], **pp_kwargs)
     # pandapower fills missing shunt vn_kv in the user's table: put the NaNs back after
     nan_vn = net.shunt.index[net.shunt.vn_kv.isna()] if len(net.shunt) else []
+    virtual = virtual_impedances(net, droop)
     try:
-        ppc, ppci, dead = pd2ppc_islanded(net, droop.bus.values)
+        ppc, ppci, dead = pd2ppc_islanded(net, droop.bus.values, virtual)
     finally:
         if len(nan_vn):
             net.shunt.loc[nan_vn, "vn_kv"] = float("nan")
@@ -99,7 +101,7 @@ def build_island_model(net: pandapowerNet, droop, options: dict, **kwargs) -> Is
                       f"droop unit and are de-energised (NaN results): {list(dead[:10])}"
                       f"{' ...' if len(dead) > 10 else ''}", UserWarning, stacklevel=3)
     return IslandModel(net, ppc, ppci, droop, options["trafo_model"],
-                       load_z_model=options["load_z_model"])
+                       load_z_model=options["load_z_model"], virtual=virtual)
 
 
 def runpp_droop(
@@ -151,10 +153,14 @@ def runpp_droop(
     The angle reference of each island (0 degrees) is the bus of its first in-service droop
     unit in ``net.droop`` order (``net.res_island.ref_bus``).
 
+    A unit with a virtual impedance (``r_virtual_ohm``, ``x_virtual_ohm``;
+    :mod:`pp_islanded.virtual_impedance`) follows these laws with the power leaving its
+    internal voltage E and |E| in place of its bus voltage.
+
     Results: ``net.res_island`` (``f_hz`` per island, ...), ``net.res_droop`` (P, Q, vm, va
-    of each unit), the usual ``net.res_bus``, ``res_line``, ``res_trafo``, ``res_load``, ...
-    at the solved frequency, ``net.res_droop_history`` (iterations) and
-    ``net.converged``.
+    of each unit at its bus; ``*_internal_*`` behind a virtual impedance), the usual
+    ``net.res_bus``, ``res_line``, ``res_trafo``, ``res_load``, ... at the solved frequency,
+    ``net.res_droop_history`` (iterations) and ``net.converged``.
 
     Raises:
         DroopInputError: invalid droop table, net or option (names table, row, column).
@@ -187,7 +193,8 @@ def runpp_droop(
         net["res_droop_history"] = sol.history
         worst = int(model.ppci_to_pp_bus()[sol.worst_bus]) if model.n_bus else None
         where = f"bus {worst}" if worst is not None and worst >= 0 else (
-            "an internal auxiliary bus (open-switch or 3-winding transformer star point)")
+            "an internal auxiliary bus (open-switch or 3-winding transformer star point, or "
+            "a droop unit's internal bus behind its virtual impedance)")
         if worst is not None and worst < 0:
             worst = None
         raise IslandedNotConverged(
