@@ -41,12 +41,19 @@ DROOP_COLUMNS: dict[str, str] = {
     "q_min_mvar": "float64",
     "q_max_mvar": "float64",
     "sn_mva": "float64",
+    "participation": "float64",
 }
 
 #: Optional limit columns of ``net.droop`` (NaN = no limit). Nets saved before they existed
 #: lack them; validation then reads them as NaN.
 LIMIT_COLUMNS: tuple[str, ...] = ("p_min_mw", "p_max_mw", "q_min_mvar", "q_max_mvar",
                                   "sn_mva")
+
+#: Optional secondary-control columns of ``net.droop``: ``participation`` (float >= 0, the
+#: unit's weight in its island's secondary frequency control, NaN = 1/mp_hz_per_mw, 0 = the
+#: unit does not take part; see ``runpp_droop(secondary="frequency")``). Nets saved before
+#: it existed lack it; it is then read as NaN.
+SECONDARY_COLUMNS: tuple[str, ...] = ("participation",)
 
 
 def empty_droop_table() -> pd.DataFrame:
@@ -78,12 +85,14 @@ def create_droops(
     q_min_mvar: float | Sequence[float] | None = None,
     q_max_mvar: float | Sequence[float] | None = None,
     sn_mva: float | Sequence[float] | None = None,
+    participation: float | Sequence[float] | None = None,
     **kwargs,
 ) -> np.ndarray:
     """Add several droop units to ``net.droop`` at once (vectorised :func:`create_droop`).
 
-    Scalars are broadcast to all units; None (and NaN) limits mean no limit. Extra keyword
-    arguments become extra columns.
+    Scalars are broadcast to all units; None (and NaN) limits mean no limit. ``participation``
+    (None/NaN: the default weight 1/mp_hz_per_mw) is the units' weight in secondary
+    frequency control (:func:`create_droop`). Extra keyword arguments become extra columns.
 
     Returns:
         The indices of the new rows (numpy int64 array).
@@ -128,7 +137,7 @@ def create_droops(
     }
     for key, value in (("p_min_mw", p_min_mw), ("p_max_mw", p_max_mw),
                        ("q_min_mvar", q_min_mvar), ("q_max_mvar", q_max_mvar),
-                       ("sn_mva", sn_mva)):
+                       ("sn_mva", sn_mva), ("participation", participation)):
         entries[key] = column(np.nan if value is None else value)
     entries.update({k: column(v) for k, v in kwargs.items()})
     for key, values in entries.items():
@@ -161,6 +170,7 @@ def create_droop(
     q_min_mvar: float | None = None,
     q_max_mvar: float | None = None,
     sn_mva: float | None = None,
+    participation: float | None = None,
     **kwargs,
 ) -> int:
     """Add one droop-controlled grid-forming unit to ``net.droop``.
@@ -190,6 +200,11 @@ def create_droop(
             law asks for more holds the limit and no longer sets its bus voltage.
         sn_mva: apparent power rating [MVA] (None: no limit), sqrt(P^2 + Q^2) <= sn_mva
             with P priority: |Q| <= sqrt(sn_mva^2 - P^2).
+        participation: weight (>= 0) of the unit in its island's secondary frequency
+            control (``runpp_droop(secondary="frequency")``): the island's shift s [MW] is
+            shared as alpha_d * s with alpha_d = participation_d / sum over the island.
+            None (NaN): the default weight 1/mp_hz_per_mw [MW/Hz] (shares like the primary
+            droop); 0: the unit does not take part.
         **kwargs: stored as extra columns.
 
     Returns:
@@ -201,7 +216,7 @@ def create_droop(
                         index=None if index is None else [index],
                         in_service=in_service, p_min_mw=p_min_mw, p_max_mw=p_max_mw,
                         q_min_mvar=q_min_mvar, q_max_mvar=q_max_mvar, sn_mva=sn_mva,
-                        **kwargs)
+                        participation=participation, **kwargs)
     return int(idx[0])
 
 

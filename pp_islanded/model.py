@@ -160,6 +160,37 @@ class DroopState:
     q_state: np.ndarray
 
 
+def _solve_clipped_sum(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                      target: float) -> tuple[float, bool]:
+    """x with g(x) = sum_i clip(a_i + b_i x, lo_i, hi_i) = target (b_i > 0), exactly.
+
+    g is continuous, non-decreasing and piecewise linear with breakpoints where a term meets
+    a bound. Returns (x, True), or, where the target lies beyond g's range, (the breakpoint
+    at which the last term reaches that bound, False).
+    """
+    g_lo, g_hi = lo.sum(), hi.sum()
+    with np.errstate(invalid="ignore"):
+        x_lo, x_hi = (lo - a) / b, (hi - a) / b
+    if target > g_hi:
+        return float(np.max(x_hi)), False
+    if target < g_lo:
+        return float(np.min(x_lo)), False
+    bp = np.concatenate([x_lo, x_hi])
+    bp = np.unique(bp[np.isfinite(bp)])
+    if not len(bp):
+        return float((target - a.sum()) / b.sum()), True
+    vals = np.clip(a + b * bp[:, None], lo, hi).sum(axis=1)
+    i = int(np.searchsorted(vals, target))
+    if i < len(bp) and vals[i] == target:
+        return float(bp[i]), True
+    if i == 0:  # left of every breakpoint: only terms without a lower bound move
+        return float(bp[0] - (vals[0] - target) / b[np.isinf(lo)].sum()), True
+    if i == len(bp):
+        return float(bp[-1] + (target - vals[-1]) / b[np.isinf(hi)].sum()), True
+    x0, x1, g0, g1 = bp[i - 1], bp[i], vals[i - 1], vals[i]
+    return float(x0 + (target - g0) / (g1 - g0) * (x1 - x0)), True
+
+
 def _next_state(law: np.ndarray, lo: np.ndarray, hi: np.ndarray, state: np.ndarray,
                 tol: float) -> np.ndarray:
     """Active set for one quantity: a unit at a limit stays there while its law asks for at
@@ -282,6 +313,8 @@ class IslandModel:
             self._voltage_dependent_loads(net, lookup, dep_rows)
 
         self._ybus_structure()
+        # secondary frequency control: off until run.py configures it
+        self.configure_secondary(np.full(self.n_island, np.nan), np.full(nd, np.nan))
 
     def ppci_to_pp_bus(self) -> np.ndarray:
         """The (first) pandapower bus index of each ppci bus (buses fused by closed
@@ -805,6 +838,128 @@ class IslandModel:
         f = np.where(has & ~np.isfinite(f), f_ref, f)
         p_fix[u[holds]] = rest[holds]
         return (f, shortfall, p_fix) if return_p_fix else (f, shortfall)
+
+    # ------------------------------------------------------------------ secondary control
+    def configure_secondary(self, f_target: np.ndarray, participation: np.ndarray) -> None:
+        """Set up secondary frequency control (``runpp_droop(secondary="frequency")``).
+
+        In an island k with a target f_t,k (``f_target`` [Hz] per island, NaN = off) the
+        units' set-points are shifted by the island's secondary signal s_k [pu]:
+
+            P_d = clip(p_ref_d + alpha_d s_k + (f_ref_d - f_k) / mp_d, p_lo_d, p_hi_d)
+
+        and s_k is what holds f_k = f_t,k (steady state of an integral controller).
+        alpha_d = w_d / sum_{island} w (so sum alpha_d = 1 and s_k is the island's total
+        shift), w_d = ``participation`` (NaN: 1/mp_hz_per_mw [MW/Hz], the primary sharing;
+        0: the unit takes no part). While the model carries a signal (:meth:`set_secondary`)
+        :attr:`p_ref` is the shifted set-point p_ref_d + alpha_d s_k and every other method
+        (laws, limits, balances) sees it; :attr:`p_ref0` keeps the table's value.
+
+        An island with an isochronous unit already holds f = f_ref of that unit: there s_k
+        stays 0 (secondary control is moot) and a target other than that f_ref is refused.
+
+        Raises:
+            DroopInputError: a target that contradicts an isochronous unit (column
+                ``f_ref_hz``), or an island with a target in which no unit participates
+                (column ``participation``).
+        """
+        ni = self.n_island
+        if not hasattr(self, "p_ref0"):
+            self.p_ref0 = self.p_ref.copy()
+        self.p_ref = self.p_ref0.copy()
+        target = np.asarray(f_target, dtype=float)
+        self.f_target = target.copy()  #: target [Hz] per island, NaN = no secondary
+        has_iso = self.island_iso >= 0
+        on = np.isfinite(target)
+        for k in np.flatnonzero(on & has_iso):
+            u = int(self.island_iso[k])
+            if abs(self.f_ref[u] - target[k]) > 1e-9:
+                raise input_error("droop", self.droop_index[u], "f_ref_hz",
+                                  f"secondary frequency control asks for {target[k]:g} Hz in "
+                                  f"island {k}, but this isochronous unit (mp_hz_per_mw = 0) "
+                                  f"holds it at {self.f_ref[u]:g} Hz; set the target to its "
+                                  "f_ref_hz or leave the island out (secondary_f_hz NaN)")
+        #: islands whose signal s_k is solved for (a target and no isochronous unit)
+        self.sec_island = on & ~has_iso
+        w = np.asarray(participation, dtype=float)
+        w = np.where(np.isfinite(w), w, self.inv_mp * self.base_mva)
+        w = np.where(self.sec_island[self.d_island], w, 0.0)
+        total = np.bincount(self.d_island, weights=w, minlength=ni)
+        none = np.flatnonzero(self.sec_island & (total <= 0))
+        if len(none):
+            k = int(none[0])
+            first = self.droop_index[np.flatnonzero(self.d_island == k)[0]]
+            raise input_error("droop", first, "participation",
+                              f"no unit of island {k} (the island of this row) takes part in "
+                              f"secondary frequency control (participation 0 everywhere): "
+                              f"give a unit a weight > 0 or leave the island out "
+                              f"(secondary_f_hz NaN for it)")
+        with np.errstate(divide="ignore", invalid="ignore"):
+            #: normalised participation alpha_d (0 outside secondary islands)
+            self.alpha = np.where(w > 0, w / total[self.d_island], 0.0)
+        self.secondary_any = bool(self.sec_island.any())
+        self.set_secondary(np.zeros(ni))
+
+    def set_secondary(self, s_island: np.ndarray) -> None:
+        """Set the islands' secondary signals s_k [pu] (0 outside :attr:`sec_island`):
+        :attr:`p_ref` = p_ref0 + alpha_d s_k."""
+        s = np.where(self.sec_island, np.asarray(s_island, dtype=float), 0.0)
+        self.secondary_signal = s
+        self.p_ref = self.p_ref0 + self.alpha * s[self.d_island] if len(s) else self.p_ref0
+
+    def secondary_balance(self, p_demand: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Signals s_k [pu] that balance ``p_demand`` [pu] at f_k = f_t,k, per island.
+
+        Solves, per island with secondary control, exactly (piecewise linear, non-decreasing
+        in s):
+
+            sum_d clip(p_ref0_d + alpha_d s + (f_ref_d - f_t) / mp_d, p_lo_d, p_hi_d)
+                = p_demand
+
+        Where the participants' limits cannot cover the demand at f_t, the island cannot be
+        restored: s is the edge at which the last participant reaches its limit (then every
+        participant holds its limit for any f on the far side of f_t, and the frequency is
+        set by the others' primary droop, :meth:`balance_frequency`).
+
+        Returns:
+            (s [pu] per island, 0 outside secondary islands; restorable, bool per island,
+            False outside secondary islands).
+        """
+        ni = self.n_island
+        s = np.zeros(ni)
+        ok = np.zeros(ni, dtype=bool)
+        lim = self.limits
+        demand = np.asarray(p_demand, dtype=float)
+        for k in np.flatnonzero(self.sec_island):
+            unit = self.d_island == k
+            part = unit & (self.alpha > 0)
+            a = self.p_ref0 + (self.f_ref - self.f_target[k]) * self.inv_mp
+            fixed = np.clip(a[unit & ~part], lim.p_lo[unit & ~part],
+                            lim.p_hi[unit & ~part]).sum()
+            s[k], ok[k] = _solve_clipped_sum(a[part], self.alpha[part], lim.p_lo[part],
+                                             lim.p_hi[part], demand[k] - fixed)
+        return s, ok
+
+    def secondary_holding(self, p_state: np.ndarray) -> np.ndarray:
+        """Islands whose f is held at the target (bool per island): secondary islands with
+        at least one participating unit on its P law (``p_state == 0``)."""
+        on = (self.alpha > 0) & (p_state == 0)
+        return self.sec_island & (np.bincount(self.d_island, weights=on,
+                                              minlength=self.n_island) > 0)
+
+    def secondary_unit_shift(self, p: np.ndarray, f_island: np.ndarray) -> np.ndarray:
+        """Shift [pu] of each unit's output by secondary control at injections ``p`` [pu]
+        and island frequencies ``f_island`` [Hz]:
+
+            shift_d = P_d - clip(p_ref0_d + (f_ref_d - f_k) / mp_d, p_lo_d, p_hi_d)
+
+        i.e. alpha_d s_k for a unit on its law, what its limit leaves for one that the shift
+        drove to a limit, 0 for units without participation (and outside secondary
+        islands)."""
+        f_d = np.asarray(f_island, dtype=float)[self.d_island]
+        primary = np.clip(self.p_ref0 + (self.f_ref - f_d) * self.inv_mp, self.limits.p_lo,
+                          self.limits.p_hi)
+        return np.where(self.alpha > 0, p - primary, 0.0)
 
     def lossless_demand(self) -> np.ndarray:
         """Active power demand [pu] of each island without losses (loads at 1 pu)."""

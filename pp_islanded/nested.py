@@ -50,6 +50,14 @@ unit holds its limit, the P loop leaves that island, and if the island still car
 is checked before the first power flow. The final state (f, V of the last power flow)
 satisfies the limit rule by construction.
 
+Secondary frequency control (``secondary="frequency"``): in an island with a target f_t the
+P loop keeps f = f_t and shares the slack's P among the participating units by their
+normalised participation alpha_d instead of moving f: the island's signal s_k solves
+sum_d clip(p_ref_d + alpha_d s_k + (f_ref_d - f_t)/mp_d, p_lo, p_hi) = D
+(:meth:`~pp_islanded.model.IslandModel.secondary_balance`, exact, limits included). Where
+the participants' limits cannot cover D, they hold their limits and f follows the others'
+primary droop (:meth:`~pp_islanded.model.IslandModel.balance_frequency`).
+
 Isochronous units (``mp_hz_per_mw = 0``): the island's f stays at the unit's f_ref and the P
 loop gives the slack's P to the isochronous unit (the same
 :meth:`~pp_islanded.model.IslandModel.balance_frequency`, whose rule is the mp -> 0 limit of
@@ -793,9 +801,15 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
     hi_start = hi.copy()
     wn = _WorkingNet(net, model, options, slack_pp)
 
+    sec = model.secondary_any
+    restorable = np.zeros(ni, dtype=bool)
+    if sec:  # secondary control: s_k of the lossless balance at the target f_t
+        s_k, restorable = model.secondary_balance(model.lossless_demand())
+        model.set_secondary(s_k)
     f, _, p_fix = model.balance_frequency(model.lossless_demand(), return_p_fix=True)
     if options.get("init") == "flat":
         f = np.where(model.island_iso >= 0, f, model.f_nom)
+    f = np.where(restorable, model.f_target, f)
     vsb = hi.copy()
     vsb[vfix_isl] = model.vm_ref[vfix_u]
     q_fix = np.where(model.vfix, model.q_ref, np.nan)
@@ -847,8 +861,12 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
                     message = f"P loop: |P_slack| >= tol_p_mw after {max_it} power flows"
                     raise _StopError
                 demand = np.bincount(model.d_island, weights=p_d, minlength=ni) + p_sb / base
+                if sec:  # share P_sb among the participants by alpha at f = f_t
+                    s_k, restorable = model.secondary_balance(demand)
+                    model.set_secondary(np.where(open_p, s_k, model.secondary_signal))
                 f_new, shortfall, p_fix_new = model.balance_frequency(demand,
                                                                       return_p_fix=True)
+                f_new = np.where(restorable, model.f_target, f_new)
                 f = np.where(open_p, f_new, f)
                 p_fix = np.where(open_p[model.d_island], p_fix_new, p_fix)
                 saturated |= open_p & (shortfall != 0)
@@ -949,7 +967,8 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
         extra={"p_fix": p_fix, "q_fix": np.where(model.vfix, final.q, np.nan),
                "outer_iterations": outer, "slack_bus": slack_pp, "vm_slack_pu": vsb,
                "search_interval_pu": (lo, hi), "p_slack_mw": state["p_sb"],
-               "q_slack_mvar": state["q_sb"], "k": k})
+               "q_slack_mvar": state["q_sb"], "k": k,
+               "secondary_signal": model.secondary_signal.copy()})
 
 
 class _StopError(Exception):

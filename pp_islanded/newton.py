@@ -23,6 +23,17 @@ bus |V| is fixed at vm_ref and its Q takes |V|'s place (dF_Q/dQ = -1 at its bus)
 the unit injects the limit and f_k (|V|) is an unknown again; the active set below decides,
 with the rule of :meth:`~pp_islanded.model.IslandModel.limit_droop`.
 
+Secondary frequency control (``secondary="frequency"``, :meth:`IslandModel.configure_secondary`):
+in an island k with a target f_t,k the units follow P_d = p_ref_d + alpha_d s_k +
+(f_ref_d - f_k)/mp_d; while at least one participating unit (alpha_d > 0) is on its P law
+f_k is fixed at f_t,k and the island's signal s_k [pu] takes f_k's place in the unknowns
+(the pattern of the isochronous unit): column dF_P/ds_k = -alpha_d at the participants'
+buses (-j alpha_d dQ/dP on the Q row where a Q sits on its rating's circle), no dY/df term.
+A participant at a P limit drops out of that column. When every participant sits at a P
+limit the island cannot be restored: s_k stays where it was (the participants keep their
+limits), f_k is an unknown again and the others' primary droop sets it. The start takes
+s_k from the lossless balance (:meth:`IslandModel.secondary_balance`).
+
 Droop limits (``p_min_mw``, ``p_max_mw``, ``q_min_mvar``, ``q_max_mvar``, ``sn_mva``): an
 active-set loop around the Newton solve, like pandapower's ``enforce_q_lims`` but in both
 directions. The active set (:class:`pp_islanded.model.DroopState`) starts from the limit rule
@@ -168,6 +179,9 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
     dSbus_dV = _dsbus_dv(numba)
     nb, ni = model.n_bus, model.n_island
     base = model.base_mva
+    sec = model.secondary_any
+    if sec:  # secondary control: the island signals s_k of the lossless balance at f_t
+        model.set_secondary(model.secondary_balance(model.lossless_demand())[0])
     vm, va, f, p_fix = initial_state(model, init, start)
     ref = np.zeros(nb, dtype=bool)
     ref[model.ref_bus] = True
@@ -190,6 +204,7 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
     p_state = np.where(free[model.d_island] == 0, 0, p_state).astype(np.int8)
     hold_isl = np.zeros(ni, dtype=bool)
     hold_bus = np.zeros(nb, dtype=bool)
+    sec_hold = np.zeros(ni, dtype=bool)  # secondary islands with f held at the target
 
     def hold(p_now, q_now):
         """Fix f / |V| where an isochronous / voltage-holding unit is off its limits;
@@ -205,6 +220,10 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
         hold_bus[:] = False
         hold_bus[model.d_bus[on_q]] = True
         vm[model.d_bus[on_q]] = model.vm_ref[on_q]
+        if sec:  # f_k = f_t while a participant is on its law; s_k replaces f_k
+            sec_hold[:] = model.secondary_holding(p_state)
+            hold_isl[sec_hold] = True
+            f[sec_hold] = model.f_target[sec_hold]
 
     hold(model.p_ref, model.q_ref)
     max_passes = 2 * len(model.d_bus) + 10
@@ -260,7 +279,14 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
             col_f = V * np.conj(dY @ V) - model.C_droop @ (dp_df + 1j * dq_df) - dep_df
             col_f = np.where(hold_isl[model.bus_island], 0.0, col_f)  # f_k fixed there
             on_p = iso_u[p_state[iso_u] == 0]  # dF/dP_iso = -(1 + j dQ/dP) at its bus
-            dF_df = csr_matrix((np.concatenate([col_f, -(1.0 + 1j * dq_dp[on_p])]),
+            if sec:  # and dF/ds_k = -alpha_d (1 + j dQ/dP) at the participants' buses
+                sp = np.flatnonzero((model.alpha > 0) & (p_state == 0)
+                                    & sec_hold[model.d_island])
+                on_p = np.concatenate([on_p, sp])
+                w_p = np.concatenate([np.ones(len(on_p) - len(sp)), model.alpha[sp]])
+            else:
+                w_p = 1.0
+            dF_df = csr_matrix((np.concatenate([col_f, -w_p * (1.0 + 1j * dq_dp[on_p])]),
                                 (np.concatenate([rows_f, model.d_bus[on_p]]),
                                  np.concatenate([model.bus_island, model.d_island[on_p]]))),
                                shape=(nb, ni))
@@ -282,6 +308,8 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
             vm += np.where(hold_bus, 0.0, d_vm)
             f = f + np.where(hold_isl, 0.0, d_f)
             p_fix[iso_u] += d_f[model.d_island[iso_u]]  # NaN stays NaN (not holding)
+            if sec and sec_hold.any():
+                model.set_secondary(model.secondary_signal + np.where(sec_hold, d_f, 0.0))
             q_fix[vfix_u] += d_vm[model.d_bus[vfix_u]]
             it += 1
             it_pass += 1
@@ -318,4 +346,5 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
                     max_mismatch_mva=mis, worst_bus=worst, history=history_frame(history),
                     elapsed_s=time.perf_counter() - t0, algorithm="newton", message=message,
                     p_state=p_state, q_state=q_state,
-                    extra={"limit_passes": passes, "p_fix": p_fix, "q_fix": q_fix})
+                    extra={"limit_passes": passes, "p_fix": p_fix, "q_fix": q_fix,
+                           "secondary_signal": model.secondary_signal.copy()})

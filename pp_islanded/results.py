@@ -21,11 +21,16 @@ from pp_islanded.solution import Solution
 
 RES_DROOP_COLUMNS = {"p_mw": "float64", "q_mvar": "float64", "vm_pu": "float64",
                      "va_degree": "float64", "island": "int64", "at_p_min": "bool",
-                     "at_p_max": "bool", "at_q_min": "bool", "at_q_max": "bool"}
+                     "at_p_max": "bool", "at_q_min": "bool", "at_q_max": "bool",
+                     "p_shift_mw": "float64"}
 RES_ISLAND_COLUMNS = {"f_hz": "float64", "ref_bus": "int64", "n_bus": "int64",
                       "n_droop": "int64", "p_droop_mw": "float64", "q_droop_mvar": "float64",
                       "p_load_mw": "float64", "q_load_mvar": "float64",
-                      "p_loss_mw": "float64", "q_loss_mvar": "float64"}
+                      "p_loss_mw": "float64", "q_loss_mvar": "float64",
+                      "f_target_hz": "float64", "p_shift_mw": "float64", "restored": "bool"}
+
+#: |f - f_target| [Hz] below which an island counts as restored (``res_island.restored``).
+RESTORED_TOL_HZ = 1e-9
 
 
 def _empty(columns: dict) -> pd.DataFrame:
@@ -138,6 +143,9 @@ def write_results(net, model: IslandModel, sol: Solution) -> None:
                            ("at_q_min", q_state, -1), ("at_q_max", q_state, 1)):
         columns[name] = np.zeros(n, dtype=bool)
         columns[name][pos] = st == side
+    # secondary frequency control: each unit's shift of its output [MW]
+    columns["p_shift_mw"] = np.zeros(n)
+    columns["p_shift_mw"][pos] = model.secondary_unit_shift(p_d / base, f) * base
     net["res_droop"] = pd.DataFrame(columns, index=net.droop.index)
 
     net["res_island"] = island_table(net, model, sol, p_d, q_d, s_from + s_to)
@@ -199,5 +207,11 @@ def island_table(net, model: IslandModel, sol: Solution, p_d, q_d, s_loss) -> pd
         "p_loss_mw": np.bincount(model.branch_island, weights=s_loss.real, minlength=ni) * base,
         "q_loss_mvar": np.bincount(model.branch_island, weights=s_loss.imag,
                                    minlength=ni) * base,
+        "f_target_hz": model.f_target,
+        "p_shift_mw": np.bincount(model.d_island, minlength=ni,
+                                  weights=model.secondary_unit_shift(p_d / base, sol.f_island)
+                                  * base),
+        "restored": np.isfinite(model.f_target)
+        & (np.abs(sol.f_island - model.f_target) <= RESTORED_TOL_HZ),
     }, index=pd.RangeIndex(ni, name="island"))
     return table.astype(RES_ISLAND_COLUMNS)

@@ -8,6 +8,7 @@ from __future__ import annotations
 import logging
 import warnings
 
+import numpy as np
 from pandapower.auxiliary import _init_runpp_options, pandapowerNet
 
 from pp_islanded.conversion import pd2ppc_islanded
@@ -20,7 +21,7 @@ from pp_islanded.results import (
     start_from_previous,
     write_results,
 )
-from pp_islanded.validate import validate_net, validate_options
+from pp_islanded.validate import secondary_targets, validate_net, validate_options
 
 logger = logging.getLogger(__name__)
 
@@ -44,6 +45,9 @@ default_options: dict = {
     "max_outer_iteration": 200,
     "vm_min_pu": None,
     "vm_max_pu": None,
+    # secondary frequency control
+    "secondary": None,
+    "secondary_f_hz": None,
 }
 
 #: pandapower runpp keywords this function sets itself (ignored when passed through
@@ -168,6 +172,9 @@ def runpp_droop(
     droop = validate_net(net)
 
     model = build_island_model(net, droop, options, **kwargs)
+    if options["secondary"] is not None:
+        model.configure_secondary(secondary_targets(options, model.n_island, model.f_nom),
+                                  droop.participation.values)
 
     if options["algorithm"] == "newton":
         sol = solve_newton(model, tolerance_mva=tolerance_mva, max_iteration=max_iteration,
@@ -192,3 +199,17 @@ def runpp_droop(
             max_mismatch_mva=sol.max_mismatch_mva, worst_bus=worst, f_hz=sol.f_island,
             hint=_hint(options["algorithm"]))
     write_results(net, model, sol)
+    if options["secondary"] is not None:
+        _warn_not_restored(net)
+
+
+def _warn_not_restored(net: pandapowerNet) -> None:
+    """Warn for each island whose frequency secondary control could not restore."""
+    isl = net.res_island
+    bad = isl.index[np.isfinite(isl.f_target_hz.values) & ~isl.restored.values]
+    for k in bad:
+        warnings.warn(f"secondary frequency control: island {k} not restored to "
+                      f"{isl.f_target_hz.at[k]:g} Hz (f = {isl.f_hz.at[k]:.6g} Hz): its "
+                      f"participating units sit at their active power limits (shift "
+                      f"{isl.p_shift_mw.at[k]:.6g} MW), the others' primary droop sets f",
+                      UserWarning, stacklevel=3)

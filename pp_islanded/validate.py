@@ -11,12 +11,14 @@ import numbers
 import numpy as np
 import pandas as pd
 
-from pp_islanded.create import DROOP_COLUMNS, LIMIT_COLUMNS
+from pp_islanded.create import DROOP_COLUMNS, LIMIT_COLUMNS, SECONDARY_COLUMNS
 from pp_islanded.exceptions import DroopInputError, input_error
 
 ALGORITHMS = ("newton", "nested")
 INITS = ("auto", "flat", "results")
 TRAFO_MODELS = ("t", "pi")
+#: Values of runpp_droop's ``secondary`` option (None: primary droop only).
+SECONDARY_MODES = (None, "frequency")
 
 #: Plausible band for f_ref_hz, as a multiple of net.f_hz. Reactances are rescaled with
 #: f/f_nom; droop set-points half or one and a half times the nominal frequency are far
@@ -73,6 +75,12 @@ def validate_options(options: dict) -> None:
     k = options["k"]
     if not isinstance(k, numbers.Real) or not np.isfinite(k) or k < 1:
         raise bad("k", f"the damping factor must be a finite number >= 1, got {k!r}")
+    secondary = options.get("secondary")
+    if not (secondary is None or (isinstance(secondary, str) and secondary in SECONDARY_MODES)):
+        raise bad("secondary", f"unknown secondary control {secondary!r}; choose one of "
+                               f"{SECONDARY_MODES} (voltage restoration is not supported)")
+    if secondary is None and options.get("secondary_f_hz") is not None:
+        raise bad("secondary_f_hz", "a frequency target needs secondary='frequency'")
 
 
 def validate_net(net) -> pd.DataFrame:
@@ -86,7 +94,8 @@ def validate_net(net) -> pd.DataFrame:
                                                "units with pp_islanded.create_droop")
     droop = net["droop"]
     for column in DROOP_COLUMNS:
-        if column not in droop.columns and column not in LIMIT_COLUMNS:
+        if column not in droop.columns and column not in LIMIT_COLUMNS \
+                and column not in SECONDARY_COLUMNS:
             raise input_error("droop", None, column, "required column is missing (a net "
                                                      "saved by an older version?)")
     if droop.index.has_duplicates:
@@ -165,6 +174,7 @@ def validate_net(net) -> pd.DataFrame:
                           f"[{VM_REF_BAND[0]:g}, {VM_REF_BAND[1]:g}] pu (a value in kV?)")
 
     limits = _validate_limits(active)
+    participation = _validate_participation(active)
     _validate_load_dependency(net)
 
     for table, why in _UNSUPPORTED:
@@ -188,6 +198,7 @@ def validate_net(net) -> pd.DataFrame:
         out[column] = values
     for column, values in limits.items():
         out[column] = values
+    out["participation"] = participation
     return out
 
 
@@ -273,6 +284,98 @@ def _validate_limits(active: pd.DataFrame) -> dict[str, np.ndarray]:
                      f"[{p_min[i]:g}, {p_max[i]:g}] MW (|P| <= {p_cap[i]:.6g} MW with the "
                      "Q limits)")
     return values
+
+
+def _validate_participation(active: pd.DataFrame) -> np.ndarray:
+    """Check the optional ``participation`` column (secondary frequency control weight).
+
+    Missing column or NaN: the default weight 1/mp. Refused: non-numeric values, booleans,
+    +-inf and negative values. (An island with secondary control in which no unit
+    participates is refused by :meth:`pp_islanded.model.IslandModel.configure_secondary`,
+    which knows the islands.)
+
+    Returns:
+        The weights as float array (NaN = default).
+    """
+    n = len(active)
+    if "participation" not in active.columns:
+        return np.full(n, np.nan)
+    raw = active["participation"]
+    num = pd.to_numeric(raw, errors="coerce").astype(float).values
+    is_bool = raw.map(lambda v: isinstance(v, (bool, np.bool_))).values.astype(bool) \
+        if raw.dtype == object else np.zeros(n, dtype=bool)
+    given = raw.notna().values
+    bad = is_bool | (given & ~np.isfinite(num))
+    if bad.any():
+        row = active.index[bad][0]
+        raise input_error("droop", row, "participation", f"must be a finite number >= 0 or "
+                                                         f"NaN (weight 1/mp), got "
+                                                         f"{raw.at[row]!r}")
+    neg = given & (num < 0)
+    if neg.any():
+        row = active.index[neg][0]
+        raise input_error("droop", row, "participation", f"must be >= 0 (0: the unit takes "
+                                                         f"no part), got {num[neg][0]!r}")
+    return num
+
+
+def secondary_targets(options: dict, n_island: int, f_nom: float) -> np.ndarray:
+    """The frequency target [Hz] of each island for ``secondary="frequency"``.
+
+    ``secondary_f_hz``: None -> ``f_nom`` (net.f_hz) in every island; a number -> that in
+    every island; a sequence with one value per island (``net.res_island`` order) or a
+    mapping ``{island: f_hz}`` (islands not named: ``f_nom``). A NaN entry leaves that
+    island on primary droop only. Values must lie in the band of ``f_ref_hz``
+    (:data:`F_REF_BAND` times net.f_hz).
+
+    Returns:
+        Targets per island, NaN where secondary control is off (all NaN if
+        ``secondary`` is None).
+
+    Raises:
+        DroopInputError: naming the option ``secondary_f_hz``.
+    """
+    def bad(problem):
+        return DroopInputError(f"option 'secondary_f_hz': {problem}", table=None, row=None,
+                               column="secondary_f_hz")
+
+    out = np.full(n_island, np.nan)
+    if options.get("secondary") is None:
+        return out
+    value = options.get("secondary_f_hz")
+    if value is None:
+        out[:] = f_nom
+    elif isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_)):
+        out[:] = float(value)
+    elif isinstance(value, dict):
+        out[:] = f_nom
+        for key, v in value.items():
+            if isinstance(key, (bool, np.bool_)) or not isinstance(key, numbers.Integral) \
+                    or not 0 <= int(key) < n_island:
+                raise bad(f"{key!r} is not an island number (0..{n_island - 1}, "
+                          f"net.res_island order)")
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Real):
+                raise bad(f"island {key!r}: must be a number [Hz] or NaN, got {v!r}")
+            out[int(key)] = float(v)
+    elif isinstance(value, (list, tuple, np.ndarray, pd.Series)):
+        seq = list(value)
+        if len(seq) != n_island:
+            raise bad(f"{len(seq)} values for {n_island} energised island(s); give one per "
+                      f"island (net.res_island order), a single number or a mapping")
+        for i, v in enumerate(seq):
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Real):
+                raise bad(f"island {i}: must be a number [Hz] or NaN, got {v!r}")
+            out[i] = float(v)
+    else:
+        raise bad(f"must be None, a number [Hz], a sequence (one per island) or a mapping "
+                  f"{{island: Hz}}, got {value!r}")
+    lo, hi = F_REF_BAND[0] * f_nom, F_REF_BAND[1] * f_nom
+    wrong = np.isinf(out) | (np.isfinite(out) & ((out < lo) | (out > hi)))
+    if wrong.any():
+        i = int(np.flatnonzero(wrong)[0])
+        raise bad(f"island {i}: {out[i]!r} Hz is outside the plausible band [{lo:g}, {hi:g}] "
+                  f"Hz ({F_REF_BAND[0]:g}..{F_REF_BAND[1]:g} x net.f_hz)")
+    return out
 
 
 def _validate_load_dependency(net) -> None:
