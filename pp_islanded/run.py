@@ -142,9 +142,28 @@ def runpp_droop(
         **kwargs: ``trafo_model`` ("t" or "pi", as in pandapower), ``trafo_loading``,
             ``voltage_depend_loads``, ``numba``; for ``nested``: ``k`` (damping >= 1),
             ``slack_bus``, ``tol_p_mw``, ``tol_q_mvar``, ``tol_vm_pu``,
-            ``max_outer_iteration``. Other pandapower ``runpp`` keywords are accepted and
+            ``max_outer_iteration``; secondary control: ``secondary`` (None: primary droop
+            only, default; ``"frequency"``: restore each island's frequency, see below) and
+            ``secondary_f_hz`` (None: ``net.f_hz`` in every island; a number [Hz] for all
+            islands; a sequence with one target per island or a mapping ``{island: Hz}``,
+            islands not named: ``net.f_hz``; NaN leaves an island on primary droop only).
+            Other pandapower ``runpp`` keywords are accepted and
             ignored where they do not apply, so ``run=runpp_droop`` works in
             ``pandapower.timeseries.run_timeseries``.
+
+    Secondary frequency control (``secondary="frequency"``), the steady state of an integral
+    controller per island k: f_k = f_t,k and every unit follows its shifted law
+
+        P_d = clip(p_ref_d + alpha_d * s_k + (f_ref_d - f_k) / mp_d, p_min_d, p_max_d)
+
+    with s_k [MW] the island's signal and alpha_d = w_d / sum_island(w) the normalised
+    participation (``net.droop.participation``, NaN: w_d = 1/mp_hz_per_mw, 0: no part).
+    ``res_droop.p_shift_mw`` is each unit's shift
+    P_d - clip(p_ref_d + (f_ref_d - f_k)/mp_d, p_min_d, p_max_d) (alpha_d s_k on its law,
+    what its limit leaves at a limit); ``res_island`` has ``f_target_hz``, ``p_shift_mw``
+    and ``restored``. Where every participant sits at a P limit, f floats on the others'
+    primary droop, ``restored`` is False and a ``UserWarning`` says so. An island with an
+    isochronous unit is already held at its f_ref_hz (shifts 0; another target is refused).
 
     The angle reference of each island (0 degrees) is the bus of its first in-service droop
     unit in ``net.droop`` order (``net.res_island.ref_bus``).
@@ -209,7 +228,8 @@ def _warn_not_restored(net: pandapowerNet) -> None:
     bad = isl.index[np.isfinite(isl.f_target_hz.values) & ~isl.restored.values]
     for k in bad:
         warnings.warn(f"secondary frequency control: island {k} not restored to "
-                      f"{isl.f_target_hz.at[k]:g} Hz (f = {isl.f_hz.at[k]:.6g} Hz): its "
-                      f"participating units sit at their active power limits (shift "
-                      f"{isl.p_shift_mw.at[k]:.6g} MW), the others' primary droop sets f",
+                      f"{isl.f_target_hz.at[k]:g} Hz (f = {isl.f_hz.at[k]:.6g} Hz): the units "
+                      f"that restore it (its participating units, or its isochronous unit) "
+                      f"sit at their active power limits (shift {isl.p_shift_mw.at[k]:.6g} "
+                      f"MW); the others' primary droop sets f",
                       UserWarning, stacklevel=3)
