@@ -40,7 +40,11 @@ def run(net, algorithm: str, **kwargs) -> list[str]:
 
 
 def solve_both(make, **kwargs) -> dict[str, pp.pandapowerNet]:
-    """Solve a fresh ``make()`` with each algorithm and check that they agree."""
+    """Solve a fresh ``make()`` with each algorithm and check that they agree.
+
+    Where f floats (not restored), nested's P tolerance tol_p_mw = 1e-7 MW allows an f
+    error of tol_p_mw / sum(1/mp) of the drooping units (about 1.3e-6 Hz on CIGRE with two
+    saturated participants); 2e-6 Hz is allowed there. Restored islands agree exactly."""
     nets = {}
     for algorithm in ALGORITHMS:
         net = make()
@@ -49,7 +53,10 @@ def solve_both(make, **kwargs) -> dict[str, pp.pandapowerNet]:
     a, b = nets["newton"], nets["nested"]
     assert np.abs(a.res_bus.vm_pu - b.res_bus.vm_pu).max() < 1e-6
     assert np.abs(a.res_bus.va_degree - b.res_bus.va_degree).max() < 1e-4
-    assert np.abs(a.res_island.f_hz - b.res_island.f_hz).max() < 1e-6
+    restored = a.res_island.restored.values
+    df = np.abs(a.res_island.f_hz - b.res_island.f_hz).values
+    assert (df[restored] == 0).all()
+    assert df.max() < 2e-6
     assert np.abs(a.res_droop.p_mw - b.res_droop.p_mw).max() < 1e-6
     assert np.abs(a.res_droop.q_mvar - b.res_droop.q_mvar).max() < 1e-6
     assert np.abs(a.res_droop.p_shift_mw - b.res_droop.p_shift_mw).max() < 1e-6
