@@ -9,11 +9,11 @@ algorithms, which must agree to 1e-6 pu, 1e-6 Hz and 1e-6 MW.
 
 from __future__ import annotations
 
-import copy
 import warnings
 
 import numpy as np
 import pandapower as pp
+import pandas as pd
 import pytest
 from conftest import input_tables_json, two_island_net
 
@@ -449,11 +449,41 @@ def test_bad_secondary_options(kwargs, match):
     assert err.table is None and err.column in ("secondary", "secondary_f_hz")
 
 
-def test_timeseries_style_kwargs_pass_through():
-    """``secondary`` is a keyword like the others, so ``run_timeseries(...,
-    secondary="frequency")`` reaches runpp_droop through **kwargs."""
+def test_run_timeseries_with_secondary_control():
+    """``secondary`` passes through pandapower's run_timeseries(**kwargs): f stays at the
+    target at every step while the shift follows the load."""
+    from pandapower.control import ConstControl
+    from pandapower.timeseries import DFData, OutputWriter, run_timeseries
+
     net = cigre()
-    options = {"secondary": "frequency", "enforce_q_lims": True, "calculate_voltage_angles": True}
-    ppi.runpp_droop(net, **options)
-    assert net.res_island.f_hz.iloc[0] == 50.0
-    assert copy.deepcopy(net).res_island.restored.iloc[0]
+    steps = 4
+    profile = np.array([0.6, 0.8, 1.0, 0.7])
+    p = pd.DataFrame(np.outer(profile, net.load.p_mw.values), columns=net.load.index)
+    ConstControl(net, "load", "p_mw", element_index=net.load.index, data_source=DFData(p),
+                 profile_name=list(net.load.index))
+    ow = OutputWriter(net, time_steps=range(steps), log_variables=[])
+    ow.log_variable("res_island", "f_hz", index=[0])
+    ow.log_variable("res_island", "p_shift_mw", index=[0])
+    run_timeseries(net, time_steps=range(steps), run=ppi.runpp_droop, verbose=False,
+                   secondary="frequency")
+    np.testing.assert_array_equal(ow.output["res_island.f_hz"][0].values, 50.0)
+    shift = ow.output["res_island.p_shift_mw"][0].values
+    assert np.all(np.sign(np.diff(shift)) == np.sign(np.diff(profile)))
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_random_participation_and_limits_newton_and_nested_agree(seed):
+    """Drawn weights (some 0, some NaN) and p_max limits on the CIGRE island."""
+    rng = np.random.default_rng(seed)
+    weights = rng.choice([0.0, np.nan, 0.5, 1.0, 3.0], size=6)
+    weights[rng.integers(6)] = 1.0  # at least one participant
+    p_max = np.where(rng.random(6) < 0.5, rng.uniform(0.03, 0.06, 6), np.nan)
+    nets = solve_both(lambda: cigre(participation=weights, p_max_mw=p_max))
+    for net in nets.values():
+        r = net.res_droop
+        on_law = (weights != 0) & ~r.at_p_max.values
+        x = r.p_shift_mw.values[on_law] / np.where(np.isnan(weights), 1.0 / net.droop.mp_hz_per_mw,
+                                                   weights)[on_law]
+        if net.res_island.restored.iloc[0]:  # participants on their laws: shift = alpha * s
+            np.testing.assert_allclose(x, x[0], rtol=1e-9)
+        assert (r.p_shift_mw.values[weights == 0] == 0).all()
