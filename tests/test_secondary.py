@@ -183,11 +183,40 @@ AGREEMENT_CASES = {
 }
 
 
+def _dependent_loads() -> pp.pandapowerNet:
+    net = cigre()
+    ppi.create_load_dependencies(net, net.load.index, vm_exponent_p=1.0, vm_exponent_q=2.0,
+                                 kpf=2.0, kqf=-1.0)
+    return net
+
+
+def _voltage_holding() -> pp.pandapowerNet:
+    net = cigre()
+    net.droop.loc[3, "nq_pu_per_mvar"] = 0.0
+    return net
+
+
+AGREEMENT_CASES["frequency-dependent loads"] = _dependent_loads
+AGREEMENT_CASES["voltage-holding unit"] = _voltage_holding
+
+
 @pytest.mark.parametrize("case", list(AGREEMENT_CASES))
 def test_newton_and_nested_agree(case):
     nets = solve_both(AGREEMENT_CASES[case])
     for net in nets.values():
         assert net.res_island.f_hz.iloc[0] == 50.0
+
+
+def test_frequency_dependent_loads_at_an_off_nominal_target():
+    """With kpf the load depends on f: restoring to 50.2 Hz changes the demand, and the
+    shift covers exactly the load at 50.2 Hz plus losses."""
+    nets = solve_both(_dependent_loads, secondary_f_hz=50.2)
+    at_nominal = _dependent_loads()
+    run(at_nominal, "newton")
+    for net in nets.values():
+        assert net.res_island.f_hz.iloc[0] == 50.2
+        assert net.res_island.p_load_mw.iloc[0] > at_nominal.res_island.p_load_mw.iloc[0]
+        assert balance_error_mw(net) < 2e-7
 
 
 def test_meshed_net_with_zip_loads_and_trafo():
