@@ -223,6 +223,10 @@ class IslandModel:
     within its limits (:meth:`limit_droop`). mp_d = 0 (isochronous): f_k = f_ref_d and P_d
     balances the island; nq_d = 0: |V_b| = vm_ref_d and Q_d balances the bus
     (:meth:`droop_pq`; ``inv_mp``, ``inv_nq`` hold 1/mp, 1/nq with 0 for those units).
+
+    Secondary frequency control (:meth:`configure_secondary`): ``p_ref`` is the set-point
+    shifted by the island's signal, p_ref0_d + alpha_d s_k (``p_ref0`` the table's value),
+    so the laws, limits and balances above apply unchanged.
     """
 
     def __init__(self, net, ppc: dict, ppci: dict, droop: pd.DataFrame, trafo_model: str):
