@@ -145,7 +145,8 @@ def write_results(net, model: IslandModel, sol: Solution) -> None:
         columns[name][pos] = st == side
     # secondary frequency control: each unit's shift of its output [MW]
     columns["p_shift_mw"] = np.zeros(n)
-    columns["p_shift_mw"][pos] = model.secondary_unit_shift(p_d / base, f) * base
+    if model.secondary_any:
+        columns["p_shift_mw"][pos] = model.secondary_unit_shift(p_d / base, f) * base
     net["res_droop"] = pd.DataFrame(columns, index=net.droop.index)
 
     net["res_island"] = island_table(net, model, sol, p_d, q_d, s_from + s_to)
@@ -210,8 +211,11 @@ def island_table(net, model: IslandModel, sol: Solution, p_d, q_d, s_loss) -> pd
         "f_target_hz": model.f_target,
         "p_shift_mw": np.bincount(model.d_island, minlength=ni,
                                   weights=model.secondary_unit_shift(p_d / base, sol.f_island)
-                                  * base),
+                                  * base) if model.secondary_any else np.zeros(ni),
         "restored": np.isfinite(model.f_target)
         & (np.abs(sol.f_island - model.f_target) <= RESTORED_TOL_HZ),
     }, index=pd.RangeIndex(ni, name="island"))
-    return table.astype(RES_ISLAND_COLUMNS)
+    # cast only the columns whose dtype differs (astype of every column costs ~0.03 ms each)
+    dtypes = table.dtypes
+    cast = {c: d for c, d in RES_ISLAND_COLUMNS.items() if str(dtypes[c]) != d}
+    return table.astype(cast) if cast else table

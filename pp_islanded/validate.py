@@ -301,11 +301,16 @@ def _validate_participation(active: pd.DataFrame) -> np.ndarray:
     if "participation" not in active.columns:
         return np.full(n, np.nan)
     raw = active["participation"]
-    num = pd.to_numeric(raw, errors="coerce").astype(float).values
-    is_bool = raw.map(lambda v: isinstance(v, (bool, np.bool_))).values.astype(bool) \
-        if raw.dtype == object else np.zeros(n, dtype=bool)
-    given = raw.notna().values
-    bad = is_bool | (given & ~np.isfinite(num))
+    if raw.dtype == np.float64:  # the usual case: no per-value checks needed
+        num = raw.values
+        given = ~np.isnan(num)
+        bad = np.isinf(num)
+    else:
+        num = pd.to_numeric(raw, errors="coerce").astype(float).values
+        is_bool = raw.map(lambda v: isinstance(v, (bool, np.bool_))).values.astype(bool) \
+            if raw.dtype == object else np.zeros(n, dtype=bool)
+        given = raw.notna().values
+        bad = is_bool | (given & ~np.isfinite(num))
     if bad.any():
         row = active.index[bad][0]
         raise input_error("droop", row, "participation", f"must be a finite number >= 0 or "
