@@ -345,6 +345,26 @@ def test_per_island_targets_mapping_and_opt_out():
         assert (net.res_droop.p_shift_mw.loc[[0, 1]] == 0).all()
 
 
+def test_one_island_restored_the_other_saturated():
+    def make():
+        net = two_island_net()
+        net.droop.loc[2, "p_max_mw"] = 0.06  # island 1 needs about 0.081 MW
+        ppi.create_droop(net, 5, mp_hz_per_mw=30.0, nq_pu_per_mvar=3.0, f_ref_hz=50.4,
+                         participation=0.0)  # primary droop only
+        return net
+
+    nets = solve_both(make, secondary_f_hz=[50.1, 50.0])
+    for net in nets.values():
+        isl = net.res_island
+        assert isl.restored.tolist() == [True, False]
+        assert isl.f_hz.iloc[0] == 50.1
+        assert isl.f_hz.iloc[1] < 49.85  # unit 2 at its p_max: f floats on unit 3's droop
+        assert net.res_droop.at_p_max.tolist() == [False, False, True, False]
+        assert net.res_droop.p_shift_mw.at[3] == 0
+    with pytest.warns(UserWarning, match="island 1 not restored to 50 Hz"):
+        ppi.runpp_droop(make(), secondary="frequency", secondary_f_hz=[50.1, 50.0])
+
+
 # ---------------------------------------------------------------------- isochronous units
 def iso_net(**dg4) -> pp.pandapowerNet:
     net = cigre()
