@@ -48,6 +48,7 @@ DROOP_COLUMNS: dict[str, str] = {
     "sn_mva": "float64",
     "r_virtual_ohm": "float64",
     "x_virtual_ohm": "float64",
+    "participation": "float64",
 }
 
 #: Optional limit columns of ``net.droop`` (NaN = no limit). Nets saved before they existed
@@ -59,6 +60,11 @@ LIMIT_COLUMNS: tuple[str, ...] = ("p_min_mw", "p_max_mw", "q_min_mvar", "q_max_m
 #: reactance is given at net.f_hz and scales with f]; NaN or 0 (both) = no virtual impedance.
 #: Nets saved before they existed lack them; validation then reads them as NaN.
 VIRTUAL_IMPEDANCE_COLUMNS: tuple[str, ...] = ("r_virtual_ohm", "x_virtual_ohm")
+#: Optional secondary-control columns of ``net.droop``: ``participation`` (float >= 0, the
+#: unit's weight in its island's secondary frequency control, NaN = 1/mp_hz_per_mw, 0 = the
+#: unit does not take part; see ``runpp_droop(secondary="frequency")``). Nets saved before
+#: it existed lack it; it is then read as NaN.
+SECONDARY_COLUMNS: tuple[str, ...] = ("participation",)
 
 
 def empty_droop_table() -> pd.DataFrame:
@@ -92,12 +98,15 @@ def create_droops(
     sn_mva: float | Sequence[float] | None = None,
     r_virtual_ohm: float | Sequence[float] | None = None,
     x_virtual_ohm: float | Sequence[float] | None = None,
+    participation: float | Sequence[float] | None = None,
     **kwargs,
 ) -> np.ndarray:
     """Add several droop units to ``net.droop`` at once (vectorised :func:`create_droop`).
 
     Scalars are broadcast to all units; None (and NaN) limits mean no limit, None (and NaN
-    or 0) virtual impedances mean none. Extra keyword arguments become extra columns.
+    or 0) virtual impedances mean none. ``participation`` (None/NaN: the default weight
+    1/mp_hz_per_mw) is the units' weight in secondary frequency control
+    (:func:`create_droop`). Extra keyword arguments become extra columns.
 
     Returns:
         The indices of the new rows (numpy int64 array).
@@ -143,7 +152,7 @@ def create_droops(
     for key, value in (("p_min_mw", p_min_mw), ("p_max_mw", p_max_mw),
                        ("q_min_mvar", q_min_mvar), ("q_max_mvar", q_max_mvar),
                        ("sn_mva", sn_mva), ("r_virtual_ohm", r_virtual_ohm),
-                       ("x_virtual_ohm", x_virtual_ohm)):
+                       ("x_virtual_ohm", x_virtual_ohm), ("participation", participation)):
         entries[key] = column(np.nan if value is None else value)
     entries.update({k: column(v) for k, v in kwargs.items()})
     for key, values in entries.items():
@@ -178,6 +187,7 @@ def create_droop(
     sn_mva: float | None = None,
     r_virtual_ohm: float | None = None,
     x_virtual_ohm: float | None = None,
+    participation: float | None = None,
     **kwargs,
 ) -> int:
     """Add one droop-controlled grid-forming unit to ``net.droop``.
@@ -212,6 +222,11 @@ def create_droop(
             E and its bus (None, NaN or both 0: none). The droop laws then act on the power
             leaving E and on |E|; the limits apply there too (the droop controller's power
             references); ``res_droop.p_mw``/``q_mvar`` are at the bus.
+        participation: weight (>= 0) of the unit in its island's secondary frequency
+            control (``runpp_droop(secondary="frequency")``): the island's shift s [MW] is
+            shared as alpha_d * s with alpha_d = participation_d / sum over the island.
+            None (NaN): the default weight 1/mp_hz_per_mw [MW/Hz] (shares like the primary
+            droop); 0: the unit does not take part.
         **kwargs: stored as extra columns.
 
     Returns:
@@ -224,7 +239,7 @@ def create_droop(
                         in_service=in_service, p_min_mw=p_min_mw, p_max_mw=p_max_mw,
                         q_min_mvar=q_min_mvar, q_max_mvar=q_max_mvar, sn_mva=sn_mva,
                         r_virtual_ohm=r_virtual_ohm, x_virtual_ohm=x_virtual_ohm,
-                        **kwargs)
+                        participation=participation, **kwargs)
     return int(idx[0])
 
 

@@ -24,11 +24,16 @@ RES_DROOP_COLUMNS = {"p_mw": "float64", "q_mvar": "float64", "vm_pu": "float64",
                      "va_degree": "float64", "island": "int64", "at_p_min": "bool",
                      "at_p_max": "bool", "at_q_min": "bool", "at_q_max": "bool",
                      "p_internal_mw": "float64", "q_internal_mvar": "float64",
-                     "vm_internal_pu": "float64", "va_internal_degree": "float64"}
+                     "vm_internal_pu": "float64", "va_internal_degree": "float64",
+                     "p_shift_mw": "float64"}
 RES_ISLAND_COLUMNS = {"f_hz": "float64", "ref_bus": "int64", "n_bus": "int64",
                       "n_droop": "int64", "p_droop_mw": "float64", "q_droop_mvar": "float64",
                       "p_load_mw": "float64", "q_load_mvar": "float64",
-                      "p_loss_mw": "float64", "q_loss_mvar": "float64"}
+                      "p_loss_mw": "float64", "q_loss_mvar": "float64",
+                      "f_target_hz": "float64", "p_shift_mw": "float64", "restored": "bool"}
+
+#: |f - f_target| [Hz] below which an island counts as restored (``res_island.restored``).
+RESTORED_TOL_HZ = 1e-9
 
 
 def _empty(columns: dict) -> pd.DataFrame:
@@ -165,13 +170,19 @@ def write_results(net, model: IslandModel, sol: Solution) -> None:
                          ("va_internal_degree", np.rad2deg(np.angle(V[model.d_bus])))):
         columns[name] = np.zeros(n) if name.startswith(("p_", "q_")) else np.full(n, np.nan)
         columns[name][pos] = values
+    # secondary frequency control: each unit's shift of its output [MW] (of the internal
+    # source's P, which its droop law sets, behind a virtual impedance)
+    shift = (model.secondary_unit_shift(p_int / base, f) * base if model.secondary_any
+             else np.zeros(nd))
+    columns["p_shift_mw"] = np.zeros(n)
+    columns["p_shift_mw"][pos] = shift
     net["res_droop"] = pd.DataFrame(columns, index=net.droop.index)
 
     s_loss = s_from + s_to
     if model.virtual is not None:  # the virtual impedances are the units', not the net's
         s_loss = s_loss.copy()
         s_loss[model.virtual.branch] = 0.0
-    net["res_island"] = island_table(net, model, sol, p_d, q_d, s_loss)
+    net["res_island"] = island_table(net, model, sol, p_d, q_d, s_loss, shift)
     net["res_droop_history"] = sol.history
     net["converged"] = True
 
@@ -204,8 +215,10 @@ def _element_bus_sums(net) -> tuple[np.ndarray, np.ndarray]:
     return p, q
 
 
-def island_table(net, model: IslandModel, sol: Solution, p_d, q_d, s_loss) -> pd.DataFrame:
-    """One row per energised island: frequency, size, droop output, load and losses."""
+def island_table(net, model: IslandModel, sol: Solution, p_d, q_d, s_loss,
+                 shift) -> pd.DataFrame:
+    """One row per energised island: frequency, size, droop output, load, losses and the
+    secondary control's target and shift (``shift`` [MW] per unit)."""
     ni = model.n_island
     base = model.base_mva
     ref_pp = model.ppci_to_pp_bus()[model.ref_bus]
@@ -230,5 +243,12 @@ def island_table(net, model: IslandModel, sol: Solution, p_d, q_d, s_loss) -> pd
         "p_loss_mw": np.bincount(model.branch_island, weights=s_loss.real, minlength=ni) * base,
         "q_loss_mvar": np.bincount(model.branch_island, weights=s_loss.imag,
                                    minlength=ni) * base,
+        "f_target_hz": model.f_target,
+        "p_shift_mw": np.bincount(model.d_island, weights=shift, minlength=ni),
+        "restored": np.isfinite(model.f_target)
+        & (np.abs(sol.f_island - model.f_target) <= RESTORED_TOL_HZ),
     }, index=pd.RangeIndex(ni, name="island"))
-    return table.astype(RES_ISLAND_COLUMNS)
+    # cast only the columns whose dtype differs (astype of every column costs ~0.03 ms each)
+    dtypes = table.dtypes
+    cast = {c: d for c, d in RES_ISLAND_COLUMNS.items() if str(dtypes[c]) != d}
+    return table.astype(cast) if cast else table

@@ -8,6 +8,7 @@ from __future__ import annotations
 import logging
 import warnings
 
+import numpy as np
 from pandapower.auxiliary import _init_runpp_options, pandapowerNet
 
 from pp_islanded.conversion import pd2ppc_islanded
@@ -20,7 +21,7 @@ from pp_islanded.results import (
     start_from_previous,
     write_results,
 )
-from pp_islanded.validate import validate_net, validate_options
+from pp_islanded.validate import secondary_targets, validate_net, validate_options
 from pp_islanded.virtual_impedance import virtual_impedances
 
 logger = logging.getLogger(__name__)
@@ -46,6 +47,9 @@ default_options: dict = {
     "max_outer_iteration": 200,
     "vm_min_pu": None,
     "vm_max_pu": None,
+    # secondary frequency control
+    "secondary": None,
+    "secondary_f_hz": None,
 }
 
 #: pandapower runpp keywords this function sets itself (ignored when passed through
@@ -146,9 +150,28 @@ def runpp_droop(
             is a series R-L, R + jX = 1/conj(S_z) at f_nom, whose X scales with f, so it
             draws |V|^2 / conj(R + jX f/f_nom)); for ``nested``: ``k`` (damping >= 1),
             ``slack_bus``, ``tol_p_mw``, ``tol_q_mvar``, ``tol_vm_pu``,
-            ``max_outer_iteration``. Other pandapower ``runpp`` keywords are accepted and
+            ``max_outer_iteration``; secondary control: ``secondary`` (None: primary droop
+            only, default; ``"frequency"``: restore each island's frequency, see below) and
+            ``secondary_f_hz`` (None: ``net.f_hz`` in every island; a number [Hz] for all
+            islands; a sequence with one target per island or a mapping ``{island: Hz}``,
+            islands not named: ``net.f_hz``; NaN leaves an island on primary droop only).
+            Other pandapower ``runpp`` keywords are accepted and
             ignored where they do not apply, so ``run=runpp_droop`` works in
             ``pandapower.timeseries.run_timeseries``.
+
+    Secondary frequency control (``secondary="frequency"``), the steady state of an integral
+    controller per island k: f_k = f_t,k and every unit follows its shifted law
+
+        P_d = clip(p_ref_d + alpha_d * s_k + (f_ref_d - f_k) / mp_d, p_min_d, p_max_d)
+
+    with s_k [MW] the island's signal and alpha_d = w_d / sum_island(w) the normalised
+    participation (``net.droop.participation``, NaN: w_d = 1/mp_hz_per_mw, 0: no part).
+    ``res_droop.p_shift_mw`` is each unit's shift
+    P_d - clip(p_ref_d + (f_ref_d - f_k)/mp_d, p_min_d, p_max_d) (alpha_d s_k on its law,
+    what its limit leaves at a limit); ``res_island`` has ``f_target_hz``, ``p_shift_mw``
+    and ``restored``. Where every participant sits at a P limit, f floats on the others'
+    primary droop, ``restored`` is False and a ``UserWarning`` says so. An island with an
+    isochronous unit is already held at its f_ref_hz (shifts 0; another target is refused).
 
     The angle reference of each island (0 degrees) is the bus of its first in-service droop
     unit in ``net.droop`` order (``net.res_island.ref_bus``).
@@ -180,6 +203,9 @@ def runpp_droop(
     droop = validate_net(net)
 
     model = build_island_model(net, droop, options, **kwargs)
+    if options["secondary"] is not None:
+        model.configure_secondary(secondary_targets(options, model.n_island, model.f_nom),
+                                  droop.participation.values)
 
     if options["algorithm"] == "newton":
         sol = solve_newton(model, tolerance_mva=tolerance_mva, max_iteration=max_iteration,
@@ -205,3 +231,18 @@ def runpp_droop(
             max_mismatch_mva=sol.max_mismatch_mva, worst_bus=worst, f_hz=sol.f_island,
             hint=_hint(options["algorithm"]))
     write_results(net, model, sol)
+    if options["secondary"] is not None:
+        _warn_not_restored(net)
+
+
+def _warn_not_restored(net: pandapowerNet) -> None:
+    """Warn for each island whose frequency secondary control could not restore."""
+    isl = net.res_island
+    bad = isl.index[np.isfinite(isl.f_target_hz.values) & ~isl.restored.values]
+    for k in bad:
+        warnings.warn(f"secondary frequency control: island {k} not restored to "
+                      f"{isl.f_target_hz.at[k]:g} Hz (f = {isl.f_hz.at[k]:.6g} Hz): the units "
+                      f"that restore it (its participating units, or its isochronous unit) "
+                      f"sit at their active power limits (shift {isl.p_shift_mw.at[k]:.6g} "
+                      f"MW); the others' primary droop sets f",
+                      UserWarning, stacklevel=3)
