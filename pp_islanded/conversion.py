@@ -5,8 +5,9 @@ builders, with two differences that islanded operation needs:
 
 * no reference bus is required (pandapower refuses a net without ext_grid or slack gen);
 * connectivity: a bus is energised when its island (connected through in-service branches)
-  holds at least one in-service droop unit. Buses of islands without one are treated like
-  pandapower's unsupplied buses: set out of service in the ppc (NaN results).
+  holds at least one in-service droop unit or a slack (an in-service ext_grid or a gen with
+  ``slack=True``: a grid-connected island). Buses of islands without either are treated
+  like pandapower's unsupplied buses: set out of service in the ppc (NaN results).
 
 Transformers are always converted with ``trafo_model="pi"`` here, so that the ppc branch
 holds the raw T-circuit data (total series r + jx, total magnetising g + jb); the
@@ -37,12 +38,18 @@ from pandapower.build_bus import (
     _calc_pq_elements_and_add_on_ppc,
     _calc_shunts_and_add_on_ppc,
 )
-from pandapower.build_gen import _build_gen_ppc
+from pandapower.build_gen import (
+    _build_gen_ppc,
+    _check_voltage_angles_at_same_bus,
+    _check_voltage_setpoints_at_same_bus,
+)
 from pandapower.pd2ppc import _init_ppc, _ppc2ppci
 from pandapower.pypower.idx_brch import BR_STATUS, F_BUS, T_BUS
-from pandapower.pypower.idx_bus import BUS_TYPE, NONE
+from pandapower.pypower.idx_bus import BUS_TYPE, NONE, REF
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
+
+from pp_islanded.exceptions import input_error
 
 
 def connected_islands(n_bus: int, f_bus: np.ndarray, t_bus: np.ndarray) -> np.ndarray:
@@ -88,7 +95,10 @@ def pd2ppc_islanded(net, droop_buses_pp: np.ndarray) -> tuple[dict, dict, np.nda
     br_on = (branch[:, BR_STATUS].real == 1) & active[fb] & active[tb]
     labels = connected_islands(len(bus), fb[br_on], tb[br_on])
     lookup = net["_pd2ppc_lookups"]["bus"]
-    supplied_labels = np.unique(labels[lookup[np.asarray(droop_buses_pp, dtype=np.int64)]])
+    # supplied: islands with a droop unit or a slack (in-service ext_grid / slack gen: REF)
+    slack = np.flatnonzero(active & (bus[:, BUS_TYPE] == REF))
+    supplied_labels = np.unique(np.concatenate(
+        [labels[lookup[np.asarray(droop_buses_pp, dtype=np.int64)]], labels[slack]]))
     isolated = np.flatnonzero(active & ~np.isin(labels, supplied_labels))
     bus[isolated, BUS_TYPE] = NONE
     net["_isolated_buses"] = isolated
@@ -103,4 +113,19 @@ def pd2ppc_islanded(net, droop_buses_pp: np.ndarray) -> tuple[dict, dict, np.nda
     _build_gen_ppc(net, ppc)
     _replace_nans_with_default_limits(net, ppc)
     ppci = _ppc2ppci(ppc, net)  # reorders buses and updates the lookups to ppci indices
+    if len(ppc["gen"]):
+        _check_controllers(net, ppc, ppci)
     return ppc, ppci, dead
+
+
+def _check_controllers(net, ppc: dict, ppci: dict) -> None:
+    """pandapower's own checks of voltage controllers sharing a bus, as DroopInputError."""
+    try:
+        _check_voltage_setpoints_at_same_bus(ppc)
+    except UserWarning as err:
+        raise input_error("gen", None, "vm_pu", f"{err} (gen / ext_grid vm_pu at one bus, "
+                                                "or at buses joined by closed switches)") from None
+    try:
+        _check_voltage_angles_at_same_bus(net, ppci)
+    except UserWarning as err:
+        raise input_error("ext_grid", None, "va_degree", str(err)) from None

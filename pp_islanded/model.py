@@ -43,7 +43,8 @@ from pandapower.pypower.idx_brch import (
     T_BUS,
     TAP,
 )
-from pandapower.pypower.idx_bus import BASE_KV, BS, GS, PD, QD
+from pandapower.pypower.idx_bus import BASE_KV, BS, BUS_TYPE, GS, PD, PV, QD, REF, VA, VM
+from pandapower.pypower.idx_gen import GEN_BUS, GEN_STATUS, PG, QMAX, QMIN, VG
 from scipy.sparse import csr_matrix
 
 from pp_islanded.conversion import connected_islands
@@ -208,29 +209,48 @@ class IslandModel:
         self.branches = self._branches(net, ppc, ppci, trafo_model)
         br = self.branches
 
-        # -- islands: numbered in the order of their first droop unit in net.droop
+        # -- islands: numbered in the order of their first droop unit in net.droop, then
+        # the islands with a slack (ext_grid / slack gen) but no droop unit
         labels = connected_islands(nb, br.f_bus, br.t_bus)
         d_bus = lookup[droop.bus.values.astype(np.int64)]
-        first_units = pd.unique(labels[d_bus])
+        slack_bus = np.flatnonzero(bus[:, BUS_TYPE] == REF)
+        first_units = pd.unique(np.concatenate([labels[d_bus], labels[slack_bus]]))
         remap = np.full(labels.max() + 1 if nb else 0, -1, dtype=np.int64)
         remap[first_units] = np.arange(len(first_units))
         self.bus_island = remap[labels]
-        if (self.bus_island < 0).any():  # the conversion energises islands with units only
-            raise RuntimeError("internal error: energised island without droop unit")
-        self.n_island = len(first_units)
-        _, first = np.unique(self.bus_island[d_bus], return_index=True)
-        self.ref_bus = d_bus[first]  # bus of the first droop unit of each island
+        if (self.bus_island < 0).any():  # the conversion energises supplied islands only
+            raise RuntimeError("internal error: energised island without droop unit or slack")
+        self.n_island = ni = len(first_units)
         self.branch_island = self.bus_island[br.f_bus]
+        self._grid_elements(bus, slack_bus)
+        # angle reference of each island: the bus of its first droop unit at 0 degrees, in
+        # a grid-connected island its first slack bus at that slack's va_degree
+        ref = np.full(ni, -1, dtype=np.int64)
+        isl, first = np.unique(self.bus_island[d_bus], return_index=True)
+        ref[isl] = d_bus[first]
+        isl, first = np.unique(self.slack_island, return_index=True)
+        ref[isl] = slack_bus[first]
+        self.ref_bus = ref
+        self.ref_va = np.zeros(ni)  # [rad]
+        self.ref_va[isl] = self.slack_va[first]
+        #: slack buses other than their island's reference (their angle is fixed too)
+        self.slack_extra = np.ones(len(slack_bus), dtype=bool)
+        self.slack_extra[first] = False
 
         # -- droop units
         self.droop_index = droop.index.values
+        self.droop_bus_pp = droop.bus.values.astype(np.int64)  # pandapower bus of each unit
         self.d_bus = d_bus
         self.d_island = self.bus_island[d_bus]
         self.mp = droop.mp_hz_per_mw.values * self.base_mva  # Hz per pu
         self.nq = droop.nq_pu_per_mvar.values * self.base_mva  # pu V per pu Q
         # isochronous units (mp = 0) hold f at f_ref, voltage-holding units (nq = 0) hold
         # |V| at vm_ref; 1/mp, 1/nq are 0 for them (never divide by mp or nq elsewhere)
-        self.iso = self.mp == 0
+        # an mp = 0 unit in a grid-connected island cannot hold f (the grid does): it runs
+        # on base load, P = p_ref (within its limits), like a governor switched to base-load
+        # control when the breaker to the grid closes
+        self.base_load = (self.mp == 0) & self.grid[self.d_island]
+        self.iso = (self.mp == 0) & ~self.base_load
         self.vfix = self.nq == 0
         with np.errstate(divide="ignore"):
             self.inv_mp = np.where(self.iso, 0.0, 1.0 / np.where(self.iso, 1.0, self.mp))
@@ -257,6 +277,17 @@ class IslandModel:
         self.island_iso = np.full(self.n_island, -1, dtype=np.int64)
         self.island_iso[self.d_island[iso_pos]] = iso_pos
         self.C_droop = csr_matrix((np.ones(nd), (d_bus, np.arange(nd))), shape=(nb, nd))
+        # a voltage-holding unit cannot share its bus with another voltage controller
+        held = np.zeros(nb, dtype=bool)
+        held[self.slack_bus] = True
+        held[self.pv_bus] = True
+        clash = np.flatnonzero(self.vfix & held[d_bus])
+        if len(clash):
+            u = int(clash[0])
+            raise input_error("droop", self.droop_index[u], "nq_pu_per_mvar",
+                              "a unit with nq_pu_per_mvar = 0 holds the voltage of a bus that "
+                              "an ext_grid or gen already holds (directly or through closed "
+                              "switches): give it nq_pu_per_mvar > 0")
 
         # -- bus shunts: pandapower's GS/BS minus the elements with a frequency law
         base_kv = bus[:, BASE_KV]
@@ -282,6 +313,43 @@ class IslandModel:
             self._voltage_dependent_loads(net, lookup, dep_rows)
 
         self._ybus_structure()
+
+    def _grid_elements(self, bus: np.ndarray, slack_bus: np.ndarray) -> None:
+        """Slack buses (ext_grid, gen with slack=True) and voltage-controlled (PV) gen buses
+        from pandapower's ppci (its bus types, gen table and set-points).
+
+        Per bus, as pandapower's Newton solver: the voltage set-point of a bus with gens is
+        the gen table's VG (ext_grid or gen ``vm_pu``), the slack angle the bus's VA
+        (``va_degree``); a PV bus injects the sum of its gens' P (``p_mw * scaling``) and,
+        with ``enforce_q_lims``, keeps its gens' summed Q within [sum QMIN, sum QMAX]
+        (``min_q_mvar``, ``max_q_mvar``; NaN is pandapower's +-1e9 MVAr).
+        """
+        base = self.base_mva
+        nb = self.n_bus
+        gen = self.ppci["gen"]
+        on = np.flatnonzero(gen[:, GEN_STATUS] > 0) if len(gen) else np.zeros(0, np.int64)
+        g_bus = gen[on, GEN_BUS].real.astype(np.int64)
+        vset = bus[:, VM].real.copy()
+        vset[g_bus] = gen[on, VG].real  # pandapower's start voltage rule
+        self.gen_on = on  # ppci gen rows in service
+        self.gen_bus = g_bus
+        self.slack_bus = slack_bus
+        self.slack_island = self.bus_island[slack_bus]
+        self.slack_vm = vset[slack_bus]
+        self.slack_va = np.deg2rad(bus[slack_bus, VA].real)
+        self.grid = np.zeros(self.n_island, dtype=bool)
+        self.grid[self.slack_island] = True
+        pv = np.intersect1d(np.flatnonzero(bus[:, BUS_TYPE] == PV), g_bus)
+        self.pv_bus = pv
+        self.pv_island = self.bus_island[pv]
+
+        def per_bus(column):
+            return np.bincount(g_bus, weights=gen[on, column].real, minlength=nb)[pv] / base
+
+        self.pv_p = per_bus(PG)
+        self.pv_qmin = per_bus(QMIN)
+        self.pv_qmax = per_bus(QMAX)
+        self.pv_vm = vset[pv]
 
     def ppci_to_pp_bus(self) -> np.ndarray:
         """The (first) pandapower bus index of each ppci bus (buses fused by closed
@@ -787,7 +855,7 @@ class IslandModel:
         p_fix = np.full(nd, np.nan)
         droop = ~self.iso
         if not self.iso.any():
-            f, shortfall = self._balance_drooping(demand, droop)
+            f, shortfall = self._grid_frequency(*self._balance_drooping(demand, droop))
             return (f, shortfall, p_fix) if return_p_fix else (f, shortfall)
         lim = self.limits
         has = self.island_iso >= 0
@@ -804,12 +872,23 @@ class IslandModel:
         # an island whose only unit is a limited isochronous one: f undefined, report f_ref
         f = np.where(has & ~np.isfinite(f), f_ref, f)
         p_fix[u[holds]] = rest[holds]
+        f, shortfall = self._grid_frequency(f, shortfall)
         return (f, shortfall, p_fix) if return_p_fix else (f, shortfall)
 
+    def _grid_frequency(self, f: np.ndarray, shortfall: np.ndarray):
+        """A grid-connected island runs at net.f_hz and its slack balances any demand."""
+        if not self.grid.any():
+            return f, shortfall
+        return (np.where(self.grid, self.f_nom, f), np.where(self.grid, 0.0, shortfall))
+
     def lossless_demand(self) -> np.ndarray:
-        """Active power demand [pu] of each island without losses (loads at 1 pu)."""
+        """Active power demand [pu] on the droop units of each island without losses:
+        the loads at 1 pu minus the fixed P of the PV gens."""
         s = self.load_injection(np.ones(self.n_bus))
-        return -np.bincount(self.bus_island, weights=s.real, minlength=self.n_island)
+        demand = -np.bincount(self.bus_island, weights=s.real, minlength=self.n_island)
+        if len(self.pv_bus):  # the PV gens' fixed P covers part of it
+            demand -= np.bincount(self.pv_island, weights=self.pv_p, minlength=self.n_island)
+        return demand
 
     def check_lossless_balance(self, algorithm: str) -> None:
         """Fail fast, before iterating, where an island's lossless demand (loads at 1 pu)
@@ -841,7 +920,7 @@ class IslandModel:
         """
         ni = self.n_island
         free = np.bincount(self.d_island, weights=(p_state == 0), minlength=ni)
-        bad = np.flatnonzero(free == 0)
+        bad = np.flatnonzero((free == 0) & ~self.grid)  # a slack balances grid islands
         if not len(bad):
             return
         k = int(bad[0])
@@ -858,7 +937,7 @@ class IslandModel:
         (nobody sets the voltage; the reactive demand may exceed the limits), else ""."""
         ni = self.n_island
         free = np.bincount(self.d_island, weights=(q_state == 0), minlength=ni)
-        bad = np.flatnonzero(free == 0)
+        bad = np.flatnonzero((free == 0) & ~self.grid)
         if not self.limits.any or not len(bad):
             return ""
         k = int(bad[0])

@@ -67,18 +67,21 @@ def _dsbus_dv(use_numba: bool):
 
 
 def mismatch(model: IslandModel, V: np.ndarray, f_island: np.ndarray, Ybus=None,
-             p_state=None, q_state=None, p_fix=None, q_fix=None):
+             p_state=None, q_state=None, p_fix=None, q_fix=None, s_gen=None):
     """Complex bus mismatch F [pu] and the droop units' (P, Q) [pu] at (V, f).
 
     The units inject per the active set ``p_state``, ``q_state``; None: the limit rule at
     (V, f) (:meth:`~pp_islanded.model.IslandModel.limit_droop`). ``p_fix``, ``q_fix`` [pu]:
     the P of isochronous and the Q of voltage-holding units (NaN where not holding).
+    ``s_gen`` [pu, per bus]: the injection of ext_grids and gens (None: none).
     """
     if Ybus is None:
         Ybus = model.ybus(f_island)
     vm = np.abs(V)
     p_d, q_d = model.droop_injection(vm, f_island, p_state, q_state, p_fix, q_fix)[:2]
     s_spec = model.load_injection(vm, f_island) + model.C_droop @ (p_d + 1j * q_d)
+    if s_gen is not None:
+        s_spec = s_spec + s_gen
     return V * np.conj(Ybus @ V) - s_spec, p_d, q_d
 
 
@@ -136,6 +139,7 @@ def dc_angles(model: IslandModel, f_island: np.ndarray, with_load: bool = True,
     if with_load:
         p = model.load_injection(ones).real - model.gs
         p = p + model.C_droop @ model.limit_droop(*model.droop_pq(ones, f_island, p_fix)).p
+        p[model.pv_bus] += model.pv_p
     Bbus, _, Pbusinj, _, _ = makeBdc(model.ppci["bus"], model.ppci["branch"])
     pvpq = np.setdiff1d(np.arange(nb), model.ref_bus)
     va = np.zeros(nb)
@@ -151,7 +155,7 @@ def dc_angles(model: IslandModel, f_island: np.ndarray, with_load: bool = True,
 
 def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iteration: int = 30,
                  init: str = "auto", start: dict | None = None,
-                 numba: bool = True) -> Solution:
+                 numba: bool = True, enforce_q_lims: bool = False) -> Solution:
     """Solve the islanded power flow by the coupled Newton method (see module docstring).
 
     ``max_iteration`` bounds each Newton solve of the active-set loop; ``iterations`` of the
@@ -159,6 +163,10 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
     history has one row per iterate (``iterations + 1``), its column ``limit_pass`` the
     pass (1, 2, ...) whose active set the row's injections follow; where a pass changes the
     set, the row of that iterate shows the new set.
+
+    ``enforce_q_lims``: keep the PV gens' Q within their limits (an active set like the
+    droop limits': a gen at a limit injects it and its bus voltage goes free; it returns to
+    holding its voltage when the voltage passes the set-point).
 
     Raises:
         IslandInfeasible: an island cannot be balanced within its units' P limits.
@@ -172,8 +180,43 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
     ref = np.zeros(nb, dtype=bool)
     ref[model.ref_bus] = True
     va -= va[model.ref_bus][model.bus_island]  # reference angle 0 in every island
+    va += model.ref_va[model.bus_island]  # ... or the slack's va_degree
     pvpq = np.flatnonzero(~ref)
     npvpq = len(pvpq)
+    # -- ext_grids / slack gens and PV gens (per bus). A slack bus has |V| and angle fixed:
+    # its Q replaces |V| in the unknowns (column dF_Q/dQ = -1), its P replaces the island's
+    # f (reference slack; the island's f is net.f_hz) or its angle (further slacks of the
+    # island; column dF_P/dP = -1). A PV bus holding its voltage: its gens' Q replaces |V|.
+    sl_bus = model.slack_bus
+    sl_extra = model.slack_extra
+    sl_ref = ~sl_extra
+    vm[sl_bus] = model.slack_vm
+    va[sl_bus] = model.slack_va
+    extra_bus = sl_bus[sl_extra]
+    extra_col = np.searchsorted(pvpq, extra_bus)  # their angle columns among pvpq
+    keep_va = np.ones(npvpq)
+    keep_va[extra_col] = 0.0
+    keep_va = csr_matrix((keep_va, (np.arange(npvpq), np.arange(npvpq))),
+                         shape=(npvpq, npvpq))
+    col_p_extra = csr_matrix((-np.ones(len(extra_bus)), (extra_bus, extra_col)),
+                             shape=(nb, npvpq))
+    grid_isl = np.flatnonzero(model.grid)
+    pv_bus = model.pv_bus
+    pv_state = np.zeros(len(pv_bus), dtype=np.int8)  # 0 holds |V|, +1 / -1 at QMAX / QMIN
+    gen_lims = bool(enforce_q_lims) and len(pv_bus) > 0
+    vm[pv_bus] = model.pv_vm
+    gen_bus_held = np.zeros(nb, dtype=bool)
+    p_slack = np.zeros(len(sl_bus))  # [pu], set to the bus residual at the start
+    q_gen = np.zeros(nb)  # Q [pu] of the slack / PV gens at their buses
+
+    def s_gen_of() -> np.ndarray:
+        """Injection of the ext_grids and gens per bus [pu]."""
+        out = np.zeros(nb, dtype=complex)
+        q_pv = np.where(pv_state > 0, model.pv_qmax,
+                        np.where(pv_state < 0, model.pv_qmin, q_gen[pv_bus]))
+        out[pv_bus] = model.pv_p + 1j * q_pv
+        out[sl_bus] += p_slack + 1j * q_gen[sl_bus]
+        return out
     rows_f = np.arange(nb)
     tol_state = tolerance_mva / base
     # isochronous units (mp = 0) holding f: their P replaces f_k in the unknowns; units
@@ -188,12 +231,15 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
     # their laws (e.g. init="flat", f = net.f_hz, below every unit's p_min)
     free = np.bincount(model.d_island, weights=(p_state == 0), minlength=ni)
     p_state = np.where(free[model.d_island] == 0, 0, p_state).astype(np.int8)
+    p_state = np.where((free[model.d_island] == 0) & model.grid[model.d_island], state.p_state,
+                       p_state).astype(np.int8)  # a slack balances a grid-connected island
     hold_isl = np.zeros(ni, dtype=bool)
     hold_bus = np.zeros(nb, dtype=bool)
 
     def hold(p_now, q_now):
         """Fix f / |V| where an isochronous / voltage-holding unit is off its limits;
-        its P / Q (from ``p_now`` / ``q_now`` where not yet known) becomes the unknown."""
+        its P / Q (from ``p_now`` / ``q_now`` where not yet known) becomes the unknown.
+        Likewise at slack buses (always) and PV buses holding their voltage."""
         nonlocal p_fix, q_fix
         on_p = model.iso & (p_state == 0)
         on_q = model.vfix & (q_state == 0)
@@ -205,8 +251,21 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
         hold_bus[:] = False
         hold_bus[model.d_bus[on_q]] = True
         vm[model.d_bus[on_q]] = model.vm_ref[on_q]
+        hold_isl[grid_isl] = True
+        f[grid_isl] = model.f_nom
+        gen_bus_held[:] = False
+        gen_bus_held[sl_bus] = True
+        gen_bus_held[pv_bus[pv_state == 0]] = True
+        hold_bus[gen_bus_held] = True
+        vm[pv_bus[pv_state == 0]] = model.pv_vm[pv_state == 0]
 
     hold(model.p_ref, model.q_ref)
+    if len(sl_bus) or len(pv_bus):  # slack P, Q and PV Q: the residual at their buses
+        V = vm * np.exp(1j * va)
+        F0, _, _ = mismatch(model, V, f, p_state=p_state, q_state=q_state, p_fix=p_fix,
+                            q_fix=q_fix)
+        p_slack = F0.real[sl_bus]
+        q_gen[gen_bus_held] = F0.imag[gen_bus_held]
     max_passes = 2 * len(model.d_bus) + 10
     seen: set[bytes] = set()
     one_at_a_time = False
@@ -224,7 +283,8 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
             Ybus, dY = model.ybus_and_derivative(f)
             p_d, q_d, dp_df, dq_dvm, dq_df, dq_dp = model.droop_injection(
                 vm, f, p_state, q_state, p_fix, q_fix)
-            s_spec = model.load_injection(vm, f) + model.C_droop @ (p_d + 1j * q_d)
+            s_spec = (model.load_injection(vm, f) + model.C_droop @ (p_d + 1j * q_d)
+                      + s_gen_of())
             F = V * np.conj(Ybus @ V) - s_spec
             absF = np.maximum(np.abs(F.real), np.abs(F.imag))
             worst = int(np.argmax(absF)) if nb else 0
@@ -257,12 +317,18 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
                 dF_dVm = dF_dVm @ keep - csr_matrix((1j * hold_bus, (rows_f, rows_f)),
                                                     shape=(nb, nb))
             dF_dVa = dS_dVa.tocsc()[:, pvpq]
+            if len(extra_bus):  # further slacks: their P replaces their angle
+                dF_dVa = dF_dVa @ keep_va + col_p_extra
             col_f = V * np.conj(dY @ V) - model.C_droop @ (dp_df + 1j * dq_df) - dep_df
             col_f = np.where(hold_isl[model.bus_island], 0.0, col_f)  # f_k fixed there
             on_p = iso_u[p_state[iso_u] == 0]  # dF/dP_iso = -(1 + j dQ/dP) at its bus
-            dF_df = csr_matrix((np.concatenate([col_f, -(1.0 + 1j * dq_dp[on_p])]),
-                                (np.concatenate([rows_f, model.d_bus[on_p]]),
-                                 np.concatenate([model.bus_island, model.d_island[on_p]]))),
+            # grid-connected island: dF/dP_slack = -1 at its reference slack bus
+            dF_df = csr_matrix((np.concatenate([col_f, -(1.0 + 1j * dq_dp[on_p]),
+                                                -np.ones(len(grid_isl))]),
+                                (np.concatenate([rows_f, model.d_bus[on_p],
+                                                 model.ref_bus[grid_isl]]),
+                                 np.concatenate([model.bus_island, model.d_island[on_p],
+                                                 grid_isl]))),
                                shape=(nb, ni))
             J = bmat([[dF_dVa.real, dF_dVm.real, dF_df.real],
                       [dF_dVa.imag, dF_dVm.imag, dF_df.imag]], format="csc")
@@ -276,41 +342,60 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
             if not np.all(np.isfinite(dx)):
                 message = "singular Jacobian (non-finite Newton step)"
                 break
-            va[pvpq] += dx[:npvpq]
+            d_va = dx[:npvpq]
+            va[pvpq] += np.where(keep_va.diagonal() > 0, d_va, 0.0)
             d_vm = dx[npvpq:npvpq + nb]
             d_f = dx[npvpq + nb:]
             vm += np.where(hold_bus, 0.0, d_vm)
             f = f + np.where(hold_isl, 0.0, d_f)
             p_fix[iso_u] += d_f[model.d_island[iso_u]]  # NaN stays NaN (not holding)
             q_fix[vfix_u] += d_vm[model.d_bus[vfix_u]]
+            q_gen[gen_bus_held] += d_vm[gen_bus_held]
+            p_slack[sl_ref] += d_f[model.slack_island[sl_ref]]
+            p_slack[sl_extra] += d_va[extra_col]
             it += 1
             it_pass += 1
             if np.any(f <= 0) or np.any(vm <= 0):
                 message = "the iteration diverged (non-positive frequency or voltage)"
                 break
-        if not converged or not model.limits.any:
+        if not converged or not (model.limits.any or gen_lims):
             break
         # -- active set: the limit rule at the solved state (hysteresis tolerance_mva)
         new = model.limit_droop(*model.droop_pq(vm, f, p_fix, q_fix), p_state, q_state,
                                 tol=tol_state)
         changed = (new.p_state != p_state) | (new.q_state != q_state)
-        if not changed.any():
+        new_pv, gap_pv = _pv_states(model, pv_state, q_gen[pv_bus], vm[pv_bus], tol_state,
+                                    gen_lims)
+        changed_pv = new_pv != pv_state
+        if not changed.any() and not changed_pv.any():
             break
         model.check_saturation(new.p_state, p_d, algorithm="newton", iterations=it, f_hz=f)
-        seen.add(p_state.tobytes() + q_state.tobytes())
-        if one_at_a_time or (new.p_state.tobytes() + new.q_state.tobytes()) in seen:
-            one_at_a_time = True  # a set repeats: change only the unit farthest off its rule
-            gap = np.where(changed, np.abs(new.p - p_d) + np.abs(new.q - q_d), -1.0)
-            pick = np.zeros(len(changed), dtype=bool)
-            pick[int(np.argmax(gap))] = True
-            new.p_state = np.where(pick, new.p_state, p_state).astype(np.int8)
-            new.q_state = np.where(pick, new.q_state, q_state).astype(np.int8)
+        seen.add(p_state.tobytes() + q_state.tobytes() + pv_state.tobytes())
+        if one_at_a_time or (new.p_state.tobytes() + new.q_state.tobytes()
+                             + new_pv.tobytes()) in seen:
+            # a set repeats: change only the unit (droop first, else gen) farthest off its rule
+            one_at_a_time = True
+            if changed.any():
+                gap = np.where(changed, np.abs(new.p - p_d) + np.abs(new.q - q_d), -1.0)
+                pick = np.zeros(len(changed), dtype=bool)
+                pick[int(np.argmax(gap))] = True
+                new.p_state = np.where(pick, new.p_state, p_state).astype(np.int8)
+                new.q_state = np.where(pick, new.q_state, q_state).astype(np.int8)
+                new_pv = pv_state.copy()
+            else:
+                pick = int(np.argmax(np.where(changed_pv, gap_pv, -1.0)))
+                new_pv = np.where(np.arange(len(pv_state)) == pick, new_pv, pv_state)
+            new_pv = new_pv.astype(np.int8)
         if passes >= max_passes:
             converged = False
             message = (f"the droop units' active set (limits) still changes after {passes} "
                        f"Newton solves")
             break
         p_state, q_state = new.p_state, new.q_state
+        back = (pv_state != 0) & (new_pv == 0)  # a gen back to holding |V|: from its limit
+        q_gen[pv_bus[back]] = np.where(pv_state[back] > 0, model.pv_qmax[back],
+                                       model.pv_qmin[back])
+        pv_state = new_pv
         hold(p_d, q_d)
     if not converged:
         message += model.q_saturation_note(q_state, q_d)
@@ -318,4 +403,32 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
                     max_mismatch_mva=mis, worst_bus=worst, history=history_frame(history),
                     elapsed_s=time.perf_counter() - t0, algorithm="newton", message=message,
                     p_state=p_state, q_state=q_state,
-                    extra={"limit_passes": passes, "p_fix": p_fix, "q_fix": q_fix})
+                    extra={"limit_passes": passes, "p_fix": p_fix, "q_fix": q_fix,
+                           "pv_state": pv_state, "p_slack": p_slack})
+
+
+def _pv_states(model: IslandModel, state: np.ndarray, q_held: np.ndarray, vm: np.ndarray,
+               tol: float, enforce: bool) -> tuple[np.ndarray, np.ndarray]:
+    """The PV gens' next Q-limit state (per PV bus) and how far each is off its rule.
+
+    A bus holding its voltage (state 0) whose gens' Q [pu] exceeds QMAX (falls below QMIN)
+    by more than ``tol`` goes to that limit (+1 / -1: PQ at the limit, |V| free); a bus at
+    QMAX returns to holding its voltage when |V| rises above the set-point by more than
+    ``tol`` (at QMIN: falls below), i.e. when its gens would give less (more) Q than the
+    limit. Without ``enforce`` every bus holds its voltage.
+    """
+    if not enforce:
+        return state.copy(), np.zeros(len(state))
+    out = state.copy()
+    holding = state == 0
+    over = holding & (q_held > model.pv_qmax + tol)
+    under = holding & (q_held < model.pv_qmin - tol)
+    out[over] = 1
+    out[under] = -1
+    up = (state > 0) & (vm > model.pv_vm + tol)
+    down = (state < 0) & (vm < model.pv_vm - tol)
+    out[up | down] = 0
+    gap = np.where(over, q_held - model.pv_qmax, 0.0) + np.where(under, model.pv_qmin - q_held,
+                                                                  0.0)
+    gap += np.where(up | down, np.abs(vm - model.pv_vm), 0.0)
+    return out.astype(np.int8), gap

@@ -13,7 +13,9 @@ import numpy as np
 import pandas as pd
 from pandapower.auxiliary import _clean_up
 from pandapower.pypower.idx_brch import PF, PT, QF, QT
-from pandapower.pypower.idx_bus import VA, VM
+from pandapower.pypower.idx_bus import PD, QD, VA, VM
+from pandapower.pypower.idx_gen import GEN_BUS, PG, QG
+from pandapower.pypower.pfsoln import _update_p, _update_q
 from pandapower.results import _copy_results_ppci_to_ppc, _extract_results, init_results
 
 from pp_islanded.model import IslandModel, frequency_factor
@@ -25,7 +27,9 @@ RES_DROOP_COLUMNS = {"p_mw": "float64", "q_mvar": "float64", "vm_pu": "float64",
 RES_ISLAND_COLUMNS = {"f_hz": "float64", "ref_bus": "int64", "n_bus": "int64",
                       "n_droop": "int64", "p_droop_mw": "float64", "q_droop_mvar": "float64",
                       "p_load_mw": "float64", "q_load_mvar": "float64",
-                      "p_loss_mw": "float64", "q_loss_mvar": "float64"}
+                      "p_loss_mw": "float64", "q_loss_mvar": "float64",
+                      "grid_connected": "bool", "p_grid_mw": "float64",
+                      "q_grid_mvar": "float64"}
 
 
 def _empty(columns: dict) -> pd.DataFrame:
@@ -88,7 +92,14 @@ def write_results(net, model: IslandModel, sol: Solution) -> None:
     ppci["success"] = True
     ppci["iterations"] = sol.iterations
     ppci["et"] = sol.elapsed_s
-    ppci["internal"]["Ybus"] = model.ybus(f)
+    Ybus = model.ybus(f)
+    ppci["internal"]["Ybus"] = Ybus
+    nd = len(model.d_bus)
+    p_state = sol.p_state if sol.p_state is not None else np.zeros(nd, dtype=np.int8)
+    q_state = sol.q_state if sol.q_state is not None else np.zeros(nd, dtype=np.int8)
+    p_d, q_d = model.droop_injection(np.abs(V), f, p_state, q_state,
+                                     sol.extra.get("p_fix"), sol.extra.get("q_fix"))[:2]
+    p_grid = _gen_results(model, V, Ybus, f, p_d, q_d)
     ppc = _copy_results_ppci_to_ppc(ppci, model.ppc, "pf")
     net["_ppc"] = ppc
     _extract_results(net, ppc)
@@ -111,22 +122,19 @@ def write_results(net, model: IslandModel, sol: Solution) -> None:
         net.res_load.iloc[model.dep_load, net.res_load.columns.get_loc("q_mvar")] = draw.imag
 
     # droop units, injected like an sgen (res_bus p/q are consumption)
-    nd = len(model.d_bus)
-    p_state = sol.p_state if sol.p_state is not None else np.zeros(nd, dtype=np.int8)
-    q_state = sol.q_state if sol.q_state is not None else np.zeros(nd, dtype=np.int8)
-    p_d, q_d = model.droop_injection(np.abs(V), f, p_state, q_state,
-                                     sol.extra.get("p_fix"), sol.extra.get("q_fix"))[:2]
     p_d, q_d = p_d * base, q_d * base
     res_bus_p, res_bus_q = _element_bus_sums(net)
     bus_pos = pd.Index(net.bus.index)
-    pos = bus_pos.get_indexer(net.droop.loc[model.droop_index, "bus"].values)
+    pos = bus_pos.get_indexer(model.droop_bus_pp)
     np.subtract.at(res_bus_p, pos, p_d)
     np.subtract.at(res_bus_q, pos, q_d)
     net.res_bus["p_mw"] = res_bus_p
     net.res_bus["q_mvar"] = res_bus_q
 
-    pos = net.droop.index.get_indexer(model.droop_index)
-    n = len(net.droop)
+    droop_index = net.droop.index if isinstance(net.get("droop"), pd.DataFrame) else \
+        pd.Index([], dtype=np.int64)
+    pos = droop_index.get_indexer(model.droop_index)
+    n = len(droop_index)
     columns = {"p_mw": np.zeros(n), "q_mvar": np.zeros(n), "vm_pu": np.full(n, np.nan),
                "va_degree": np.full(n, np.nan), "island": np.full(n, -1, dtype=np.int64)}
     columns["p_mw"][pos] = p_d
@@ -138,9 +146,9 @@ def write_results(net, model: IslandModel, sol: Solution) -> None:
                            ("at_q_min", q_state, -1), ("at_q_max", q_state, 1)):
         columns[name] = np.zeros(n, dtype=bool)
         columns[name][pos] = st == side
-    net["res_droop"] = pd.DataFrame(columns, index=net.droop.index)
+    net["res_droop"] = pd.DataFrame(columns, index=droop_index)
 
-    net["res_island"] = island_table(net, model, sol, p_d, q_d, s_from + s_to)
+    net["res_island"] = island_table(net, model, sol, p_d, q_d, s_from + s_to, p_grid)
     net["res_droop_history"] = sol.history
     net["converged"] = True
 
@@ -148,7 +156,7 @@ def write_results(net, model: IslandModel, sol: Solution) -> None:
 #: Element tables summed into res_bus p/q (consumption sign), as pandapower does.
 _BUS_ELEMENTS = (("load", 1.0), ("motor", 1.0), ("storage", 1.0), ("ward", 1.0),
                  ("xward", 1.0), ("shunt", 1.0), ("asymmetric_load", 1.0), ("sgen", -1.0),
-                 ("asymmetric_sgen", -1.0))
+                 ("asymmetric_sgen", -1.0), ("gen", -1.0), ("ext_grid", -1.0))
 
 
 def _element_bus_sums(net) -> tuple[np.ndarray, np.ndarray]:
@@ -173,8 +181,45 @@ def _element_bus_sums(net) -> tuple[np.ndarray, np.ndarray]:
     return p, q
 
 
-def island_table(net, model: IslandModel, sol: Solution, p_d, q_d, s_loss) -> pd.DataFrame:
-    """One row per energised island: frequency, size, droop output, load and losses."""
+def _gen_results(model: IslandModel, V: np.ndarray, Ybus, f: np.ndarray, p_d: np.ndarray,
+                 q_d: np.ndarray) -> np.ndarray:
+    """Fill ``PG``, ``QG`` of the ppci gen table (ext_grids, gens) from the solution.
+
+    The gens' injection at their bus is what balances it, S_gen = V conj(Y(f) V) -
+    S_load(|V|, f) - S_droop [pu]; pandapower's own ``_update_q`` / ``_update_p`` then split
+    it among the gens at one bus as ``pandapower.runpp`` does (Q equally / by Q range, P of
+    a slack bus to its ext_grid(s) after the PV gens' fixed P).
+
+    Returns:
+        The slack elements' P + jQ [MVA] summed per island (generator sign).
+    """
+    ni = model.n_island
+    gen = model.ppci["gen"]
+    on = model.gen_on
+    if not len(on):
+        return np.zeros(ni, dtype=complex)
+    base = model.base_mva
+    s_res = (V * np.conj(Ybus @ V) - model.load_injection(np.abs(V), f)
+             - model.C_droop @ (p_d + 1j * q_d))
+    bus = model.ppci["bus"].copy()
+    bus[:, PD] = 0.0  # s_res already holds the loads (with their V and f dependence)
+    bus[:, QD] = 0.0
+    gbus = model.gen_bus
+    _update_q(base, bus, gen, gbus, s_res[gbus], on)
+    ref_gens = np.asarray(model.ppci["internal"]["ref_gens"], dtype=np.int64)
+    _update_p(base, bus, gen, model.slack_bus, gbus, s_res, ref_gens)
+    s_ref = gen[ref_gens, PG] + 1j * gen[ref_gens, QG]
+    isl = model.bus_island[gen[ref_gens, GEN_BUS].real.astype(np.int64)]
+    return (np.bincount(isl, weights=s_ref.real, minlength=ni)
+            + 1j * np.bincount(isl, weights=s_ref.imag, minlength=ni))
+
+
+def island_table(net, model: IslandModel, sol: Solution, p_d, q_d, s_loss,
+                 s_grid=None) -> pd.DataFrame:
+    """One row per energised island: frequency, size, droop output, load and losses, and
+    whether it is grid-connected with the exchange of its slack elements [MW, MVAr]."""
+    if s_grid is None:
+        s_grid = np.zeros(model.n_island, dtype=complex)
     ni = model.n_island
     base = model.base_mva
     ref_pp = model.ppci_to_pp_bus()[model.ref_bus]
@@ -199,5 +244,8 @@ def island_table(net, model: IslandModel, sol: Solution, p_d, q_d, s_loss) -> pd
         "p_loss_mw": np.bincount(model.branch_island, weights=s_loss.real, minlength=ni) * base,
         "q_loss_mvar": np.bincount(model.branch_island, weights=s_loss.imag,
                                    minlength=ni) * base,
+        "grid_connected": model.grid,
+        "p_grid_mw": s_grid.real,
+        "q_grid_mvar": s_grid.imag,
     }, index=pd.RangeIndex(ni, name="island"))
     return table.astype(RES_ISLAND_COLUMNS)

@@ -35,6 +35,8 @@ default_options: dict = {
     "voltage_depend_loads": True,
     "consider_line_temperature": False,
     "numba": True,
+    # gens (PV buses): keep their Q within min_q_mvar / max_q_mvar, as pandapower's option
+    "enforce_q_lims": False,
     # nested algorithm
     "k": 1.0,
     "slack_bus": None,
@@ -50,7 +52,7 @@ default_options: dict = {
 #: ``**kwargs``, e.g. by pandapower's time series or control loop).
 _FIXED_PP_KEYWORDS = {"algorithm", "calculate_voltage_angles", "init", "max_iteration",
                       "tolerance_mva", "trafo_model", "trafo_loading", "enforce_p_lims",
-                      "enforce_q_lims", "check_connectivity", "voltage_depend_loads",
+                      "check_connectivity", "voltage_depend_loads",
                       "consider_line_temperature", "distributed_slack", "tdpf",
                       "tdpf_delay_s", "passed_parameters", "init_vm_pu", "init_va_degree",
                       "run_control", "recycle", "only_v_results", "lightsim2grid"}
@@ -80,7 +82,8 @@ def build_island_model(net: pandapowerNet, droop, options: dict, **kwargs) -> Is
                         max_iteration=options["max_iteration"],
                         tolerance_mva=options["tolerance_mva"],
                         trafo_model="pi", trafo_loading=options["trafo_loading"],
-                        enforce_p_lims=False, enforce_q_lims=False,
+                        enforce_p_lims=False,
+                        enforce_q_lims=bool(options["enforce_q_lims"]),
                         check_connectivity=False,
                         voltage_depend_loads=options["voltage_depend_loads"],
                         consider_line_temperature=options["consider_line_temperature"],
@@ -95,7 +98,8 @@ def build_island_model(net: pandapowerNet, droop, options: dict, **kwargs) -> Is
     net._options["trafo_model"] = options["trafo_model"]
     if len(dead):
         warnings.warn(f"{len(dead)} in-service buses lie in islands without an in-service "
-                      f"droop unit and are de-energised (NaN results): {list(dead[:10])}"
+                      f"droop unit or slack (ext_grid, slack gen) and are de-energised (NaN "
+                      f"results): {list(dead[:10])}"
                       f"{' ...' if len(dead) > 10 else ''}", UserWarning, stacklevel=3)
     return IslandModel(net, ppc, ppci, droop, options["trafo_model"])
 
@@ -172,7 +176,8 @@ def runpp_droop(
     if options["algorithm"] == "newton":
         sol = solve_newton(model, tolerance_mva=tolerance_mva, max_iteration=max_iteration,
                            init=init, start=start_from_previous(model, prev),
-                           numba=net._options["numba"])
+                           numba=net._options["numba"],
+                           enforce_q_lims=bool(options["enforce_q_lims"]))
     else:
         from pp_islanded.nested import solve_nested
 

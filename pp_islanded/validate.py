@@ -11,7 +11,7 @@ import numbers
 import numpy as np
 import pandas as pd
 
-from pp_islanded.create import DROOP_COLUMNS, LIMIT_COLUMNS
+from pp_islanded.create import DROOP_COLUMNS, LIMIT_COLUMNS, empty_droop_table
 from pp_islanded.exceptions import DroopInputError, input_error
 
 ALGORITHMS = ("newton", "nested")
@@ -31,10 +31,6 @@ NUMERIC_DROOP_COLUMNS = ("mp_hz_per_mw", "nq_pu_per_mvar", "p_ref_mw", "q_ref_mv
 
 #: Elements that islanded operation does not support yet: (table, why).
 _UNSUPPORTED = (
-    ("ext_grid", "an in-service ext_grid makes its island grid-connected; grid-connected "
-                 "operation is not supported yet (set it out of service to study the island)"),
-    ("gen", "pandapower gen elements (voltage-controlled or slack) are not supported in "
-            "islands yet; model grid-forming units as net.droop rows"),
     ("xward", "extended wards hold their internal bus voltage like a generator; they are not "
               "supported in islands yet (use a ward and an impedance)"),
     ("dcline", "DC lines are not supported in islanded operation"),
@@ -81,10 +77,16 @@ def validate_net(net) -> pd.DataFrame:
     Returns:
         The in-service rows of ``net.droop`` (a copy, numeric columns as float).
     """
+    slack = _validate_grid_elements(net)
     if "droop" not in net or not isinstance(net["droop"], pd.DataFrame):
-        raise input_error("droop", None, None, "the net has no droop table; add grid-forming "
-                                               "units with pp_islanded.create_droop")
-    droop = net["droop"]
+        if not slack:
+            raise input_error("droop", None, None, "the net has no droop table; add "
+                                                   "grid-forming units with "
+                                                   "pp_islanded.create_droop (or an in-service "
+                                                   "ext_grid for a grid-connected net)")
+        droop = empty_droop_table()
+    else:
+        droop = net["droop"]
     for column in DROOP_COLUMNS:
         if column not in droop.columns and column not in LIMIT_COLUMNS:
             raise input_error("droop", None, column, "required column is missing (a net "
@@ -178,10 +180,11 @@ def validate_net(net) -> pd.DataFrame:
         if on.any():
             raise input_error(table, tab.index[on][0], "in_service", why)
 
-    if len(active) == 0:
+    if len(active) == 0 and not slack:
         raise input_error("droop", None, "in_service", "no in-service droop unit: an "
                                                        "islanded net needs at least one "
-                                                       "grid-forming unit per island")
+                                                       "grid-forming unit per island (or an "
+                                                       "in-service ext_grid / slack gen)")
     out = active.copy()
     out["bus"] = bus_int
     for column, values in numeric.items():
@@ -313,3 +316,73 @@ def _validate_load_dependency(net) -> None:
             row = table.index[np.flatnonzero(bad)[0]]
             raise input_error("load_dependency", row, column,
                               f"must be a finite number, got {table[column].at[row]!r}")
+
+
+def _numeric(table: str, tab: pd.DataFrame, column: str, *, positive: bool = False,
+             allow_nan: bool = False) -> np.ndarray:
+    """``tab[column]`` as floats; refuses non-numeric, booleans, +-inf, NaN (unless
+    ``allow_nan``) and, with ``positive``, values <= 0, naming table, row and column."""
+    raw = tab[column]
+    values = pd.to_numeric(raw, errors="coerce").astype(float).values
+    is_bool = raw.map(lambda v: isinstance(v, (bool, np.bool_))).values.astype(bool) \
+        if raw.dtype == object else np.zeros(len(raw), dtype=bool)
+    given = raw.notna().values
+    bad = is_bool | (given & ~np.isfinite(values)) | (~given & (not allow_nan))
+    if positive:
+        bad |= np.isfinite(values) & (values <= 0)
+    if bad.any():
+        row = tab.index[bad][0]
+        what = "a finite number" + (" > 0" if positive else "") + (" or NaN" if allow_nan
+                                                                    else "")
+        raise input_error(table, row, column, f"must be {what}, got {raw.at[row]!r}")
+    return values
+
+
+def _validate_grid_elements(net) -> bool:
+    """Check the in-service ``ext_grid`` and ``gen`` rows at in-service buses (elements at
+    out-of-service buses are ignored, as pandapower does).
+
+    ext_grid: ``vm_pu`` finite > 0 [pu], ``va_degree`` finite [deg]. gen: ``p_mw`` finite
+    [MW], ``vm_pu`` finite > 0 [pu], ``scaling`` finite, ``min_q_mvar`` / ``max_q_mvar``
+    finite or NaN (no limit) with ``min_q_mvar <= max_q_mvar``.
+
+    Returns:
+        Whether the net holds an in-service ext_grid or slack gen (a grid-connected island).
+    """
+    bus = net.bus
+    live_bus = bus.index[bus.in_service.values.astype(bool)]
+
+    def active(table: str) -> pd.DataFrame:
+        if table not in net or not len(net[table]):
+            return pd.DataFrame()
+        tab = net[table]
+        flags = tab.in_service.map(lambda v: isinstance(v, (bool, np.bool_))).values
+        if not flags.astype(bool).all():
+            row = tab.index[~flags.astype(bool)][0]
+            raise input_error(table, row, "in_service", f"must be True or False, got "
+                                                        f"{tab.in_service.at[row]!r}")
+        on = tab.in_service.values.astype(bool) & np.isin(tab.bus.values, live_bus)
+        return tab[on]
+
+    eg = active("ext_grid")
+    if len(eg):
+        _numeric("ext_grid", eg, "vm_pu", positive=True)
+        _numeric("ext_grid", eg, "va_degree")
+    gen = active("gen")
+    slack_gen = False
+    if len(gen):
+        _numeric("gen", gen, "p_mw")
+        _numeric("gen", gen, "vm_pu", positive=True)
+        if "scaling" in gen:
+            _numeric("gen", gen, "scaling")
+        lims = {c: _numeric("gen", gen, c, allow_nan=True) if c in gen
+                else np.full(len(gen), np.nan) for c in ("min_q_mvar", "max_q_mvar")}
+        bad = lims["min_q_mvar"] > lims["max_q_mvar"]
+        if bad.any():
+            row = gen.index[bad][0]
+            raise input_error("gen", row, "min_q_mvar",
+                              f"min_q_mvar = {lims['min_q_mvar'][bad][0]:g} MVAr is greater "
+                              f"than max_q_mvar = {lims['max_q_mvar'][bad][0]:g} MVAr")
+        if "slack" in gen:
+            slack_gen = bool(gen.slack.fillna(False).astype(bool).any())
+    return bool(len(eg)) or slack_gen

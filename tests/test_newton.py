@@ -122,17 +122,19 @@ def test_net_is_unchanged_and_results_deterministic(meshed):
 
 
 @pytest.mark.parametrize("table", ["ext_grid", "gen"])
-def test_slack_elements_are_refused(cigre, table):
+def test_slack_elements_make_the_island_grid_connected(cigre, table):
+    """(Refused before grid-connected operation existed; see tests/test_grid_connected.py.)"""
     bus = cigre.bus.index[0]
     if table == "ext_grid":
         pp.create_ext_grid(cigre, bus)
     else:
         pp.create_gen(cigre, bus, p_mw=0.01, slack=True)
-    with pytest.raises(ppi.DroopInputError, match=rf"net\.{table} row 0, column 'in_service'"):
-        ppi.runpp_droop(cigre)
+    ppi.runpp_droop(cigre)
+    assert cigre.res_island.grid_connected.iloc[0]
+    assert cigre.res_island.f_hz.iloc[0] == cigre.f_hz
     cigre[table].in_service = False
     ppi.runpp_droop(cigre)
-    assert cigre.converged
+    assert cigre.converged and not cigre.res_island.grid_connected.iloc[0]
 
 
 def test_results_tables_mean_what_pandapower_means(meshed):

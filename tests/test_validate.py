@@ -94,9 +94,10 @@ def test_bad_options(cigre, option, value, match):
     check(cigre, match, **{option: value})
 
 
-def test_unsupported_elements(cigre):
-    pp.create_gen(cigre, 5, p_mw=0.01, vm_pu=1.0)
-    check(cigre, r"net\.gen row 0, column 'in_service': pandapower gen elements")
+def test_gen_with_bad_set_point(cigre):
+    """(A gen was refused before grid-connected operation; now its inputs are checked.)"""
+    pp.create_gen(cigre, 5, p_mw=0.01, vm_pu=np.nan)
+    check(cigre, r"net\.gen row 0, column 'vm_pu': must be a finite number > 0")
 
 
 def test_shunt_table_not_modified_by_pandapower_conversion(cigre):
