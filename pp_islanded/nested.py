@@ -508,6 +508,12 @@ def _voltage_holding_units(model: IslandModel) -> tuple[np.ndarray, np.ndarray]:
     """
     units = np.flatnonzero(model.vfix)
     isl = model.d_island[units]
+    on_grid = units[model.grid[isl]]
+    if len(on_grid):
+        raise input_error("droop", model.droop_index[int(on_grid[0])], "nq_pu_per_mvar",
+                          "algorithm='nested' does not support a unit with nq_pu_per_mvar = 0 "
+                          "in a grid-connected island (the ext_grid is its slack); use "
+                          "algorithm='newton'")
     _, first = np.unique(isl, return_index=True)
     if len(first) < len(units):
         u = int(units[np.setdiff1d(np.arange(len(units)), first)[0]])
@@ -527,10 +533,30 @@ def _voltage_holding_units(model: IslandModel) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _slack_buses(net: pandapowerNet, model: IslandModel, slack_bus) -> np.ndarray:
-    """The pandapower bus of each island's temporary slack (validated)."""
+    """The pandapower bus of each island's temporary slack (validated); in a
+    grid-connected island the bus of its (first) ext_grid / slack gen, which is the slack."""
     ref_pp = model.ppci_to_pp_bus()[model.ref_bus]
     if slack_bus is None:
-        return ref_pp
+        out = ref_pp
+    else:
+        out = _given_slack_buses(net, model, slack_bus)
+        moved = model.grid & (out != ref_pp)
+        if moved.any():
+            warnings.warn(f"option 'slack_bus' ignored in the grid-connected island(s) "
+                          f"{np.flatnonzero(moved).tolist()}: their ext_grid / slack gen is the "
+                          f"slack", UserWarning, stacklevel=4)
+        out = np.where(model.grid, ref_pp, out)
+    pv = np.flatnonzero(~model.grid & np.isin(model.bus_lookup[out], model.pv_bus))
+    if len(pv):
+        raise DroopInputError(
+            f"option 'slack_bus': the temporary slack of island {int(pv[0])} would sit at bus "
+            f"{int(out[pv[0]])}, which a gen holds at its vm_pu; algorithm='nested' needs "
+            f"another slack_bus (or use algorithm='newton')", column="slack_bus")
+    return out
+
+
+def _given_slack_buses(net: pandapowerNet, model: IslandModel, slack_bus) -> np.ndarray:
+    """The ``slack_bus`` option, one pandapower bus per island (validated)."""
     buses = np.atleast_1d(np.asarray(slack_bus, dtype=object))
     if len(buses) != model.n_island:
         raise DroopInputError(
@@ -617,6 +643,8 @@ def _search_interval(model: IslandModel, options: dict) -> tuple[np.ndarray, np.
     hi = np.full(ni, -np.inf)
     np.minimum.at(lo, model.d_island, model.vm_ref)
     np.maximum.at(hi, model.d_island, model.vm_ref)
+    none = ~np.isfinite(lo)  # an island without droop unit (grid-connected): unused
+    lo[none], hi[none] = 1.0, 1.0
     lo -= VM_SEARCH_MARGIN_PU
     hi += VM_SEARCH_MARGIN_PU
     for name, arr in (("vm_min_pu", lo), ("vm_max_pu", hi)):
@@ -654,13 +682,17 @@ class _WorkingNet:
                     _set(work.load, column, self.dep_rows, np.zeros(len(self.dep_rows)))
             _set(work.load, "scaling", self.dep_rows, np.ones(len(self.dep_rows)))
         self.vm_last = np.ones(model.n_bus)
-        d_bus_pp = net.droop.loc[model.droop_index, "bus"].values.astype(np.int64)
+        d_bus_pp = model.droop_bus_pp
         nd = len(d_bus_pp)
         self.sgens = pp.create_sgens(work, d_bus_pp, p_mw=np.zeros(nd), q_mvar=np.zeros(nd),
                                      name=[f"droop {d}" for d in model.droop_index])
-        self.ext_grids = np.array([pp.create_ext_grid(work, int(b), vm_pu=1.0, va_degree=0.0,
+        # a temporary slack in every island without its own (a grid-connected island keeps
+        # its ext_grids / slack gens)
+        self.temp = np.flatnonzero(~model.grid)
+        self.ext_grids = np.array([pp.create_ext_grid(work, int(slack_pp[i]), vm_pu=1.0,
+                                                      va_degree=0.0,
                                                       name=f"nested slack island {i}")
-                                   for i, b in enumerate(slack_pp)], dtype=np.int64)
+                                   for i in self.temp], dtype=np.int64)
         self.work = work
         self.sgen_pos = work.sgen.index.get_indexer(self.sgens)
         self.eg_pos = work.ext_grid.index.get_indexer(self.ext_grids)
@@ -675,7 +707,8 @@ class _WorkingNet:
             algorithm="nr", calculate_voltage_angles=True,
             max_iteration=options["max_iteration"], tolerance_mva=options["tolerance_mva"],
             trafo_model=options["trafo_model"], trafo_loading=options["trafo_loading"],
-            enforce_p_lims=False, enforce_q_lims=False, check_connectivity=True,
+            enforce_p_lims=False, enforce_q_lims=bool(options["enforce_q_lims"]),
+            check_connectivity=True,
             voltage_depend_loads=bool(base_opts["voltage_depend_loads"]),
             consider_line_temperature=options["consider_line_temperature"],
             distributed_slack=False, tdpf=False, run_control=False,
@@ -703,7 +736,7 @@ class _WorkingNet:
         p_mw, q_mvar = p_pu * base, q_pu * base
         _set(work.sgen, "p_mw", self.sgen_pos, p_mw)
         _set(work.sgen, "q_mvar", self.sgen_pos, q_mvar)
-        _set(work.ext_grid, "vm_pu", self.eg_pos, vm_sb)
+        _set(work.ext_grid, "vm_pu", self.eg_pos, vm_sb[self.temp])
         # dependent loads: constant power at the last voltages and f, repeated until the
         # voltages stop moving, so that each flow is the model's fixed point at (f, P, Q)
         for _ in range(_DEP_MAX_PASSES if len(self.dep_rows) else 1):
@@ -729,7 +762,7 @@ class _WorkingNet:
             if moved < _DEP_VM_TOL:
                 break
         V = ppc_bus[row, VM].real * np.exp(1j * np.deg2rad(ppc_bus[row, VA].real))
-        V *= np.exp(-1j * np.angle(V[model.ref_bus]))[model.bus_island]
+        V *= np.exp(1j * (model.ref_va - np.angle(V[model.ref_bus])))[model.bus_island]
         # the slack's injection, from the model at the solved voltages (pandapower's
         # res_ext_grid counts the loads at the slack bus at their 1 pu power, ignoring their
         # voltage dependence, which would bias both loops when a ZIP load sits there)
@@ -796,8 +829,13 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
     f, _, p_fix = model.balance_frequency(model.lossless_demand(), return_p_fix=True)
     if options.get("init") == "flat":
         f = np.where(model.island_iso >= 0, f, model.f_nom)
+    # grid-connected islands: f = net.f_hz, their ext_grid is the slack (no P loop sharing,
+    # no bisection); only the Q loop runs there (the units' Q-V laws, a fixed point on |V|)
+    grid = model.grid
     vsb = hi.copy()
     vsb[vfix_isl] = model.vm_ref[vfix_u]
+    sl_ref = ~model.slack_extra
+    vsb[model.slack_island[sl_ref]] = model.slack_vm[sl_ref]
     q_fix = np.where(model.vfix, model.q_ref, np.nan)
     start = model.limit_droop(*model.droop_pq(vsb[model.bus_island], f, p_fix, q_fix))
     p_d, q_d = start.p, start.q
@@ -813,7 +851,7 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
 
     def power_flow(loop: str):
         V, p_sb, q_sb = wn.run(f, p_d, q_d, vsb)
-        F, _, _ = mismatch(model, V, f, p_fix=p_fix, q_fix=vfix_q(q_d, q_sb))
+        F = _with_gens(model, mismatch(model, V, f, p_fix=p_fix, q_fix=vfix_q(q_d, q_sb))[0])
         mis = float(np.max(np.maximum(np.abs(F.real), np.abs(F.imag)))) * base
         extra = {"loop": loop, "vm_slack_pu": float(vsb[0]), "p_slack_mw": float(p_sb[0]),
                  "q_slack_mvar": float(q_sb[0])}
@@ -840,7 +878,7 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
             saturated = np.zeros(ni, dtype=bool)  # every unit at a P limit, P_sb left over
             for n_p in range(max_it + 1):
                 V, p_sb, q_sb = power_flow("p")
-                open_p = (np.abs(p_sb) >= tol_p) & ~saturated
+                open_p = (np.abs(p_sb) >= tol_p) & ~saturated & ~grid
                 if not open_p.any():
                     break
                 if n_p == max_it:
@@ -874,11 +912,11 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
                 if np.all(np.maximum(dv, law) < tol_v_eff) and not q_open.any():
                     break
             # -- outer check and bisection of the slack voltage
-            open_q = np.abs(q_sb) >= tol_q
-            if not open_q.any() and np.all(np.abs(p_sb) < tol_p):
+            open_q = (np.abs(q_sb) >= tol_q) & ~grid
+            if not open_q.any() and np.all(np.abs(p_sb[~grid]) < tol_p):
                 converged = True
                 break
-            short = saturated & ~open_q & (np.abs(p_sb) >= tol_p)
+            short = saturated & ~open_q & (np.abs(p_sb) >= tol_p) & ~grid
             if short.any():  # every unit at its P limit and the slack still supplies P_sb
                 i = int(np.flatnonzero(short)[0])
                 p_units = float(p_d[model.d_island == i].sum()) * base
@@ -915,7 +953,7 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
 
     V, f = state["V"], state["f"]  # the last power flow's state
     q_fix = vfix_q(q_d, state["q_sb"])
-    F, _, _ = mismatch(model, V, f, p_fix=p_fix, q_fix=q_fix)
+    F = _with_gens(model, mismatch(model, V, f, p_fix=p_fix, q_fix=q_fix)[0])
     absF = np.maximum(np.abs(F.real), np.abs(F.imag))
     finite = np.all(np.isfinite(absF))
     worst = int(np.argmax(np.where(np.isfinite(absF), absF, np.inf))) if model.n_bus else 0
@@ -950,6 +988,18 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
                "outer_iterations": outer, "slack_bus": slack_pp, "vm_slack_pu": vsb,
                "search_interval_pu": (lo, hi), "p_slack_mw": state["p_sb"],
                "q_slack_mvar": state["q_sb"], "k": k})
+
+
+def _with_gens(model: IslandModel, F: np.ndarray) -> np.ndarray:
+    """The model mismatch ``F`` [pu] with the ext_grids' and gens' injection: a slack bus of
+    a grid-connected island balances (its P and Q are free), a PV bus keeps its P equation
+    less its gens' fixed P (its Q is free: pandapower holds its voltage)."""
+    if not len(model.slack_bus) and not len(model.pv_bus):
+        return F
+    F = F.copy()
+    F[model.slack_bus] = 0.0
+    F[model.pv_bus] = F[model.pv_bus].real - model.pv_p
+    return F
 
 
 class _StopError(Exception):
