@@ -253,7 +253,8 @@ class IslandModel:
         self.iso = (self.mp == 0) & ~self.base_load
         self.vfix = self.nq == 0
         with np.errstate(divide="ignore"):
-            self.inv_mp = np.where(self.iso, 0.0, 1.0 / np.where(self.iso, 1.0, self.mp))
+            zero = self.mp == 0  # isochronous or base-load
+            self.inv_mp = np.where(zero, 0.0, 1.0 / np.where(zero, 1.0, self.mp))
             self.inv_nq = np.where(self.vfix, 0.0, 1.0 / np.where(self.vfix, 1.0, self.nq))
         self.p_ref = droop.p_ref_mw.values / self.base_mva
         self.q_ref = droop.q_ref_mvar.values / self.base_mva
@@ -853,7 +854,7 @@ class IslandModel:
         demand = np.asarray(p_demand, dtype=float)
         nd = len(self.d_bus)
         p_fix = np.full(nd, np.nan)
-        droop = ~self.iso
+        droop = ~self.iso & ~self.base_load  # mp > 0 (base-load units: grid islands)
         if not self.iso.any():
             f, shortfall = self._grid_frequency(*self._balance_drooping(demand, droop))
             return (f, shortfall, p_fix) if return_p_fix else (f, shortfall)

@@ -546,12 +546,28 @@ def _slack_buses(net: pandapowerNet, model: IslandModel, slack_bus) -> np.ndarra
                           f"{np.flatnonzero(moved).tolist()}: their ext_grid / slack gen is the "
                           f"slack", UserWarning, stacklevel=4)
         out = np.where(model.grid, ref_pp, out)
-    pv = np.flatnonzero(~model.grid & np.isin(model.bus_lookup[out], model.pv_bus))
-    if len(pv):
+    return out
+
+
+def _pv_slack(model: IslandModel, candidate: np.ndarray, options: dict) -> np.ndarray:
+    """Per island: the position in ``model.pv_bus`` of the PV gen bus that carries the
+    temporary slack (the first in ppci order), -1 where none or not ``candidate``.
+
+    With ``enforce_q_lims`` that gen's Q limits could not be enforced (pandapower does not
+    limit a slack bus): refused, use ``algorithm="newton"``.
+    """
+    out = np.full(model.n_island, -1, dtype=np.int64)
+    isl = model.pv_island
+    take = np.flatnonzero(candidate[isl])
+    if not len(take):
+        return out
+    u, first = np.unique(isl[take], return_index=True)
+    out[u] = take[first]
+    if options.get("enforce_q_lims"):
         raise DroopInputError(
-            f"option 'slack_bus': the temporary slack of island {int(pv[0])} would sit at bus "
-            f"{int(out[pv[0]])}, which a gen holds at its vm_pu; algorithm='nested' needs "
-            f"another slack_bus (or use algorithm='newton')", column="slack_bus")
+            "option 'enforce_q_lims': algorithm='nested' places the temporary slack of an "
+            "island with a gen (and no ext_grid) at that gen's bus, where pandapower cannot "
+            "enforce its Q limits; use algorithm='newton'", column="enforce_q_lims")
     return out
 
 
@@ -701,6 +717,8 @@ class _WorkingNet:
         self.element_island = _element_islands(net, model, self.scaler)
         self.bus_rows = None  # model ppci bus -> row of the working copy's ppc bus table
         self.slack_ppci = model.bus_lookup[slack_pp]
+        #: fixed P [MW] of a PV gen at an island's temporary slack bus (not the slack's)
+        self.p_gen_slack = np.zeros(model.n_island)
         self.f_applied = None
         base_opts = net["_options"]
         self.pf_kwargs = dict(
@@ -769,7 +787,7 @@ class _WorkingNet:
         s_bus = (V * np.conj(model.ybus(f) @ V) - model.load_injection(np.abs(V), f)
                  - model.C_droop @ (p_pu + 1j * q_pu))
         s_sb = s_bus[self.slack_ppci] * base
-        return V, s_sb.real, s_sb.imag
+        return V, s_sb.real - self.p_gen_slack, s_sb.imag
 
 
 # ---------------------------------------------------------------------- the loops
@@ -817,6 +835,20 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
     slack_pp[vfix_isl] = vfix_bus
     has_vfix = np.zeros(ni, dtype=bool)
     has_vfix[vfix_isl] = True
+    # an island (not grid-connected, no nq = 0 unit) with PV gens: the slack sits at its
+    # first PV gen's bus at that gen's vm_pu (no bisection), the gens' fixed P is taken out
+    # of the slack's P and their Q is free (the gen holds the voltage there)
+    pv_first = _pv_slack(model, ~model.grid & ~has_vfix, options)
+    pv_isl = np.flatnonzero(pv_first >= 0)
+    pv_bus_pp = model.ppci_to_pp_bus()[model.pv_bus[pv_first[pv_isl]]]
+    moved = slack_pp[pv_isl] != pv_bus_pp
+    if options.get("slack_bus") is not None and moved.any():
+        warnings.warn(f"option 'slack_bus' ignored in island(s) {pv_isl[moved].tolist()}: "
+                      f"the temporary slack sits at the gen bus {pv_bus_pp[moved].tolist()}",
+                      UserWarning, stacklevel=3)
+    slack_pp[pv_isl] = pv_bus_pp
+    has_pv = np.zeros(ni, dtype=bool)
+    has_pv[pv_isl] = True
     lo, hi = _search_interval(model, options)
     # Q loop tolerance: the loop's residual must not flip the sign of Q_sb the bisection
     # reads: sum_d |Q_dg - Q_d| <= tol_v * sum_d 1/nq_d  <=  tol_q / 10
@@ -825,6 +857,7 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
         tol_v_eff = np.minimum(tol_v, 0.1 * tol_q / s_mvar_per_pu)
     hi_start = hi.copy()
     wn = _WorkingNet(net, model, options, slack_pp)
+    wn.p_gen_slack[pv_isl] = model.pv_p[pv_first[pv_isl]] * base
 
     f, _, p_fix = model.balance_frequency(model.lossless_demand(), return_p_fix=True)
     if options.get("init") == "flat":
@@ -836,6 +869,7 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
     vsb[vfix_isl] = model.vm_ref[vfix_u]
     sl_ref = ~model.slack_extra
     vsb[model.slack_island[sl_ref]] = model.slack_vm[sl_ref]
+    vsb[pv_isl] = model.pv_vm[pv_first[pv_isl]]
     q_fix = np.where(model.vfix, model.q_ref, np.nan)
     start = model.limit_droop(*model.droop_pq(vsb[model.bus_island], f, p_fix, q_fix))
     p_d, q_d = start.p, start.q
@@ -912,7 +946,7 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
                 if np.all(np.maximum(dv, law) < tol_v_eff) and not q_open.any():
                     break
             # -- outer check and bisection of the slack voltage
-            open_q = (np.abs(q_sb) >= tol_q) & ~grid
+            open_q = (np.abs(q_sb) >= tol_q) & ~grid & ~has_pv  # a gen takes Q_sb there
             if not open_q.any() and np.all(np.abs(p_sb[~grid]) < tol_p):
                 converged = True
                 break
@@ -923,6 +957,7 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
                 raise island_infeasible(i, p_units + float(p_sb[i]), p_units, lossless=False,
                                         algorithm="nested", iterations=wn.n_pf, f_hz=f)
             open_q &= ~has_vfix  # V_sb = vm_ref of the nq = 0 unit: no bisection there
+            open_q &= ~has_pv  # V_sb = vm_pu of the gen: no bisection there
             if not open_q.any():
                 continue  # only the P loop or an nq = 0 island's Q loop is still open
             stuck = open_q & (q_sb < 0) & (vsb >= hi_start)

@@ -64,3 +64,25 @@ def cigre_lv_residential_island() -> pp.pandapowerNet:
         name=[f"DG{u['dg']}" for u in units],
     )
     return net
+
+
+def cigre_lv_residential_grid_connected(pcc_closed: bool = True) -> pp.pandapowerNet:
+    """The 18-bus CIGRE island of :func:`cigre_lv_residential_island` behind a point of
+    common coupling (PCC): a bus "PCC" with an ext_grid (vm_pu = 1.0, the upstream grid at
+    ``net.f_hz``) joined to "Bus R1" by a bus-bus switch named "PCC".
+
+    Closed (``pcc_closed=True``), the feeder is grid-connected: f = net.f_hz, the ext_grid
+    is its slack and the droop units inject what their laws give at that frequency and
+    their voltages. Open, the feeder is the droop-controlled island of the study (and the
+    PCC bus a grid-connected island of its own, without load).
+
+    Returns:
+        The net; ``net.switch`` row named "PCC" is the PCC breaker, ``net.droop`` holds
+        DG1..DG6 as in :func:`cigre_lv_residential_island`.
+    """
+    net = cigre_lv_residential_island()
+    r1 = int(net.bus.index[net.bus.name == "Bus R1"][0])
+    pcc = pp.create_bus(net, vn_kv=float(net.bus.vn_kv.at[r1]), name="PCC")
+    pp.create_ext_grid(net, pcc, vm_pu=1.0, va_degree=0.0, name="upstream grid")
+    pp.create_switch(net, pcc, r1, et="b", closed=pcc_closed, name="PCC")
+    return net

@@ -101,6 +101,10 @@ def write_results(net, model: IslandModel, sol: Solution) -> None:
                                      sol.extra.get("p_fix"), sol.extra.get("q_fix"))[:2]
     p_grid = _gen_results(model, V, Ybus, f, p_d, q_d)
     ppc = _copy_results_ppci_to_ppc(ppci, model.ppc, "pf")
+    for element in ("ext_grid", "gen"):  # only elements at out-of-service buses: no lookup
+        lookups = net["_pd2ppc_lookups"]
+        if len(net[element]) and lookups.get(element) is None:
+            lookups[element] = np.full(int(net[element].index.max()) + 1, -1, dtype=np.int64)
     net["_ppc"] = ppc
     _extract_results(net, ppc)
     _clean_up(net)
