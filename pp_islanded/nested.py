@@ -61,6 +61,16 @@ injection (Q_dg = Q_d + Q_sb) until |Q_sb| < tol_q_mvar / 10 and the other units
 settle. Refused (DroopInputError; use ``algorithm="newton"``): two such units in one island,
 and Q limits on such a unit.
 
+Grid-connected islands (an in-service ext_grid or slack gen, ``model.grid``): the user's
+ext_grid is the slack of the inner power flows (no temporary slack), f = net.f_hz, the
+units' P are their (limited) laws at that f, no P-loop sharing and no bisection: only the Q
+loop runs there, a fixed point on |V|. Gens: pandapower solves them natively in every inner
+power flow (``enforce_q_lims`` passed on); in an island without ext_grid but with gens (and
+no nq = 0 unit) the temporary slack sits at the first gen's bus at its vm_pu (no
+bisection; the gen's fixed P is taken out of P_sb, its Q is free). Refused (DroopInputError,
+use ``algorithm="newton"``): an nq = 0 unit in a grid-connected island, and
+``enforce_q_lims`` in an island whose temporary slack sits at a gen bus.
+
 Design decisions:
 
 * Default slack bus (``slack_bus=None``): the bus of each island's first in-service droop

@@ -37,6 +37,15 @@ from its rule changes per pass (no chattering). Ends when the set is its own fix
 every unit on its law within its limits, or at a limit with its law asking beyond it.
 Before iterating, and whenever every unit of an island would sit at a P limit, an
 infeasible island raises :class:`~pp_islanded.exceptions.IslandInfeasible`.
+
+Grid-connected islands (an in-service ext_grid or slack gen; ``model.grid``): f_k = net.f_hz
+is fixed and the P of the island's reference slack bus takes f_k's place (column
+dF_P/dP_s = -1 at that bus); every slack bus has |V| = vm_pu and angle va_degree fixed, its
+Q takes |V|'s place (dF_Q/dQ_s = -1), and a further slack bus of the same island has its P
+take its angle's place (dF_P/dP_s = -1 in its angle column). A PV gen bus holding its
+voltage: |V| = vm_pu fixed, the gens' Q takes its place (dF_Q/dQ_b = -1); the gens' fixed P
+enters the specified injection. With ``enforce_q_lims`` the PV buses join the active set
+(:func:`_pv_states`). P_s, Q_s, Q_b start at the bus residuals of the initial state.
 """
 
 from __future__ import annotations

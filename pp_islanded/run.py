@@ -126,8 +126,13 @@ def runpp_droop(
     ``p_max_mw``, ``q_min_mvar``, ``q_max_mvar``, ``sn_mva``;
     :meth:`pp_islanded.model.IslandModel.limit_droop`), with line and transformer
     reactances and susceptances evaluated at f
-    (:mod:`pp_islanded.model`). Islands without a droop unit are de-energised (NaN results
-    and a warning), like pandapower's unsupplied buses.
+    (:mod:`pp_islanded.model`). An island with an in-service ``ext_grid`` (or a ``gen`` with
+    ``slack=True``) is grid-connected: f = net.f_hz, the ext_grid is its slack (|V| = vm_pu,
+    angle va_degree, P and Q free) and the units follow their laws at that f. pandapower
+    ``gen`` elements (not slack) hold |V| = vm_pu at their bus with P = p_mw * scaling, in
+    every island. Islands without a droop unit and without a slack are de-energised (NaN
+    results and a warning), like pandapower's unsupplied buses; a net without droop units
+    but with an ext_grid gives pandapower's ``runpp`` result.
 
     Args:
         net: pandapower net with a ``droop`` table (see :func:`pp_islanded.create_droop`).
@@ -140,10 +145,11 @@ def runpp_droop(
         init: ``"auto"`` (flat voltages, f from the lossless droop balance), ``"flat"``
             (1 pu, 0 deg, f = net.f_hz) or ``"results"`` (start from the previous result).
         **kwargs: ``trafo_model`` ("t" or "pi", as in pandapower), ``trafo_loading``,
-            ``voltage_depend_loads``, ``numba``; for ``nested``: ``k`` (damping >= 1),
-            ``slack_bus``, ``tol_p_mw``, ``tol_q_mvar``, ``tol_vm_pu``,
-            ``max_outer_iteration``. Other pandapower ``runpp`` keywords are accepted and
-            ignored where they do not apply, so ``run=runpp_droop`` works in
+            ``voltage_depend_loads``, ``numba``, ``enforce_q_lims`` (keep the gens' Q within
+            min_q_mvar / max_q_mvar; default False like ``pandapower.runpp``); for
+            ``nested``: ``k`` (damping >= 1), ``slack_bus``, ``tol_p_mw``, ``tol_q_mvar``,
+            ``tol_vm_pu``, ``max_outer_iteration``. Other pandapower ``runpp`` keywords are
+            accepted and ignored where they do not apply, so ``run=runpp_droop`` works in
             ``pandapower.timeseries.run_timeseries``.
 
     The angle reference of each island (0 degrees) is the bus of its first in-service droop
