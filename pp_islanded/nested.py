@@ -67,9 +67,10 @@ units' P are their (limited) laws at that f, no P-loop sharing and no bisection:
 loop runs there, a fixed point on |V|. Gens: pandapower solves them natively in every inner
 power flow (``enforce_q_lims`` passed on); in an island without ext_grid but with gens (and
 no nq = 0 unit) the temporary slack sits at the first gen's bus at its vm_pu (no
-bisection; the gen's fixed P is taken out of P_sb, its Q is free). Refused (DroopInputError,
-use ``algorithm="newton"``): an nq = 0 unit in a grid-connected island, and
-``enforce_q_lims`` in an island whose temporary slack sits at a gen bus.
+bisection; the gen's fixed P is taken out of P_sb, its Q is free; with ``enforce_q_lims``
+a slack gen beyond a Q limit is pinned there and the loops rerun, see :func:`solve_nested`).
+Refused (DroopInputError, use ``algorithm="newton"``): an nq = 0 unit in a grid-connected
+island.
 
 Design decisions:
 
@@ -559,26 +560,40 @@ def _slack_buses(net: pandapowerNet, model: IslandModel, slack_bus) -> np.ndarra
     return out
 
 
-def _pv_slack(model: IslandModel, candidate: np.ndarray, options: dict) -> np.ndarray:
+def _pv_slack(model: IslandModel, candidate: np.ndarray, pinned: np.ndarray) -> np.ndarray:
     """Per island: the position in ``model.pv_bus`` of the PV gen bus that carries the
-    temporary slack (the first in ppci order), -1 where none or not ``candidate``.
-
-    With ``enforce_q_lims`` that gen's Q limits could not be enforced (pandapower does not
-    limit a slack bus): refused, use ``algorithm="newton"``.
-    """
+    temporary slack (the first in ppci order not ``pinned`` at a Q limit), -1 where none or
+    the island is not a ``candidate``."""
     out = np.full(model.n_island, -1, dtype=np.int64)
     isl = model.pv_island
-    take = np.flatnonzero(candidate[isl])
+    take = np.flatnonzero(candidate[isl] & ~pinned)
     if not len(take):
         return out
     u, first = np.unique(isl[take], return_index=True)
     out[u] = take[first]
-    if options.get("enforce_q_lims"):
-        raise DroopInputError(
-            "option 'enforce_q_lims': algorithm='nested' places the temporary slack of an "
-            "island with a gen (and no ext_grid) at that gen's bus, where pandapower cannot "
-            "enforce its Q limits; use algorithm='newton'", column="enforce_q_lims")
     return out
+
+
+def _pin_gens(net: pandapowerNet, model: IslandModel, pos: np.ndarray,
+              upper: np.ndarray) -> None:
+    """Pin the gens at the PV buses ``model.pv_bus[pos]`` of ``net`` (a private copy) at
+    their Q limit (``upper``: max_q_mvar, else min_q_mvar): each becomes an sgen with its
+    P (p_mw * scaling) and that Q, the gen is taken out of service (a PQ bus, as
+    pandapower's ``enforce_q_lims`` makes it; starting the inner power flows with it as a
+    PV bus at a far-off slack voltage could diverge)."""
+    gen = net.gen
+    lk = model.bus_lookup[gen.bus.values.astype(np.int64)]
+    on = gen.in_service.values.astype(bool) & (lk < model.n_bus)
+    default = float(net["_options"].get("q_lim_default", 1e9))
+    for p, up in zip(pos, upper, strict=True):
+        rows = gen.index[on & (lk == model.pv_bus[p])]
+        column = "max_q_mvar" if up else "min_q_mvar"
+        q = gen.loc[rows, column].astype(float).fillna(default if up else -default).values
+        scale = gen.loc[rows, "scaling"].astype(float).values if "scaling" in gen else 1.0
+        pp.create_sgens(net, gen.loc[rows, "bus"].values,
+                        p_mw=gen.loc[rows, "p_mw"].astype(float).values * scale, q_mvar=q,
+                        name=[f"gen {r} at its Q limit" for r in rows])
+        net.gen.loc[rows, "in_service"] = False
 
 
 def _given_slack_buses(net: pandapowerNet, model: IslandModel, slack_bus) -> np.ndarray:
@@ -810,6 +825,12 @@ def _island_max(values: np.ndarray, island: np.ndarray, n: int) -> np.ndarray:
 def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solution:
     """Solve the islanded power flow by the study's nested loops (module docstring).
 
+    With ``enforce_q_lims``, a gen that carried an island's temporary slack and ends
+    beyond a Q limit (by more than ``tol_q_mvar``) is pinned at that limit (PQ, as
+    pandapower's ``enforce_q_lims`` does, one way) on a private copy of the net and the
+    loops run again, the slack at the next gen of the island or, if none, at the default
+    bus with the bisection; the other gens are limited by the inner ``pandapower.runpp``.
+
     Args:
         net: the user's net (read only; all power flows run on a private deep copy).
         model: the island model of ``net`` (the same as the Newton solver's).
@@ -823,6 +844,44 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
         A :class:`~pp_islanded.solution.Solution`; ``iterations`` is the number of inner
         ``pandapower.runpp`` calls, ``history`` has one row per inner power flow.
     """
+    pinned = np.zeros(len(model.pv_bus), dtype=bool)
+    work = net
+    runs: list[Solution] = []
+    while True:
+        sol = _solve_nested_once(work, model, options, pinned)
+        runs.append(sol)
+        slack_pv = sol.extra["pv_slack"]
+        slack_pv = slack_pv[slack_pv >= 0]
+        if not options.get("enforce_q_lims") or not sol.converged or not len(slack_pv):
+            break
+        V, f = sol.V, sol.f_island
+        p_d, q_d = model.droop_injection(np.abs(V), f, sol.p_state, sol.q_state,
+                                         sol.extra["p_fix"], sol.extra["q_fix"])[:2]
+        s_res = (V * np.conj(model.ybus(f) @ V) - model.load_injection(np.abs(V), f)
+                 - model.C_droop @ (p_d + 1j * q_d))
+        q_b = s_res.imag[model.pv_bus[slack_pv]]
+        tol = float(options["tol_q_mvar"]) / model.base_mva
+        over = q_b > model.pv_qmax[slack_pv] + tol
+        under = q_b < model.pv_qmin[slack_pv] - tol
+        if not (over | under).any():
+            break
+        if work is net:
+            work = copy.deepcopy(net)
+        hit = over | under
+        _pin_gens(work, model, slack_pv[hit], over[hit])
+        pinned[slack_pv[hit]] = True
+    if len(runs) > 1:
+        sol.iterations = sum(r.iterations for r in runs)
+        sol.history = pd.concat([r.history for r in runs], ignore_index=True)
+        sol.history.index.name = "iteration"
+        sol.elapsed_s = sum(r.elapsed_s for r in runs)
+    return sol
+
+
+def _solve_nested_once(net: pandapowerNet, model: IslandModel, options: dict,
+                       pinned: np.ndarray) -> Solution:
+    """One run of the nested loops (:func:`solve_nested`), with the gens at the PV buses
+    ``pinned`` (at a Q limit) not eligible for an island's temporary slack."""
     t0 = time.perf_counter()
     model.check_lossless_balance("nested")
     ni, base = model.n_island, model.base_mva
@@ -848,7 +907,7 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
     # an island (not grid-connected, no nq = 0 unit) with PV gens: the slack sits at its
     # first PV gen's bus at that gen's vm_pu (no bisection), the gens' fixed P is taken out
     # of the slack's P and their Q is free (the gen holds the voltage there)
-    pv_first = _pv_slack(model, ~model.grid & ~has_vfix, options)
+    pv_first = _pv_slack(model, ~model.grid & ~has_vfix, pinned)
     pv_isl = np.flatnonzero(pv_first >= 0)
     pv_bus_pp = model.ppci_to_pp_bus()[model.pv_bus[pv_first[pv_isl]]]
     moved = slack_pp[pv_isl] != pv_bus_pp
@@ -1032,7 +1091,7 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
         extra={"p_fix": p_fix, "q_fix": np.where(model.vfix, final.q, np.nan),
                "outer_iterations": outer, "slack_bus": slack_pp, "vm_slack_pu": vsb,
                "search_interval_pu": (lo, hi), "p_slack_mw": state["p_sb"],
-               "q_slack_mvar": state["q_sb"], "k": k})
+               "q_slack_mvar": state["q_sb"], "k": k, "pv_slack": pv_first})
 
 
 def _with_gens(model: IslandModel, F: np.ndarray) -> np.ndarray:

@@ -246,15 +246,25 @@ def test_pv_gen_in_a_droop_island_newton_and_nested_agree(cigre_with_gen, cigre)
                                isl.p_load_mw + isl.p_loss_mw, atol=1e-9)
 
 
-def test_pv_gen_q_limit_in_a_droop_island(cigre_with_gen):
+@pytest.mark.parametrize("second_gen", [False, True])
+def test_pv_gen_q_limit_in_a_droop_island(cigre_with_gen, second_gen):
+    """The gen that carries the nested method's temporary slack hits its limit: nested
+    pins it and moves the slack (to the second gen, or to the droop bus with bisection)."""
     cigre_with_gen.gen["max_q_mvar"] = 0.01  # it wants ~0.05 MVAr at 1.0 pu
-    net = solve(cigre_with_gen, enforce_q_lims=True)
-    assert net.res_gen.q_mvar.iloc[0] == pytest.approx(0.01, abs=1e-9)
-    assert net.res_gen.vm_pu.iloc[0] < 1.0 - 1e-4  # at its limit it no longer holds vm_pu
+    if second_gen:
+        bus = int(cigre_with_gen.bus.index[cigre_with_gen.bus.name == "Bus R15"][0])
+        pp.create_gen(cigre_with_gen, bus, p_mw=0.01, vm_pu=0.99, min_q_mvar=-0.03,
+                      max_q_mvar=0.03)
+    a = solve(cigre_with_gen, enforce_q_lims=True)
+    b = solve(cigre_with_gen, "nested", enforce_q_lims=True)
+    for net in (a, b):
+        assert net.res_gen.q_mvar.iloc[0] == pytest.approx(0.01, abs=1e-9)
+        assert net.res_gen.vm_pu.iloc[0] < 1.0 - 1e-3  # at its limit it no longer holds 1 pu
+    np.testing.assert_allclose(a.res_bus.vm_pu, b.res_bus.vm_pu, atol=1e-7)
+    np.testing.assert_allclose(a.res_gen.q_mvar, b.res_gen.q_mvar, atol=1e-7)
+    np.testing.assert_allclose(a.res_island.f_hz, b.res_island.f_hz, atol=1e-6)
     unlimited = solve(cigre_with_gen)  # pandapower's default: limits not enforced
     assert unlimited.res_gen.q_mvar.iloc[0] > 0.02
-    with pytest.raises(ppi.DroopInputError, match="enforce_q_lims"):
-        ppi.runpp_droop(cigre_with_gen, algorithm="nested", enforce_q_lims=True)
 
 
 def test_island_with_only_a_pv_gen_is_unsupplied_like_pandapower(two_islands):
