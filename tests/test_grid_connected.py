@@ -15,6 +15,7 @@ import warnings
 import numpy as np
 import pandapower as pp
 import pandapower.networks as pn
+import pandas as pd
 import pytest
 from conftest import input_tables_json, two_island_net
 
@@ -57,7 +58,7 @@ def q_limited_case30():
 
 
 PLAIN_NETS = {"example_simple": pn.example_simple, "case9": pn.case9, "case14": pn.case14,
-              "case30_q_limited": q_limited_case30}
+              "case30_q_limited": q_limited_case30, "mv_oberrhein": pn.mv_oberrhein}
 
 
 # ---------------------------------------------------------------- plain pandapower nets
@@ -335,3 +336,25 @@ def test_repeated_calls_and_init_results(grid_cigre, algorithm):
     ppi.runpp_droop(again, algorithm=algorithm, init="results")
     np.testing.assert_allclose(again.res_bus.vm_pu, first.res_bus.vm_pu, atol=1e-9)
     assert input_tables_json(grid_cigre) == before
+
+
+def test_time_series_with_the_pcc_opening_half_way(grid_cigre):
+    """run_timeseries(run=runpp_droop) through the transition: the PCC switch follows a
+    profile (closed, then open); f is net.f_hz while connected, the droop f after."""
+    from pandapower.control import ConstControl
+    from pandapower.timeseries import DFData, OutputWriter, run_timeseries
+
+    steps = 6
+    pcc = grid_cigre.switch.index[grid_cigre.switch.name == "PCC"][0]
+    closed = pd.DataFrame({"closed": [True] * 3 + [False] * 3})
+    ConstControl(grid_cigre, "switch", "closed", element_index=[pcc], data_source=DFData(closed),
+                 profile_name=["closed"])
+    ow = OutputWriter(grid_cigre, time_steps=range(steps), log_variables=[])
+    ow.log_variable("res_island", "f_hz", index=[0])
+    ow.log_variable("res_ext_grid", "p_mw")
+    run_timeseries(grid_cigre, time_steps=range(steps), run=ppi.runpp_droop, verbose=False)
+    f = ow.output["res_island.f_hz"][0].values
+    np.testing.assert_array_equal(f[:3], 50.0)
+    np.testing.assert_allclose(f[3:], 49.36875, atol=1e-4)  # the study's island
+    p_grid = ow.output["res_ext_grid.p_mw"][0].values
+    assert (p_grid[:3] > 0.07).all() and np.allclose(p_grid[3:], 0.0, atol=1e-9)
