@@ -69,8 +69,9 @@ power flow (``enforce_q_lims`` passed on); in an island without ext_grid but wit
 no nq = 0 unit) the temporary slack sits at the first gen's bus at its vm_pu (no
 bisection; the gen's fixed P is taken out of P_sb, its Q is free; with ``enforce_q_lims``
 a slack gen beyond a Q limit is pinned there and the loops rerun, see :func:`solve_nested`).
-Refused (DroopInputError, use ``algorithm="newton"``): an nq = 0 unit in a grid-connected
-island.
+An nq = 0 unit in a grid-connected island becomes a pandapower gen at vm_ref on the working
+copy (P 0; its sgen keeps the unit's P and Q) and the Q loop adds that gen's Q to the unit's
+until it is below tol_q_mvar / 10.
 
 Design decisions:
 
@@ -516,15 +517,12 @@ def _voltage_holding_units(model: IslandModel) -> tuple[np.ndarray, np.ndarray]:
     It places each island's slack at the bus of its nq = 0 unit with V_sb = vm_ref (no
     bisection) and gives the slack's Q to that unit, so it supports one such unit per island
     and no Q limits on it (``q_min_mvar``, ``q_max_mvar``, ``sn_mva``): refused otherwise.
+    In a grid-connected island (not returned here) each such unit is a pandapower gen at
+    vm_ref on the working copy, whose Q goes to the unit (any number per island).
     """
-    units = np.flatnonzero(model.vfix)
+    all_units = np.flatnonzero(model.vfix)
+    units = all_units[~model.grid[model.d_island[all_units]]]  # grid islands: as a gen
     isl = model.d_island[units]
-    on_grid = units[model.grid[isl]]
-    if len(on_grid):
-        raise input_error("droop", model.droop_index[int(on_grid[0])], "nq_pu_per_mvar",
-                          "algorithm='nested' does not support a unit with nq_pu_per_mvar = 0 "
-                          "in a grid-connected island (the ext_grid is its slack); use "
-                          "algorithm='newton'")
     _, first = np.unique(isl, return_index=True)
     if len(first) < len(units):
         u = int(units[np.setdiff1d(np.arange(len(units)), first)[0]])
@@ -532,10 +530,10 @@ def _voltage_holding_units(model: IslandModel) -> tuple[np.ndarray, np.ndarray]:
                           "algorithm='nested' supports one unit with nq_pu_per_mvar = 0 per "
                           "island (its bus holds the temporary slack); use algorithm='newton'")
     lim = model.limits
-    limited = np.isfinite(lim.q_min[units]) | np.isfinite(lim.q_max[units]) | \
-        np.isfinite(lim.sn[units])
+    limited = np.isfinite(lim.q_min[all_units]) | np.isfinite(lim.q_max[all_units]) | \
+        np.isfinite(lim.sn[all_units])
     if limited.any():
-        u = int(units[np.flatnonzero(limited)[0]])
+        u = int(all_units[np.flatnonzero(limited)[0]])
         raise input_error("droop", model.droop_index[u], "nq_pu_per_mvar",
                           "algorithm='nested' does not support Q limits (q_min_mvar, "
                           "q_max_mvar, sn_mva) on a unit with nq_pu_per_mvar = 0; use "
@@ -707,7 +705,7 @@ class _WorkingNet:
     """The private copy of the net that the inner power flows run on."""
 
     def __init__(self, net: pandapowerNet, model: IslandModel, options: dict,
-                 slack_pp: np.ndarray):
+                 slack_pp: np.ndarray, gvfix_u: np.ndarray | None = None):
         self.model = model
         work = copy.deepcopy(net)
         work.pop("user_pf_options", None)  # would overrule the options passed below
@@ -734,6 +732,14 @@ class _WorkingNet:
                                                       va_degree=0.0,
                                                       name=f"nested slack island {i}")
                                    for i in self.temp], dtype=np.int64)
+        # nq = 0 units in grid-connected islands: a gen at vm_ref at their bus gives them Q
+        self.gvfix_u = np.zeros(0, dtype=np.int64) if gvfix_u is None else gvfix_u
+        self.q_gvfix = np.zeros(len(self.gvfix_u))  # [pu], that gen's Q in the last flow
+        self.gvfix_gens = pp.create_gens(
+            work, d_bus_pp[self.gvfix_u], p_mw=np.zeros(len(self.gvfix_u)),
+            vm_pu=model.vm_ref[self.gvfix_u],
+            name=[f"nested voltage of droop {model.droop_index[u]}" for u in self.gvfix_u]) \
+            if len(self.gvfix_u) else np.zeros(0, dtype=np.int64)
         self.work = work
         self.sgen_pos = work.sgen.index.get_indexer(self.sgens)
         self.eg_pos = work.ext_grid.index.get_indexer(self.ext_grids)
@@ -804,6 +810,8 @@ class _WorkingNet:
             self.vm_last = vm.copy()
             if moved < _DEP_VM_TOL:
                 break
+        if len(self.gvfix_u):
+            self.q_gvfix = work.res_gen.q_mvar.loc[self.gvfix_gens].values / base
         V = ppc_bus[row, VM].real * np.exp(1j * np.deg2rad(ppc_bus[row, VA].real))
         V *= np.exp(1j * (model.ref_va - np.angle(V[model.ref_bus])))[model.bus_island]
         # the slack's injection, from the model at the solved voltages (pandapower's
@@ -925,7 +933,8 @@ def _solve_nested_once(net: pandapowerNet, model: IslandModel, options: dict,
     with np.errstate(divide="ignore"):
         tol_v_eff = np.minimum(tol_v, 0.1 * tol_q / s_mvar_per_pu)
     hi_start = hi.copy()
-    wn = _WorkingNet(net, model, options, slack_pp)
+    gvfix_u = np.flatnonzero(model.vfix & model.grid[model.d_island])
+    wn = _WorkingNet(net, model, options, slack_pp, gvfix_u)
     wn.p_gen_slack[pv_isl] = model.pv_p[pv_first[pv_isl]] * base
 
     f, _, p_fix = model.balance_frequency(model.lossless_demand(), return_p_fix=True)
@@ -945,8 +954,11 @@ def _solve_nested_once(net: pandapowerNet, model: IslandModel, options: dict,
 
     def vfix_q(q_now: np.ndarray, q_sb: np.ndarray) -> np.ndarray:
         """Q [pu] of the nq = 0 units: their injection plus their island slack's Q (the
-        slack sits at their bus; NaN for the other units)."""
-        return np.where(model.vfix, q_now + q_sb[model.d_island] / base, np.nan)
+        slack sits at their bus; in a grid-connected island: plus their gen's Q; NaN for
+        the other units)."""
+        out = np.where(model.vfix, q_now + q_sb[model.d_island] / base, np.nan)
+        out[gvfix_u] = q_now[gvfix_u] + wn.q_gvfix
+        return out
 
     history: list[dict] = []
     state = {"V": vsb[model.bus_island].astype(complex), "f": f.copy(),
@@ -1012,6 +1024,7 @@ def _solve_nested_once(net: pandapowerNet, model: IslandModel, options: dict,
                 law = _island_max(np.abs(q_dg - q_d) * model.nq, model.d_island, ni)
                 vm_prev = vm
                 q_open = has_vfix & (np.abs(q_sb) >= 0.1 * tol_q)
+                q_open[model.d_island[gvfix_u[np.abs(wn.q_gvfix) * base >= 0.1 * tol_q]]] = True
                 if np.all(np.maximum(dv, law) < tol_v_eff) and not q_open.any():
                     break
             # -- outer check and bisection of the slack voltage

@@ -306,12 +306,20 @@ def test_bad_grid_element_inputs(grid_cigre):
     net = copy.deepcopy(grid_cigre)
     pp.create_gen(net, int(net.ext_grid.bus.iloc[0]), p_mw=0.01, vm_pu=1.02)
     check_refused(net, r"net\.gen, column 'vm_pu': .*different setpoints")
-    net = copy.deepcopy(grid_cigre)
-    net.droop.loc[0, "nq_pu_per_mvar"] = 0.0
-    check_refused(net, r"net\.droop row 0, column 'nq_pu_per_mvar'.*not support.*grid-connected",
-                  algorithm="nested")
-    ppi.runpp_droop(net)  # newton: a voltage-holding unit in a grid island is fine
-    assert net.res_droop.vm_pu.at[0] == pytest.approx(1.0, abs=1e-12)
+
+
+@pytest.mark.parametrize("k", [1.0, 2.0])
+def test_voltage_holding_units_in_a_grid_connected_island(grid_cigre, k):
+    """nq = 0 units hold their bus voltage next to the ext_grid (nested: as pandapower gens
+    on the working copy, whose Q goes to the unit); several per island."""
+    grid_cigre.droop.loc[0, "nq_pu_per_mvar"] = 0.0
+    grid_cigre.droop.loc[3, ["nq_pu_per_mvar", "vm_ref_pu"]] = 0.0, 0.99
+    a, b = solve(grid_cigre), solve(grid_cigre, "nested", k=k)
+    for net in (a, b):
+        np.testing.assert_allclose(net.res_droop.vm_pu.loc[[0, 3]], [1.0, 0.99], atol=1e-12)
+    np.testing.assert_allclose(a.res_bus.vm_pu, b.res_bus.vm_pu, atol=1e-8)
+    np.testing.assert_allclose(a.res_droop.q_mvar, b.res_droop.q_mvar, atol=1e-7)
+    np.testing.assert_allclose(a.res_ext_grid.q_mvar, b.res_ext_grid.q_mvar, atol=1e-7)
 
 
 def test_voltage_holding_unit_at_the_ext_grid_bus_is_refused(grid_cigre):
