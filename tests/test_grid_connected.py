@@ -57,8 +57,20 @@ def q_limited_case30():
     return net
 
 
+def zip_case9():
+    """ZIP loads at a gen bus and at the ext_grid bus (the gens' Q must count them at their
+    real voltage, as pandapower does)."""
+    net = pn.case9()
+    pp.create_load(net, net.gen.bus.iloc[0], p_mw=20, q_mvar=10, const_z_p_percent=50,
+                   const_z_q_percent=50)
+    pp.create_load(net, net.ext_grid.bus.iloc[0], p_mw=20, q_mvar=10, const_i_p_percent=50,
+                   const_i_q_percent=50)
+    return net
+
+
 PLAIN_NETS = {"example_simple": pn.example_simple, "case9": pn.case9, "case14": pn.case14,
-              "case30_q_limited": q_limited_case30, "mv_oberrhein": pn.mv_oberrhein}
+              "case30_q_limited": q_limited_case30, "mv_oberrhein": pn.mv_oberrhein,
+              "case9_zip": zip_case9}
 
 
 # ---------------------------------------------------------------- plain pandapower nets
