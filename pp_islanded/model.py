@@ -282,7 +282,7 @@ class IslandModel:
         held = np.zeros(nb, dtype=bool)
         held[self.slack_bus] = True
         held[self.pv_bus] = True
-        clash = np.flatnonzero(self.vfix & held[d_bus])
+        clash = np.flatnonzero(self.vfix & held[d_bus]) if self.vfix.any() else []
         if len(clash):
             u = int(clash[0])
             raise input_error("droop", self.droop_index[u], "nq_pu_per_mvar",
@@ -325,9 +325,17 @@ class IslandModel:
         with ``enforce_q_lims``, keeps its gens' summed Q within [sum QMIN, sum QMAX]
         (``min_q_mvar``, ``max_q_mvar``; NaN is pandapower's +-1e9 MVAr).
         """
+        self.grid = np.zeros(self.n_island, dtype=bool)
+        gen = self.ppci["gen"]
+        if not len(gen) and not len(slack_bus):  # an islanded net: no ext_grid, no gen
+            empty_i, empty_f = np.zeros(0, dtype=np.int64), np.zeros(0)
+            self.gen_on = self.gen_bus = self.slack_bus = self.slack_island = empty_i
+            self.pv_bus = self.pv_island = empty_i
+            self.slack_vm = self.slack_va = empty_f
+            self.pv_p = self.pv_qmin = self.pv_qmax = self.pv_vm = empty_f
+            return
         base = self.base_mva
         nb = self.n_bus
-        gen = self.ppci["gen"]
         on = np.flatnonzero(gen[:, GEN_STATUS] > 0) if len(gen) else np.zeros(0, np.int64)
         g_bus = gen[on, GEN_BUS].real.astype(np.int64)
         vset = bus[:, VM].real.copy()
@@ -338,7 +346,6 @@ class IslandModel:
         self.slack_island = self.bus_island[slack_bus]
         self.slack_vm = vset[slack_bus]
         self.slack_va = np.deg2rad(bus[slack_bus, VA].real)
-        self.grid = np.zeros(self.n_island, dtype=bool)
         self.grid[self.slack_island] = True
         pv = np.intersect1d(np.flatnonzero(bus[:, BUS_TYPE] == PV), g_bus)
         self.pv_bus = pv

@@ -203,12 +203,14 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
     va[sl_bus] = model.slack_va
     extra_bus = sl_bus[sl_extra]
     extra_col = np.searchsorted(pvpq, extra_bus)  # their angle columns among pvpq
-    keep_va = np.ones(npvpq)
-    keep_va[extra_col] = 0.0
-    keep_va = csr_matrix((keep_va, (np.arange(npvpq), np.arange(npvpq))),
-                         shape=(npvpq, npvpq))
-    col_p_extra = csr_matrix((-np.ones(len(extra_bus)), (extra_bus, extra_col)),
-                             shape=(nb, npvpq))
+    free_va = np.ones(npvpq, dtype=bool)
+    free_va[extra_col] = False
+    if len(extra_bus):
+        keep_va = csr_matrix((free_va.astype(float), (np.arange(npvpq), np.arange(npvpq))),
+                             shape=(npvpq, npvpq))
+        col_p_extra = csr_matrix((-np.ones(len(extra_bus)), (extra_bus, extra_col)),
+                                 shape=(nb, npvpq))
+    has_gens = bool(len(sl_bus) or len(model.pv_bus))
     grid_isl = np.flatnonzero(model.grid)
     pv_bus = model.pv_bus
     pv_state = np.zeros(len(pv_bus), dtype=np.int8)  # 0 holds |V|, +1 / -1 at QMAX / QMIN
@@ -218,8 +220,10 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
     p_slack = np.zeros(len(sl_bus))  # [pu], set to the bus residual at the start
     q_gen = np.zeros(nb)  # Q [pu] of the slack / PV gens at their buses
 
-    def s_gen_of() -> np.ndarray:
-        """Injection of the ext_grids and gens per bus [pu]."""
+    def s_gen_of():
+        """Injection of the ext_grids and gens per bus [pu] (0 without any)."""
+        if not has_gens:
+            return 0.0
         out = np.zeros(nb, dtype=complex)
         q_pv = np.where(pv_state > 0, model.pv_qmax,
                         np.where(pv_state < 0, model.pv_qmin, q_gen[pv_bus]))
@@ -269,7 +273,7 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
         vm[pv_bus[pv_state == 0]] = model.pv_vm[pv_state == 0]
 
     hold(model.p_ref, model.q_ref)
-    if len(sl_bus) or len(pv_bus):  # slack P, Q and PV Q: the residual at their buses
+    if has_gens:  # slack P, Q and PV Q: the residual at their buses
         V = vm * np.exp(1j * va)
         F0, _, _ = mismatch(model, V, f, p_state=p_state, q_state=q_state, p_fix=p_fix,
                             q_fix=q_fix)
@@ -352,16 +356,17 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
                 message = "singular Jacobian (non-finite Newton step)"
                 break
             d_va = dx[:npvpq]
-            va[pvpq] += np.where(keep_va.diagonal() > 0, d_va, 0.0)
+            va[pvpq] += np.where(free_va, d_va, 0.0) if len(extra_bus) else d_va
             d_vm = dx[npvpq:npvpq + nb]
             d_f = dx[npvpq + nb:]
             vm += np.where(hold_bus, 0.0, d_vm)
             f = f + np.where(hold_isl, 0.0, d_f)
             p_fix[iso_u] += d_f[model.d_island[iso_u]]  # NaN stays NaN (not holding)
             q_fix[vfix_u] += d_vm[model.d_bus[vfix_u]]
-            q_gen[gen_bus_held] += d_vm[gen_bus_held]
-            p_slack[sl_ref] += d_f[model.slack_island[sl_ref]]
-            p_slack[sl_extra] += d_va[extra_col]
+            if has_gens:
+                q_gen[gen_bus_held] += d_vm[gen_bus_held]
+                p_slack[sl_ref] += d_f[model.slack_island[sl_ref]]
+                p_slack[sl_extra] += d_va[extra_col]
             it += 1
             it_pass += 1
             if np.any(f <= 0) or np.any(vm <= 0):

@@ -350,11 +350,14 @@ def _validate_grid_elements(net) -> bool:
         Whether the net holds an in-service ext_grid or slack gen (a grid-connected island).
     """
     bus = net.bus
+    has = [t for t in ("ext_grid", "gen") if t in net and len(net[t])]
+    if not has:  # the common islanded case: nothing to check
+        return False
     live_bus = bus.index[bus.in_service.values.astype(bool)]
 
     def active(table: str) -> pd.DataFrame:
-        if table not in net or not len(net[table]):
-            return pd.DataFrame()
+        if table not in has:
+            return net.bus.iloc[0:0]
         tab = net[table]
         flags = tab.in_service.map(lambda v: isinstance(v, (bool, np.bool_))).values
         if not flags.astype(bool).all():
