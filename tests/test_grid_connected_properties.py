@@ -1,0 +1,95 @@
+"""Property-based tests over random grid-connected feeders (hypothesis; the ``ci`` /
+``thorough`` profiles of tests/test_properties.py apply via HYPOTHESIS_PROFILE)."""
+
+from __future__ import annotations
+
+import copy
+import os
+
+import numpy as np
+import pandapower as pp
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import pp_islanded as ppi
+
+settings.register_profile("ci", max_examples=10, deadline=None,
+                          suppress_health_check=[HealthCheck.too_slow])
+settings.register_profile("thorough", max_examples=300, deadline=None,
+                          suppress_health_check=[HealthCheck.too_slow])
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+
+@st.composite
+def grid_feeders(draw):
+    """A random LV feeder (0.4 kV, radial, 4..30 buses, loads of 1..8 kW: voltages within a
+    few percent, as LV feeders are operated) whose bus 0 holds an ext_grid, with
+    1..6 droop units (random gains and set-points, sometimes p_max) and 0..2 PV gens (their
+    vm_pu within 2e-3 pu of the bus voltage without them)."""
+    n = draw(st.integers(4, 30))
+    rng = np.random.default_rng(draw(st.integers(0, 2 ** 32 - 1)))
+    net = pp.create_empty_network(sn_mva=1.0, f_hz=50.0)
+    buses = [pp.create_bus(net, 0.4) for _ in range(n)]
+    for i in range(1, n):
+        pp.create_line_from_parameters(net, buses[int(rng.integers(0, i))], buses[i],
+                                       float(rng.uniform(0.01, 0.1)),
+                                       float(rng.uniform(0.1, 0.8)),
+                                       float(rng.uniform(0.05, 0.3)),
+                                       float(rng.uniform(0.0, 300.0)), 0.3)
+    pp.create_ext_grid(net, buses[0], vm_pu=float(rng.uniform(0.98, 1.03)),
+                       va_degree=float(rng.uniform(-10.0, 10.0)))
+    for b in buses[1:]:
+        if rng.random() < 0.7:
+            p = float(rng.uniform(0.001, 0.008))
+            pp.create_load(net, b, p_mw=p, q_mvar=p * float(rng.uniform(0.0, 0.5)))
+    k = draw(st.integers(1, min(6, n - 1)))
+    units = rng.choice(np.arange(1, n), k, replace=False)
+    p_max = np.where(rng.random(k) < 0.3, rng.uniform(0.002, 0.01, k), np.nan)
+    ppi.create_droops(net, units, mp_hz_per_mw=rng.uniform(20.0, 100.0, k),
+                      nq_pu_per_mvar=rng.uniform(2.0, 10.0, k),
+                      f_ref_hz=rng.uniform(49.9, 50.6, k), vm_ref_pu=rng.uniform(0.98, 1.03, k),
+                      p_max_mw=p_max)
+    free = np.setdiff1d(np.arange(1, n), units)
+    gen_buses = rng.choice(free, min(draw(st.integers(0, 2)), len(free)), replace=False)
+    if len(gen_buses):
+        # set-points near the voltage the bus has without the gen: a resistive LV cable
+        # cannot lift a far-off voltage (no solution, for pandapower as for us)
+        plain = copy.deepcopy(net)
+        ppi.runpp_droop(plain)
+        for b in gen_buses:
+            pp.create_gen(net, int(b), p_mw=float(rng.uniform(0.0, 0.005)),
+                          vm_pu=float(plain.res_bus.vm_pu.at[b] + rng.uniform(-0.002, 0.002)))
+    return net
+
+
+@given(grid_feeders())
+def test_grid_connected_solution_is_pandapowers_with_frozen_units(net):
+    """f = net.f_hz, every unit on its (limited) P-f law at 50 Hz and its Q-V law, and the
+    units frozen as sgens give pandapower's own power flow of the feeder."""
+    ppi.runpp_droop(net, tolerance_mva=1e-11)
+    assert net.res_island.grid_connected.all() and (net.res_island.f_hz == 50.0).all()
+    d, r = net.droop, net.res_droop
+    p_law = d.p_ref_mw + (d.f_ref_hz - 50.0) / d.mp_hz_per_mw
+    np.testing.assert_allclose(r.p_mw, np.fmin(p_law, d.p_max_mw.fillna(np.inf)), atol=1e-12)
+    np.testing.assert_allclose(r.q_mvar, d.q_ref_mvar + (d.vm_ref_pu - r.vm_pu)
+                               / d.nq_pu_per_mvar, atol=1e-8)
+    frozen = copy.deepcopy(net)
+    pp.create_sgens(frozen, d.bus.values, p_mw=r.p_mw.values, q_mvar=r.q_mvar.values)
+    del frozen["droop"]
+    pp.runpp(frozen, tolerance_mva=1e-11)
+    np.testing.assert_allclose(frozen.res_bus.vm_pu, net.res_bus.vm_pu, atol=1e-9)
+    np.testing.assert_allclose(frozen.res_bus.va_degree, net.res_bus.va_degree, atol=1e-7)
+    np.testing.assert_allclose(frozen.res_ext_grid.p_mw, net.res_ext_grid.p_mw, atol=1e-8)
+    if len(net.gen):
+        np.testing.assert_allclose(frozen.res_gen.q_mvar, net.res_gen.q_mvar, atol=1e-8)
+
+
+@settings(max_examples=4)
+@given(grid_feeders())
+def test_grid_connected_newton_and_nested_agree(net):
+    a, b = copy.deepcopy(net), copy.deepcopy(net)
+    ppi.runpp_droop(a)
+    ppi.runpp_droop(b, algorithm="nested")
+    np.testing.assert_allclose(a.res_bus.vm_pu, b.res_bus.vm_pu, atol=1e-7)
+    np.testing.assert_allclose(a.res_droop.q_mvar, b.res_droop.q_mvar, atol=1e-6)
+    np.testing.assert_allclose(a.res_ext_grid.p_mw, b.res_ext_grid.p_mw, atol=1e-7)
