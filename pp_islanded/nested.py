@@ -69,6 +69,18 @@ injection (Q_dg = Q_d + Q_sb) until |Q_sb| < tol_q_mvar / 10 and the other units
 settle. Refused (DroopInputError; use ``algorithm="newton"``): two such units in one island,
 and Q limits on such a unit.
 
+Grid-connected islands (an in-service ext_grid or slack gen, ``model.grid``): the user's
+ext_grid is the slack of the inner power flows (no temporary slack), f = net.f_hz, the
+units' P are their (limited) laws at that f, no P-loop sharing and no bisection: only the Q
+loop runs there, a fixed point on |V|. Gens: pandapower solves them natively in every inner
+power flow (``enforce_q_lims`` passed on); in an island without ext_grid but with gens (and
+no nq = 0 unit) the temporary slack sits at the first gen's bus at its vm_pu (no
+bisection; the gen's fixed P is taken out of P_sb, its Q is free; with ``enforce_q_lims``
+a slack gen beyond a Q limit is pinned there and the loops rerun, see :func:`solve_nested`).
+An nq = 0 unit in a grid-connected island becomes a pandapower gen at vm_ref on the working
+copy (P 0; its sgen keeps the unit's P and Q) and the Q loop adds that gen's Q to the unit's
+until it is below tol_q_mvar / 10.
+
 Design decisions:
 
 * Default slack bus (``slack_bus=None``): the bus of each island's first in-service droop
@@ -527,8 +539,11 @@ def _voltage_holding_units(model: IslandModel) -> tuple[np.ndarray, np.ndarray]:
     It places each island's slack at the bus of its nq = 0 unit with V_sb = vm_ref (no
     bisection) and gives the slack's Q to that unit, so it supports one such unit per island
     and no Q limits on it (``q_min_mvar``, ``q_max_mvar``, ``sn_mva``): refused otherwise.
+    In a grid-connected island (not returned here) each such unit is a pandapower gen at
+    vm_ref on the working copy, whose Q goes to the unit (any number per island).
     """
-    units = np.flatnonzero(model.vfix)
+    all_units = np.flatnonzero(model.vfix)
+    units = all_units[~model.grid[model.d_island[all_units]]]  # grid islands: as a gen
     isl = model.d_island[units]
     _, first = np.unique(isl, return_index=True)
     if len(first) < len(units):
@@ -537,10 +552,10 @@ def _voltage_holding_units(model: IslandModel) -> tuple[np.ndarray, np.ndarray]:
                           "algorithm='nested' supports one unit with nq_pu_per_mvar = 0 per "
                           "island (its bus holds the temporary slack); use algorithm='newton'")
     lim = model.limits
-    limited = np.isfinite(lim.q_min[units]) | np.isfinite(lim.q_max[units]) | \
-        np.isfinite(lim.sn[units])
+    limited = np.isfinite(lim.q_min[all_units]) | np.isfinite(lim.q_max[all_units]) | \
+        np.isfinite(lim.sn[all_units])
     if limited.any():
-        u = int(units[np.flatnonzero(limited)[0]])
+        u = int(all_units[np.flatnonzero(limited)[0]])
         raise input_error("droop", model.droop_index[u], "nq_pu_per_mvar",
                           "algorithm='nested' does not support Q limits (q_min_mvar, "
                           "q_max_mvar, sn_mva) on a unit with nq_pu_per_mvar = 0; use "
@@ -549,10 +564,60 @@ def _voltage_holding_units(model: IslandModel) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _slack_buses(net: pandapowerNet, model: IslandModel, slack_bus) -> np.ndarray:
-    """The pandapower bus of each island's temporary slack (validated)."""
+    """The pandapower bus of each island's temporary slack (validated); in a
+    grid-connected island the bus of its (first) ext_grid / slack gen, which is the slack."""
     ref_pp = model.ppci_to_pp_bus()[model.ref_bus]
     if slack_bus is None:
-        return ref_pp
+        out = ref_pp
+    else:
+        out = _given_slack_buses(net, model, slack_bus)
+        moved = model.grid & (out != ref_pp)
+        if moved.any():
+            warnings.warn(f"option 'slack_bus' ignored in the grid-connected island(s) "
+                          f"{np.flatnonzero(moved).tolist()}: their ext_grid / slack gen is the "
+                          f"slack", UserWarning, stacklevel=4)
+        out = np.where(model.grid, ref_pp, out)
+    return out
+
+
+def _pv_slack(model: IslandModel, candidate: np.ndarray, pinned: np.ndarray) -> np.ndarray:
+    """Per island: the position in ``model.pv_bus`` of the PV gen bus that carries the
+    temporary slack (the first in ppci order not ``pinned`` at a Q limit), -1 where none or
+    the island is not a ``candidate``."""
+    out = np.full(model.n_island, -1, dtype=np.int64)
+    isl = model.pv_island
+    take = np.flatnonzero(candidate[isl] & ~pinned)
+    if not len(take):
+        return out
+    u, first = np.unique(isl[take], return_index=True)
+    out[u] = take[first]
+    return out
+
+
+def _pin_gens(net: pandapowerNet, model: IslandModel, pos: np.ndarray,
+              upper: np.ndarray) -> None:
+    """Pin the gens at the PV buses ``model.pv_bus[pos]`` of ``net`` (a private copy) at
+    their Q limit (``upper``: max_q_mvar, else min_q_mvar): each becomes an sgen with its
+    P (p_mw * scaling) and that Q, the gen is taken out of service (a PQ bus, as
+    pandapower's ``enforce_q_lims`` makes it; starting the inner power flows with it as a
+    PV bus at a far-off slack voltage could diverge)."""
+    gen = net.gen
+    lk = model.bus_lookup[gen.bus.values.astype(np.int64)]
+    on = gen.in_service.values.astype(bool) & (lk < model.n_bus)
+    default = float(net["_options"].get("q_lim_default", 1e9))
+    for p, up in zip(pos, upper, strict=True):
+        rows = gen.index[on & (lk == model.pv_bus[p])]
+        column = "max_q_mvar" if up else "min_q_mvar"
+        q = gen.loc[rows, column].astype(float).fillna(default if up else -default).values
+        scale = gen.loc[rows, "scaling"].astype(float).values if "scaling" in gen else 1.0
+        pp.create_sgens(net, gen.loc[rows, "bus"].values,
+                        p_mw=gen.loc[rows, "p_mw"].astype(float).values * scale, q_mvar=q,
+                        name=[f"gen {r} at its Q limit" for r in rows])
+        net.gen.loc[rows, "in_service"] = False
+
+
+def _given_slack_buses(net: pandapowerNet, model: IslandModel, slack_bus) -> np.ndarray:
+    """The ``slack_bus`` option, one pandapower bus per island (validated)."""
     buses = np.atleast_1d(np.asarray(slack_bus, dtype=object))
     if len(buses) != model.n_island:
         raise DroopInputError(
@@ -662,6 +727,8 @@ def _search_interval(model: IslandModel, options: dict) -> tuple[np.ndarray, np.
     hi = np.full(ni, -np.inf)
     np.minimum.at(lo, model.d_island, model.vm_ref)
     np.maximum.at(hi, model.d_island, model.vm_ref)
+    none = ~np.isfinite(lo)  # an island without droop unit (grid-connected): unused
+    lo[none], hi[none] = 1.0, 1.0
     lo -= VM_SEARCH_MARGIN_PU
     hi += VM_SEARCH_MARGIN_PU
     for name, arr in (("vm_min_pu", lo), ("vm_max_pu", hi)):
@@ -683,7 +750,7 @@ class _WorkingNet:
     """The private copy of the net that the inner power flows run on."""
 
     def __init__(self, net: pandapowerNet, model: IslandModel, options: dict,
-                 slack_pp: np.ndarray):
+                 slack_pp: np.ndarray, gvfix_u: np.ndarray | None = None):
         self.model = model
         work = copy.deepcopy(net)
         work.pop("user_pf_options", None)  # would overrule the options passed below
@@ -703,15 +770,27 @@ class _WorkingNet:
                     _set(work.load, column, self.dep_rows, np.zeros(len(self.dep_rows)))
             _set(work.load, "scaling", self.dep_rows, np.ones(len(self.dep_rows)))
         self.vm_last = np.ones(model.n_bus)
-        d_bus_pp = net.droop.loc[model.droop_index, "bus"].values.astype(np.int64)
+        d_bus_pp = model.droop_bus_pp.copy()
         if model.virtual is not None:  # units with a virtual impedance: at the internal bus
             d_bus_pp[model.virtual.unit] = work_bus[model.virtual.bus]
         nd = len(d_bus_pp)
         self.sgens = pp.create_sgens(work, d_bus_pp, p_mw=np.zeros(nd), q_mvar=np.zeros(nd),
                                      name=[f"droop {d}" for d in model.droop_index])
-        self.ext_grids = np.array([pp.create_ext_grid(work, int(b), vm_pu=1.0, va_degree=0.0,
+        # a temporary slack in every island without its own (a grid-connected island keeps
+        # its ext_grids / slack gens)
+        self.temp = np.flatnonzero(~model.grid)
+        self.ext_grids = np.array([pp.create_ext_grid(work, int(slack_pp[i]), vm_pu=1.0,
+                                                      va_degree=0.0,
                                                       name=f"nested slack island {i}")
-                                   for i, b in enumerate(slack_pp)], dtype=np.int64)
+                                   for i in self.temp], dtype=np.int64)
+        # nq = 0 units in grid-connected islands: a gen at vm_ref at their bus gives them Q
+        self.gvfix_u = np.zeros(0, dtype=np.int64) if gvfix_u is None else gvfix_u
+        self.q_gvfix = np.zeros(len(self.gvfix_u))  # [pu], that gen's Q in the last flow
+        self.gvfix_gens = pp.create_gens(
+            work, d_bus_pp[self.gvfix_u], p_mw=np.zeros(len(self.gvfix_u)),
+            vm_pu=model.vm_ref[self.gvfix_u],
+            name=[f"nested voltage of droop {model.droop_index[u]}" for u in self.gvfix_u]) \
+            if len(self.gvfix_u) else np.zeros(0, dtype=np.int64)
         self.work = work
         self.sgen_pos = work.sgen.index.get_indexer(self.sgens)
         self.eg_pos = work.ext_grid.index.get_indexer(self.ext_grids)
@@ -720,13 +799,16 @@ class _WorkingNet:
         self.element_island = _element_islands(net, model, self.scaler)
         self.bus_rows = None  # model ppci bus -> row of the working copy's ppc bus table
         self.slack_ppci = working_bus_to_ppci(net, model, slack_pp)
+        #: fixed P [MW] of a PV gen at an island's temporary slack bus (not the slack's)
+        self.p_gen_slack = np.zeros(model.n_island)
         self.f_applied = None
         base_opts = net["_options"]
         self.pf_kwargs = dict(
             algorithm="nr", calculate_voltage_angles=True,
             max_iteration=options["max_iteration"], tolerance_mva=options["tolerance_mva"],
             trafo_model=options["trafo_model"], trafo_loading=options["trafo_loading"],
-            enforce_p_lims=False, enforce_q_lims=False, check_connectivity=True,
+            enforce_p_lims=False, enforce_q_lims=bool(options["enforce_q_lims"]),
+            check_connectivity=True,
             voltage_depend_loads=bool(base_opts["voltage_depend_loads"]),
             consider_line_temperature=options["consider_line_temperature"],
             distributed_slack=False, tdpf=False, run_control=False,
@@ -790,7 +872,7 @@ class _WorkingNet:
         p_mw, q_mvar = p_pu * base, q_pu * base
         _set(work.sgen, "p_mw", self.sgen_pos, p_mw)
         _set(work.sgen, "q_mvar", self.sgen_pos, q_mvar)
-        _set(work.ext_grid, "vm_pu", self.eg_pos, vm_sb)
+        _set(work.ext_grid, "vm_pu", self.eg_pos, vm_sb[self.temp])
         # dependent loads: constant power at the last voltages and f, repeated until the
         # voltages stop moving, so that each flow is the model's fixed point at (f, P, Q)
         for _ in range(_DEP_MAX_PASSES if len(self.dep_rows) else 1):
@@ -815,15 +897,17 @@ class _WorkingNet:
             self.vm_last = vm.copy()
             if moved < _DEP_VM_TOL:
                 break
+        if len(self.gvfix_u):
+            self.q_gvfix = work.res_gen.q_mvar.loc[self.gvfix_gens].values / base
         V = ppc_bus[row, VM].real * np.exp(1j * np.deg2rad(ppc_bus[row, VA].real))
-        V *= np.exp(-1j * np.angle(V[model.ref_bus]))[model.bus_island]
+        V *= np.exp(1j * (model.ref_va - np.angle(V[model.ref_bus])))[model.bus_island]
         # the slack's injection, from the model at the solved voltages (pandapower's
         # res_ext_grid counts the loads at the slack bus at their 1 pu power, ignoring their
         # voltage dependence, which would bias both loops when a ZIP load sits there)
         s_bus = (V * np.conj(model.ybus(f) @ V) - model.load_injection(np.abs(V), f)
                  - model.C_droop @ (p_pu + 1j * q_pu))
         s_sb = s_bus[self.slack_ppci] * base
-        return V, s_sb.real, s_sb.imag
+        return V, s_sb.real - self.p_gen_slack, s_sb.imag
 
 
 # ---------------------------------------------------------------------- the loops
@@ -835,6 +919,12 @@ def _island_max(values: np.ndarray, island: np.ndarray, n: int) -> np.ndarray:
 
 def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solution:
     """Solve the islanded power flow by the study's nested loops (module docstring).
+
+    With ``enforce_q_lims``, a gen that carried an island's temporary slack and ends
+    beyond a Q limit (by more than ``tol_q_mvar``) is pinned at that limit (PQ, as
+    pandapower's ``enforce_q_lims`` does, one way) on a private copy of the net and the
+    loops run again, the slack at the next gen of the island or, if none, at the default
+    bus with the bisection; the other gens are limited by the inner ``pandapower.runpp``.
 
     Args:
         net: the user's net (read only; all power flows run on a private deep copy).
@@ -849,6 +939,44 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
         A :class:`~pp_islanded.solution.Solution`; ``iterations`` is the number of inner
         ``pandapower.runpp`` calls, ``history`` has one row per inner power flow.
     """
+    pinned = np.zeros(len(model.pv_bus), dtype=bool)
+    work = net
+    runs: list[Solution] = []
+    while True:
+        sol = _solve_nested_once(work, model, options, pinned)
+        runs.append(sol)
+        slack_pv = sol.extra["pv_slack"]
+        slack_pv = slack_pv[slack_pv >= 0]
+        if not options.get("enforce_q_lims") or not sol.converged or not len(slack_pv):
+            break
+        V, f = sol.V, sol.f_island
+        p_d, q_d = model.droop_injection(np.abs(V), f, sol.p_state, sol.q_state,
+                                         sol.extra["p_fix"], sol.extra["q_fix"])[:2]
+        s_res = (V * np.conj(model.ybus(f) @ V) - model.load_injection(np.abs(V), f)
+                 - model.C_droop @ (p_d + 1j * q_d))
+        q_b = s_res.imag[model.pv_bus[slack_pv]]
+        tol = float(options["tol_q_mvar"]) / model.base_mva
+        over = q_b > model.pv_qmax[slack_pv] + tol
+        under = q_b < model.pv_qmin[slack_pv] - tol
+        if not (over | under).any():
+            break
+        if work is net:
+            work = copy.deepcopy(net)
+        hit = over | under
+        _pin_gens(work, model, slack_pv[hit], over[hit])
+        pinned[slack_pv[hit]] = True
+    if len(runs) > 1:
+        sol.iterations = sum(r.iterations for r in runs)
+        sol.history = pd.concat([r.history for r in runs], ignore_index=True)
+        sol.history.index.name = "iteration"
+        sol.elapsed_s = sum(r.elapsed_s for r in runs)
+    return sol
+
+
+def _solve_nested_once(net: pandapowerNet, model: IslandModel, options: dict,
+                       pinned: np.ndarray) -> Solution:
+    """One run of the nested loops (:func:`solve_nested`), with the gens at the PV buses
+    ``pinned`` (at a Q limit) not eligible for an island's temporary slack."""
     t0 = time.perf_counter()
     model.check_lossless_balance("nested")
     ni, base = model.n_island, model.base_mva
@@ -871,6 +999,20 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
     slack_pp[vfix_isl] = vfix_bus
     has_vfix = np.zeros(ni, dtype=bool)
     has_vfix[vfix_isl] = True
+    # an island (not grid-connected, no nq = 0 unit) with PV gens: the slack sits at its
+    # first PV gen's bus at that gen's vm_pu (no bisection), the gens' fixed P is taken out
+    # of the slack's P and their Q is free (the gen holds the voltage there)
+    pv_first = _pv_slack(model, ~model.grid & ~has_vfix, pinned)
+    pv_isl = np.flatnonzero(pv_first >= 0)
+    pv_bus_pp = model.ppci_to_pp_bus()[model.pv_bus[pv_first[pv_isl]]]
+    moved = slack_pp[pv_isl] != pv_bus_pp
+    if options.get("slack_bus") is not None and moved.any():
+        warnings.warn(f"option 'slack_bus' ignored in island(s) {pv_isl[moved].tolist()}: "
+                      f"the temporary slack sits at the gen bus {pv_bus_pp[moved].tolist()}",
+                      UserWarning, stacklevel=3)
+    slack_pp[pv_isl] = pv_bus_pp
+    has_pv = np.zeros(ni, dtype=bool)
+    has_pv[pv_isl] = True
     lo, hi = _search_interval(model, options)
     # Q loop tolerance: the loop's residual must not flip the sign of Q_sb the bisection
     # reads: sum_d |Q_dg - Q_d| <= tol_v * sum_d 1/nq_d  <=  tol_q / 10
@@ -878,7 +1020,9 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
     with np.errstate(divide="ignore"):
         tol_v_eff = np.minimum(tol_v, 0.1 * tol_q / s_mvar_per_pu)
     hi_start = hi.copy()
-    wn = _WorkingNet(net, model, options, slack_pp)
+    gvfix_u = np.flatnonzero(model.vfix & model.grid[model.d_island])
+    wn = _WorkingNet(net, model, options, slack_pp, gvfix_u)
+    wn.p_gen_slack[pv_isl] = model.pv_p[pv_first[pv_isl]] * base
 
     sec = model.secondary_any
     restorable = np.zeros(ni, dtype=bool)
@@ -889,16 +1033,25 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
     if options.get("init") == "flat":
         f = np.where(model.island_iso >= 0, f, model.f_nom)
     f = np.where(restorable, model.f_target, f)
+    # grid-connected islands: f = net.f_hz, their ext_grid is the slack (no P loop sharing,
+    # no bisection); only the Q loop runs there (the units' Q-V laws, a fixed point on |V|)
+    grid = model.grid
     vsb = hi.copy()
     vsb[vfix_isl] = model.vm_ref[vfix_u]
+    sl_ref = ~model.slack_extra
+    vsb[model.slack_island[sl_ref]] = model.slack_vm[sl_ref]
+    vsb[pv_isl] = model.pv_vm[pv_first[pv_isl]]
     q_fix = np.where(model.vfix, model.q_ref, np.nan)
     start = model.limit_droop(*model.droop_pq(vsb[model.bus_island], f, p_fix, q_fix))
     p_d, q_d = start.p, start.q
 
     def vfix_q(q_now: np.ndarray, q_sb: np.ndarray) -> np.ndarray:
         """Q [pu] of the nq = 0 units: their injection plus their island slack's Q (the
-        slack sits at their bus; NaN for the other units)."""
-        return np.where(model.vfix, q_now + q_sb[model.d_island] / base, np.nan)
+        slack sits at their bus; in a grid-connected island: plus their gen's Q; NaN for
+        the other units)."""
+        out = np.where(model.vfix, q_now + q_sb[model.d_island] / base, np.nan)
+        out[gvfix_u] = q_now[gvfix_u] + wn.q_gvfix
+        return out
 
     history: list[dict] = []
     state = {"V": vsb[model.bus_island].astype(complex), "f": f.copy(),
@@ -906,7 +1059,7 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
 
     def power_flow(loop: str):
         V, p_sb, q_sb = wn.run(f, p_d, q_d, vsb)
-        F, _, _ = mismatch(model, V, f, p_fix=p_fix, q_fix=vfix_q(q_d, q_sb))
+        F = _with_gens(model, mismatch(model, V, f, p_fix=p_fix, q_fix=vfix_q(q_d, q_sb))[0])
         mis = float(np.max(np.maximum(np.abs(F.real), np.abs(F.imag)))) * base
         extra = {"loop": loop, "vm_slack_pu": float(vsb[0]), "p_slack_mw": float(p_sb[0]),
                  "q_slack_mvar": float(q_sb[0])}
@@ -933,7 +1086,7 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
             saturated = np.zeros(ni, dtype=bool)  # every unit at a P limit, P_sb left over
             for n_p in range(max_it + 1):
                 V, p_sb, q_sb = power_flow("p")
-                open_p = (np.abs(p_sb) >= tol_p) & ~saturated
+                open_p = (np.abs(p_sb) >= tol_p) & ~saturated & ~grid
                 if not open_p.any():
                     break
                 if n_p == max_it:
@@ -968,20 +1121,22 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
                 law = _island_max(np.abs(q_dg - q_d) * model.nq, model.d_island, ni)
                 vm_prev = vm
                 q_open = has_vfix & (np.abs(q_sb) >= 0.1 * tol_q)
+                q_open[model.d_island[gvfix_u[np.abs(wn.q_gvfix) * base >= 0.1 * tol_q]]] = True
                 if np.all(np.maximum(dv, law) < tol_v_eff) and not q_open.any():
                     break
             # -- outer check and bisection of the slack voltage
-            open_q = np.abs(q_sb) >= tol_q
-            if not open_q.any() and np.all(np.abs(p_sb) < tol_p):
+            open_q = (np.abs(q_sb) >= tol_q) & ~grid & ~has_pv  # a gen takes Q_sb there
+            if not open_q.any() and np.all(np.abs(p_sb[~grid]) < tol_p):
                 converged = True
                 break
-            short = saturated & ~open_q & (np.abs(p_sb) >= tol_p)
+            short = saturated & ~open_q & (np.abs(p_sb) >= tol_p) & ~grid
             if short.any():  # every unit at its P limit and the slack still supplies P_sb
                 i = int(np.flatnonzero(short)[0])
                 p_units = float(p_d[model.d_island == i].sum()) * base
                 raise island_infeasible(i, p_units + float(p_sb[i]), p_units, lossless=False,
                                         algorithm="nested", iterations=wn.n_pf, f_hz=f)
             open_q &= ~has_vfix  # V_sb = vm_ref of the nq = 0 unit: no bisection there
+            open_q &= ~has_pv  # V_sb = vm_pu of the gen: no bisection there
             if not open_q.any():
                 continue  # only the P loop or an nq = 0 island's Q loop is still open
             stuck = open_q & (q_sb < 0) & (vsb >= hi_start)
@@ -1012,7 +1167,7 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
 
     V, f = state["V"], state["f"]  # the last power flow's state
     q_fix = vfix_q(q_d, state["q_sb"])
-    F, _, _ = mismatch(model, V, f, p_fix=p_fix, q_fix=q_fix)
+    F = _with_gens(model, mismatch(model, V, f, p_fix=p_fix, q_fix=q_fix)[0])
     absF = np.maximum(np.abs(F.real), np.abs(F.imag))
     finite = np.all(np.isfinite(absF))
     worst = int(np.argmax(np.where(np.isfinite(absF), absF, np.inf))) if model.n_bus else 0
@@ -1047,7 +1202,19 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
                "outer_iterations": outer, "slack_bus": slack_pp, "vm_slack_pu": vsb,
                "search_interval_pu": (lo, hi), "p_slack_mw": state["p_sb"],
                "q_slack_mvar": state["q_sb"], "k": k,
-               "secondary_signal": model.secondary_signal.copy()})
+               "secondary_signal": model.secondary_signal.copy(), "pv_slack": pv_first})
+
+
+def _with_gens(model: IslandModel, F: np.ndarray) -> np.ndarray:
+    """The model mismatch ``F`` [pu] with the ext_grids' and gens' injection: a slack bus of
+    a grid-connected island balances (its P and Q are free), a PV bus keeps its P equation
+    less its gens' fixed P (its Q is free: pandapower holds its voltage)."""
+    if not len(model.slack_bus) and not len(model.pv_bus):
+        return F
+    F = F.copy()
+    F[model.slack_bus] = 0.0
+    F[model.pv_bus] = F[model.pv_bus].real - model.pv_p
+    return F
 
 
 class _StopError(Exception):

@@ -13,7 +13,9 @@ import numpy as np
 import pandas as pd
 from pandapower.auxiliary import _clean_up
 from pandapower.pypower.idx_brch import PF, PT, QF, QT
-from pandapower.pypower.idx_bus import VA, VM
+from pandapower.pypower.idx_bus import PD, QD, VA, VM
+from pandapower.pypower.idx_gen import GEN_BUS, PG, QG
+from pandapower.pypower.pfsoln import _update_p, _update_q
 from pandapower.results import _copy_results_ppci_to_ppc, _extract_results, init_results
 
 from pp_islanded.model import IslandModel, frequency_factor
@@ -30,7 +32,9 @@ RES_ISLAND_COLUMNS = {"f_hz": "float64", "ref_bus": "int64", "n_bus": "int64",
                       "n_droop": "int64", "p_droop_mw": "float64", "q_droop_mvar": "float64",
                       "p_load_mw": "float64", "q_load_mvar": "float64",
                       "p_loss_mw": "float64", "q_loss_mvar": "float64",
-                      "f_target_hz": "float64", "p_shift_mw": "float64", "restored": "bool"}
+                      "f_target_hz": "float64", "p_shift_mw": "float64", "restored": "bool",
+                      "grid_connected": "bool", "p_grid_mw": "float64",
+                      "q_grid_mvar": "float64"}
 
 #: |f - f_target| [Hz] below which an island counts as restored (``res_island.restored``).
 RESTORED_TOL_HZ = 1e-9
@@ -105,8 +109,19 @@ def write_results(net, model: IslandModel, sol: Solution) -> None:
     ppci["success"] = True
     ppci["iterations"] = sol.iterations
     ppci["et"] = sol.elapsed_s
-    ppci["internal"]["Ybus"] = model.ybus(f)
+    Ybus = model.ybus(f)
+    ppci["internal"]["Ybus"] = Ybus
+    nd = len(model.d_bus)
+    p_state = sol.p_state if sol.p_state is not None else np.zeros(nd, dtype=np.int8)
+    q_state = sol.q_state if sol.q_state is not None else np.zeros(nd, dtype=np.int8)
+    p_d, q_d = model.droop_injection(np.abs(V), f, p_state, q_state,
+                                     sol.extra.get("p_fix"), sol.extra.get("q_fix"))[:2]
+    p_grid = _gen_results(model, V, Ybus, f, p_d, q_d)
     ppc = _copy_results_ppci_to_ppc(ppci, model.ppc, "pf")
+    for element in ("ext_grid", "gen"):  # only elements at out-of-service buses: no lookup
+        lookups = net["_pd2ppc_lookups"]
+        if len(net[element]) and lookups.get(element) is None:
+            lookups[element] = np.full(int(net[element].index.max()) + 1, -1, dtype=np.int64)
     net["_ppc"] = ppc
     _extract_results(net, ppc)
     _clean_up(net)
@@ -135,24 +150,22 @@ def write_results(net, model: IslandModel, sol: Solution) -> None:
         net.res_load.iloc[model.rl_load, net.res_load.columns.get_loc("q_mvar")] = draw.imag
 
     # droop units, injected like an sgen (res_bus p/q are consumption)
-    nd = len(model.d_bus)
-    p_state = sol.p_state if sol.p_state is not None else np.zeros(nd, dtype=np.int8)
-    q_state = sol.q_state if sol.q_state is not None else np.zeros(nd, dtype=np.int8)
-    p_int, q_int = model.droop_injection(np.abs(V), f, p_state, q_state,
-                                         sol.extra.get("p_fix"), sol.extra.get("q_fix"))[:2]
     # at the terminal bus (differs from the internal source's with a virtual impedance)
+    p_int, q_int = p_d, q_d
     p_d, q_d = terminal_power(model, V, f, p_int, q_int)
     p_d, q_d, p_int, q_int = p_d * base, q_d * base, p_int * base, q_int * base
     res_bus_p, res_bus_q = _element_bus_sums(net)
     bus_pos = pd.Index(net.bus.index)
-    pos = bus_pos.get_indexer(net.droop.loc[model.droop_index, "bus"].values)
+    pos = bus_pos.get_indexer(model.droop_bus_pp)
     np.subtract.at(res_bus_p, pos, p_d)
     np.subtract.at(res_bus_q, pos, q_d)
     net.res_bus["p_mw"] = res_bus_p
     net.res_bus["q_mvar"] = res_bus_q
 
-    pos = net.droop.index.get_indexer(model.droop_index)
-    n = len(net.droop)
+    droop_index = net.droop.index if isinstance(net.get("droop"), pd.DataFrame) else \
+        pd.Index([], dtype=np.int64)
+    pos = droop_index.get_indexer(model.droop_index)
+    n = len(droop_index)
     columns = {"p_mw": np.zeros(n), "q_mvar": np.zeros(n), "vm_pu": np.full(n, np.nan),
                "va_degree": np.full(n, np.nan), "island": np.full(n, -1, dtype=np.int64)}
     columns["p_mw"][pos] = p_d
@@ -176,13 +189,13 @@ def write_results(net, model: IslandModel, sol: Solution) -> None:
              else np.zeros(nd))
     columns["p_shift_mw"] = np.zeros(n)
     columns["p_shift_mw"][pos] = shift
-    net["res_droop"] = pd.DataFrame(columns, index=net.droop.index)
+    net["res_droop"] = pd.DataFrame(columns, index=droop_index)
 
     s_loss = s_from + s_to
     if model.virtual is not None:  # the virtual impedances are the units', not the net's
         s_loss = s_loss.copy()
         s_loss[model.virtual.branch] = 0.0
-    net["res_island"] = island_table(net, model, sol, p_d, q_d, s_loss, shift)
+    net["res_island"] = island_table(net, model, sol, p_d, q_d, s_loss, shift, p_grid)
     net["res_droop_history"] = sol.history
     net["converged"] = True
 
@@ -190,7 +203,7 @@ def write_results(net, model: IslandModel, sol: Solution) -> None:
 #: Element tables summed into res_bus p/q (consumption sign), as pandapower does.
 _BUS_ELEMENTS = (("load", 1.0), ("motor", 1.0), ("storage", 1.0), ("ward", 1.0),
                  ("xward", 1.0), ("shunt", 1.0), ("asymmetric_load", 1.0), ("sgen", -1.0),
-                 ("asymmetric_sgen", -1.0))
+                 ("asymmetric_sgen", -1.0), ("gen", -1.0), ("ext_grid", -1.0))
 
 
 def _element_bus_sums(net) -> tuple[np.ndarray, np.ndarray]:
@@ -215,10 +228,46 @@ def _element_bus_sums(net) -> tuple[np.ndarray, np.ndarray]:
     return p, q
 
 
-def island_table(net, model: IslandModel, sol: Solution, p_d, q_d, s_loss,
-                 shift) -> pd.DataFrame:
-    """One row per energised island: frequency, size, droop output, load, losses and the
-    secondary control's target and shift (``shift`` [MW] per unit)."""
+def _gen_results(model: IslandModel, V: np.ndarray, Ybus, f: np.ndarray, p_d: np.ndarray,
+                 q_d: np.ndarray) -> np.ndarray:
+    """Fill ``PG``, ``QG`` of the ppci gen table (ext_grids, gens) from the solution.
+
+    The gens' injection at their bus is what balances it, S_gen = V conj(Y(f) V) -
+    S_load(|V|, f) - S_droop [pu]; pandapower's own ``_update_q`` / ``_update_p`` then split
+    it among the gens at one bus as ``pandapower.runpp`` does (Q equally / by Q range, P of
+    a slack bus to its ext_grid(s) after the PV gens' fixed P).
+
+    Returns:
+        The slack elements' P + jQ [MVA] summed per island (generator sign).
+    """
+    ni = model.n_island
+    gen = model.ppci["gen"]
+    on = model.gen_on
+    if not len(on):
+        return np.zeros(ni, dtype=complex)
+    base = model.base_mva
+    s_res = (V * np.conj(Ybus @ V) - model.load_injection(np.abs(V), f)
+             - model.C_droop @ (p_d + 1j * q_d))
+    bus = model.ppci["bus"].copy()
+    bus[:, PD] = 0.0  # s_res already holds the loads (with their V and f dependence)
+    bus[:, QD] = 0.0
+    gbus = model.gen_bus
+    _update_q(base, bus, gen, gbus, s_res[gbus], on)
+    ref_gens = np.asarray(model.ppci["internal"]["ref_gens"], dtype=np.int64)
+    _update_p(base, bus, gen, model.slack_bus, gbus, s_res, ref_gens)
+    s_ref = gen[ref_gens, PG] + 1j * gen[ref_gens, QG]
+    isl = model.bus_island[gen[ref_gens, GEN_BUS].real.astype(np.int64)]
+    return (np.bincount(isl, weights=s_ref.real, minlength=ni)
+            + 1j * np.bincount(isl, weights=s_ref.imag, minlength=ni))
+
+
+def island_table(net, model: IslandModel, sol: Solution, p_d, q_d, s_loss, shift,
+                 s_grid=None) -> pd.DataFrame:
+    """One row per energised island: frequency, size, droop output, load, losses, the
+    secondary control's target and shift (``shift`` [MW] per unit), and whether it is
+    grid-connected with the exchange of its slack elements [MW, MVAr]."""
+    if s_grid is None:
+        s_grid = np.zeros(model.n_island, dtype=complex)
     ni = model.n_island
     base = model.base_mva
     ref_pp = model.ppci_to_pp_bus()[model.ref_bus]
@@ -247,6 +296,9 @@ def island_table(net, model: IslandModel, sol: Solution, p_d, q_d, s_loss,
         "p_shift_mw": np.bincount(model.d_island, weights=shift, minlength=ni),
         "restored": np.isfinite(model.f_target)
         & (np.abs(sol.f_island - model.f_target) <= RESTORED_TOL_HZ),
+        "grid_connected": model.grid,
+        "p_grid_mw": s_grid.real,
+        "q_grid_mvar": s_grid.imag,
     }, index=pd.RangeIndex(ni, name="island"))
     # cast only the columns whose dtype differs (astype of every column costs ~0.03 ms each)
     dtypes = table.dtypes

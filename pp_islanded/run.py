@@ -38,6 +38,8 @@ default_options: dict = {
     "load_z_model": "admittance",
     "consider_line_temperature": False,
     "numba": True,
+    # gens (PV buses): keep their Q within min_q_mvar / max_q_mvar, as pandapower's option
+    "enforce_q_lims": False,
     # nested algorithm
     "k": 1.0,
     "slack_bus": None,
@@ -56,7 +58,7 @@ default_options: dict = {
 #: ``**kwargs``, e.g. by pandapower's time series or control loop).
 _FIXED_PP_KEYWORDS = {"algorithm", "calculate_voltage_angles", "init", "max_iteration",
                       "tolerance_mva", "trafo_model", "trafo_loading", "enforce_p_lims",
-                      "enforce_q_lims", "check_connectivity", "voltage_depend_loads",
+                      "check_connectivity", "voltage_depend_loads",
                       "consider_line_temperature", "distributed_slack", "tdpf",
                       "tdpf_delay_s", "passed_parameters", "init_vm_pu", "init_va_degree",
                       "run_control", "recycle", "only_v_results", "lightsim2grid"}
@@ -86,7 +88,8 @@ def build_island_model(net: pandapowerNet, droop, options: dict, **kwargs) -> Is
                         max_iteration=options["max_iteration"],
                         tolerance_mva=options["tolerance_mva"],
                         trafo_model="pi", trafo_loading=options["trafo_loading"],
-                        enforce_p_lims=False, enforce_q_lims=False,
+                        enforce_p_lims=False,
+                        enforce_q_lims=bool(options["enforce_q_lims"]),
                         check_connectivity=False,
                         voltage_depend_loads=options["voltage_depend_loads"],
                         consider_line_temperature=options["consider_line_temperature"],
@@ -102,7 +105,8 @@ def build_island_model(net: pandapowerNet, droop, options: dict, **kwargs) -> Is
     net._options["trafo_model"] = options["trafo_model"]
     if len(dead):
         warnings.warn(f"{len(dead)} in-service buses lie in islands without an in-service "
-                      f"droop unit and are de-energised (NaN results): {list(dead[:10])}"
+                      f"droop unit or slack (ext_grid, slack gen) and are de-energised (NaN "
+                      f"results): {list(dead[:10])}"
                       f"{' ...' if len(dead) > 10 else ''}", UserWarning, stacklevel=3)
     return IslandModel(net, ppc, ppci, droop, options["trafo_model"],
                        load_z_model=options["load_z_model"], virtual=virtual)
@@ -130,8 +134,13 @@ def runpp_droop(
     ``p_max_mw``, ``q_min_mvar``, ``q_max_mvar``, ``sn_mva``;
     :meth:`pp_islanded.model.IslandModel.limit_droop`), with line and transformer
     reactances and susceptances evaluated at f
-    (:mod:`pp_islanded.model`). Islands without a droop unit are de-energised (NaN results
-    and a warning), like pandapower's unsupplied buses.
+    (:mod:`pp_islanded.model`). An island with an in-service ``ext_grid`` (or a ``gen`` with
+    ``slack=True``) is grid-connected: f = net.f_hz, the ext_grid is its slack (|V| = vm_pu,
+    angle va_degree, P and Q free) and the units follow their laws at that f. pandapower
+    ``gen`` elements (not slack) hold |V| = vm_pu at their bus with P = p_mw * scaling, in
+    every island. Islands without a droop unit and without a slack are de-energised (NaN
+    results and a warning), like pandapower's unsupplied buses; a net without droop units
+    but with an ext_grid gives pandapower's ``runpp`` result.
 
     Args:
         net: pandapower net with a ``droop`` table (see :func:`pp_islanded.create_droop`).
@@ -148,14 +157,15 @@ def runpp_droop(
             default: the constant-impedance share of loads (``const_z_*_percent``) draws
             its nominal power times |V|^2 at any f, pandapower's law; ``"series_rl"``: it
             is a series R-L, R + jX = 1/conj(S_z) at f_nom, whose X scales with f, so it
-            draws |V|^2 / conj(R + jX f/f_nom)); for ``nested``: ``k`` (damping >= 1),
-            ``slack_bus``, ``tol_p_mw``, ``tol_q_mvar``, ``tol_vm_pu``,
-            ``max_outer_iteration``; secondary control: ``secondary`` (None: primary droop
-            only, default; ``"frequency"``: restore each island's frequency, see below) and
-            ``secondary_f_hz`` (None: ``net.f_hz`` in every island; a number [Hz] for all
-            islands; a sequence with one target per island or a mapping ``{island: Hz}``,
-            islands not named: ``net.f_hz``; NaN leaves an island on primary droop only).
-            Other pandapower ``runpp`` keywords are accepted and
+            draws |V|^2 / conj(R + jX f/f_nom)), ``enforce_q_lims`` (keep the gens' Q within
+            min_q_mvar / max_q_mvar; default False like ``pandapower.runpp``); for
+            ``nested``: ``k`` (damping >= 1), ``slack_bus``, ``tol_p_mw``, ``tol_q_mvar``,
+            ``tol_vm_pu``, ``max_outer_iteration``; secondary control: ``secondary`` (None:
+            primary droop only, default; ``"frequency"``: restore each island's frequency,
+            see below) and ``secondary_f_hz`` (None: ``net.f_hz`` in every island; a number
+            [Hz] for all islands; a sequence with one target per island or a mapping
+            ``{island: Hz}``, islands not named: ``net.f_hz``; NaN leaves an island on
+            primary droop only). Other pandapower ``runpp`` keywords are accepted and
             ignored where they do not apply, so ``run=runpp_droop`` works in
             ``pandapower.timeseries.run_timeseries``.
 
@@ -210,7 +220,8 @@ def runpp_droop(
     if options["algorithm"] == "newton":
         sol = solve_newton(model, tolerance_mva=tolerance_mva, max_iteration=max_iteration,
                            init=init, start=start_from_previous(model, prev),
-                           numba=net._options["numba"])
+                           numba=net._options["numba"],
+                           enforce_q_lims=bool(options["enforce_q_lims"]))
     else:
         from pp_islanded.nested import solve_nested
 
