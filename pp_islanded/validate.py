@@ -252,6 +252,39 @@ def _validate_voltage_holding(active: pd.DataFrame, bus_int: np.ndarray,
     raise input_error("droop", active.index[i], "nq_pu_per_mvar", why)
 
 
+def _optional_nonnegative(active: pd.DataFrame, column: str, given_hint: str,
+                          negative: str) -> tuple[np.ndarray, np.ndarray]:
+    """An optional float column of the in-service droop rows ``active``: NaN = not given,
+    otherwise a finite number >= 0 (booleans, non-numeric values, +-inf and negative values
+    raise a DroopInputError naming the row and ``column``; ``given_hint``, ``negative``:
+    the message's explanations).
+
+    Returns:
+        (values as float, NaN where not given; mask of the given values).
+    """
+    n = len(active)
+    raw = active[column]
+    if raw.dtype.kind == "f":  # the usual float64 column: no per-value conversion
+        num = np.array(raw.values, dtype=float)  # a copy, never a view of the user's table
+        given = ~np.isnan(num)
+        bad = np.isinf(num)
+    else:
+        num = pd.to_numeric(raw, errors="coerce").astype(float).values
+        is_bool = raw.map(lambda v: isinstance(v, (bool, np.bool_))).values.astype(bool) \
+            if raw.dtype == object else np.zeros(n, dtype=bool)
+        given = raw.notna().values
+        bad = is_bool | (given & ~np.isfinite(num))
+    if bad.any():
+        row = active.index[bad][0]
+        raise input_error("droop", row, column, f"must be a finite number >= 0 {given_hint}, "
+                                                f"got {raw.at[row]!r}")
+    neg = given & (num < 0)
+    if neg.any():
+        row = active.index[neg][0]
+        raise input_error("droop", row, column, f"{negative}, got {num[neg][0]!r}")
+    return num, given
+
+
 def _validate_virtual_impedance(active: pd.DataFrame) -> dict[str, np.ndarray]:
     """Check the optional ``r_virtual_ohm``, ``x_virtual_ohm`` of the in-service droop rows.
 
@@ -268,31 +301,12 @@ def _validate_virtual_impedance(active: pd.DataFrame) -> dict[str, np.ndarray]:
         if column not in active.columns:
             values[column] = np.zeros(n)
             continue
-        raw = active[column]
-        if raw.dtype.kind == "f":  # the usual float64 column: no conversion needed
-            num = raw.values
-            given = ~np.isnan(num)
-            bad = given & ~np.isfinite(num)
-        else:
-            num = pd.to_numeric(raw, errors="coerce").astype(float).values
-            is_bool = raw.map(lambda v: isinstance(v, (bool, np.bool_))).values.astype(bool) \
-                if raw.dtype == object else np.zeros(n, dtype=bool)
-            given = raw.notna().values
-            bad = is_bool | (given & ~np.isfinite(num))
-        if bad.any():
-            row = active.index[bad][0]
-            raise input_error("droop", row, column, f"must be a finite number >= 0 [ohm] or "
-                                                    f"NaN (no virtual impedance), got "
-                                                    f"{raw.at[row]!r}")
-        num = np.where(given, num, 0.0)
-        neg = num < 0
-        if neg.any():
-            row = active.index[neg][0]
-            what = ("a negative virtual resistance" if column == "r_virtual_ohm" else
-                    "a negative (capacitive) virtual reactance")
-            raise input_error("droop", row, column, f"must be >= 0 ohm ({what} is not "
-                                                    f"supported), got {num[neg][0]!r}")
-        values[column] = num
+        what = ("a negative virtual resistance" if column == "r_virtual_ohm" else
+                "a negative (capacitive) virtual reactance")
+        num, given = _optional_nonnegative(
+            active, column, "[ohm] or NaN (no virtual impedance)",
+            f"must be >= 0 ohm ({what} is not supported)")
+        values[column] = np.where(given, num, 0.0)
     return values
 
 
@@ -368,27 +382,8 @@ def _validate_participation(active: pd.DataFrame) -> np.ndarray:
     n = len(active)
     if "participation" not in active.columns:
         return np.full(n, np.nan)
-    raw = active["participation"]
-    if raw.dtype == np.float64:  # the usual case: no per-value checks needed
-        num = raw.values
-        given = ~np.isnan(num)
-        bad = np.isinf(num)
-    else:
-        num = pd.to_numeric(raw, errors="coerce").astype(float).values
-        is_bool = raw.map(lambda v: isinstance(v, (bool, np.bool_))).values.astype(bool) \
-            if raw.dtype == object else np.zeros(n, dtype=bool)
-        given = raw.notna().values
-        bad = is_bool | (given & ~np.isfinite(num))
-    if bad.any():
-        row = active.index[bad][0]
-        raise input_error("droop", row, "participation", f"must be a finite number >= 0 or "
-                                                         f"NaN (weight 1/mp), got "
-                                                         f"{raw.at[row]!r}")
-    neg = given & (num < 0)
-    if neg.any():
-        row = active.index[neg][0]
-        raise input_error("droop", row, "participation", f"must be >= 0 (0: the unit takes "
-                                                         f"no part), got {num[neg][0]!r}")
+    num, _ = _optional_nonnegative(active, "participation", "or NaN (weight 1/mp)",
+                                   "must be >= 0 (0: the unit takes no part)")
     return num
 
 
