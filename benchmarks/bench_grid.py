@@ -11,21 +11,12 @@ from __future__ import annotations
 import argparse
 import copy
 import statistics
-import time
 
 import pandapower as pp
 import pandapower.networks as pn
+from bench_runpp import median_time  # same folder: run as a script
 
 import pp_islanded as ppi
-
-
-def median_time(func, repeat: int) -> float:
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        func()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
 
 
 def compare(name: str, net, ref, repeat: int) -> None:

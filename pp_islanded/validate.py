@@ -252,6 +252,16 @@ def _validate_voltage_holding(active: pd.DataFrame, bus_int: np.ndarray,
     raise input_error("droop", active.index[i], "nq_pu_per_mvar", why)
 
 
+def _as_float(raw: pd.Series) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(values as float, given = not NaN/None, bad = given but boolean, non-numeric or
+    +-inf) of a table column."""
+    num = pd.to_numeric(raw, errors="coerce").astype(float).values
+    is_bool = raw.map(lambda v: isinstance(v, (bool, np.bool_))).values.astype(bool) \
+        if raw.dtype == object else np.zeros(len(raw), dtype=bool)
+    given = raw.notna().values
+    return num, given, is_bool | (given & ~np.isfinite(num))
+
+
 def _optional_nonnegative(active: pd.DataFrame, column: str, given_hint: str,
                           negative: str) -> tuple[np.ndarray, np.ndarray]:
     """An optional float column of the in-service droop rows ``active``: NaN = not given,
@@ -262,18 +272,13 @@ def _optional_nonnegative(active: pd.DataFrame, column: str, given_hint: str,
     Returns:
         (values as float, NaN where not given; mask of the given values).
     """
-    n = len(active)
     raw = active[column]
     if raw.dtype.kind == "f":  # the usual float64 column: no per-value conversion
         num = np.array(raw.values, dtype=float)  # a copy, never a view of the user's table
         given = ~np.isnan(num)
         bad = np.isinf(num)
     else:
-        num = pd.to_numeric(raw, errors="coerce").astype(float).values
-        is_bool = raw.map(lambda v: isinstance(v, (bool, np.bool_))).values.astype(bool) \
-            if raw.dtype == object else np.zeros(n, dtype=bool)
-        given = raw.notna().values
-        bad = is_bool | (given & ~np.isfinite(num))
+        num, given, bad = _as_float(raw)
     if bad.any():
         row = active.index[bad][0]
         raise input_error("droop", row, column, f"must be a finite number >= 0 {given_hint}, "
@@ -330,11 +335,7 @@ def _validate_limits(active: pd.DataFrame) -> dict[str, np.ndarray]:
             values[column] = np.full(n, np.nan)
             continue
         raw = active[column]
-        num = pd.to_numeric(raw, errors="coerce").astype(float).values
-        is_bool = raw.map(lambda v: isinstance(v, (bool, np.bool_))).values.astype(bool) \
-            if raw.dtype == object else np.zeros(n, dtype=bool)
-        given = raw.notna().values
-        bad = is_bool | (given & ~np.isfinite(num))
+        num, given, bad = _as_float(raw)
         if bad.any():
             row = active.index[bad][0]
             raise input_error("droop", row, column, f"must be a finite number or NaN (no "
