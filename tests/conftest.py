@@ -4,11 +4,21 @@ from __future__ import annotations
 
 import copy
 import json
+import os
 
 import pandapower as pp
 import pytest
+from hypothesis import HealthCheck, settings
 
 import pp_islanded as ppi
+
+# hypothesis profiles of the property tests: "ci" (default) keeps the run short,
+# HYPOTHESIS_PROFILE=thorough draws many more cases for local use
+settings.register_profile("ci", max_examples=10, deadline=None,
+                          suppress_health_check=[HealthCheck.too_slow])
+settings.register_profile("thorough", max_examples=300, deadline=None,
+                          suppress_health_check=[HealthCheck.too_slow])
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 
 def meshed_mv_lv_net(trafo_model_ratio: bool = False) -> pp.pandapowerNet:

@@ -1,23 +1,16 @@
 """Property-based tests over random grid-connected feeders (hypothesis; the ``ci`` /
-``thorough`` profiles of tests/test_properties.py apply via HYPOTHESIS_PROFILE)."""
+``thorough`` profiles of tests/conftest.py apply via HYPOTHESIS_PROFILE)."""
 
 from __future__ import annotations
 
 import copy
-import os
 
 import numpy as np
 import pandapower as pp
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import pp_islanded as ppi
-
-settings.register_profile("ci", max_examples=10, deadline=None,
-                          suppress_health_check=[HealthCheck.too_slow])
-settings.register_profile("thorough", max_examples=300, deadline=None,
-                          suppress_health_check=[HealthCheck.too_slow])
-settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 
 @st.composite

@@ -1,7 +1,7 @@
 """Property-based tests over random islanded networks (hypothesis).
 
-Profiles: the default ``ci`` profile keeps the run short; ``HYPOTHESIS_PROFILE=thorough``
-draws many more cases for local use.
+Profiles (registered in conftest.py): the default ``ci`` keeps the run short;
+``HYPOTHESIS_PROFILE=thorough`` draws many more cases for local use.
 """
 
 from __future__ import annotations
@@ -14,16 +14,10 @@ import numpy as np
 import pandapower as pp
 import pytest
 from conftest import input_tables_json
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import pp_islanded as ppi
-
-settings.register_profile("ci", max_examples=10, deadline=None,
-                          suppress_health_check=[HealthCheck.too_slow])
-settings.register_profile("thorough", max_examples=300, deadline=None,
-                          suppress_health_check=[HealthCheck.too_slow])
-settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 
 @st.composite
