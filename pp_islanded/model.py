@@ -752,6 +752,23 @@ class IslandModel:
         return vf * np.conj(yff * vf + yft * vt), vt * np.conj(ytf * vf + ytt * vt)
 
     # ------------------------------------------------------------------ injections
+    def bus_residual(self, V: np.ndarray, f_island, p_d: np.ndarray, q_d: np.ndarray,
+                     Ybus=None, s_other=None) -> np.ndarray:
+        """Bus mismatch [pu] at voltages ``V`` and island frequencies ``f_island`` [Hz]
+        with the droop units injecting ``p_d + j q_d`` [pu]:
+
+            F = V conj(Y_bus(f) V) - (S_load(|V|, f) + C_droop (p_d + j q_d) + s_other)
+
+        ``s_other`` [pu per bus]: further injections (ext_grids, gens; None: none). Where
+        the droop units, loads and gens balance a bus F is 0; elsewhere F is what another
+        injection (e.g. a slack) would have to supply. ``Ybus``: Y_bus(f) when known."""
+        if Ybus is None:
+            Ybus = self.ybus(f_island)
+        s_spec = self.load_injection(np.abs(V), f_island) + self.C_droop @ (p_d + 1j * q_d)
+        if s_other is not None:
+            s_spec = s_spec + s_other
+        return V * np.conj(Ybus @ V) - s_spec
+
     def load_injection(self, vm: np.ndarray, f_island=None) -> np.ndarray:
         """Injection of loads and other PQ elements per bus [pu, generator sign] at bus
         voltages ``vm`` [pu] and island frequencies ``f_island`` [Hz] (None: f_nom):

@@ -758,7 +758,8 @@ class _WorkingNet:
         # the nominal reactances (it rescales the impedances' xft_pu, xtf_pu with f)
         work_bus = add_to_working_net(work, model, float(net.sn_mva))
         self.scaler = FrequencyScaler(work, model.f_nom)
-        self.rl_shunts = self._series_rl_shunts(work, model)
+        self.rl_shunt_bus = np.unique(model.rl_bus)  # model buses of the R-L shunts
+        self.rl_shunts = self._series_rl_shunts(work, model, self.rl_shunt_bus)
         self.zip = _ZipRewrite(work, model)
         # dependent loads (net.load_dependency): each carries its draw at the last voltages
         # and f as constant power (scaling 1, no ZIP fractions of its own; see run)
@@ -822,10 +823,11 @@ class _WorkingNet:
         self.first_init = "flat" if np.any(model.branches.x == 0) else "auto"
 
     @staticmethod
-    def _series_rl_shunts(work: pandapowerNet, model: IslandModel) -> np.ndarray:
+    def _series_rl_shunts(work: pandapowerNet, model: IslandModel,
+                          buses: np.ndarray) -> np.ndarray:
         """``load_z_model="series_rl"``: take the constant-impedance share out of those
         loads of the working copy (p_mw (1 - cz), the current share kept as a fraction of
-        the rest) and give each of their buses a shunt that :meth:`run` sets to the R-L
+        the rest) and give each of their model ``buses`` a shunt that :meth:`run` sets to the R-L
         admittance at the island frequency (created after the scaler, so never rescaled by
         it). Returns the shunts' positions in ``work.shunt``."""
         rows = model.rl_load
@@ -842,7 +844,7 @@ class _WorkingNet:
                 share = np.where(rest > 0, 100.0 * ci / rest, 0.0)
             _set(load, f"const_i_{part}_percent", rows, share)
             _set(load, f"const_z_{part}_percent", rows, np.zeros(len(rows)))
-        pp_bus = model.ppci_to_pp_bus()[np.unique(model.rl_bus)]
+        pp_bus = model.ppci_to_pp_bus()[buses]
         n = len(pp_bus)
         idx = pp.create_shunts(work, pp_bus, q_mvar=np.zeros(n), p_mw=np.zeros(n),
                                vn_kv=work.bus.vn_kv.loc[pp_bus].values,
@@ -864,7 +866,7 @@ class _WorkingNet:
                                         for t, isl in self.element_island.items()})
             if len(self.rl_shunts):  # S at 1 pu of each bus's series R-L load shares
                 y = model._per_bus(model.series_rl_loads(np.ones(model.n_bus), f),
-                                   model.rl_bus)[np.unique(model.rl_bus)] * model.base_mva
+                                   model.rl_bus)[self.rl_shunt_bus] * model.base_mva
                 _set(work.shunt, "p_mw", self.rl_shunts, y.real)
                 _set(work.shunt, "q_mvar", self.rl_shunts, y.imag)
             self.f_applied = f.copy()
@@ -904,9 +906,7 @@ class _WorkingNet:
         # the slack's injection, from the model at the solved voltages (pandapower's
         # res_ext_grid counts the loads at the slack bus at their 1 pu power, ignoring their
         # voltage dependence, which would bias both loops when a ZIP load sits there)
-        s_bus = (V * np.conj(model.ybus(f) @ V) - model.load_injection(np.abs(V), f)
-                 - model.C_droop @ (p_pu + 1j * q_pu))
-        s_sb = s_bus[self.slack_ppci] * base
+        s_sb = model.bus_residual(V, f, p_pu, q_pu)[self.slack_ppci] * base
         return V, s_sb.real - self.p_gen_slack, s_sb.imag
 
 
@@ -952,9 +952,7 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
         V, f = sol.V, sol.f_island
         p_d, q_d = model.droop_injection(np.abs(V), f, sol.p_state, sol.q_state,
                                          sol.extra["p_fix"], sol.extra["q_fix"])[:2]
-        s_res = (V * np.conj(model.ybus(f) @ V) - model.load_injection(np.abs(V), f)
-                 - model.C_droop @ (p_d + 1j * q_d))
-        q_b = s_res.imag[model.pv_bus[slack_pv]]
+        q_b = model.bus_residual(V, f, p_d, q_d).imag[model.pv_bus[slack_pv]]
         tol = float(options["tol_q_mvar"]) / model.base_mva
         over = q_b > model.pv_qmax[slack_pv] + tol
         under = q_b < model.pv_qmin[slack_pv] - tol

@@ -102,14 +102,9 @@ def mismatch(model: IslandModel, V: np.ndarray, f_island: np.ndarray, Ybus=None,
     the P of isochronous and the Q of voltage-holding units (NaN where not holding).
     ``s_gen`` [pu, per bus]: the injection of ext_grids and gens (None: none).
     """
-    if Ybus is None:
-        Ybus = model.ybus(f_island)
-    vm = np.abs(V)
-    p_d, q_d = model.droop_injection(vm, f_island, p_state, q_state, p_fix, q_fix)[:2]
-    s_spec = model.load_injection(vm, f_island) + model.C_droop @ (p_d + 1j * q_d)
-    if s_gen is not None:
-        s_spec = s_spec + s_gen
-    return V * np.conj(Ybus @ V) - s_spec, p_d, q_d
+    p_d, q_d = model.droop_injection(np.abs(V), f_island, p_state, q_state, p_fix,
+                                     q_fix)[:2]
+    return model.bus_residual(V, f_island, p_d, q_d, Ybus, s_gen), p_d, q_d
 
 
 def initial_state(model: IslandModel, init: str, start: dict | None = None):
@@ -247,9 +242,9 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
     q_gen = np.zeros(nb)  # Q [pu] of the slack / PV gens at their buses
 
     def s_gen_of():
-        """Injection of the ext_grids and gens per bus [pu] (0 without any)."""
+        """Injection of the ext_grids and gens per bus [pu] (None without any)."""
         if not has_gens:
-            return 0.0
+            return None
         out = np.zeros(nb, dtype=complex)
         q_pv = np.where(pv_state > 0, model.pv_qmax,
                         np.where(pv_state < 0, model.pv_qmin, q_gen[pv_bus]))
@@ -269,9 +264,9 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
     # an island without a unit on its P law has no frequency equation: start its units on
     # their laws (e.g. init="flat", f = net.f_hz, below every unit's p_min)
     free = np.bincount(model.d_island, weights=(p_state == 0), minlength=ni)
-    p_state = np.where(free[model.d_island] == 0, 0, p_state).astype(np.int8)
-    p_state = np.where((free[model.d_island] == 0) & model.grid[model.d_island], state.p_state,
-                       p_state).astype(np.int8)  # a slack balances a grid-connected island
+    # (a grid-connected island's slack balances it: its units keep the rule's state)
+    p_state = np.where((free[model.d_island] == 0) & ~model.grid[model.d_island], 0,
+                       p_state).astype(np.int8)
     hold_isl = np.zeros(ni, dtype=bool)
     hold_bus = np.zeros(nb, dtype=bool)
     sec_hold = np.zeros(ni, dtype=bool)  # secondary islands with f held at the target
@@ -327,9 +322,7 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
             Ybus, dY = model.ybus_and_derivative(f)
             p_d, q_d, dp_df, dq_dvm, dq_df, dq_dp = model.droop_injection(
                 vm, f, p_state, q_state, p_fix, q_fix)
-            s_spec = (model.load_injection(vm, f) + model.C_droop @ (p_d + 1j * q_d)
-                      + s_gen_of())
-            F = V * np.conj(Ybus @ V) - s_spec
+            F = model.bus_residual(V, f, p_d, q_d, Ybus, s_gen_of())
             absF = np.maximum(np.abs(F.real), np.abs(F.imag))
             worst = int(np.argmax(absF)) if nb else 0
             mis = float(absF[worst]) * base if nb else 0.0

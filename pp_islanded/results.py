@@ -137,19 +137,15 @@ def write_results(net, model: IslandModel, sol: Solution) -> None:
         k[live] = f[model.bus_island[ppci_bus[live]]] / model.f_nom
         net.res_shunt["q_mvar"] = q_nom * frequency_factor(-q_nom, k)
 
-    # dependent loads (net.load_dependency): what each actually draws at its bus's |V| and
-    # its island's f (pandapower's res_load holds p0 or its ZIP model); res_bus sums these
-    if len(model.dep_load):
-        draw = model.dependent_loads(np.abs(V), f) * base
-        net.res_load.iloc[model.dep_load, net.res_load.columns.get_loc("p_mw")] = draw.real
-        net.res_load.iloc[model.dep_load, net.res_load.columns.get_loc("q_mvar")] = draw.imag
-
-    # loads whose constant-impedance share is a series R-L (load_z_model="series_rl"):
-    # pandapower's res_load has that share at |V|^2 times its f_nom power
-    if len(model.rl_load):
-        draw = model.load_draw(np.abs(V), f) * base
-        net.res_load.iloc[model.rl_load, net.res_load.columns.get_loc("p_mw")] = draw.real
-        net.res_load.iloc[model.rl_load, net.res_load.columns.get_loc("q_mvar")] = draw.imag
+    # what the dependent loads (net.load_dependency) and the loads with a series R-L
+    # impedance share (load_z_model="series_rl") actually draw at their bus's |V| and their
+    # island's f (pandapower's res_load holds p0 or its ZIP model); res_bus sums these
+    for rows, draw_of in ((model.dep_load, model.dependent_loads),
+                          (model.rl_load, model.load_draw)):
+        if len(rows):
+            draw = draw_of(np.abs(V), f) * base
+            net.res_load.iloc[rows, net.res_load.columns.get_loc("p_mw")] = draw.real
+            net.res_load.iloc[rows, net.res_load.columns.get_loc("q_mvar")] = draw.imag
 
     # droop units, injected like an sgen (res_bus p/q are consumption)
     # at the terminal bus (differs from the internal source's with a virtual impedance)
@@ -248,8 +244,7 @@ def _gen_results(model: IslandModel, V: np.ndarray, Ybus, f: np.ndarray, p_d: np
     if not len(on):
         return np.zeros(ni, dtype=complex)
     base = model.base_mva
-    s_res = (V * np.conj(Ybus @ V) - model.load_injection(np.abs(V), f)
-             - model.C_droop @ (p_d + 1j * q_d))
+    s_res = model.bus_residual(V, f, p_d, q_d, Ybus)
     bus = model.ppci["bus"].copy()
     bus[:, PD] = 0.0  # s_res already holds the loads (with their V and f dependence)
     bus[:, QD] = 0.0
