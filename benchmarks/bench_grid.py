@@ -33,9 +33,11 @@ def compare(name: str, net, ref, repeat: int) -> None:
         t_ours.append(median_time(ours, repeat))
         t_pp.append(median_time(theirs, repeat))
     t_ours, t_pp = statistics.median(t_ours), statistics.median(t_pp)
-    print(f"{name:28s} runpp_droop {t_ours * 1e3:7.2f} ms ({len(net.res_droop_history) - 1} "
-          f"it)  pp.runpp {t_pp * 1e3:7.2f} ms ({ref._ppc['iterations']} it)  "
-          f"ratio {t_ours / t_pp:.2f}")
+    print(
+        f"{name:28s} runpp_droop {t_ours * 1e3:7.2f} ms ({len(net.res_droop_history) - 1} "
+        f"it)  pp.runpp {t_pp * 1e3:7.2f} ms ({ref._ppc['iterations']} it)  "
+        f"ratio {t_ours / t_pp:.2f}"
+    )
 
 
 def main() -> None:
@@ -48,8 +50,12 @@ def main() -> None:
     net = ppi.networks.cigre_lv_residential_grid_connected()
     ppi.runpp_droop(net)
     frozen = copy.deepcopy(net)
-    pp.create_sgens(frozen, net.droop.bus.values, p_mw=net.res_droop.p_mw.values,
-                    q_mvar=net.res_droop.q_mvar.values)
+    pp.create_sgens(
+        frozen,
+        net.droop.bus.values,
+        p_mw=net.res_droop.p_mw.values,
+        q_mvar=net.res_droop.q_mvar.values,
+    )
     del frozen["droop"]
     compare("CIGRE behind PCC (droop)", net, frozen, args.repeat)
 

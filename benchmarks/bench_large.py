@@ -32,20 +32,29 @@ def islanded(case) -> pp.pandapowerNet:
     rating = np.maximum(np.abs(p0), 0.05 * np.abs(p0).max() + 1.0)
     net.gen["in_service"] = False
     net.ext_grid["in_service"] = False
-    ppi.create_droops(net, buses, mp_hz_per_mw=0.5 / rating,
-                      nq_pu_per_mvar=0.05 / rating, p_ref_mw=p0, f_ref_hz=net.f_hz,
-                      vm_ref_pu=np.concatenate([ext.vm_pu.values, gens.vm_pu.values]))
+    ppi.create_droops(
+        net,
+        buses,
+        mp_hz_per_mw=0.5 / rating,
+        nq_pu_per_mvar=0.05 / rating,
+        p_ref_mw=p0,
+        f_ref_hz=net.f_hz,
+        vm_ref_pu=np.concatenate([ext.vm_pu.values, gens.vm_pu.values]),
+    )
     return net
 
 
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--repeat", type=int, default=5)
-    parser.add_argument("--case", nargs="+", default=["case118", "case1354pegase",
-                                                      "case2869pegase"])
+    parser.add_argument(
+        "--case", nargs="+", default=["case118", "case1354pegase", "case2869pegase"]
+    )
     args = parser.parse_args()
-    print(f"{'case':<16}{'buses':>7}{'units':>7}{'droop ms':>10}{'iter':>6}{'runpp ms':>10}"
-          f"{'ratio':>7}{'f Hz':>10}")
+    print(
+        f"{'case':<16}{'buses':>7}{'units':>7}{'droop ms':>10}{'iter':>6}{'runpp ms':>10}"
+        f"{'ratio':>7}{'f Hz':>10}"
+    )
     for name in args.case:
         case = getattr(pn, name)()
         pp.runpp(case)
@@ -54,9 +63,11 @@ def main() -> None:
         pp.runpp(case)
         t_d = median_time(lambda n=net: ppi.runpp_droop(n), args.repeat)
         t_p = median_time(lambda c=case: pp.runpp(c), args.repeat)
-        print(f"{name:<16}{len(net.bus):7d}{int(net.droop.in_service.sum()):7d}"
-              f"{t_d * 1e3:10.1f}{len(net.res_droop_history) - 1:6d}{t_p * 1e3:10.1f}"
-              f"{t_d / t_p:7.2f}{net.res_island.f_hz.iloc[0]:10.4f}")
+        print(
+            f"{name:<16}{len(net.bus):7d}{int(net.droop.in_service.sum()):7d}"
+            f"{t_d * 1e3:10.1f}{len(net.res_droop_history) - 1:6d}{t_p * 1e3:10.1f}"
+            f"{t_d / t_p:7.2f}{net.res_island.f_hz.iloc[0]:10.4f}"
+        )
 
 
 if __name__ == "__main__":

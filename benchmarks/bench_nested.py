@@ -31,8 +31,11 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--repeat", type=int, default=5, help="timed runs per algorithm")
     parser.add_argument("--k", type=float, nargs="+", default=[1.0, 10.0])
-    parser.add_argument("--study-tolerances", action="store_true",
-                        help="tol_p_mw = tol_q_mvar = 1e-5, tol_vm_pu = 1e-4 (the study's)")
+    parser.add_argument(
+        "--study-tolerances",
+        action="store_true",
+        help="tol_p_mw = tol_q_mvar = 1e-5, tol_vm_pu = 1e-4 (the study's)",
+    )
     args = parser.parse_args()
     extra = STUDY_TOL if args.study_tolerances else {}
 
@@ -41,8 +44,7 @@ def main() -> None:
     for k in args.k:
         name = f"nested k={k:g}"
         nets[name] = ppi.networks.cigre_lv_residential_island()
-        runs[name] = (lambda n=nets[name], k=k: ppi.runpp_droop(n, algorithm="nested", k=k,
-                                                               **extra))
+        runs[name] = lambda n=nets[name], k=k: ppi.runpp_droop(n, algorithm="nested", k=k, **extra)
     for func in runs.values():  # warm-up: imports, numba compilation, caches
         func()
     times: dict[str, list[float]] = {name: [] for name in runs}
@@ -54,21 +56,29 @@ def main() -> None:
     med = {name: statistics.median(t) for name, t in times.items()}
 
     ref = nets["newton"]
-    print(f"CIGRE LV residential island ({len(ref.bus)} buses, {len(ref.droop)} droop units); "
-          f"median of {args.repeat} runs ({args.repeat * newton_reps} for newton) after a "
-          f"warm-up"
-          f"{'; study tolerances' if extra else '; default tolerances'}")
-    print(f"{'algorithm':<14} {'time [ms]':>10} {'iterations':>11} {'ratio':>8} "
-          f"{'|df| [Hz]':>10} {'max|dV| [pu]':>12}")
+    print(
+        f"CIGRE LV residential island ({len(ref.bus)} buses, {len(ref.droop)} droop units); "
+        f"median of {args.repeat} runs ({args.repeat * newton_reps} for newton) after a "
+        f"warm-up"
+        f"{'; study tolerances' if extra else '; default tolerances'}"
+    )
+    print(
+        f"{'algorithm':<14} {'time [ms]':>10} {'iterations':>11} {'ratio':>8} "
+        f"{'|df| [Hz]':>10} {'max|dV| [pu]':>12}"
+    )
     for name in runs:
         n = nets[name]
         df = abs(n.res_island.f_hz.iloc[0] - ref.res_island.f_hz.iloc[0])
         dv = float(np.max(np.abs(n.res_bus.vm_pu.values - ref.res_bus.vm_pu.values)))
         iterations = len(n.res_droop_history) - (1 if name == "newton" else 0)
-        print(f"{name:<14} {med[name] * 1e3:10.1f} {iterations:11d} "
-              f"{med[name] / med['newton']:8.1f} {df:10.2e} {dv:12.2e}")
-    print("iterations: Newton steps (newton) or inner pandapower.runpp calls (nested); "
-          "ratio = time / newton time")
+        print(
+            f"{name:<14} {med[name] * 1e3:10.1f} {iterations:11d} "
+            f"{med[name] / med['newton']:8.1f} {df:10.2e} {dv:12.2e}"
+        )
+    print(
+        "iterations: Newton steps (newton) or inner pandapower.runpp calls (nested); "
+        "ratio = time / newton time"
+    )
 
 
 if __name__ == "__main__":

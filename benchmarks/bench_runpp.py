@@ -54,8 +54,10 @@ def main() -> None:
     newton_iterations = len(net.res_droop_history) - 1
     print(f"CIGRE LV residential island ({len(net.bus)} buses, {len(net.droop)} droop units)")
     print(f"runpp_droop (newton): {t_island * 1e3:8.2f} ms  ({newton_iterations} iterations)")
-    print(f"pandapower.runpp:     {t_pp * 1e3:8.2f} ms  ({slack_net._ppc['iterations']} "
-          f"iterations, temporary ext_grid)")
+    print(
+        f"pandapower.runpp:     {t_pp * 1e3:8.2f} ms  ({slack_net._ppc['iterations']} "
+        f"iterations, temporary ext_grid)"
+    )
     print(f"ratio runpp_droop / runpp = {t_island / t_pp:.2f}  (target <= 1.5)")
 
 

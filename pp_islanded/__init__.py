@@ -1,10 +1,12 @@
 """pp_islanded: islanded (droop-controlled) AC microgrid power flow for pandapower.
 
-    import pp_islanded as ppi
-    net = ppi.networks.cigre_lv_residential_island()
-    ppi.runpp_droop(net)
-    net.res_island.f_hz, net.res_droop, net.res_bus
+import pp_islanded as ppi
+net = ppi.networks.cigre_lv_residential_island()
+ppi.runpp_droop(net)
+net.res_island.f_hz, net.res_droop, net.res_bus
 """
+
+from importlib import metadata as _metadata
 
 from pp_islanded import networks, plotting
 from pp_islanded.create import (
@@ -18,7 +20,10 @@ from pp_islanded.create import (
 from pp_islanded.exceptions import DroopInputError, IslandedNotConverged, IslandInfeasible
 from pp_islanded.run import default_options, runpp_droop
 
-__version__ = "0.1.0"
+try:
+    __version__ = _metadata.version("pp_islanded")
+except _metadata.PackageNotFoundError:  # pragma: no cover - run from a source tree
+    __version__ = "0+unknown"
 
 
 def convergence_history(net):

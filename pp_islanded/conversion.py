@@ -68,8 +68,9 @@ def connected_islands(n_bus: int, f_bus: np.ndarray, t_bus: np.ndarray) -> np.nd
     return connected_components(graph, directed=False)[1]
 
 
-def pd2ppc_islanded(net, droop_buses_pp: np.ndarray,
-                    virtual: VirtualImpedances | None = None) -> tuple[dict, dict, np.ndarray]:
+def pd2ppc_islanded(
+    net, droop_buses_pp: np.ndarray, virtual: VirtualImpedances | None = None
+) -> tuple[dict, dict, np.ndarray]:
     """Convert ``net`` to ppc and ppci, energising the islands that hold a droop unit.
 
     Args:
@@ -111,14 +112,16 @@ def pd2ppc_islanded(net, droop_buses_pp: np.ndarray,
     lookup = net["_pd2ppc_lookups"]["bus"]
     # supplied: islands with a droop unit or a slack (in-service ext_grid / slack gen: REF)
     slack = np.flatnonzero(active & (bus[:, BUS_TYPE] == REF))
-    supplied_labels = np.unique(np.concatenate(
-        [labels[lookup[np.asarray(droop_buses_pp, dtype=np.int64)]], labels[slack]]))
+    supplied_labels = np.unique(
+        np.concatenate([labels[lookup[np.asarray(droop_buses_pp, dtype=np.int64)]], labels[slack]])
+    )
     isolated = np.flatnonzero(active & ~np.isin(labels, supplied_labels))
     bus[isolated, BUS_TYPE] = NONE
     net["_isolated_buses"] = isolated
     net["_isolated_buses_dc"] = np.array([], dtype=np.int64)
-    net["_is_elements_final"] = _select_is_elements_numba(net, isolated,
-                                                          net["_isolated_buses_dc"], None)
+    net["_is_elements_final"] = _select_is_elements_numba(
+        net, isolated, net["_isolated_buses_dc"], None
+    )
     net["_is_elements"] = net["_is_elements_final"]
 
     in_service_pp = net.bus.index.values[net.bus.in_service.values]
@@ -141,8 +144,12 @@ def _check_controllers(net, ppc: dict, ppci: dict) -> None:
     try:
         _check_voltage_setpoints_at_same_bus(ppc)
     except UserWarning as err:
-        raise input_error("gen", None, "vm_pu", f"{err} (gen / ext_grid vm_pu at one bus, "
-                                                "or at buses joined by closed switches)") from None
+        raise input_error(
+            "gen",
+            None,
+            "vm_pu",
+            f"{err} (gen / ext_grid vm_pu at one bus, or at buses joined by closed switches)",
+        ) from None
     try:
         _check_voltage_angles_at_same_bus(net, ppci)
     except UserWarning as err:

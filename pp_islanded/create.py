@@ -53,8 +53,7 @@ DROOP_COLUMNS: dict[str, str] = {
 
 #: Optional limit columns of ``net.droop`` (NaN = no limit). Nets saved before they existed
 #: lack them; validation then reads them as NaN.
-LIMIT_COLUMNS: tuple[str, ...] = ("p_min_mw", "p_max_mw", "q_min_mvar", "q_max_mvar",
-                                  "sn_mva")
+LIMIT_COLUMNS: tuple[str, ...] = ("p_min_mw", "p_max_mw", "q_min_mvar", "q_max_mvar", "sn_mva")
 
 #: Optional virtual impedance columns of ``net.droop`` [ohm at the unit's bus vn_kv; the
 #: reactance is given at net.f_hz and scales with f]; NaN or 0 (both) = no virtual impedance.
@@ -118,8 +117,9 @@ def create_droops(
         raise input_error("droop", None, "bus", f"bus references must be integers, got {buses!r}")
     missing = ~np.isin(buses, net.bus.index.values)
     if missing.any():
-        raise input_error("droop", None, "bus",
-                          f"bus {buses[missing].tolist()} does not exist in net.bus")
+        raise input_error(
+            "droop", None, "bus", f"bus {buses[missing].tolist()} does not exist in net.bus"
+        )
     if index is None:
         start = int(table.index.max()) + 1 if len(table) else 0
         index = np.arange(start, start + n, dtype=np.int64)
@@ -129,8 +129,9 @@ def create_droops(
             raise ValueError(f"{len(index)} indices given for {n} droop units")
         clash = np.isin(index, table.index.values) | pd.Index(index).duplicated()
         if clash.any():
-            raise input_error("droop", index[clash].tolist(), None,
-                              "a droop unit with this index already exists")
+            raise input_error(
+                "droop", index[clash].tolist(), None, "a droop unit with this index already exists"
+            )
     if f_ref_hz is None:
         f_ref_hz = float(net.f_hz)
 
@@ -149,10 +150,16 @@ def create_droops(
         "vm_ref_pu": column(vm_ref_pu),
         "in_service": column(in_service),
     }
-    for key, value in (("p_min_mw", p_min_mw), ("p_max_mw", p_max_mw),
-                       ("q_min_mvar", q_min_mvar), ("q_max_mvar", q_max_mvar),
-                       ("sn_mva", sn_mva), ("r_virtual_ohm", r_virtual_ohm),
-                       ("x_virtual_ohm", x_virtual_ohm), ("participation", participation)):
+    for key, value in (
+        ("p_min_mw", p_min_mw),
+        ("p_max_mw", p_max_mw),
+        ("q_min_mvar", q_min_mvar),
+        ("q_max_mvar", q_max_mvar),
+        ("sn_mva", sn_mva),
+        ("r_virtual_ohm", r_virtual_ohm),
+        ("x_virtual_ohm", x_virtual_ohm),
+        ("participation", participation),
+    ):
         entries[key] = column(np.nan if value is None else value)
     entries.update({k: column(v) for k, v in kwargs.items()})
     for key, values in entries.items():
@@ -232,22 +239,36 @@ def create_droop(
     Returns:
         The index of the new droop unit.
     """
-    idx = create_droops(net, [bus], mp_hz_per_mw, nq_pu_per_mvar, p_ref_mw=p_ref_mw,
-                        q_ref_mvar=q_ref_mvar, f_ref_hz=f_ref_hz, vm_ref_pu=vm_ref_pu,
-                        name=None if name is None else [name],
-                        index=None if index is None else [index],
-                        in_service=in_service, p_min_mw=p_min_mw, p_max_mw=p_max_mw,
-                        q_min_mvar=q_min_mvar, q_max_mvar=q_max_mvar, sn_mva=sn_mva,
-                        r_virtual_ohm=r_virtual_ohm, x_virtual_ohm=x_virtual_ohm,
-                        participation=participation, **kwargs)
+    idx = create_droops(
+        net,
+        [bus],
+        mp_hz_per_mw,
+        nq_pu_per_mvar,
+        p_ref_mw=p_ref_mw,
+        q_ref_mvar=q_ref_mvar,
+        f_ref_hz=f_ref_hz,
+        vm_ref_pu=vm_ref_pu,
+        name=None if name is None else [name],
+        index=None if index is None else [index],
+        in_service=in_service,
+        p_min_mw=p_min_mw,
+        p_max_mw=p_max_mw,
+        q_min_mvar=q_min_mvar,
+        q_max_mvar=q_max_mvar,
+        sn_mva=sn_mva,
+        r_virtual_ohm=r_virtual_ohm,
+        x_virtual_ohm=x_virtual_ohm,
+        participation=participation,
+        **kwargs,
+    )
     return int(idx[0])
 
 
 def droop_gains_from_limits(p_max_mw, q_max_mvar, f_max_hz, f_min_hz, vm_max_pu, vm_min_pu):
     """Droop gains from unit limits as defined in the study (reference page, section 1).
 
-        mp = (f_max - f_min) / P_max      [Hz/MW]
-        nq = (V_max - V_min) / Q_max      [pu/MVAr]
+    mp = (f_max - f_min) / P_max      [Hz/MW]
+    nq = (V_max - V_min) / Q_max      [pu/MVAr]
     """
     p_max_mw = np.asarray(p_max_mw, dtype=float)
     q_max_mvar = np.asarray(q_max_mvar, dtype=float)
@@ -300,15 +321,23 @@ def create_droop_from_limits(
     Returns:
         The index of the new droop unit.
     """
-    mp, nq = droop_gains_from_limits(p_max_mw, q_max_mvar, f_max_hz, f_min_hz,
-                                     vm_max_pu, vm_min_pu)
+    mp, nq = droop_gains_from_limits(p_max_mw, q_max_mvar, f_max_hz, f_min_hz, vm_max_pu, vm_min_pu)
     if enforce_limits:
         kwargs.update(p_max_mw=float(p_max_mw), q_max_mvar=float(q_max_mvar))
-    return create_droop(net, bus, float(mp), float(nq), p_ref_mw=p_ref_mw,
-                        q_ref_mvar=q_ref_mvar,
-                        f_ref_hz=f_max_hz if f_ref_hz is None else f_ref_hz,
-                        vm_ref_pu=vm_ref_pu, name=name, index=index,
-                        in_service=in_service, **kwargs)
+    return create_droop(
+        net,
+        bus,
+        float(mp),
+        float(nq),
+        p_ref_mw=p_ref_mw,
+        q_ref_mvar=q_ref_mvar,
+        f_ref_hz=f_max_hz if f_ref_hz is None else f_ref_hz,
+        vm_ref_pu=vm_ref_pu,
+        name=name,
+        index=index,
+        in_service=in_service,
+        **kwargs,
+    )
 
 
 # ---------------------------------------------------------------------- load dependencies
@@ -387,7 +416,14 @@ def create_load_dependency(
     in_service: bool = True,
 ) -> int:
     """One row of ``net.load_dependency``; see :func:`create_load_dependencies`."""
-    idx = create_load_dependencies(net, [load], vm_exponent_p, vm_exponent_q, kpf, kqf,
-                                   index=None if index is None else [index],
-                                   in_service=in_service)
+    idx = create_load_dependencies(
+        net,
+        [load],
+        vm_exponent_p,
+        vm_exponent_q,
+        kpf,
+        kqf,
+        index=None if index is None else [index],
+        in_service=in_service,
+    )
     return int(idx[0])

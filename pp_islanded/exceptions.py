@@ -18,8 +18,7 @@ class DroopInputError(ValueError):
         column: the column name (or option name), or None.
     """
 
-    def __init__(self, message: str, table: str | None = None, row=None,
-                 column: str | None = None):
+    def __init__(self, message: str, table: str | None = None, row=None, column: str | None = None):
         super().__init__(message)
         self.table = table
         self.row = row
@@ -55,9 +54,17 @@ class IslandedNotConverged(LoadflowNotConverged):
         hint: a suggestion what to try next.
     """
 
-    def __init__(self, message: str, *, algorithm: str, iterations: int,
-                 max_mismatch_mva: float = float("nan"), worst_bus=None,
-                 f_hz=None, hint: str = ""):
+    def __init__(
+        self,
+        message: str,
+        *,
+        algorithm: str,
+        iterations: int,
+        max_mismatch_mva: float = float("nan"),
+        worst_bus=None,
+        f_hz=None,
+        hint: str = "",
+    ):
         full = message
         if hint:
             full += f" Hint: {hint}"
@@ -87,8 +94,16 @@ class IslandInfeasible(IslandedNotConverged):
         limit_mw: the sum of the units' active power limits that bounds it [MW].
     """
 
-    def __init__(self, message: str, *, island: int, shortfall_mw: float, demand_mw: float,
-                 limit_mw: float, **kwargs):
+    def __init__(
+        self,
+        message: str,
+        *,
+        island: int,
+        shortfall_mw: float,
+        demand_mw: float,
+        limit_mw: float,
+        **kwargs,
+    ):
         super().__init__(message, **kwargs)
         self.island = island
         self.shortfall_mw = shortfall_mw
@@ -96,22 +111,41 @@ class IslandInfeasible(IslandedNotConverged):
         self.limit_mw = limit_mw
 
 
-def island_infeasible(island: int, demand_mw: float, limit_mw: float, lossless: bool, *,
-                      algorithm: str, iterations: int, f_hz=None) -> IslandInfeasible:
+def island_infeasible(
+    island: int,
+    demand_mw: float,
+    limit_mw: float,
+    lossless: bool,
+    *,
+    algorithm: str,
+    iterations: int,
+    f_hz=None,
+) -> IslandInfeasible:
     """Build an :class:`IslandInfeasible` whose message names the island and the shortfall."""
     shortfall = demand_mw - limit_mw
     what = "load without losses (loads at 1 pu)" if lossless else "load plus losses"
     if shortfall > 0:
-        text = (f"exceeds the sum of its droop units' p_max_mw ({limit_mw:.6g} MW) by "
-                f"{shortfall:.6g} MW (shortfall)")
+        text = (
+            f"exceeds the sum of its droop units' p_max_mw ({limit_mw:.6g} MW) by "
+            f"{shortfall:.6g} MW (shortfall)"
+        )
         hint = "raise p_max_mw / sn_mva of the island's units, add a unit or shed load"
     else:
-        text = (f"is below the sum of its droop units' p_min_mw ({limit_mw:.6g} MW) by "
-                f"{-shortfall:.6g} MW (surplus)")
+        text = (
+            f"is below the sum of its droop units' p_min_mw ({limit_mw:.6g} MW) by "
+            f"{-shortfall:.6g} MW (surplus)"
+        )
         hint = "lower p_min_mw of the island's units or add load"
     return IslandInfeasible(
         f"Island {island} cannot be balanced within the droop units' active power limits: "
         f"its {what}, {demand_mw:.6g} MW, {text}; every unit would sit at its limit and none "
-        f"would set the frequency.", island=island, shortfall_mw=shortfall,
-        demand_mw=demand_mw, limit_mw=limit_mw, algorithm=algorithm, iterations=iterations,
-        f_hz=f_hz, hint=hint)
+        f"would set the frequency.",
+        island=island,
+        shortfall_mw=shortfall,
+        demand_mw=demand_mw,
+        limit_mw=limit_mw,
+        algorithm=algorithm,
+        iterations=iterations,
+        f_hz=f_hz,
+        hint=hint,
+    )

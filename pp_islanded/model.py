@@ -134,8 +134,11 @@ class DroopLimits:
     @classmethod
     def from_table(cls, droop: pd.DataFrame, base_mva: float) -> DroopLimits:
         n = len(droop)
-        raw = {c: (droop[c].values.astype(float) if c in droop.columns else np.full(n, np.nan))
-               / base_mva for c in LIMIT_COLUMNS}
+        raw = {
+            c: (droop[c].values.astype(float) if c in droop.columns else np.full(n, np.nan))
+            / base_mva
+            for c in LIMIT_COLUMNS
+        }
         given = any(np.isfinite(v).any() for v in raw.values())
 
         def bound(v, default):
@@ -162,8 +165,9 @@ class DroopState:
     q_state: np.ndarray
 
 
-def _solve_clipped_sum(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-                      target: float) -> tuple[float, bool]:
+def _solve_clipped_sum(
+    a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray, target: float
+) -> tuple[float, bool]:
     """x with g(x) = sum_i clip(a_i + b_i x, lo_i, hi_i) = target (b_i > 0), exactly.
 
     g is continuous, non-decreasing and piecewise linear with breakpoints where a term meets
@@ -193,8 +197,9 @@ def _solve_clipped_sum(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndar
     return float(x0 + (target - g0) / (g1 - g0) * (x1 - x0)), True
 
 
-def _next_state(law: np.ndarray, lo: np.ndarray, hi: np.ndarray, state: np.ndarray,
-                tol: float) -> np.ndarray:
+def _next_state(
+    law: np.ndarray, lo: np.ndarray, hi: np.ndarray, state: np.ndarray, tol: float
+) -> np.ndarray:
     """Active set for one quantity: a unit at a limit stays there while its law asks for at
     least the limit (within ``tol``); otherwise it is at the limit its law exceeds by more
     than ``tol``, or on its law."""
@@ -239,9 +244,16 @@ class IslandModel:
     so the laws, limits and balances above apply unchanged.
     """
 
-    def __init__(self, net, ppc: dict, ppci: dict, droop: pd.DataFrame, trafo_model: str,
-                 load_z_model: str = "admittance",
-                 virtual: VirtualImpedances | None = None):
+    def __init__(
+        self,
+        net,
+        ppc: dict,
+        ppci: dict,
+        droop: pd.DataFrame,
+        trafo_model: str,
+        load_z_model: str = "admittance",
+        virtual: VirtualImpedances | None = None,
+    ):
         self.net = net
         self.ppc = ppc
         self.ppci = ppci
@@ -320,12 +332,19 @@ class IslandModel:
         second = np.setdiff1d(np.arange(len(iso_pos)), first_iso)
         if len(second):
             u = int(iso_pos[second[0]])
-            other = int(iso_pos[first_iso[np.searchsorted(
-                np.unique(self.d_island[iso_pos]), self.d_island[u])]])
-            raise input_error("droop", self.droop_index[u], "mp_hz_per_mw",
-                              f"a second isochronous unit (mp_hz_per_mw = 0) in the island of "
-                              f"row {self.droop_index[other]!r}: at most one unit per island "
-                              "can hold the frequency")
+            other = int(
+                iso_pos[
+                    first_iso[np.searchsorted(np.unique(self.d_island[iso_pos]), self.d_island[u])]
+                ]
+            )
+            raise input_error(
+                "droop",
+                self.droop_index[u],
+                "mp_hz_per_mw",
+                f"a second isochronous unit (mp_hz_per_mw = 0) in the island of "
+                f"row {self.droop_index[other]!r}: at most one unit per island "
+                "can hold the frequency",
+            )
         #: per island: the position of its isochronous unit, -1 if none
         self.island_iso = np.full(self.n_island, -1, dtype=np.int64)
         self.island_iso[self.d_island[iso_pos]] = iso_pos
@@ -337,19 +356,25 @@ class IslandModel:
         clash = np.flatnonzero(self.vfix & held[d_bus]) if self.vfix.any() else []
         if len(clash):
             u = int(clash[0])
-            raise input_error("droop", self.droop_index[u], "nq_pu_per_mvar",
-                              "a unit with nq_pu_per_mvar = 0 holds the voltage of a bus that "
-                              "an ext_grid or gen already holds (directly or through closed "
-                              "switches): give it nq_pu_per_mvar > 0")
+            raise input_error(
+                "droop",
+                self.droop_index[u],
+                "nq_pu_per_mvar",
+                "a unit with nq_pu_per_mvar = 0 holds the voltage of a bus that "
+                "an ext_grid or gen already holds (directly or through closed "
+                "switches): give it nq_pu_per_mvar > 0",
+            )
 
         # -- bus shunts: pandapower's GS/BS minus the elements with a frequency law
         base_kv = bus[:, BASE_KV]
         q_sh, b_sh = _pu_shunt_mvar(net, lookup, base_kv)
         b_el = -q_sh  # MVAr absorbed at 1 pu -> susceptance (capacitive > 0)
-        self.bs_cap = np.bincount(b_sh, weights=np.where(b_el > 0, b_el, 0.0),
-                                  minlength=nb).astype(float)
-        self.bs_ind = np.bincount(b_sh, weights=np.where(b_el < 0, b_el, 0.0),
-                                  minlength=nb).astype(float)
+        self.bs_cap = np.bincount(b_sh, weights=np.where(b_el > 0, b_el, 0.0), minlength=nb).astype(
+            float
+        )
+        self.bs_ind = np.bincount(b_sh, weights=np.where(b_el < 0, b_el, 0.0), minlength=nb).astype(
+            float
+        )
         star = self._trafo3w_star_magnetising(net, lookup, base_kv)
         self.bs_ind += star
         self.gs = bus[:, GS].copy()
@@ -466,12 +491,19 @@ class IslandModel:
         return Branches(
             f_bus=branch[:, F_BUS].real.astype(np.int64),
             t_bus=branch[:, T_BUS].real.astype(np.int64),
-            tap=tap, r=r, x=x,
-            r_t=r + branch[:, BR_R_ASYM].real, x_t=x + branch[:, BR_X_ASYM].real,
-            g_f=g, b_f=b,
-            g_t=g + branch[:, BR_G_ASYM].real, b_t=b + branch[:, BR_B_ASYM].real,
-            is_trafo=is_trafo, t_model=t_model,
-            r_ratio=r_ratio_ppc[br_is], x_ratio=x_ratio_ppc[br_is],
+            tap=tap,
+            r=r,
+            x=x,
+            r_t=r + branch[:, BR_R_ASYM].real,
+            x_t=x + branch[:, BR_X_ASYM].real,
+            g_f=g,
+            b_f=b,
+            g_t=g + branch[:, BR_G_ASYM].real,
+            b_t=b + branch[:, BR_B_ASYM].real,
+            is_trafo=is_trafo,
+            t_model=t_model,
+            r_ratio=r_ratio_ppc[br_is],
+            x_ratio=x_ratio_ppc[br_is],
         )
 
     @staticmethod
@@ -481,8 +513,9 @@ class IslandModel:
         t3 = net.trafo3w
         if len(t3) == 0 or net["_options"]["trafo3w_losses"].lower() != "star":
             return out
-        q = (t3.sn_hv_mva.values * t3.i0_percent.values / 100.0) ** 2 - (t3.pfe_kw.values
-                                                                         * 1e-3) ** 2
+        q = (t3.sn_hv_mva.values * t3.i0_percent.values / 100.0) ** 2 - (
+            t3.pfe_kw.values * 1e-3
+        ) ** 2
         q = np.sqrt(np.clip(q, 0, None))
         v_ratio = (base_kv[lookup[t3.hv_bus.values]] / t3.vn_hv_kv.values) ** 2
         aux = lookup[net["_pd2ppc_lookups"]["aux"]["trafo3w"]]
@@ -518,8 +551,9 @@ class IslandModel:
         self.dep_eq = dep.vm_exponent_q.values[active].astype(float)
         self.dep_kpf = dep.kpf.values[active].astype(float)
         self.dep_kqf = dep.kqf.values[active].astype(float)
-        self.s_const += (np.bincount(self.dep_bus, weights=self.dep_p0, minlength=nb)
-                         + 1j * np.bincount(self.dep_bus, weights=self.dep_q0, minlength=nb))
+        self.s_const += np.bincount(
+            self.dep_bus, weights=self.dep_p0, minlength=nb
+        ) + 1j * np.bincount(self.dep_bus, weights=self.dep_q0, minlength=nb)
         return pos
 
     def dependent_loads(self, vm: np.ndarray, f_island=None, derivative: bool = False):
@@ -534,10 +568,11 @@ class IslandModel:
         if f_island is None:
             df = np.zeros(len(v))
         else:
-            df = (np.asarray(f_island, dtype=float)[self.bus_island[self.dep_bus]]
-                  - self.f_nom) / self.f_nom
-        vp = v ** self.dep_ep
-        vq = v ** self.dep_eq
+            df = (
+                np.asarray(f_island, dtype=float)[self.bus_island[self.dep_bus]] - self.f_nom
+            ) / self.f_nom
+        vp = v**self.dep_ep
+        vq = v**self.dep_eq
         fp = 1.0 + self.dep_kpf * df
         fq = 1.0 + self.dep_kqf * df
         s = self.dep_p0 * vp * fp + 1j * self.dep_q0 * vq * fq
@@ -547,8 +582,9 @@ class IslandModel:
             dvp = np.where(self.dep_ep == 0, 0.0, self.dep_ep * vp / v)
             dvq = np.where(self.dep_eq == 0, 0.0, self.dep_eq * vq / v)
         ds_dvm = self.dep_p0 * dvp * fp + 1j * self.dep_q0 * dvq * fq
-        ds_df = (self.dep_p0 * vp * self.dep_kpf
-                 + 1j * self.dep_q0 * vq * self.dep_kqf) / self.f_nom
+        ds_df = (
+            self.dep_p0 * vp * self.dep_kpf + 1j * self.dep_q0 * vq * self.dep_kqf
+        ) / self.f_nom
         return s, ds_dvm, ds_df
 
     def _per_bus(self, values: np.ndarray, bus: np.ndarray | None = None) -> np.ndarray:
@@ -556,8 +592,9 @@ class IslandModel:
         dependent loads' buses)."""
         nb = self.n_bus
         bus = self.dep_bus if bus is None else bus
-        return (np.bincount(bus, weights=values.real, minlength=nb)
-                + 1j * np.bincount(bus, weights=values.imag, minlength=nb))
+        return np.bincount(bus, weights=values.real, minlength=nb) + 1j * np.bincount(
+            bus, weights=values.imag, minlength=nb
+        )
 
     def series_rl_loads(self, vm: np.ndarray, f_island=None, derivative: bool = False):
         """Draw [pu, consumption sign] of the loads' constant-impedance shares modelled as
@@ -606,8 +643,9 @@ class IslandModel:
             df_bus = df_bus - self._per_bus(dfk, self.rl_bus)
         return s_bus, dv_bus, df_bus
 
-    def _voltage_dependent_loads(self, net, lookup, skip: np.ndarray,
-                                 load_z_model: str = "admittance"):
+    def _voltage_dependent_loads(
+        self, net, lookup, skip: np.ndarray, load_z_model: str = "admittance"
+    ):
         load = net.load
         active = net["_is_elements"]["load"].astype(bool).copy()
         active[skip] = False  # dependent loads follow net.load_dependency instead
@@ -729,8 +767,9 @@ class IslandModel:
 
     def _assemble(self, y_branch, y_shunt) -> csr_matrix:
         values = np.concatenate([*y_branch, y_shunt])
-        data = (np.bincount(self._inverse, weights=values.real, minlength=self._nnz)
-                + 1j * np.bincount(self._inverse, weights=values.imag, minlength=self._nnz))
+        data = np.bincount(
+            self._inverse, weights=values.real, minlength=self._nnz
+        ) + 1j * np.bincount(self._inverse, weights=values.imag, minlength=self._nnz)
         return csr_matrix((data, self._indices, self._indptr), shape=(self.n_bus, self.n_bus))
 
     def ybus(self, f_island) -> csr_matrix:
@@ -752,8 +791,9 @@ class IslandModel:
         return vf * np.conj(yff * vf + yft * vt), vt * np.conj(ytf * vf + ytt * vt)
 
     # ------------------------------------------------------------------ injections
-    def bus_residual(self, V: np.ndarray, f_island, p_d: np.ndarray, q_d: np.ndarray,
-                     Ybus=None, s_other=None) -> np.ndarray:
+    def bus_residual(
+        self, V: np.ndarray, f_island, p_d: np.ndarray, q_d: np.ndarray, Ybus=None, s_other=None
+    ) -> np.ndarray:
         """Bus mismatch [pu] at voltages ``V`` and island frequencies ``f_island`` [Hz]
         with the droop units injecting ``p_d + j q_d`` [pu]:
 
@@ -781,8 +821,9 @@ class IslandModel:
             s = s - self._per_bus(self.series_rl_loads(vm, f_island), self.rl_bus)
         return s
 
-    def droop_pq(self, vm: np.ndarray, f_island: np.ndarray, p_fix=None,
-                 q_fix=None) -> tuple[np.ndarray, np.ndarray]:
+    def droop_pq(
+        self, vm: np.ndarray, f_island: np.ndarray, p_fix=None, q_fix=None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """P and Q [pu] of each droop unit from its droop laws.
 
             P_d = p_ref_d + (f_ref_d - f_k) / mp_d,   Q_d = q_ref_d + (vm_ref_d - |V_b|) / nq_d
@@ -799,13 +840,15 @@ class IslandModel:
         p = self.p_ref + (self.f_ref - f_d) * self.inv_mp
         q = self.q_ref + (self.vm_ref - v_d) * self.inv_nq
         if self.iso.any():
-            edge = np.where(f_d < self.f_ref, np.inf, np.where(f_d > self.f_ref, -np.inf,
-                                                               self.p_ref))
+            edge = np.where(
+                f_d < self.f_ref, np.inf, np.where(f_d > self.f_ref, -np.inf, self.p_ref)
+            )
             fix = np.full(len(p), np.nan) if p_fix is None else np.asarray(p_fix, float)
             p = np.where(self.iso, np.where(np.isfinite(fix), fix, edge), p)
         if self.vfix.any():
-            edge = np.where(v_d < self.vm_ref, np.inf, np.where(v_d > self.vm_ref, -np.inf,
-                                                                self.q_ref))
+            edge = np.where(
+                v_d < self.vm_ref, np.inf, np.where(v_d > self.vm_ref, -np.inf, self.q_ref)
+            )
             fix = np.full(len(q), np.nan) if q_fix is None else np.asarray(q_fix, float)
             q = np.where(self.vfix, np.where(np.isfinite(fix), fix, edge), q)
         return p, q
@@ -825,8 +868,12 @@ class IslandModel:
         on_lo = -cap > lim.q_min
         with np.errstate(divide="ignore", invalid="ignore"):
             dcap = np.where(np.isfinite(cap) & (cap > 0), -p / cap, 0.0)
-        return (np.where(on_lo, -cap, lim.q_min), np.where(on_hi, cap, lim.q_max),
-                np.where(on_lo, -dcap, 0.0), np.where(on_hi, dcap, 0.0))
+        return (
+            np.where(on_lo, -cap, lim.q_min),
+            np.where(on_hi, cap, lim.q_max),
+            np.where(on_lo, -dcap, 0.0),
+            np.where(on_hi, dcap, 0.0),
+        )
 
     def _apply_states(self, p_law, q_law, p_state, q_state):
         """Injections for a given active set: P, Q at the limit the state names, else on
@@ -842,8 +889,9 @@ class IslandModel:
         dq_dp = np.where(q_state > 0, dhi, np.where(q_state < 0, dlo, 0.0))
         return p, q, dq_dp
 
-    def limit_droop(self, p_law: np.ndarray, q_law: np.ndarray, p_state=None, q_state=None,
-                    tol: float = 0.0) -> DroopState:
+    def limit_droop(
+        self, p_law: np.ndarray, q_law: np.ndarray, p_state=None, q_state=None, tol: float = 0.0
+    ) -> DroopState:
         """The limit rule of the droop units, given their law values ``p_law``, ``q_law``
         [pu] (:meth:`droop_pq`); the one place both algorithms take it from.
 
@@ -865,20 +913,32 @@ class IslandModel:
         # an isochronous / voltage-holding unit back from a limit (infinite law, see
         # droop_pq) keeps that limit's value until its P / Q becomes the unknown again
         old_p = zero if p_state is None else p_state
-        p_law = np.where(np.isinf(p_law) & (ps == 0),
-                         np.where(old_p > 0, lim.p_hi, np.where(old_p < 0, lim.p_lo, p_law)),
-                         p_law)
+        p_law = np.where(
+            np.isinf(p_law) & (ps == 0),
+            np.where(old_p > 0, lim.p_hi, np.where(old_p < 0, lim.p_lo, p_law)),
+            p_law,
+        )
         p = np.where(ps > 0, lim.p_hi, np.where(ps < 0, lim.p_lo, p_law))
         q_lo, q_hi, _, _ = self.q_bounds(np.where(np.isfinite(p), p, self.p_ref))
         qs = _next_state(q_law, q_lo, q_hi, zero if q_state is None else q_state, tol)
         old_q = zero if q_state is None else q_state
-        q_law = np.where(np.isinf(q_law) & (qs == 0),
-                         np.where(old_q > 0, q_hi, np.where(old_q < 0, q_lo, q_law)), q_law)
+        q_law = np.where(
+            np.isinf(q_law) & (qs == 0),
+            np.where(old_q > 0, q_hi, np.where(old_q < 0, q_lo, q_law)),
+            q_law,
+        )
         p, q, _ = self._apply_states(p_law, q_law, ps, qs)
         return DroopState(p=p, q=q, p_state=ps, q_state=qs)
 
-    def droop_injection(self, vm: np.ndarray, f_island: np.ndarray, p_state=None,
-                        q_state=None, p_fix=None, q_fix=None):
+    def droop_injection(
+        self,
+        vm: np.ndarray,
+        f_island: np.ndarray,
+        p_state=None,
+        q_state=None,
+        p_fix=None,
+        q_fix=None,
+    ):
         """P, Q [pu] of each unit for a fixed active set and their derivatives.
 
         ``p_state``/``q_state`` None: the active set of :meth:`limit_droop` at (vm, f).
@@ -900,17 +960,17 @@ class IslandModel:
         dq_dvm = np.where(q_state == 0, -self.inv_nq, 0.0)
         return p, q, dp_df, dq_dvm, dq_dp * dp_df, dq_dp
 
-    def _p_clipped_sum(self, f: np.ndarray, island: np.ndarray,
-                       droop: np.ndarray) -> np.ndarray:
+    def _p_clipped_sum(self, f: np.ndarray, island: np.ndarray, droop: np.ndarray) -> np.ndarray:
         """sum over the units of island[i] with ``droop`` True (mp > 0) of
         clip(P_law(f[i]), p_lo, p_hi) [pu]."""
-        law = (self.p_ref + (self.f_ref - f[:, None]) * self.inv_mp)
+        law = self.p_ref + (self.f_ref - f[:, None]) * self.inv_mp
         val = np.clip(law, self.limits.p_lo, self.limits.p_hi)
         take = (self.d_island == island[:, None]) & droop
         return np.where(take, val, 0.0).sum(axis=1)
 
-    def _balance_drooping(self, demand: np.ndarray,
-                          droop: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _balance_drooping(
+        self, demand: np.ndarray, droop: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`balance_frequency` over the drooping units ``droop`` (mp > 0) only."""
         ni = self.n_island
         lim = self.limits
@@ -922,8 +982,9 @@ class IslandModel:
             f_free = (num - demand) / np.bincount(isl, weights=w * inv, minlength=ni)
         sum_hi = np.bincount(isl, weights=np.where(droop, lim.p_hi, 0.0), minlength=ni)
         sum_lo = np.bincount(isl, weights=np.where(droop, lim.p_lo, 0.0), minlength=ni)
-        shortfall = np.where(demand > sum_hi, demand - sum_hi,
-                             np.where(demand < sum_lo, demand - sum_lo, 0.0))
+        shortfall = np.where(
+            demand > sum_hi, demand - sum_hi, np.where(demand < sum_lo, demand - sum_lo, 0.0)
+        )
         if not np.isfinite(lim.p_lo[droop]).any() and not np.isfinite(lim.p_hi[droop]).any():
             return f_free, shortfall
         with np.errstate(invalid="ignore"):
@@ -944,16 +1005,20 @@ class IslandModel:
         islands = np.arange(ni)
         g_left = self._p_clipped_sum(np.where(fl, left, 0.0), islands, droop)
         g_right = self._p_clipped_sum(np.where(fr, right, 0.0), islands, droop)
-        s_left = np.bincount(isl, weights=np.where(np.isinf(lim.p_hi), w * inv, 0.0),
-                             minlength=ni)
-        s_right = np.bincount(isl, weights=np.where(np.isinf(lim.p_lo), w * inv, 0.0),
-                              minlength=ni)
+        s_left = np.bincount(isl, weights=np.where(np.isinf(lim.p_hi), w * inv, 0.0), minlength=ni)
+        s_right = np.bincount(isl, weights=np.where(np.isinf(lim.p_lo), w * inv, 0.0), minlength=ni)
         with np.errstate(divide="ignore", invalid="ignore"):
             denom = g_left - g_right
             inner = np.where(denom > 0, left + (g_left - demand) / denom * (right - left), left)
-            f = np.where(fl & fr, inner,
-                         np.where(fr, right - (demand - g_right) / s_left,
-                                  np.where(fl, left + (g_left - demand) / s_right, f_free)))
+            f = np.where(
+                fl & fr,
+                inner,
+                np.where(
+                    fr,
+                    right - (demand - g_right) / s_left,
+                    np.where(fl, left + (g_left - demand) / s_right, f_free),
+                ),
+            )
         sat_hi = np.full(ni, np.inf)
         sat_lo = np.full(ni, -np.inf)
         np.minimum.at(sat_hi, isl, f_hi)
@@ -1044,11 +1109,15 @@ class IslandModel:
         for k in np.flatnonzero(on & has_iso & ~self.grid):
             u = int(self.island_iso[k])
             if abs(self.f_ref[u] - target[k]) > 1e-9:
-                raise input_error("droop", self.droop_index[u], "f_ref_hz",
-                                  f"secondary frequency control asks for {target[k]:g} Hz in "
-                                  f"island {k}, but this isochronous unit (mp_hz_per_mw = 0) "
-                                  f"holds it at {self.f_ref[u]:g} Hz; set the target to its "
-                                  "f_ref_hz or leave the island out (secondary_f_hz NaN)")
+                raise input_error(
+                    "droop",
+                    self.droop_index[u],
+                    "f_ref_hz",
+                    f"secondary frequency control asks for {target[k]:g} Hz in "
+                    f"island {k}, but this isochronous unit (mp_hz_per_mw = 0) "
+                    f"holds it at {self.f_ref[u]:g} Hz; set the target to its "
+                    "f_ref_hz or leave the island out (secondary_f_hz NaN)",
+                )
         #: islands whose signal s_k is solved for (a target, no isochronous unit, not
         #: grid-connected: there the grid holds f = net.f_hz and secondary control is idle)
         self.sec_island = on & ~has_iso & ~self.grid
@@ -1060,11 +1129,15 @@ class IslandModel:
         if len(none):
             k = int(none[0])
             first = self.droop_index[np.flatnonzero(self.d_island == k)[0]]
-            raise input_error("droop", first, "participation",
-                              f"no unit of island {k} (the island of this row) takes part in "
-                              f"secondary frequency control (participation 0 everywhere): "
-                              f"give a unit a weight > 0 or leave the island out "
-                              f"(secondary_f_hz NaN for it)")
+            raise input_error(
+                "droop",
+                first,
+                "participation",
+                f"no unit of island {k} (the island of this row) takes part in "
+                f"secondary frequency control (participation 0 everywhere): "
+                f"give a unit a weight > 0 or leave the island out "
+                f"(secondary_f_hz NaN for it)",
+            )
         with np.errstate(divide="ignore", invalid="ignore"):
             #: normalised participation alpha_d (0 outside secondary islands)
             self.alpha = np.where(w > 0, w / total[self.d_island], 0.0)
@@ -1105,18 +1178,19 @@ class IslandModel:
             unit = self.d_island == k
             part = unit & (self.alpha > 0)
             a = self.p_ref0 + (self.f_ref - self.f_target[k]) * self.inv_mp
-            fixed = np.clip(a[unit & ~part], lim.p_lo[unit & ~part],
-                            lim.p_hi[unit & ~part]).sum()
-            s[k], ok[k] = _solve_clipped_sum(a[part], self.alpha[part], lim.p_lo[part],
-                                             lim.p_hi[part], demand[k] - fixed)
+            fixed = np.clip(a[unit & ~part], lim.p_lo[unit & ~part], lim.p_hi[unit & ~part]).sum()
+            s[k], ok[k] = _solve_clipped_sum(
+                a[part], self.alpha[part], lim.p_lo[part], lim.p_hi[part], demand[k] - fixed
+            )
         return s, ok
 
     def secondary_holding(self, p_state: np.ndarray) -> np.ndarray:
         """Islands whose f is held at the target (bool per island): secondary islands with
         at least one participating unit on its P law (``p_state == 0``)."""
         on = (self.alpha > 0) & (p_state == 0)
-        return self.sec_island & (np.bincount(self.d_island, weights=on,
-                                              minlength=self.n_island) > 0)
+        return self.sec_island & (
+            np.bincount(self.d_island, weights=on, minlength=self.n_island) > 0
+        )
 
     def secondary_unit_shift(self, p: np.ndarray, f_island: np.ndarray) -> np.ndarray:
         """Shift [pu] of each unit's output by secondary control at injections ``p`` [pu]
@@ -1128,8 +1202,9 @@ class IslandModel:
         drove to a limit, 0 for units without participation (and outside secondary
         islands)."""
         f_d = np.asarray(f_island, dtype=float)[self.d_island]
-        primary = np.clip(self.p_ref0 + (self.f_ref - f_d) * self.inv_mp, self.limits.p_lo,
-                          self.limits.p_hi)
+        primary = np.clip(
+            self.p_ref0 + (self.f_ref - f_d) * self.inv_mp, self.limits.p_lo, self.limits.p_hi
+        )
         return np.where(self.alpha > 0, p - primary, 0.0)
 
     def _grid_frequency(self, f: np.ndarray, shortfall: np.ndarray):
@@ -1162,11 +1237,19 @@ class IslandModel:
         if len(bad):
             k = int(bad[0])
             base = self.base_mva
-            raise island_infeasible(k, demand[k] * base, (demand[k] - shortfall[k]) * base,
-                                    lossless=True, algorithm=algorithm, iterations=0, f_hz=f)
+            raise island_infeasible(
+                k,
+                demand[k] * base,
+                (demand[k] - shortfall[k]) * base,
+                lossless=True,
+                algorithm=algorithm,
+                iterations=0,
+                f_hz=f,
+            )
 
-    def check_saturation(self, p_state: np.ndarray, p: np.ndarray, *, algorithm: str,
-                         iterations: int, f_hz) -> None:
+    def check_saturation(
+        self, p_state: np.ndarray, p: np.ndarray, *, algorithm: str, iterations: int, f_hz
+    ) -> None:
         """Raise where every unit of an island sits at a P limit (none sets f).
 
         ``p`` [pu] are the injections of the state just solved, so their island sum is the
@@ -1185,9 +1268,15 @@ class IslandModel:
         at = np.where(p_state > 0, lim.p_hi, lim.p_lo)
         unit = self.d_island == k
         base = self.base_mva
-        raise island_infeasible(k, float(p[unit].sum()) * base, float(at[unit].sum()) * base,
-                                lossless=False, algorithm=algorithm, iterations=iterations,
-                                f_hz=f_hz)
+        raise island_infeasible(
+            k,
+            float(p[unit].sum()) * base,
+            float(at[unit].sum()) * base,
+            lossless=False,
+            algorithm=algorithm,
+            iterations=iterations,
+            f_hz=f_hz,
+        )
 
     def q_saturation_note(self, q_state: np.ndarray, q: np.ndarray) -> str:
         """A sentence for a failure message when every unit of an island sits at a Q limit
@@ -1199,6 +1288,8 @@ class IslandModel:
             return ""
         k = int(bad[0])
         total = float(q[self.d_island == k].sum()) * self.base_mva
-        return (f"; every droop unit of island {k} sits at a reactive power limit (together "
-                f"{total:.6g} MVAr), so none sets the voltage: the island's reactive demand "
-                f"may exceed its units' Q limits")
+        return (
+            f"; every droop unit of island {k} sits at a reactive power limit (together "
+            f"{total:.6g} MVAr), so none sets the voltage: the island's reactive demand "
+            f"may exceed its units' Q limits"
+        )

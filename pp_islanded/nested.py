@@ -186,10 +186,14 @@ VM_SEARCH_MARGIN_PU = 0.2
 _CONSISTENCY_FACTOR = 1e3
 
 #: pandapower ``_options`` passed through to every inner power flow.
-_PASS_THROUGH = {"trafo3w_losses": "trafo3w_losses", "switch_rx_ratio": "switch_rx_ratio",
-                 "neglect_open_switch_branches": "neglect_open_switch_branches",
-                 "delta": "delta_q", "use_umfpack": "use_umfpack",
-                 "permc_spec": "permc_spec"}
+_PASS_THROUGH = {
+    "trafo3w_losses": "trafo3w_losses",
+    "switch_rx_ratio": "switch_rx_ratio",
+    "neglect_open_switch_branches": "neglect_open_switch_branches",
+    "delta": "delta_q",
+    "use_umfpack": "use_umfpack",
+    "permc_spec": "permc_spec",
+}
 
 
 def _flag(series: pd.Series) -> np.ndarray:
@@ -238,11 +242,20 @@ class FrequencyScaler:
         self.element_bus: dict[str, np.ndarray] = {}
         columns = {
             "line": ("from_bus", ["x_ohm_per_km", "c_nf_per_km"]),
-            "trafo": ("hv_bus", ["vk_percent", "vkr_percent", "i0_percent", "pfe_kw",
-                                 "sn_mva"]),
-            "trafo3w": ("hv_bus", ["vk_hv_percent", "vk_mv_percent", "vk_lv_percent",
-                                   "vkr_hv_percent", "vkr_mv_percent", "vkr_lv_percent",
-                                   "i0_percent", "pfe_kw"]),
+            "trafo": ("hv_bus", ["vk_percent", "vkr_percent", "i0_percent", "pfe_kw", "sn_mva"]),
+            "trafo3w": (
+                "hv_bus",
+                [
+                    "vk_hv_percent",
+                    "vk_mv_percent",
+                    "vk_lv_percent",
+                    "vkr_hv_percent",
+                    "vkr_mv_percent",
+                    "vkr_lv_percent",
+                    "i0_percent",
+                    "pfe_kw",
+                ],
+            ),
             "impedance": ("from_bus", ["xft_pu", "xtf_pu", "bf_pu", "bt_pu"]),
             "shunt": ("bus", ["q_mvar"]),
             "xward": ("bus", ["x_ohm"]),
@@ -267,11 +280,14 @@ class FrequencyScaler:
             bad = (sw.et.values == "b") & _flag(sw.closed) & (z > 0)
             if bad.any():
                 raise input_error(
-                    "switch", sw.index[bad][0], "z_ohm",
+                    "switch",
+                    sw.index[bad][0],
+                    "z_ohm",
                     "closed bus-bus switches with z_ohm > 0 cannot be rescaled to the island "
                     "frequency (pandapower splits z_ohm into r and x by one global "
                     "switch_rx_ratio); algorithm='nested' does not support them, use "
-                    "algorithm='newton' or model the switch as an impedance or line")
+                    "algorithm='newton' or model the switch as an impedance or line",
+                )
         for table in ("trafo", "trafo3w"):
             tab = net[table]
             if not len(tab) or "tap_dependency_table" not in tab:
@@ -279,10 +295,13 @@ class FrequencyScaler:
             bad = _flag(tab.tap_dependency_table) & _flag(tab.in_service)
             if bad.any():
                 raise input_error(
-                    table, tab.index[bad][0], "tap_dependency_table",
+                    table,
+                    tab.index[bad][0],
+                    "tap_dependency_table",
                     "transformers whose vk/vkr come from a tap characteristic table cannot be "
                     "rescaled to the island frequency element by element; algorithm='nested' "
-                    "does not support them, use algorithm='newton'")
+                    "does not support them, use algorithm='newton'",
+                )
 
     @staticmethod
     def _resolve_shunt_steps(net: pandapowerNet) -> None:
@@ -294,8 +313,9 @@ class FrequencyScaler:
         if not dep.any():
             return
         table = net.shunt_characteristic_table.set_index(["id_characteristic", "step"])
-        keys = pd.MultiIndex.from_arrays([s.id_characteristic_table.values[dep],
-                                          s.step.values[dep]])
+        keys = pd.MultiIndex.from_arrays(
+            [s.id_characteristic_table.values[dep], s.step.values[dep]]
+        )
         rows = s.index[dep]
         net.shunt["q_mvar"] = s.q_mvar.astype(float)
         net.shunt["p_mw"] = s.p_mw.astype(float)
@@ -309,8 +329,11 @@ class FrequencyScaler:
     def _trafo3w_loss_sn(net: pandapowerNet) -> np.ndarray:
         t3 = net.trafo3w
         option = str(net.get("_options", {}).get("trafo3w_losses", "hv")).lower()
-        side = (t3.loss_side.astype(str).str.lower().values if "loss_side" in t3
-                else np.full(len(t3), option))
+        side = (
+            t3.loss_side.astype(str).str.lower().values
+            if "loss_side" in t3
+            else np.full(len(t3), option)
+        )
         sn = t3.sn_hv_mva.values.astype(float).copy()
         sn[side == "mv"] = t3.sn_mv_mva.values[side == "mv"]
         sn[side == "lv"] = t3.sn_lv_mva.values[side == "lv"]
@@ -325,8 +348,7 @@ class FrequencyScaler:
     def apply(self, bus_ratio: float | np.ndarray) -> None:
         """Write the values at f = ratio * f_nom; ``bus_ratio`` per ``net.bus`` row or scalar
         (each element takes the ratio of its from / hv bus)."""
-        bus_ratio = np.broadcast_to(np.asarray(bus_ratio, dtype=float),
-                                    (len(self.bus_index),))
+        bus_ratio = np.broadcast_to(np.asarray(bus_ratio, dtype=float), (len(self.bus_index),))
         self.apply_elements({t: self.element_ratio(t, bus_ratio) for t in self.nominal})
 
     def apply_elements(self, ratios: dict[str, np.ndarray]) -> None:
@@ -340,14 +362,17 @@ class FrequencyScaler:
                 out["c_nf_per_km"] = _scaled(nom["c_nf_per_km"], r)
             elif table == "trafo":
                 out["vk_percent"] = _leakage_vk(nom["vk_percent"], nom["vkr_percent"], r)
-                out["i0_percent"] = _magnetising_i0(nom["i0_percent"], nom["pfe_kw"],
-                                                    nom["sn_mva"], r)
+                out["i0_percent"] = _magnetising_i0(
+                    nom["i0_percent"], nom["pfe_kw"], nom["sn_mva"], r
+                )
             elif table == "trafo3w":
                 for w in ("hv", "mv", "lv"):
-                    out[f"vk_{w}_percent"] = _leakage_vk(nom[f"vk_{w}_percent"],
-                                                         nom[f"vkr_{w}_percent"], r)
-                out["i0_percent"] = _magnetising_i0(nom["i0_percent"], nom["pfe_kw"],
-                                                    nom["sn_loss"], r)
+                    out[f"vk_{w}_percent"] = _leakage_vk(
+                        nom[f"vk_{w}_percent"], nom[f"vkr_{w}_percent"], r
+                    )
+                out["i0_percent"] = _magnetising_i0(
+                    nom["i0_percent"], nom["pfe_kw"], nom["sn_loss"], r
+                )
             elif table == "impedance":
                 for c in ("xft_pu", "xtf_pu", "bf_pu", "bt_pu"):
                     out[c] = _scaled(nom[c], r)
@@ -372,8 +397,9 @@ def _leakage_vk(vk: np.ndarray, vkr: np.ndarray, ratio: np.ndarray) -> np.ndarra
     return np.where(vk * vk >= vkr * vkr, out, vk)
 
 
-def _magnetising_i0(i0: np.ndarray, pfe_kw: np.ndarray, sn_mva: np.ndarray,
-                    ratio: np.ndarray) -> np.ndarray:
+def _magnetising_i0(
+    i0: np.ndarray, pfe_kw: np.ndarray, sn_mva: np.ndarray, ratio: np.ndarray
+) -> np.ndarray:
     """i0 [%] whose magnetising susceptance sqrt(ym^2 - pfe^2) is scaled by f_nom/f."""
     ym = i0 / 100.0 * sn_mva
     pfe = pfe_kw / 1000.0
@@ -384,8 +410,9 @@ def _magnetising_i0(i0: np.ndarray, pfe_kw: np.ndarray, sn_mva: np.ndarray,
     return np.where(b2 > 0, out, i0)
 
 
-def scale_net_to_frequency(net: pandapowerNet, f_hz: float | pd.Series,
-                           f_nom: float | None = None) -> pandapowerNet:
+def scale_net_to_frequency(
+    net: pandapowerNet, f_hz: float | pd.Series, f_nom: float | None = None
+) -> pandapowerNet:
     """A deep copy of ``net`` with reactances and susceptances rescaled to ``f_hz``.
 
     Args:
@@ -440,8 +467,7 @@ class _ZipRewrite:
     """
 
     def __init__(self, work: pandapowerNet, model: IslandModel):
-        self.active = (bool(model.net["_options"]["voltage_depend_loads"])
-                       and len(work.load) > 0)
+        self.active = bool(model.net["_options"]["voltage_depend_loads"]) and len(work.load) > 0
         zip_bus = np.flatnonzero((model.s_i != 0) | (model.s_z != 0))
         self.active &= len(zip_bus) > 0
         if not self.active:
@@ -459,10 +485,15 @@ class _ZipRewrite:
         pp_bus = model.ppci_to_pp_bus()[zip_bus]
         n = len(zip_bus)
         names = [f"nested ZIP compensation {b}" for b in pp_bus]
-        dummies = pp.create_loads(work, pp_bus, p_mw=np.zeros(n), q_mvar=np.zeros(n),
-                                  name=names)
-        self.shunts = pp.create_shunts(work, pp_bus, q_mvar=np.zeros(n), p_mw=np.zeros(n),
-                                       vn_kv=work.bus.vn_kv.loc[pp_bus].values, name=names)
+        dummies = pp.create_loads(work, pp_bus, p_mw=np.zeros(n), q_mvar=np.zeros(n), name=names)
+        self.shunts = pp.create_shunts(
+            work,
+            pp_bus,
+            q_mvar=np.zeros(n),
+            p_mw=np.zeros(n),
+            vn_kv=work.bus.vn_kv.loc[pp_bus].values,
+            name=names,
+        )
         self.dummy_rows = work.load.index.get_indexer(dummies)
         self.shunt_rows = work.shunt.index.get_indexer(self.shunts)
         # every load row at these buses (user loads and dummies)
@@ -496,8 +527,9 @@ class _ZipRewrite:
         shunt = z_part - cz / 100.0 * t
         return ci, cz, shunt, t
 
-    def update(self, p_droop_mw: np.ndarray, q_droop_mvar: np.ndarray,
-               s_dep_mva: np.ndarray | None = None) -> None:
+    def update(
+        self, p_droop_mw: np.ndarray, q_droop_mvar: np.ndarray, s_dep_mva: np.ndarray | None = None
+    ) -> None:
         """Set dummies, fractions and shunts for the droop injections of the next flow.
 
         ``s_dep_mva`` [MVA, consumption, per model ppci bus]: the dependent loads' draw
@@ -514,9 +546,10 @@ class _ZipRewrite:
         a = s_total - self.s_i - self.s_z
         drp = np.zeros(len(a), dtype=complex)
         np.add.at(drp, self.d_pos[on], np.abs(p_droop_mw[on]) + 1j * np.abs(q_droop_mvar[on]))
-        mag = (np.abs(self.s_user.real) + np.abs(self.s_i.real) + np.abs(self.s_z.real)
-               + drp.real, np.abs(self.s_user.imag) + np.abs(self.s_i.imag)
-               + np.abs(self.s_z.imag) + drp.imag)
+        mag = (
+            np.abs(self.s_user.real) + np.abs(self.s_i.real) + np.abs(self.s_z.real) + drp.real,
+            np.abs(self.s_user.imag) + np.abs(self.s_i.imag) + np.abs(self.s_z.imag) + drp.imag,
+        )
         mag = (np.where(mag[0] > 0, mag[0], 1.0), np.where(mag[1] > 0, mag[1], 1.0))
         ci_p, cz_p, sh_p, t_p = self._fractions(a.real, self.s_i.real, self.s_z.real, mag[0])
         ci_q, cz_q, sh_q, t_q = self._fractions(a.imag, self.s_i.imag, self.s_z.imag, mag[1])
@@ -533,6 +566,7 @@ class _ZipRewrite:
 
 # ---------------------------------------------------------------------- working net
 
+
 def _voltage_holding_units(model: IslandModel) -> tuple[np.ndarray, np.ndarray]:
     """The voltage-holding units (nq = 0) and their islands, for the nested method.
 
@@ -548,18 +582,29 @@ def _voltage_holding_units(model: IslandModel) -> tuple[np.ndarray, np.ndarray]:
     _, first = np.unique(isl, return_index=True)
     if len(first) < len(units):
         u = int(units[np.setdiff1d(np.arange(len(units)), first)[0]])
-        raise input_error("droop", model.droop_index[u], "nq_pu_per_mvar",
-                          "algorithm='nested' supports one unit with nq_pu_per_mvar = 0 per "
-                          "island (its bus holds the temporary slack); use algorithm='newton'")
+        raise input_error(
+            "droop",
+            model.droop_index[u],
+            "nq_pu_per_mvar",
+            "algorithm='nested' supports one unit with nq_pu_per_mvar = 0 per "
+            "island (its bus holds the temporary slack); use algorithm='newton'",
+        )
     lim = model.limits
-    limited = np.isfinite(lim.q_min[all_units]) | np.isfinite(lim.q_max[all_units]) | \
-        np.isfinite(lim.sn[all_units])
+    limited = (
+        np.isfinite(lim.q_min[all_units])
+        | np.isfinite(lim.q_max[all_units])
+        | np.isfinite(lim.sn[all_units])
+    )
     if limited.any():
         u = int(all_units[np.flatnonzero(limited)[0]])
-        raise input_error("droop", model.droop_index[u], "nq_pu_per_mvar",
-                          "algorithm='nested' does not support Q limits (q_min_mvar, "
-                          "q_max_mvar, sn_mva) on a unit with nq_pu_per_mvar = 0; use "
-                          "algorithm='newton'")
+        raise input_error(
+            "droop",
+            model.droop_index[u],
+            "nq_pu_per_mvar",
+            "algorithm='nested' does not support Q limits (q_min_mvar, "
+            "q_max_mvar, sn_mva) on a unit with nq_pu_per_mvar = 0; use "
+            "algorithm='newton'",
+        )
     return units, isl
 
 
@@ -573,9 +618,13 @@ def _slack_buses(net: pandapowerNet, model: IslandModel, slack_bus) -> np.ndarra
         out = _given_slack_buses(net, model, slack_bus)
         moved = model.grid & (out != ref_pp)
         if moved.any():
-            warnings.warn(f"option 'slack_bus' ignored in the grid-connected island(s) "
-                          f"{np.flatnonzero(moved).tolist()}: their ext_grid / slack gen is the "
-                          f"slack", UserWarning, stacklevel=4)
+            warnings.warn(
+                f"option 'slack_bus' ignored in the grid-connected island(s) "
+                f"{np.flatnonzero(moved).tolist()}: their ext_grid / slack gen is the "
+                f"slack",
+                UserWarning,
+                stacklevel=4,
+            )
         out = np.where(model.grid, ref_pp, out)
     return out
 
@@ -594,8 +643,7 @@ def _pv_slack(model: IslandModel, candidate: np.ndarray, pinned: np.ndarray) -> 
     return out
 
 
-def _pin_gens(net: pandapowerNet, model: IslandModel, pos: np.ndarray,
-              upper: np.ndarray) -> None:
+def _pin_gens(net: pandapowerNet, model: IslandModel, pos: np.ndarray, upper: np.ndarray) -> None:
     """Pin the gens at the PV buses ``model.pv_bus[pos]`` of ``net`` (a private copy) at
     their Q limit (``upper``: max_q_mvar, else min_q_mvar): each becomes an sgen with its
     P (p_mw * scaling) and that Q, the gen is taken out of service (a PQ bus, as
@@ -610,9 +658,13 @@ def _pin_gens(net: pandapowerNet, model: IslandModel, pos: np.ndarray,
         column = "max_q_mvar" if up else "min_q_mvar"
         q = gen.loc[rows, column].astype(float).fillna(default if up else -default).values
         scale = gen.loc[rows, "scaling"].astype(float).values if "scaling" in gen else 1.0
-        pp.create_sgens(net, gen.loc[rows, "bus"].values,
-                        p_mw=gen.loc[rows, "p_mw"].astype(float).values * scale, q_mvar=q,
-                        name=[f"gen {r} at its Q limit" for r in rows])
+        pp.create_sgens(
+            net,
+            gen.loc[rows, "bus"].values,
+            p_mw=gen.loc[rows, "p_mw"].astype(float).values * scale,
+            q_mvar=q,
+            name=[f"gen {r} at its Q limit" for r in rows],
+        )
         net.gen.loc[rows, "in_service"] = False
 
 
@@ -623,29 +675,38 @@ def _given_slack_buses(net: pandapowerNet, model: IslandModel, slack_bus) -> np.
         raise DroopInputError(
             f"option 'slack_bus': the net has {model.n_island} energised island(s); give "
             f"{'one bus index' if model.n_island == 1 else 'one bus index per island'} "
-            f"(got {slack_bus!r})", column="slack_bus")
+            f"(got {slack_bus!r})",
+            column="slack_bus",
+        )
     out = np.empty(model.n_island, dtype=np.int64)
     seen = set()
     for b in buses:
         ok_type = isinstance(b, (int, np.integer)) and not isinstance(b, (bool, np.bool_))
         if not ok_type or int(b) not in net.bus.index:
-            raise DroopInputError(f"option 'slack_bus': {b!r} is not a bus index of net.bus",
-                                  column="slack_bus")
+            raise DroopInputError(
+                f"option 'slack_bus': {b!r} is not a bus index of net.bus", column="slack_bus"
+            )
         lk = int(model.bus_lookup[int(b)])
         if not bool(net.bus.in_service.at[int(b)]) or lk >= model.n_bus:
-            raise DroopInputError(f"option 'slack_bus': bus {int(b)} is out of service or not "
-                                  "energised (no droop unit in its island)", column="slack_bus")
+            raise DroopInputError(
+                f"option 'slack_bus': bus {int(b)} is out of service or not "
+                "energised (no droop unit in its island)",
+                column="slack_bus",
+            )
         isl = int(model.bus_island[lk])
         if isl in seen:
-            raise DroopInputError(f"option 'slack_bus': two slack buses in island {isl}; give "
-                                  "one bus per island", column="slack_bus")
+            raise DroopInputError(
+                f"option 'slack_bus': two slack buses in island {isl}; give one bus per island",
+                column="slack_bus",
+            )
         seen.add(isl)
         out[isl] = int(b)
     return out
 
 
-def _element_islands(net: pandapowerNet, model: IslandModel,
-                     scaler: FrequencyScaler) -> dict[str, np.ndarray]:
+def _element_islands(
+    net: pandapowerNet, model: IslandModel, scaler: FrequencyScaler
+) -> dict[str, np.ndarray]:
     """Island of each element the scaler rescales (-1: not energised).
 
     Branch elements take the island of their in-service ppci branch in the model (row i of a
@@ -711,8 +772,8 @@ def _bus_rows(model: IslandModel, work: pandapowerNet) -> np.ndarray:
         f_w, t_w = ranges_w[element]
         count = min(t_m - f_m, t_w - f_w)
         for col in (F_BUS, T_BUS):
-            bm = br_m[f_m:f_m + count, col].real.astype(np.int64)
-            bw = br_w[f_w:f_w + count, col].real.astype(np.int64)
+            bm = br_m[f_m : f_m + count, col].real.astype(np.int64)
+            bw = br_w[f_w : f_w + count, col].real.astype(np.int64)
             ok = (bm >= 0) & (bm < n)
             rows[bm[ok]] = bw[ok]
     if np.any(rows < 0):
@@ -735,22 +796,36 @@ def _search_interval(model: IslandModel, options: dict) -> tuple[np.ndarray, np.
         value = options.get(name)
         if value is None:
             continue
-        if isinstance(value, bool) or not isinstance(value, numbers.Real) \
-                or not np.isfinite(value) or value <= 0:
-            raise DroopInputError(f"option '{name}': must be a finite number > 0 [pu] or None, "
-                                  f"got {value!r}", column=name)
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, numbers.Real)
+            or not np.isfinite(value)
+            or value <= 0
+        ):
+            raise DroopInputError(
+                f"option '{name}': must be a finite number > 0 [pu] or None, got {value!r}",
+                column=name,
+            )
         arr[:] = float(value)
     if np.any(lo >= hi):
-        raise DroopInputError(f"options 'vm_min_pu' < 'vm_max_pu' required, got "
-                              f"[{lo.min():g}, {hi.max():g}] pu", column="vm_min_pu")
+        raise DroopInputError(
+            f"options 'vm_min_pu' < 'vm_max_pu' required, got [{lo.min():g}, {hi.max():g}] pu",
+            column="vm_min_pu",
+        )
     return lo, hi
 
 
 class _WorkingNet:
     """The private copy of the net that the inner power flows run on."""
 
-    def __init__(self, net: pandapowerNet, model: IslandModel, options: dict,
-                 slack_pp: np.ndarray, gvfix_u: np.ndarray | None = None):
+    def __init__(
+        self,
+        net: pandapowerNet,
+        model: IslandModel,
+        options: dict,
+        slack_pp: np.ndarray,
+        gvfix_u: np.ndarray | None = None,
+    ):
         self.model = model
         work = copy.deepcopy(net)
         work.pop("user_pf_options", None)  # would overrule the options passed below
@@ -765,8 +840,12 @@ class _WorkingNet:
         # and f as constant power (scaling 1, no ZIP fractions of its own; see run)
         self.dep_rows = model.dep_load.copy()
         if len(self.dep_rows):
-            for column in ("const_i_p_percent", "const_z_p_percent", "const_i_q_percent",
-                           "const_z_q_percent"):
+            for column in (
+                "const_i_p_percent",
+                "const_z_p_percent",
+                "const_i_q_percent",
+                "const_z_q_percent",
+            ):
                 if column in work.load:
                     _set(work.load, column, self.dep_rows, np.zeros(len(self.dep_rows)))
             _set(work.load, "scaling", self.dep_rows, np.ones(len(self.dep_rows)))
@@ -775,23 +854,43 @@ class _WorkingNet:
         if model.virtual is not None:  # units with a virtual impedance: at the internal bus
             d_bus_pp[model.virtual.unit] = work_bus[model.virtual.bus]
         nd = len(d_bus_pp)
-        self.sgens = pp.create_sgens(work, d_bus_pp, p_mw=np.zeros(nd), q_mvar=np.zeros(nd),
-                                     name=[f"droop {d}" for d in model.droop_index])
+        self.sgens = pp.create_sgens(
+            work,
+            d_bus_pp,
+            p_mw=np.zeros(nd),
+            q_mvar=np.zeros(nd),
+            name=[f"droop {d}" for d in model.droop_index],
+        )
         # a temporary slack in every island without its own (a grid-connected island keeps
         # its ext_grids / slack gens)
         self.temp = np.flatnonzero(~model.grid)
-        self.ext_grids = np.array([pp.create_ext_grid(work, int(slack_pp[i]), vm_pu=1.0,
-                                                      va_degree=0.0,
-                                                      name=f"nested slack island {i}")
-                                   for i in self.temp], dtype=np.int64)
+        self.ext_grids = np.array(
+            [
+                pp.create_ext_grid(
+                    work,
+                    int(slack_pp[i]),
+                    vm_pu=1.0,
+                    va_degree=0.0,
+                    name=f"nested slack island {i}",
+                )
+                for i in self.temp
+            ],
+            dtype=np.int64,
+        )
         # nq = 0 units in grid-connected islands: a gen at vm_ref at their bus gives them Q
         self.gvfix_u = np.zeros(0, dtype=np.int64) if gvfix_u is None else gvfix_u
         self.q_gvfix = np.zeros(len(self.gvfix_u))  # [pu], that gen's Q in the last flow
-        self.gvfix_gens = pp.create_gens(
-            work, d_bus_pp[self.gvfix_u], p_mw=np.zeros(len(self.gvfix_u)),
-            vm_pu=model.vm_ref[self.gvfix_u],
-            name=[f"nested voltage of droop {model.droop_index[u]}" for u in self.gvfix_u]) \
-            if len(self.gvfix_u) else np.zeros(0, dtype=np.int64)
+        self.gvfix_gens = (
+            pp.create_gens(
+                work,
+                d_bus_pp[self.gvfix_u],
+                p_mw=np.zeros(len(self.gvfix_u)),
+                vm_pu=model.vm_ref[self.gvfix_u],
+                name=[f"nested voltage of droop {model.droop_index[u]}" for u in self.gvfix_u],
+            )
+            if len(self.gvfix_u)
+            else np.zeros(0, dtype=np.int64)
+        )
         self.work = work
         self.sgen_pos = work.sgen.index.get_indexer(self.sgens)
         self.eg_pos = work.ext_grid.index.get_indexer(self.ext_grids)
@@ -805,15 +904,23 @@ class _WorkingNet:
         self.f_applied = None
         base_opts = net["_options"]
         self.pf_kwargs = dict(
-            algorithm="nr", calculate_voltage_angles=True,
-            max_iteration=options["max_iteration"], tolerance_mva=options["tolerance_mva"],
-            trafo_model=options["trafo_model"], trafo_loading=options["trafo_loading"],
-            enforce_p_lims=False, enforce_q_lims=bool(options["enforce_q_lims"]),
+            algorithm="nr",
+            calculate_voltage_angles=True,
+            max_iteration=options["max_iteration"],
+            tolerance_mva=options["tolerance_mva"],
+            trafo_model=options["trafo_model"],
+            trafo_loading=options["trafo_loading"],
+            enforce_p_lims=False,
+            enforce_q_lims=bool(options["enforce_q_lims"]),
             check_connectivity=True,
             voltage_depend_loads=bool(base_opts["voltage_depend_loads"]),
             consider_line_temperature=options["consider_line_temperature"],
-            distributed_slack=False, tdpf=False, run_control=False,
-            numba=bool(base_opts.get("numba", options["numba"])), lightsim2grid=False)
+            distributed_slack=False,
+            tdpf=False,
+            run_control=False,
+            numba=bool(base_opts.get("numba", options["numba"])),
+            lightsim2grid=False,
+        )
         for key, kw in _PASS_THROUGH.items():
             if key in base_opts and base_opts[key] is not None:
                 self.pf_kwargs[kw] = base_opts[key]
@@ -823,8 +930,7 @@ class _WorkingNet:
         self.first_init = "flat" if np.any(model.branches.x == 0) else "auto"
 
     @staticmethod
-    def _series_rl_shunts(work: pandapowerNet, model: IslandModel,
-                          buses: np.ndarray) -> np.ndarray:
+    def _series_rl_shunts(work: pandapowerNet, model: IslandModel, buses: np.ndarray) -> np.ndarray:
         """``load_z_model="series_rl"``: take the constant-impedance share out of those
         loads of the working copy (p_mw (1 - cz), the current share kept as a fraction of
         the rest) and give each of their model ``buses`` a shunt that :meth:`run` sets to the R-L
@@ -846,13 +952,19 @@ class _WorkingNet:
             _set(load, f"const_z_{part}_percent", rows, np.zeros(len(rows)))
         pp_bus = model.ppci_to_pp_bus()[buses]
         n = len(pp_bus)
-        idx = pp.create_shunts(work, pp_bus, q_mvar=np.zeros(n), p_mw=np.zeros(n),
-                               vn_kv=work.bus.vn_kv.loc[pp_bus].values,
-                               name=[f"nested series R-L loads {b}" for b in pp_bus])
+        idx = pp.create_shunts(
+            work,
+            pp_bus,
+            q_mvar=np.zeros(n),
+            p_mw=np.zeros(n),
+            vn_kv=work.bus.vn_kv.loc[pp_bus].values,
+            name=[f"nested series R-L loads {b}" for b in pp_bus],
+        )
         return work.shunt.index.get_indexer(idx)
 
-    def run(self, f: np.ndarray, p_pu: np.ndarray, q_pu: np.ndarray,
-            vm_sb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def run(
+        self, f: np.ndarray, p_pu: np.ndarray, q_pu: np.ndarray, vm_sb: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One pandapower power flow at island frequencies ``f`` [Hz], droop injections
         ``p_pu``, ``q_pu`` and slack voltages ``vm_sb`` [pu].
 
@@ -862,11 +974,19 @@ class _WorkingNet:
         model, work = self.model, self.work
         if self.f_applied is None or np.any(f != self.f_applied):
             k = f / model.f_nom
-            self.scaler.apply_elements({t: np.where(isl >= 0, k[np.clip(isl, 0, None)], 1.0)
-                                        for t, isl in self.element_island.items()})
+            self.scaler.apply_elements(
+                {
+                    t: np.where(isl >= 0, k[np.clip(isl, 0, None)], 1.0)
+                    for t, isl in self.element_island.items()
+                }
+            )
             if len(self.rl_shunts):  # S at 1 pu of each bus's series R-L load shares
-                y = model._per_bus(model.series_rl_loads(np.ones(model.n_bus), f),
-                                   model.rl_bus)[self.rl_shunt_bus] * model.base_mva
+                y = (
+                    model._per_bus(model.series_rl_loads(np.ones(model.n_bus), f), model.rl_bus)[
+                        self.rl_shunt_bus
+                    ]
+                    * model.base_mva
+                )
                 _set(work.shunt, "p_mw", self.rl_shunts, y.real)
                 _set(work.shunt, "q_mvar", self.rl_shunts, y.imag)
             self.f_applied = f.copy()
@@ -883,9 +1003,9 @@ class _WorkingNet:
                 draw = model.dependent_loads(self.vm_last, f) * base
                 _set(work.load, "p_mw", self.dep_rows, draw.real)
                 _set(work.load, "q_mvar", self.dep_rows, draw.imag)
-                s_dep = (np.bincount(model.dep_bus, weights=draw.real, minlength=model.n_bus)
-                         + 1j * np.bincount(model.dep_bus, weights=draw.imag,
-                                            minlength=model.n_bus))
+                s_dep = np.bincount(
+                    model.dep_bus, weights=draw.real, minlength=model.n_bus
+                ) + 1j * np.bincount(model.dep_bus, weights=draw.imag, minlength=model.n_bus)
             self.zip.update(p_mw, q_mvar, s_dep)
             init = "results" if self.n_pf else self.first_init
             self.n_pf += 1
@@ -950,8 +1070,9 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
         if not options.get("enforce_q_lims") or not sol.converged or not len(slack_pv):
             break
         V, f = sol.V, sol.f_island
-        p_d, q_d = model.droop_injection(np.abs(V), f, sol.p_state, sol.q_state,
-                                         sol.extra["p_fix"], sol.extra["q_fix"])[:2]
+        p_d, q_d = model.droop_injection(
+            np.abs(V), f, sol.p_state, sol.q_state, sol.extra["p_fix"], sol.extra["q_fix"]
+        )[:2]
         q_b = model.bus_residual(V, f, p_d, q_d).imag[model.pv_bus[slack_pv]]
         tol = float(options["tol_q_mvar"]) / model.base_mva
         over = q_b > model.pv_qmax[slack_pv] + tol
@@ -971,8 +1092,9 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
     return sol
 
 
-def _solve_nested_once(net: pandapowerNet, model: IslandModel, options: dict,
-                       pinned: np.ndarray) -> Solution:
+def _solve_nested_once(
+    net: pandapowerNet, model: IslandModel, options: dict, pinned: np.ndarray
+) -> Solution:
     """One run of the nested loops (:func:`solve_nested`), with the gens at the PV buses
     ``pinned`` (at a Q limit) not eligible for an island's temporary slack."""
     t0 = time.perf_counter()
@@ -991,9 +1113,13 @@ def _solve_nested_once(net: pandapowerNet, model: IslandModel, options: dict,
     vfix_bus = working_buses(net, model)[model.d_bus[vfix_u]]  # internal bus with a Z_v
     moved = slack_pp[vfix_isl] != vfix_bus
     if options.get("slack_bus") is not None and moved.any():
-        warnings.warn(f"option 'slack_bus' ignored in island(s) {vfix_isl[moved].tolist()}: "
-                      f"the temporary slack sits at the voltage-holding (nq = 0) unit's bus "
-                      f"{vfix_bus[moved].tolist()}", UserWarning, stacklevel=3)
+        warnings.warn(
+            f"option 'slack_bus' ignored in island(s) {vfix_isl[moved].tolist()}: "
+            f"the temporary slack sits at the voltage-holding (nq = 0) unit's bus "
+            f"{vfix_bus[moved].tolist()}",
+            UserWarning,
+            stacklevel=3,
+        )
     slack_pp[vfix_isl] = vfix_bus
     has_vfix = np.zeros(ni, dtype=bool)
     has_vfix[vfix_isl] = True
@@ -1005,9 +1131,12 @@ def _solve_nested_once(net: pandapowerNet, model: IslandModel, options: dict,
     pv_bus_pp = model.ppci_to_pp_bus()[model.pv_bus[pv_first[pv_isl]]]
     moved = slack_pp[pv_isl] != pv_bus_pp
     if options.get("slack_bus") is not None and moved.any():
-        warnings.warn(f"option 'slack_bus' ignored in island(s) {pv_isl[moved].tolist()}: "
-                      f"the temporary slack sits at the gen bus {pv_bus_pp[moved].tolist()}",
-                      UserWarning, stacklevel=3)
+        warnings.warn(
+            f"option 'slack_bus' ignored in island(s) {pv_isl[moved].tolist()}: "
+            f"the temporary slack sits at the gen bus {pv_bus_pp[moved].tolist()}",
+            UserWarning,
+            stacklevel=3,
+        )
     slack_pp[pv_isl] = pv_bus_pp
     has_pv = np.zeros(ni, dtype=bool)
     has_pv[pv_isl] = True
@@ -1052,21 +1181,35 @@ def _solve_nested_once(net: pandapowerNet, model: IslandModel, options: dict,
         return out
 
     history: list[dict] = []
-    state = {"V": vsb[model.bus_island].astype(complex), "f": f.copy(),
-             "p_sb": np.full(ni, np.inf), "q_sb": np.full(ni, np.inf)}
+    state = {
+        "V": vsb[model.bus_island].astype(complex),
+        "f": f.copy(),
+        "p_sb": np.full(ni, np.inf),
+        "q_sb": np.full(ni, np.inf),
+    }
 
     def power_flow(loop: str):
         V, p_sb, q_sb = wn.run(f, p_d, q_d, vsb)
         F = _with_gens(model, mismatch(model, V, f, p_fix=p_fix, q_fix=vfix_q(q_d, q_sb))[0])
         mis = float(np.max(np.maximum(np.abs(F.real), np.abs(F.imag)))) * base
-        extra = {"loop": loop, "vm_slack_pu": float(vsb[0]), "p_slack_mw": float(p_sb[0]),
-                 "q_slack_mvar": float(q_sb[0])}
+        extra = {
+            "loop": loop,
+            "vm_slack_pu": float(vsb[0]),
+            "p_slack_mw": float(p_sb[0]),
+            "q_slack_mvar": float(q_sb[0]),
+        }
         if ni > 1:
             for i in range(ni):
-                extra.update({f"vm_slack_pu_{i}": float(vsb[i]), f"p_slack_mw_{i}":
-                              float(p_sb[i]), f"q_slack_mvar_{i}": float(q_sb[i])})
-        history.append(history_row(wn.n_pf - 1, f, p_d * base, q_d * base,
-                                   model.droop_index, mis, **extra))
+                extra.update(
+                    {
+                        f"vm_slack_pu_{i}": float(vsb[i]),
+                        f"p_slack_mw_{i}": float(p_sb[i]),
+                        f"q_slack_mvar_{i}": float(q_sb[i]),
+                    }
+                )
+        history.append(
+            history_row(wn.n_pf - 1, f, p_d * base, q_d * base, model.droop_index, mis, **extra)
+        )
         state.update(V=V, f=f.copy(), p_sb=p_sb, q_sb=q_sb)
         return V, p_sb, q_sb
 
@@ -1076,8 +1219,10 @@ def _solve_nested_once(net: pandapowerNet, model: IslandModel, options: dict,
     try:
         while True:
             if outer >= max_outer:
-                message = (f"no convergence after {max_outer} outer iterations "
-                           f"(max_outer_iteration; bisection of the slack voltage)")
+                message = (
+                    f"no convergence after {max_outer} outer iterations "
+                    f"(max_outer_iteration; bisection of the slack voltage)"
+                )
                 break
             outer += 1
             # -- P loop: share the slack's active power, update f
@@ -1094,8 +1239,7 @@ def _solve_nested_once(net: pandapowerNet, model: IslandModel, options: dict,
                 if sec:  # share P_sb among the participants by alpha at f = f_t
                     s_k, restorable = model.secondary_balance(demand)
                     model.set_secondary(np.where(open_p, s_k, model.secondary_signal))
-                f_new, shortfall, p_fix_new = model.balance_frequency(demand,
-                                                                      return_p_fix=True)
+                f_new, shortfall, p_fix_new = model.balance_frequency(demand, return_p_fix=True)
                 f_new = np.where(restorable, model.f_target, f_new)
                 f = np.where(open_p, f_new, f)
                 p_fix = np.where(open_p[model.d_island], p_fix_new, p_fix)
@@ -1107,8 +1251,10 @@ def _solve_nested_once(net: pandapowerNet, model: IslandModel, options: dict,
             q_dg = model.limit_droop(*model.droop_pq(vm_prev, f, p_fix, q_fix)).q
             for n_q in range(max_q_it + 1):
                 if n_q == max_q_it:
-                    message = (f"Q loop: bus voltages still change by >= tol_vm_pu after "
-                               f"{max_q_it} power flows (damping k={k:g})")
+                    message = (
+                        f"Q loop: bus voltages still change by >= tol_vm_pu after "
+                        f"{max_q_it} power flows (damping k={k:g})"
+                    )
                     raise _StopError
                 q_d = q_d + (q_dg - q_d) / k
                 V, p_sb, q_sb = power_flow("q")
@@ -1131,17 +1277,26 @@ def _solve_nested_once(net: pandapowerNet, model: IslandModel, options: dict,
             if short.any():  # every unit at its P limit and the slack still supplies P_sb
                 i = int(np.flatnonzero(short)[0])
                 p_units = float(p_d[model.d_island == i].sum()) * base
-                raise island_infeasible(i, p_units + float(p_sb[i]), p_units, lossless=False,
-                                        algorithm="nested", iterations=wn.n_pf, f_hz=f)
+                raise island_infeasible(
+                    i,
+                    p_units + float(p_sb[i]),
+                    p_units,
+                    lossless=False,
+                    algorithm="nested",
+                    iterations=wn.n_pf,
+                    f_hz=f,
+                )
             open_q &= ~has_vfix  # V_sb = vm_ref of the nq = 0 unit: no bisection there
             open_q &= ~has_pv  # V_sb = vm_pu of the gen: no bisection there
             if not open_q.any():
                 continue  # only the P loop or an nq = 0 island's Q loop is still open
             stuck = open_q & (q_sb < 0) & (vsb >= hi_start)
             if stuck.any():
-                message = (f"Q_slack < 0 at the top of the slack-voltage search interval "
-                           f"({hi_start[stuck][0]:.4g} pu) in island "
-                           f"{int(np.flatnonzero(stuck)[0])}: raise vm_max_pu")
+                message = (
+                    f"Q_slack < 0 at the top of the slack-voltage search interval "
+                    f"({hi_start[stuck][0]:.4g} pu) in island "
+                    f"{int(np.flatnonzero(stuck)[0])}: raise vm_max_pu"
+                )
                 break
             pos = open_q & (q_sb > 0)
             neg = open_q & (q_sb < 0)
@@ -1149,11 +1304,13 @@ def _solve_nested_once(net: pandapowerNet, model: IslandModel, options: dict,
             lo = np.where(neg, vsb, lo)
             collapsed = open_q & (hi - lo <= 1e-13 * np.maximum(hi, 1.0))
             if collapsed.any():
-                message = (f"the slack-voltage bisection interval collapsed at "
-                           f"{vsb[collapsed][0]:.6g} pu with Q_slack = "
-                           f"{q_sb[collapsed][0]:.3g} MVAr: the solution lies outside "
-                           f"[vm_min_pu, vm_max_pu] or tol_q_mvar is below the inner power "
-                           f"flows' accuracy")
+                message = (
+                    f"the slack-voltage bisection interval collapsed at "
+                    f"{vsb[collapsed][0]:.6g} pu with Q_slack = "
+                    f"{q_sb[collapsed][0]:.3g} MVAr: the solution lies outside "
+                    f"[vm_min_pu, vm_max_pu] or tol_q_mvar is below the inner power "
+                    f"flows' accuracy"
+                )
                 break
             vsb = np.where(open_q, 0.5 * (lo + hi), vsb)
     except _StopError:
@@ -1185,22 +1342,41 @@ def _solve_nested_once(net: pandapowerNet, model: IslandModel, options: dict,
             bad = int(np.argmax(check_p))
             pp_bad = int(model.ppci_to_pp_bus()[bad])
             where = f"bus {pp_bad}" if pp_bad >= 0 else f"an auxiliary bus (ppci {bad})"
-            message = (f"pandapower's power flow on the frequency-scaled copy and the island "
-                       f"model disagree at {where} ({check_p[bad] * base:.3g} MVA): the net "
-                       f"holds an element the two do not model alike (e.g. an xward, whose "
-                       f"internal voltage source pandapower treats as a PV bus)")
+            message = (
+                f"pandapower's power flow on the frequency-scaled copy and the island "
+                f"model disagree at {where} ({check_p[bad] * base:.3g} MVA): the net "
+                f"holds an element the two do not model alike (e.g. an xward, whose "
+                f"internal voltage source pandapower treats as a PV bus)"
+            )
     if not converged:
         message += model.q_saturation_note(final.q_state, final.q)
     return Solution(
-        V=V, f_island=np.asarray(f, dtype=float), converged=converged, iterations=wn.n_pf,
-        max_mismatch_mva=mis, worst_bus=worst, history=history_frame(history),
-        elapsed_s=time.perf_counter() - t0, algorithm="nested", message=message,
-        p_state=final.p_state, q_state=final.q_state,
-        extra={"p_fix": p_fix, "q_fix": np.where(model.vfix, final.q, np.nan),
-               "outer_iterations": outer, "slack_bus": slack_pp, "vm_slack_pu": vsb,
-               "search_interval_pu": (lo, hi), "p_slack_mw": state["p_sb"],
-               "q_slack_mvar": state["q_sb"], "k": k,
-               "secondary_signal": model.secondary_signal.copy(), "pv_slack": pv_first})
+        V=V,
+        f_island=np.asarray(f, dtype=float),
+        converged=converged,
+        iterations=wn.n_pf,
+        max_mismatch_mva=mis,
+        worst_bus=worst,
+        history=history_frame(history),
+        elapsed_s=time.perf_counter() - t0,
+        algorithm="nested",
+        message=message,
+        p_state=final.p_state,
+        q_state=final.q_state,
+        extra={
+            "p_fix": p_fix,
+            "q_fix": np.where(model.vfix, final.q, np.nan),
+            "outer_iterations": outer,
+            "slack_bus": slack_pp,
+            "vm_slack_pu": vsb,
+            "search_interval_pu": (lo, hi),
+            "p_slack_mw": state["p_sb"],
+            "q_slack_mvar": state["q_sb"],
+            "k": k,
+            "secondary_signal": model.secondary_signal.copy(),
+            "pv_slack": pv_first,
+        },
+    )
 
 
 def _with_gens(model: IslandModel, F: np.ndarray) -> np.ndarray:

@@ -46,8 +46,7 @@ def cigre_lv_residential_island() -> pp.pandapowerNet:
     keep = net.bus.index[net.bus.name.isin(CIGRE_RESIDENTIAL_BUSES)]
     tb.drop_buses(net, net.bus.index.difference(keep))
     net.load = net.load.drop(net.load.index[net.load.name == "Load R1"])
-    for table in ("res_bus", "res_line", "res_load", "res_trafo", "res_ext_grid",
-                  "res_switch"):
+    for table in ("res_bus", "res_line", "res_load", "res_trafo", "res_ext_grid", "res_switch"):
         if table in net:
             net[table] = net[table].iloc[0:0]
     ref = cigre_lv_psim_reference()

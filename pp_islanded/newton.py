@@ -93,8 +93,17 @@ def _dsbus_dv(use_numba: bool):
     return dSbus_dV
 
 
-def mismatch(model: IslandModel, V: np.ndarray, f_island: np.ndarray, Ybus=None,
-             p_state=None, q_state=None, p_fix=None, q_fix=None, s_gen=None):
+def mismatch(
+    model: IslandModel,
+    V: np.ndarray,
+    f_island: np.ndarray,
+    Ybus=None,
+    p_state=None,
+    q_state=None,
+    p_fix=None,
+    q_fix=None,
+    s_gen=None,
+):
     """Complex bus mismatch F [pu] and the droop units' (P, Q) [pu] at (V, f).
 
     The units inject per the active set ``p_state``, ``q_state``; None: the limit rule at
@@ -102,8 +111,7 @@ def mismatch(model: IslandModel, V: np.ndarray, f_island: np.ndarray, Ybus=None,
     the P of isochronous and the Q of voltage-holding units (NaN where not holding).
     ``s_gen`` [pu, per bus]: the injection of ext_grids and gens (None: none).
     """
-    p_d, q_d = model.droop_injection(np.abs(V), f_island, p_state, q_state, p_fix,
-                                     q_fix)[:2]
+    p_d, q_d = model.droop_injection(np.abs(V), f_island, p_state, q_state, p_fix, q_fix)[:2]
     return model.bus_residual(V, f_island, p_d, q_d, Ybus, s_gen), p_d, q_d
 
 
@@ -148,8 +156,9 @@ def initial_state(model: IslandModel, init: str, start: dict | None = None):
     return vm, va, f, p_fix
 
 
-def dc_angles(model: IslandModel, f_island: np.ndarray, with_load: bool = True,
-              p_fix=None) -> np.ndarray:
+def dc_angles(
+    model: IslandModel, f_island: np.ndarray, with_load: bool = True, p_fix=None
+) -> np.ndarray:
     """Voltage angles [rad] of a DC power flow at the droop units' lossless dispatch.
 
     B theta = P - P_shift (pandapower's ``makeBdc``), theta = 0 at each island's reference.
@@ -180,9 +189,16 @@ def dc_angles(model: IslandModel, f_island: np.ndarray, with_load: bool = True,
     return va if np.all(np.isfinite(va)) else np.zeros(nb)
 
 
-def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iteration: int = 30,
-                 init: str = "auto", start: dict | None = None,
-                 numba: bool = True, enforce_q_lims: bool = False) -> Solution:
+def solve_newton(
+    model: IslandModel,
+    *,
+    tolerance_mva: float = 1e-8,
+    max_iteration: int = 30,
+    init: str = "auto",
+    start: dict | None = None,
+    numba: bool = True,
+    enforce_q_lims: bool = False,
+) -> Solution:
     """Solve the islanded power flow by the coupled Newton method (see module docstring).
 
     ``max_iteration`` bounds each Newton solve of the active-set loop; ``iterations`` of the
@@ -227,10 +243,12 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
     free_va = np.ones(npvpq, dtype=bool)
     free_va[extra_col] = False
     if len(extra_bus):
-        keep_va = csr_matrix((free_va.astype(float), (np.arange(npvpq), np.arange(npvpq))),
-                             shape=(npvpq, npvpq))
-        col_p_extra = csr_matrix((-np.ones(len(extra_bus)), (extra_bus, extra_col)),
-                                 shape=(nb, npvpq))
+        keep_va = csr_matrix(
+            (free_va.astype(float), (np.arange(npvpq), np.arange(npvpq))), shape=(npvpq, npvpq)
+        )
+        col_p_extra = csr_matrix(
+            (-np.ones(len(extra_bus)), (extra_bus, extra_col)), shape=(nb, npvpq)
+        )
     has_gens = bool(len(sl_bus) or len(model.pv_bus))
     grid_isl = np.flatnonzero(model.grid)
     pv_bus = model.pv_bus
@@ -246,11 +264,13 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
         if not has_gens:
             return None
         out = np.zeros(nb, dtype=complex)
-        q_pv = np.where(pv_state > 0, model.pv_qmax,
-                        np.where(pv_state < 0, model.pv_qmin, q_gen[pv_bus]))
+        q_pv = np.where(
+            pv_state > 0, model.pv_qmax, np.where(pv_state < 0, model.pv_qmin, q_gen[pv_bus])
+        )
         out[pv_bus] = model.pv_p + 1j * q_pv
         out[sl_bus] += p_slack + 1j * q_gen[sl_bus]
         return out
+
     rows_f = np.arange(nb)
     tol_state = tolerance_mva / base
     # isochronous units (mp = 0) holding f: their P replaces f_k in the unknowns; units
@@ -265,8 +285,9 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
     # their laws (e.g. init="flat", f = net.f_hz, below every unit's p_min)
     free = np.bincount(model.d_island, weights=(p_state == 0), minlength=ni)
     # (a grid-connected island's slack balances it: its units keep the rule's state)
-    p_state = np.where((free[model.d_island] == 0) & ~model.grid[model.d_island], 0,
-                       p_state).astype(np.int8)
+    p_state = np.where(
+        (free[model.d_island] == 0) & ~model.grid[model.d_island], 0, p_state
+    ).astype(np.int8)
     hold_isl = np.zeros(ni, dtype=bool)
     hold_bus = np.zeros(nb, dtype=bool)
     sec_hold = np.zeros(ni, dtype=bool)  # secondary islands with f held at the target
@@ -301,8 +322,7 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
     hold(model.p_ref, model.q_ref)
     if has_gens:  # slack P, Q and PV Q: the residual at their buses
         V = vm * np.exp(1j * va)
-        F0, _, _ = mismatch(model, V, f, p_state=p_state, q_state=q_state, p_fix=p_fix,
-                            q_fix=q_fix)
+        F0, _, _ = mismatch(model, V, f, p_state=p_state, q_state=q_state, p_fix=p_fix, q_fix=q_fix)
         p_slack = F0.real[sl_bus]
         q_gen[gen_bus_held] = F0.imag[gen_bus_held]
     max_passes = 2 * len(model.d_bus) + 10
@@ -321,13 +341,15 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
             V = vm * np.exp(1j * va)
             Ybus, dY = model.ybus_and_derivative(f)
             p_d, q_d, dp_df, dq_dvm, dq_df, dq_dp = model.droop_injection(
-                vm, f, p_state, q_state, p_fix, q_fix)
+                vm, f, p_state, q_state, p_fix, q_fix
+            )
             F = model.bus_residual(V, f, p_d, q_d, Ybus, s_gen_of())
             absF = np.maximum(np.abs(F.real), np.abs(F.imag))
             worst = int(np.argmax(absF)) if nb else 0
             mis = float(absF[worst]) * base if nb else 0.0
-            row = history_row(it, f, p_d * base, q_d * base, model.droop_index, mis,
-                              limit_pass=passes)
+            row = history_row(
+                it, f, p_d * base, q_d * base, model.droop_index, mis, limit_pass=passes
+            )
             if it_pass == 0 and passes > 1:
                 history[-1] = row  # the same iterate, now with the new active set
             else:
@@ -345,14 +367,13 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
             # dependent loads (net.load_dependency): dS/d|V| on the diagonal, dS/df in the
             # island's frequency column
             _, dep_dvm, dep_df = model.dependent_injection(vm, f)
-            diag_vm = (model.s_i + 2.0 * model.s_z * vm + dep_dvm
-                       + 1j * (model.C_droop @ dq_dvm))
+            diag_vm = model.s_i + 2.0 * model.s_z * vm + dep_dvm + 1j * (model.C_droop @ dq_dvm)
             dF_dVm = dS_dVm - csr_matrix((diag_vm, (rows_f, rows_f)), shape=(nb, nb))
             if hold_bus.any():  # |V_b| fixed: the column of Q_b, dF_Q/dQ_b = -1
-                keep = csr_matrix(((~hold_bus).astype(float), (rows_f, rows_f)),
-                                  shape=(nb, nb))
-                dF_dVm = dF_dVm @ keep - csr_matrix((1j * hold_bus, (rows_f, rows_f)),
-                                                    shape=(nb, nb))
+                keep = csr_matrix(((~hold_bus).astype(float), (rows_f, rows_f)), shape=(nb, nb))
+                dF_dVm = dF_dVm @ keep - csr_matrix(
+                    (1j * hold_bus, (rows_f, rows_f)), shape=(nb, nb)
+                )
             dF_dVa = dS_dVa.tocsc()[:, pvpq]
             if len(extra_bus):  # further slacks: their P replaces their angle
                 dF_dVa = dF_dVa @ keep_va + col_p_extra
@@ -360,22 +381,28 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
             col_f = np.where(hold_isl[model.bus_island], 0.0, col_f)  # f_k fixed there
             on_p = iso_u[p_state[iso_u] == 0]  # dF/dP_iso = -(1 + j dQ/dP) at its bus
             if sec:  # and dF/ds_k = -alpha_d (1 + j dQ/dP) at the participants' buses
-                sp = np.flatnonzero((model.alpha > 0) & (p_state == 0)
-                                    & sec_hold[model.d_island])
+                sp = np.flatnonzero((model.alpha > 0) & (p_state == 0) & sec_hold[model.d_island])
                 on_p = np.concatenate([on_p, sp])
                 w_p = np.concatenate([np.ones(len(on_p) - len(sp)), model.alpha[sp]])
             else:
                 w_p = 1.0
             # grid-connected island: dF/dP_slack = -1 at its reference slack bus
-            dF_df = csr_matrix((np.concatenate([col_f, -w_p * (1.0 + 1j * dq_dp[on_p]),
-                                                -np.ones(len(grid_isl))]),
-                                (np.concatenate([rows_f, model.d_bus[on_p],
-                                                 model.ref_bus[grid_isl]]),
-                                 np.concatenate([model.bus_island, model.d_island[on_p],
-                                                 grid_isl]))),
-                               shape=(nb, ni))
-            J = bmat([[dF_dVa.real, dF_dVm.real, dF_df.real],
-                      [dF_dVa.imag, dF_dVm.imag, dF_df.imag]], format="csc")
+            dF_df = csr_matrix(
+                (
+                    np.concatenate(
+                        [col_f, -w_p * (1.0 + 1j * dq_dp[on_p]), -np.ones(len(grid_isl))]
+                    ),
+                    (
+                        np.concatenate([rows_f, model.d_bus[on_p], model.ref_bus[grid_isl]]),
+                        np.concatenate([model.bus_island, model.d_island[on_p], grid_isl]),
+                    ),
+                ),
+                shape=(nb, ni),
+            )
+            J = bmat(
+                [[dF_dVa.real, dF_dVm.real, dF_df.real], [dF_dVa.imag, dF_dVm.imag, dF_df.imag]],
+                format="csc",
+            )
             with warnings.catch_warnings():
                 warnings.simplefilter("error", MatrixRankWarning)
                 try:
@@ -388,8 +415,8 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
                 break
             d_va = dx[:npvpq]
             va[pvpq] += np.where(free_va, d_va, 0.0) if len(extra_bus) else d_va
-            d_vm = dx[npvpq:npvpq + nb]
-            d_f = dx[npvpq + nb:]
+            d_vm = dx[npvpq : npvpq + nb]
+            d_f = dx[npvpq + nb :]
             vm += np.where(hold_bus, 0.0, d_vm)
             f = f + np.where(hold_isl, 0.0, d_f)
             p_fix[iso_u] += d_f[model.d_island[iso_u]]  # NaN stays NaN (not holding)
@@ -408,18 +435,20 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
         if not converged or not (model.limits.any or gen_lims):
             break
         # -- active set: the limit rule at the solved state (hysteresis tolerance_mva)
-        new = model.limit_droop(*model.droop_pq(vm, f, p_fix, q_fix), p_state, q_state,
-                                tol=tol_state)
+        new = model.limit_droop(
+            *model.droop_pq(vm, f, p_fix, q_fix), p_state, q_state, tol=tol_state
+        )
         changed = (new.p_state != p_state) | (new.q_state != q_state)
-        new_pv, gap_pv = _pv_states(model, pv_state, q_gen[pv_bus], vm[pv_bus], tol_state,
-                                    gen_lims)
+        new_pv, gap_pv = _pv_states(model, pv_state, q_gen[pv_bus], vm[pv_bus], tol_state, gen_lims)
         changed_pv = new_pv != pv_state
         if not changed.any() and not changed_pv.any():
             break
         model.check_saturation(new.p_state, p_d, algorithm="newton", iterations=it, f_hz=f)
         seen.add(p_state.tobytes() + q_state.tobytes() + pv_state.tobytes())
-        if one_at_a_time or (new.p_state.tobytes() + new.q_state.tobytes()
-                             + new_pv.tobytes()) in seen:
+        if (
+            one_at_a_time
+            or (new.p_state.tobytes() + new.q_state.tobytes() + new_pv.tobytes()) in seen
+        ):
             # a set repeats: change only the unit (droop first, else gen) farthest off its rule
             one_at_a_time = True
             if changed.any():
@@ -435,28 +464,49 @@ def solve_newton(model: IslandModel, *, tolerance_mva: float = 1e-8, max_iterati
             new_pv = new_pv.astype(np.int8)
         if passes >= max_passes:
             converged = False
-            message = (f"the droop units' active set (limits) still changes after {passes} "
-                       f"Newton solves")
+            message = (
+                f"the droop units' active set (limits) still changes after {passes} Newton solves"
+            )
             break
         p_state, q_state = new.p_state, new.q_state
         back = (pv_state != 0) & (new_pv == 0)  # a gen back to holding |V|: from its limit
-        q_gen[pv_bus[back]] = np.where(pv_state[back] > 0, model.pv_qmax[back],
-                                       model.pv_qmin[back])
+        q_gen[pv_bus[back]] = np.where(pv_state[back] > 0, model.pv_qmax[back], model.pv_qmin[back])
         pv_state = new_pv
         hold(p_d, q_d)
     if not converged:
         message += model.q_saturation_note(q_state, q_d)
-    return Solution(V=vm * np.exp(1j * va), f_island=f, converged=converged, iterations=it,
-                    max_mismatch_mva=mis, worst_bus=worst, history=history_frame(history),
-                    elapsed_s=time.perf_counter() - t0, algorithm="newton", message=message,
-                    p_state=p_state, q_state=q_state,
-                    extra={"limit_passes": passes, "p_fix": p_fix, "q_fix": q_fix,
-                           "secondary_signal": model.secondary_signal.copy(),
-                           "pv_state": pv_state, "p_slack": p_slack})
+    return Solution(
+        V=vm * np.exp(1j * va),
+        f_island=f,
+        converged=converged,
+        iterations=it,
+        max_mismatch_mva=mis,
+        worst_bus=worst,
+        history=history_frame(history),
+        elapsed_s=time.perf_counter() - t0,
+        algorithm="newton",
+        message=message,
+        p_state=p_state,
+        q_state=q_state,
+        extra={
+            "limit_passes": passes,
+            "p_fix": p_fix,
+            "q_fix": q_fix,
+            "secondary_signal": model.secondary_signal.copy(),
+            "pv_state": pv_state,
+            "p_slack": p_slack,
+        },
+    )
 
 
-def _pv_states(model: IslandModel, state: np.ndarray, q_held: np.ndarray, vm: np.ndarray,
-               tol: float, enforce: bool) -> tuple[np.ndarray, np.ndarray]:
+def _pv_states(
+    model: IslandModel,
+    state: np.ndarray,
+    q_held: np.ndarray,
+    vm: np.ndarray,
+    tol: float,
+    enforce: bool,
+) -> tuple[np.ndarray, np.ndarray]:
     """The PV gens' next Q-limit state (per PV bus) and how far each is off its rule.
 
     A bus holding its voltage (state 0) whose gens' Q [pu] exceeds QMAX (falls below QMIN)
@@ -476,7 +526,6 @@ def _pv_states(model: IslandModel, state: np.ndarray, q_held: np.ndarray, vm: np
     up = (state > 0) & (vm > model.pv_vm + tol)
     down = (state < 0) & (vm < model.pv_vm - tol)
     out[up | down] = 0
-    gap = np.where(over, q_held - model.pv_qmax, 0.0) + np.where(under, model.pv_qmin - q_held,
-                                                                  0.0)
+    gap = np.where(over, q_held - model.pv_qmax, 0.0) + np.where(under, model.pv_qmin - q_held, 0.0)
     gap += np.where(up | down, np.abs(vm - model.pv_vm), 0.0)
     return out.astype(np.int8), gap

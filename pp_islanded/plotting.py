@@ -41,8 +41,9 @@ def _pyplot():
     try:
         import matplotlib.pyplot as plt
     except ImportError as err:
-        raise ImportError("pp_islanded.plotting needs matplotlib: pip install matplotlib "
-                          "(or pp_islanded[plot])") from err
+        raise ImportError(
+            "pp_islanded.plotting needs matplotlib: pip install matplotlib (or pp_islanded[plot])"
+        ) from err
     return plt
 
 
@@ -60,8 +61,10 @@ def _history(net_or_history: Any) -> pd.DataFrame:
     try:
         history = net_or_history["res_droop_history"]
     except (KeyError, TypeError, AttributeError) as err:
-        raise TypeError("expected a convergence history DataFrame or a net solved with "
-                        "pp_islanded.runpp_droop (net.res_droop_history)") from err
+        raise TypeError(
+            "expected a convergence history DataFrame or a net solved with "
+            "pp_islanded.runpp_droop (net.res_droop_history)"
+        ) from err
     if not isinstance(history, pd.DataFrame):
         raise TypeError("net.res_droop_history is not a DataFrame")
     return history
@@ -127,23 +130,42 @@ def plot_frequency(history: pd.DataFrame, ax: Axes | None = None) -> Axes:
     ax = _axes(ax)
     cols = _columns(history, "f_hz_")
     for col, island in cols:
-        ax.plot(_x(history), history[col].to_numpy(float), label=f"island {island}",
-                **_style(len(history)))
+        ax.plot(
+            _x(history),
+            history[col].to_numpy(float),
+            label=f"island {island}",
+            **_style(len(history)),
+        )
     return _finish(ax, "frequency f [Hz]", "Frequency", len(cols))
 
 
-def _plot_units(history: pd.DataFrame, ax: Axes | None, prefix: str, scale: float,
-                ylabel: str, title: str, labels: Mapping | None) -> Axes:
+def _plot_units(
+    history: pd.DataFrame,
+    ax: Axes | None,
+    prefix: str,
+    scale: float,
+    ylabel: str,
+    title: str,
+    labels: Mapping | None,
+) -> Axes:
     ax = _axes(ax)
     cols = _columns(history, prefix)
     for col, index in cols:
-        ax.plot(_x(history), history[col].to_numpy(float) * scale,
-                label=_unit_label(index, labels), **_style(len(history)))
+        ax.plot(
+            _x(history),
+            history[col].to_numpy(float) * scale,
+            label=_unit_label(index, labels),
+            **_style(len(history)),
+        )
     return _finish(ax, ylabel, title, len(cols))
 
 
-def plot_active_power(history: pd.DataFrame, ax: Axes | None = None, power_unit: str = "kW",
-                      labels: Mapping[Any, str] | None = None) -> Axes:
+def plot_active_power(
+    history: pd.DataFrame,
+    ax: Axes | None = None,
+    power_unit: str = "kW",
+    labels: Mapping[Any, str] | None = None,
+) -> Axes:
     """Active power P of each droop unit against iteration (``p_mw_<droop index>``).
 
     One line per unit, generator sign (injection), in kW (``power_unit="kW"``, default) or
@@ -160,12 +182,23 @@ def plot_active_power(history: pd.DataFrame, ax: Axes | None = None, power_unit:
         The Axes.
     """
     scale, p_unit, _ = _power(power_unit)
-    return _plot_units(history, ax, "p_mw_", scale, f"active power P [{p_unit}]",
-                       "Active power of the droop units", labels)
+    return _plot_units(
+        history,
+        ax,
+        "p_mw_",
+        scale,
+        f"active power P [{p_unit}]",
+        "Active power of the droop units",
+        labels,
+    )
 
 
-def plot_reactive_power(history: pd.DataFrame, ax: Axes | None = None, power_unit: str = "kW",
-                        labels: Mapping[Any, str] | None = None) -> Axes:
+def plot_reactive_power(
+    history: pd.DataFrame,
+    ax: Axes | None = None,
+    power_unit: str = "kW",
+    labels: Mapping[Any, str] | None = None,
+) -> Axes:
     """Reactive power Q of each droop unit against iteration (``q_mvar_<droop index>``).
 
     One line per unit, generator sign (injection), in kVAr (``power_unit="kW"``, default) or
@@ -182,12 +215,20 @@ def plot_reactive_power(history: pd.DataFrame, ax: Axes | None = None, power_uni
         The Axes.
     """
     scale, _, q_unit = _power(power_unit)
-    return _plot_units(history, ax, "q_mvar_", scale, f"reactive power Q [{q_unit}]",
-                       "Reactive power of the droop units", labels)
+    return _plot_units(
+        history,
+        ax,
+        "q_mvar_",
+        scale,
+        f"reactive power Q [{q_unit}]",
+        "Reactive power of the droop units",
+        labels,
+    )
 
 
-def plot_voltage(history: pd.DataFrame, ax: Axes | None = None,
-                 vm: pd.DataFrame | None = None) -> Axes:
+def plot_voltage(
+    history: pd.DataFrame, ax: Axes | None = None, vm: pd.DataFrame | None = None
+) -> Axes:
     """Bus voltage magnitude [pu] against iteration.
 
     What is drawn (the history holds no bus voltages yet):
@@ -212,22 +253,42 @@ def plot_voltage(history: pd.DataFrame, ax: Axes | None = None,
     title = "Bus voltage"
     if vm is not None:
         for col in vm.columns:
-            ax.plot(np.asarray(vm.index, dtype=float), vm[col].to_numpy(float),
-                    label=f"bus {col}", **_style(len(vm)))
+            ax.plot(
+                np.asarray(vm.index, dtype=float),
+                vm[col].to_numpy(float),
+                label=f"bus {col}",
+                **_style(len(vm)),
+            )
             n_lines += 1
     elif "vm_slack_pu" in history.columns:
-        ax.plot(_x(history), history["vm_slack_pu"].to_numpy(float), label="slack bus",
-                color="C3", **_style(len(history)))
+        ax.plot(
+            _x(history),
+            history["vm_slack_pu"].to_numpy(float),
+            label="slack bus",
+            color="C3",
+            **_style(len(history)),
+        )
         n_lines = 1
         title = "Voltage of the temporary slack bus"
     else:
-        ax.text(0.5, 0.5, "bus voltages are not recorded\nin this history", ha="center",
-                va="center", transform=ax.transAxes, color="0.4")
+        ax.text(
+            0.5,
+            0.5,
+            "bus voltages are not recorded\nin this history",
+            ha="center",
+            va="center",
+            transform=ax.transAxes,
+            color="0.4",
+        )
     return _finish(ax, "voltage magnitude |V| [pu]", title, n_lines)
 
 
-def plot_history(net_or_history: Any, vm: pd.DataFrame | None = None, power_unit: str = "kW",
-                 title: str | None = None) -> Figure:
+def plot_history(
+    net_or_history: Any,
+    vm: pd.DataFrame | None = None,
+    power_unit: str = "kW",
+    title: str | None = None,
+) -> Figure:
     """2x2 figure of the convergence history: f, P, Q and voltage against iteration.
 
     Args:
@@ -253,8 +314,11 @@ def plot_history(net_or_history: Any, vm: pd.DataFrame | None = None, power_unit
     for ax in axes[0]:
         ax.set_xlabel("")
     algorithm = "nested" if "loop" in history.columns else "Newton"
-    fig.suptitle(title if title is not None
-                 else f"Convergence history ({algorithm}, {len(history)} iterations)")
+    fig.suptitle(
+        title
+        if title is not None
+        else f"Convergence history ({algorithm}, {len(history)} iterations)"
+    )
     fig.tight_layout()
     return fig
 
@@ -285,8 +349,9 @@ def _distance(graph, ref_bus: int) -> pd.Series:
     return pd.Series(dist, name="distance_km", dtype=float).sort_index()
 
 
-def plot_island(net: Any, ax: Sequence[Axes] | None = None, island: int | None = None,
-                power_unit: str = "kW") -> Figure:
+def plot_island(
+    net: Any, ax: Sequence[Axes] | None = None, island: int | None = None, power_unit: str = "kW"
+) -> Figure:
     """The solved island: voltage profile along the feeder and the units' P/Q sharing.
 
     Left: ``net.res_bus.vm_pu`` [pu] against the distance [km] along the lines from the
@@ -313,8 +378,9 @@ def plot_island(net: Any, ax: Sequence[Axes] | None = None, island: int | None =
         raise ValueError("no islanded result in the net: run pp_islanded.runpp_droop first")
     islands = list(res_island.index) if island is None else [island]
     if ax is None:
-        fig, (ax_v, ax_s) = _pyplot().subplots(1, 2, figsize=(12.0, 4.5),
-                                               gridspec_kw={"width_ratios": [3, 2]})
+        fig, (ax_v, ax_s) = _pyplot().subplots(
+            1, 2, figsize=(12.0, 4.5), gridspec_kw={"width_ratios": [3, 2]}
+        )
     else:
         ax_v, ax_s = ax
         fig = ax_v.figure
@@ -340,13 +406,24 @@ def plot_island(net: Any, ax: Sequence[Axes] | None = None, island: int | None =
         units = droop.index[droop.bus.isin(buses) & droop.in_service.astype(bool)]
         if len(units):
             ub = droop.loc[units, "bus"].values
-            ax_v.plot(dist[ub].values, vm[ub].values, "s", mfc="none", mec="k", ms=8,
-                      label=f"droop units{tag}")
+            ax_v.plot(
+                dist[ub].values,
+                vm[ub].values,
+                "s",
+                mfc="none",
+                mec="k",
+                ms=8,
+                label=f"droop units{tag}",
+            )
             for d, b in zip(units, ub, strict=True):
                 name = droop.at[d, "name"]
-                ax_v.annotate(str(name) if isinstance(name, str) and name else f"unit {d}",
-                              (dist[b], vm[b]), textcoords="offset points", xytext=(4, 5),
-                              fontsize="x-small")
+                ax_v.annotate(
+                    str(name) if isinstance(name, str) and name else f"unit {d}",
+                    (dist[b], vm[b]),
+                    textcoords="offset points",
+                    xytext=(4, 5),
+                    fontsize="x-small",
+                )
         ax_v.plot([0.0], [vm[ref]], "*", color="k", ms=11, label=f"reference bus{tag}")
     ax_v.set_xlabel("distance from the reference bus [km]")
     ax_v.set_ylabel("voltage magnitude |V| [pu]")
@@ -355,14 +432,28 @@ def plot_island(net: Any, ax: Sequence[Axes] | None = None, island: int | None =
     ax_v.legend(fontsize="small")
 
     shown = res_droop.index[res_droop.island.isin(islands)]
-    names = [str(droop.at[d, "name"]) if isinstance(droop.at[d, "name"], str)
-             and droop.at[d, "name"] else f"unit {d}" for d in shown]
+    names = [
+        str(droop.at[d, "name"])
+        if isinstance(droop.at[d, "name"], str) and droop.at[d, "name"]
+        else f"unit {d}"
+        for d in shown
+    ]
     x = np.arange(len(shown))
     width = 0.38
-    ax_s.bar(x - width / 2, res_droop.loc[shown, "p_mw"].to_numpy(float) * scale, width,
-             label=f"P [{p_unit}]", color="C0")
-    ax_s.bar(x + width / 2, res_droop.loc[shown, "q_mvar"].to_numpy(float) * scale, width,
-             label=f"Q [{q_unit}]", color="C1")
+    ax_s.bar(
+        x - width / 2,
+        res_droop.loc[shown, "p_mw"].to_numpy(float) * scale,
+        width,
+        label=f"P [{p_unit}]",
+        color="C0",
+    )
+    ax_s.bar(
+        x + width / 2,
+        res_droop.loc[shown, "q_mvar"].to_numpy(float) * scale,
+        width,
+        label=f"Q [{q_unit}]",
+        color="C1",
+    )
     ax_s.set_xticks(x, names, rotation=0 if len(shown) <= 8 else 45)
     ax_s.set_xlabel("droop unit")
     ax_s.set_ylabel(f"P [{p_unit}], Q [{q_unit}]")

@@ -22,19 +22,40 @@ from pp_islanded.model import IslandModel, frequency_factor
 from pp_islanded.solution import Solution
 from pp_islanded.virtual_impedance import terminal_power
 
-RES_DROOP_COLUMNS = {"p_mw": "float64", "q_mvar": "float64", "vm_pu": "float64",
-                     "va_degree": "float64", "island": "int64", "at_p_min": "bool",
-                     "at_p_max": "bool", "at_q_min": "bool", "at_q_max": "bool",
-                     "p_internal_mw": "float64", "q_internal_mvar": "float64",
-                     "vm_internal_pu": "float64", "va_internal_degree": "float64",
-                     "p_shift_mw": "float64"}
-RES_ISLAND_COLUMNS = {"f_hz": "float64", "ref_bus": "int64", "n_bus": "int64",
-                      "n_droop": "int64", "p_droop_mw": "float64", "q_droop_mvar": "float64",
-                      "p_load_mw": "float64", "q_load_mvar": "float64",
-                      "p_loss_mw": "float64", "q_loss_mvar": "float64",
-                      "f_target_hz": "float64", "p_shift_mw": "float64", "restored": "bool",
-                      "grid_connected": "bool", "p_grid_mw": "float64",
-                      "q_grid_mvar": "float64"}
+RES_DROOP_COLUMNS = {
+    "p_mw": "float64",
+    "q_mvar": "float64",
+    "vm_pu": "float64",
+    "va_degree": "float64",
+    "island": "int64",
+    "at_p_min": "bool",
+    "at_p_max": "bool",
+    "at_q_min": "bool",
+    "at_q_max": "bool",
+    "p_internal_mw": "float64",
+    "q_internal_mvar": "float64",
+    "vm_internal_pu": "float64",
+    "va_internal_degree": "float64",
+    "p_shift_mw": "float64",
+}
+RES_ISLAND_COLUMNS = {
+    "f_hz": "float64",
+    "ref_bus": "int64",
+    "n_bus": "int64",
+    "n_droop": "int64",
+    "p_droop_mw": "float64",
+    "q_droop_mvar": "float64",
+    "p_load_mw": "float64",
+    "q_load_mvar": "float64",
+    "p_loss_mw": "float64",
+    "q_loss_mvar": "float64",
+    "f_target_hz": "float64",
+    "p_shift_mw": "float64",
+    "restored": "bool",
+    "grid_connected": "bool",
+    "p_grid_mw": "float64",
+    "q_grid_mvar": "float64",
+}
 
 #: |f - f_target| [Hz] below which an island counts as restored (``res_island.restored``).
 RESTORED_TOL_HZ = 1e-9
@@ -43,8 +64,9 @@ RESTORED_TOL_HZ = 1e-9
 def _empty(columns: dict) -> pd.DataFrame:
     """An empty result table with the given {column: dtype} (from numpy arrays: a pandas
     Series per column costs ~0.06 ms each, 1 ms per table, on every call)."""
-    return pd.DataFrame({c: np.empty(0, dtype=d) for c, d in columns.items()},
-                        index=pd.Index([], dtype=np.int64))
+    return pd.DataFrame(
+        {c: np.empty(0, dtype=d) for c, d in columns.items()}, index=pd.Index([], dtype=np.int64)
+    )
 
 
 def clear_results(net) -> None:
@@ -65,8 +87,10 @@ def previous_state(net) -> dict | None:
     """Bus voltages and island frequencies of the previous call, for ``init="results"``."""
     if not net.get("converged", False) or len(net.get("res_island", [])) == 0:
         return None
-    prev = {"res_bus": net.res_bus[["vm_pu", "va_degree"]].copy(),
-            "f_island": net.res_island.f_hz.values.copy()}
+    prev = {
+        "res_bus": net.res_bus[["vm_pu", "va_degree"]].copy(),
+        "f_island": net.res_island.f_hz.values.copy(),
+    }
     res_droop = net.get("res_droop")
     if isinstance(res_droop, pd.DataFrame) and "vm_internal_pu" in res_droop:
         prev["internal"] = res_droop[["vm_internal_pu", "va_internal_degree"]].copy()
@@ -116,8 +140,9 @@ def write_results(net, model: IslandModel, sol: Solution) -> None:
     nd = len(model.d_bus)
     p_state = sol.p_state if sol.p_state is not None else np.zeros(nd, dtype=np.int8)
     q_state = sol.q_state if sol.q_state is not None else np.zeros(nd, dtype=np.int8)
-    p_d, q_d = model.droop_injection(np.abs(V), f, p_state, q_state,
-                                     sol.extra.get("p_fix"), sol.extra.get("q_fix"))[:2]
+    p_d, q_d = model.droop_injection(
+        np.abs(V), f, p_state, q_state, sol.extra.get("p_fix"), sol.extra.get("q_fix")
+    )[:2]
     p_grid = _gen_results(model, V, Ybus, f, p_d, q_d)
     ppc = _copy_results_ppci_to_ppc(ppci, model.ppc, "pf")
     for element in ("ext_grid", "gen"):  # only elements at out-of-service buses: no lookup
@@ -140,8 +165,10 @@ def write_results(net, model: IslandModel, sol: Solution) -> None:
     # what the dependent loads (net.load_dependency) and the loads with a series R-L
     # impedance share (load_z_model="series_rl") actually draw at their bus's |V| and their
     # island's f (pandapower's res_load holds p0 or its ZIP model); res_bus sums these
-    for rows, draw_of in ((model.dep_load, model.dependent_loads),
-                          (model.rl_load, model.load_draw)):
+    for rows, draw_of in (
+        (model.dep_load, model.dependent_loads),
+        (model.rl_load, model.load_draw),
+    ):
         if len(rows):
             draw = draw_of(np.abs(V), f) * base
             net.res_load.iloc[rows, net.res_load.columns.get_loc("p_mw")] = draw.real
@@ -160,31 +187,47 @@ def write_results(net, model: IslandModel, sol: Solution) -> None:
     net.res_bus["p_mw"] = res_bus_p
     net.res_bus["q_mvar"] = res_bus_q
 
-    droop_index = net.droop.index if isinstance(net.get("droop"), pd.DataFrame) else \
-        pd.Index([], dtype=np.int64)
+    droop_index = (
+        net.droop.index
+        if isinstance(net.get("droop"), pd.DataFrame)
+        else pd.Index([], dtype=np.int64)
+    )
     pos = droop_index.get_indexer(model.droop_index)
     n = len(droop_index)
-    columns = {"p_mw": np.zeros(n), "q_mvar": np.zeros(n), "vm_pu": np.full(n, np.nan),
-               "va_degree": np.full(n, np.nan), "island": np.full(n, -1, dtype=np.int64)}
+    columns = {
+        "p_mw": np.zeros(n),
+        "q_mvar": np.zeros(n),
+        "vm_pu": np.full(n, np.nan),
+        "va_degree": np.full(n, np.nan),
+        "island": np.full(n, -1, dtype=np.int64),
+    }
     columns["p_mw"][pos] = p_d
     columns["q_mvar"][pos] = q_d
     columns["vm_pu"][pos] = np.abs(V[model.d_term_bus])
     columns["va_degree"][pos] = np.rad2deg(np.angle(V[model.d_term_bus]))
     columns["island"][pos] = model.d_island
-    for name, st, side in (("at_p_min", p_state, -1), ("at_p_max", p_state, 1),
-                           ("at_q_min", q_state, -1), ("at_q_max", q_state, 1)):
+    for name, st, side in (
+        ("at_p_min", p_state, -1),
+        ("at_p_max", p_state, 1),
+        ("at_q_min", q_state, -1),
+        ("at_q_max", q_state, 1),
+    ):
         columns[name] = np.zeros(n, dtype=bool)
         columns[name][pos] = st == side
     # the internal source the droop laws act on (= the terminal without virtual impedance)
-    for name, values in (("p_internal_mw", p_int), ("q_internal_mvar", q_int),
-                         ("vm_internal_pu", np.abs(V[model.d_bus])),
-                         ("va_internal_degree", np.rad2deg(np.angle(V[model.d_bus])))):
+    for name, values in (
+        ("p_internal_mw", p_int),
+        ("q_internal_mvar", q_int),
+        ("vm_internal_pu", np.abs(V[model.d_bus])),
+        ("va_internal_degree", np.rad2deg(np.angle(V[model.d_bus]))),
+    ):
         columns[name] = np.zeros(n) if name.startswith(("p_", "q_")) else np.full(n, np.nan)
         columns[name][pos] = values
     # secondary frequency control: each unit's shift of its output [MW] (of the internal
     # source's P, which its droop law sets, behind a virtual impedance)
-    shift = (model.secondary_unit_shift(p_int / base, f) * base if model.secondary_any
-             else np.zeros(nd))
+    shift = (
+        model.secondary_unit_shift(p_int / base, f) * base if model.secondary_any else np.zeros(nd)
+    )
     columns["p_shift_mw"] = np.zeros(n)
     columns["p_shift_mw"][pos] = shift
     net["res_droop"] = pd.DataFrame(columns, index=droop_index)
@@ -199,9 +242,19 @@ def write_results(net, model: IslandModel, sol: Solution) -> None:
 
 
 #: Element tables summed into res_bus p/q (consumption sign), as pandapower does.
-_BUS_ELEMENTS = (("load", 1.0), ("motor", 1.0), ("storage", 1.0), ("ward", 1.0),
-                 ("xward", 1.0), ("shunt", 1.0), ("asymmetric_load", 1.0), ("sgen", -1.0),
-                 ("asymmetric_sgen", -1.0), ("gen", -1.0), ("ext_grid", -1.0))
+_BUS_ELEMENTS = (
+    ("load", 1.0),
+    ("motor", 1.0),
+    ("storage", 1.0),
+    ("ward", 1.0),
+    ("xward", 1.0),
+    ("shunt", 1.0),
+    ("asymmetric_load", 1.0),
+    ("sgen", -1.0),
+    ("asymmetric_sgen", -1.0),
+    ("gen", -1.0),
+    ("ext_grid", -1.0),
+)
 
 
 def _element_bus_sums(net) -> tuple[np.ndarray, np.ndarray]:
@@ -226,8 +279,9 @@ def _element_bus_sums(net) -> tuple[np.ndarray, np.ndarray]:
     return p, q
 
 
-def _gen_results(model: IslandModel, V: np.ndarray, Ybus, f: np.ndarray, p_d: np.ndarray,
-                 q_d: np.ndarray) -> np.ndarray:
+def _gen_results(
+    model: IslandModel, V: np.ndarray, Ybus, f: np.ndarray, p_d: np.ndarray, q_d: np.ndarray
+) -> np.ndarray:
     """Fill ``PG``, ``QG`` of the ppci gen table (ext_grids, gens) from the solution.
 
     The gens' injection at their bus is what balances it, S_gen = V conj(Y(f) V) -
@@ -254,12 +308,14 @@ def _gen_results(model: IslandModel, V: np.ndarray, Ybus, f: np.ndarray, p_d: np
     _update_p(base, bus, gen, model.slack_bus, gbus, s_res, ref_gens)
     s_ref = gen[ref_gens, PG] + 1j * gen[ref_gens, QG]
     isl = model.bus_island[gen[ref_gens, GEN_BUS].real.astype(np.int64)]
-    return (np.bincount(isl, weights=s_ref.real, minlength=ni)
-            + 1j * np.bincount(isl, weights=s_ref.imag, minlength=ni))
+    return np.bincount(isl, weights=s_ref.real, minlength=ni) + 1j * np.bincount(
+        isl, weights=s_ref.imag, minlength=ni
+    )
 
 
-def island_table(net, model: IslandModel, sol: Solution, p_d, q_d, s_loss, shift,
-                 s_grid=None) -> pd.DataFrame:
+def island_table(
+    net, model: IslandModel, sol: Solution, p_d, q_d, s_loss, shift, s_grid=None
+) -> pd.DataFrame:
     """One row per energised island: frequency, size, droop output, load, losses, the
     secondary control's target and shift (``shift`` [MW] per unit), and whether it is
     grid-connected with the exchange of its slack elements [MW, MVAr]."""
@@ -273,30 +329,34 @@ def island_table(net, model: IslandModel, sol: Solution, p_d, q_d, s_loss, shift
         lb = model.bus_lookup[net.load.bus.values.astype(np.int64)]
         live = lb < model.n_bus
         s = (net.res_load.p_mw.values + 1j * net.res_load.q_mvar.values)[live]
-        load_isl = np.bincount(model.bus_island[lb[live]], weights=s.real, minlength=ni) + 1j * \
-            np.bincount(model.bus_island[lb[live]], weights=s.imag, minlength=ni)
+        load_isl = np.bincount(
+            model.bus_island[lb[live]], weights=s.real, minlength=ni
+        ) + 1j * np.bincount(model.bus_island[lb[live]], weights=s.imag, minlength=ni)
     pp_lookup = model.bus_lookup[net.bus.index.values]
     n_bus = np.bincount(model.bus_island[pp_lookup[pp_lookup < model.n_bus]], minlength=ni)
-    table = pd.DataFrame({
-        "f_hz": sol.f_island,
-        "ref_bus": ref_pp.astype(np.int64),
-        "n_bus": n_bus,
-        "n_droop": np.bincount(model.d_island, minlength=ni),
-        "p_droop_mw": np.bincount(model.d_island, weights=p_d, minlength=ni),
-        "q_droop_mvar": np.bincount(model.d_island, weights=q_d, minlength=ni),
-        "p_load_mw": load_isl.real,
-        "q_load_mvar": load_isl.imag,
-        "p_loss_mw": np.bincount(model.branch_island, weights=s_loss.real, minlength=ni) * base,
-        "q_loss_mvar": np.bincount(model.branch_island, weights=s_loss.imag,
-                                   minlength=ni) * base,
-        "f_target_hz": model.f_target,
-        "p_shift_mw": np.bincount(model.d_island, weights=shift, minlength=ni),
-        "restored": np.isfinite(model.f_target)
-        & (np.abs(sol.f_island - model.f_target) <= RESTORED_TOL_HZ),
-        "grid_connected": model.grid,
-        "p_grid_mw": s_grid.real,
-        "q_grid_mvar": s_grid.imag,
-    }, index=pd.RangeIndex(ni, name="island"))
+    table = pd.DataFrame(
+        {
+            "f_hz": sol.f_island,
+            "ref_bus": ref_pp.astype(np.int64),
+            "n_bus": n_bus,
+            "n_droop": np.bincount(model.d_island, minlength=ni),
+            "p_droop_mw": np.bincount(model.d_island, weights=p_d, minlength=ni),
+            "q_droop_mvar": np.bincount(model.d_island, weights=q_d, minlength=ni),
+            "p_load_mw": load_isl.real,
+            "q_load_mvar": load_isl.imag,
+            "p_loss_mw": np.bincount(model.branch_island, weights=s_loss.real, minlength=ni) * base,
+            "q_loss_mvar": np.bincount(model.branch_island, weights=s_loss.imag, minlength=ni)
+            * base,
+            "f_target_hz": model.f_target,
+            "p_shift_mw": np.bincount(model.d_island, weights=shift, minlength=ni),
+            "restored": np.isfinite(model.f_target)
+            & (np.abs(sol.f_island - model.f_target) <= RESTORED_TOL_HZ),
+            "grid_connected": model.grid,
+            "p_grid_mw": s_grid.real,
+            "q_grid_mvar": s_grid.imag,
+        },
+        index=pd.RangeIndex(ni, name="island"),
+    )
     # cast only the columns whose dtype differs (astype of every column costs ~0.03 ms each)
     dtypes = table.dtypes
     cast = {c: d for c, d in RES_ISLAND_COLUMNS.items() if str(dtypes[c]) != d}

@@ -56,21 +56,42 @@ default_options: dict = {
 
 #: pandapower runpp keywords this function sets itself (ignored when passed through
 #: ``**kwargs``, e.g. by pandapower's time series or control loop).
-_FIXED_PP_KEYWORDS = {"algorithm", "calculate_voltage_angles", "init", "max_iteration",
-                      "tolerance_mva", "trafo_model", "trafo_loading", "enforce_p_lims",
-                      "check_connectivity", "voltage_depend_loads",
-                      "consider_line_temperature", "distributed_slack", "tdpf",
-                      "tdpf_delay_s", "passed_parameters", "init_vm_pu", "init_va_degree",
-                      "run_control", "recycle", "only_v_results", "lightsim2grid"}
+_FIXED_PP_KEYWORDS = {
+    "algorithm",
+    "calculate_voltage_angles",
+    "init",
+    "max_iteration",
+    "tolerance_mva",
+    "trafo_model",
+    "trafo_loading",
+    "enforce_p_lims",
+    "check_connectivity",
+    "voltage_depend_loads",
+    "consider_line_temperature",
+    "distributed_slack",
+    "tdpf",
+    "tdpf_delay_s",
+    "passed_parameters",
+    "init_vm_pu",
+    "init_va_degree",
+    "run_control",
+    "recycle",
+    "only_v_results",
+    "lightsim2grid",
+}
 
 
 def _hint(algorithm: str) -> str:
     if algorithm == "nested":
-        return ("if the loops ran out of iterations, raise the damping factor k (e.g. k=2 or "
-                "10) or max_outer_iteration; check the load against the droop units' ratings; "
-                "compare with algorithm='newton'")
-    return ("check the island load against the droop units' ratings and the droop gains; "
-            "try init='flat' or a larger max_iteration")
+        return (
+            "if the loops ran out of iterations, raise the damping factor k (e.g. k=2 or "
+            "10) or max_outer_iteration; check the load against the droop units' ratings; "
+            "compare with algorithm='newton'"
+        )
+    return (
+        "check the island load against the droop units' ratings and the droop gains; "
+        "try init='flat' or a larger max_iteration"
+    )
 
 
 def build_island_model(net: pandapowerNet, droop, options: dict, **kwargs) -> IslandModel:
@@ -82,18 +103,26 @@ def build_island_model(net: pandapowerNet, droop, options: dict, **kwargs) -> Is
         options: the merged :data:`default_options`.
         **kwargs: further pandapower ``runpp`` options (e.g. ``trafo3w_losses``).
     """
-    pp_kwargs = {k: v for k, v in kwargs.items()
-                 if k not in default_options and k not in _FIXED_PP_KEYWORDS}
-    _init_runpp_options(net, algorithm="nr", calculate_voltage_angles=True, init="flat",
-                        max_iteration=options["max_iteration"],
-                        tolerance_mva=options["tolerance_mva"],
-                        trafo_model="pi", trafo_loading=options["trafo_loading"],
-                        enforce_p_lims=False,
-                        enforce_q_lims=bool(options["enforce_q_lims"]),
-                        check_connectivity=False,
-                        voltage_depend_loads=options["voltage_depend_loads"],
-                        consider_line_temperature=options["consider_line_temperature"],
-                        numba=options["numba"], **pp_kwargs)
+    pp_kwargs = {
+        k: v for k, v in kwargs.items() if k not in default_options and k not in _FIXED_PP_KEYWORDS
+    }
+    _init_runpp_options(
+        net,
+        algorithm="nr",
+        calculate_voltage_angles=True,
+        init="flat",
+        max_iteration=options["max_iteration"],
+        tolerance_mva=options["tolerance_mva"],
+        trafo_model="pi",
+        trafo_loading=options["trafo_loading"],
+        enforce_p_lims=False,
+        enforce_q_lims=bool(options["enforce_q_lims"]),
+        check_connectivity=False,
+        voltage_depend_loads=options["voltage_depend_loads"],
+        consider_line_temperature=options["consider_line_temperature"],
+        numba=options["numba"],
+        **pp_kwargs,
+    )
     # pandapower fills missing shunt vn_kv in the user's table: put the NaNs back after
     nan_vn = net.shunt.index[net.shunt.vn_kv.isna()] if len(net.shunt) else []
     virtual = virtual_impedances(net, droop)
@@ -104,12 +133,23 @@ def build_island_model(net: pandapowerNet, droop, options: dict, **kwargs) -> Is
             net.shunt.loc[nan_vn, "vn_kv"] = float("nan")
     net._options["trafo_model"] = options["trafo_model"]
     if len(dead):
-        warnings.warn(f"{len(dead)} in-service buses lie in islands without an in-service "
-                      f"droop unit or slack (ext_grid, slack gen) and are de-energised (NaN "
-                      f"results): {list(dead[:10])}"
-                      f"{' ...' if len(dead) > 10 else ''}", UserWarning, stacklevel=3)
-    return IslandModel(net, ppc, ppci, droop, options["trafo_model"],
-                       load_z_model=options["load_z_model"], virtual=virtual)
+        warnings.warn(
+            f"{len(dead)} in-service buses lie in islands without an in-service "
+            f"droop unit or slack (ext_grid, slack gen) and are de-energised (NaN "
+            f"results): {list(dead[:10])}"
+            f"{' ...' if len(dead) > 10 else ''}",
+            UserWarning,
+            stacklevel=3,
+        )
+    return IslandModel(
+        net,
+        ppc,
+        ppci,
+        droop,
+        options["trafo_model"],
+        load_z_model=options["load_z_model"],
+        virtual=virtual,
+    )
 
 
 def runpp_droop(
@@ -205,8 +245,9 @@ def runpp_droop(
     """
     options = dict(default_options)
     options.update({k: v for k, v in kwargs.items() if k in default_options})
-    options.update(algorithm=algorithm, tolerance_mva=tolerance_mva,
-                   max_iteration=max_iteration, init=init)
+    options.update(
+        algorithm=algorithm, tolerance_mva=tolerance_mva, max_iteration=max_iteration, init=init
+    )
     prev = previous_state(net) if init == "results" else None
     clear_results(net)
     validate_options(options)
@@ -214,14 +255,20 @@ def runpp_droop(
 
     model = build_island_model(net, droop, options, **kwargs)
     if options["secondary"] is not None:
-        model.configure_secondary(secondary_targets(options, model.n_island, model.f_nom),
-                                  droop.participation.values)
+        model.configure_secondary(
+            secondary_targets(options, model.n_island, model.f_nom), droop.participation.values
+        )
 
     if options["algorithm"] == "newton":
-        sol = solve_newton(model, tolerance_mva=tolerance_mva, max_iteration=max_iteration,
-                           init=init, start=start_from_previous(model, prev),
-                           numba=net._options["numba"],
-                           enforce_q_lims=bool(options["enforce_q_lims"]))
+        sol = solve_newton(
+            model,
+            tolerance_mva=tolerance_mva,
+            max_iteration=max_iteration,
+            init=init,
+            start=start_from_previous(model, prev),
+            numba=net._options["numba"],
+            enforce_q_lims=bool(options["enforce_q_lims"]),
+        )
     else:
         from pp_islanded.nested import solve_nested
 
@@ -229,18 +276,27 @@ def runpp_droop(
     if not sol.converged:
         net["res_droop_history"] = sol.history
         worst = int(model.ppci_to_pp_bus()[sol.worst_bus]) if model.n_bus else None
-        where = f"bus {worst}" if worst is not None and worst >= 0 else (
-            "an internal auxiliary bus (open-switch or 3-winding transformer star point, or "
-            "a droop unit's internal bus behind its virtual impedance)")
+        where = (
+            f"bus {worst}"
+            if worst is not None and worst >= 0
+            else (
+                "an internal auxiliary bus (open-switch or 3-winding transformer star point, or "
+                "a droop unit's internal bus behind its virtual impedance)"
+            )
+        )
         if worst is not None and worst < 0:
             worst = None
         raise IslandedNotConverged(
             f"Islanded power flow ({options['algorithm']}) did not converge: {sol.message}; "
             f"largest mismatch {sol.max_mismatch_mva:.3g} MVA at {where}, "
             f"island frequencies {[round(float(x), 6) for x in sol.f_island]} Hz.",
-            algorithm=options["algorithm"], iterations=sol.iterations,
-            max_mismatch_mva=sol.max_mismatch_mva, worst_bus=worst, f_hz=sol.f_island,
-            hint=_hint(options["algorithm"]))
+            algorithm=options["algorithm"],
+            iterations=sol.iterations,
+            max_mismatch_mva=sol.max_mismatch_mva,
+            worst_bus=worst,
+            f_hz=sol.f_island,
+            hint=_hint(options["algorithm"]),
+        )
     write_results(net, model, sol)
     if options["secondary"] is not None:
         _warn_not_restored(net)
@@ -251,9 +307,12 @@ def _warn_not_restored(net: pandapowerNet) -> None:
     isl = net.res_island
     bad = isl.index[np.isfinite(isl.f_target_hz.values) & ~isl.restored.values]
     for k in bad:
-        warnings.warn(f"secondary frequency control: island {k} not restored to "
-                      f"{isl.f_target_hz.at[k]:g} Hz (f = {isl.f_hz.at[k]:.6g} Hz): the units "
-                      f"that restore it (its participating units, or its isochronous unit) "
-                      f"sit at their active power limits (shift {isl.p_shift_mw.at[k]:.6g} "
-                      f"MW); the others' primary droop sets f",
-                      UserWarning, stacklevel=3)
+        warnings.warn(
+            f"secondary frequency control: island {k} not restored to "
+            f"{isl.f_target_hz.at[k]:g} Hz (f = {isl.f_hz.at[k]:.6g} Hz): the units "
+            f"that restore it (its participating units, or its isochronous unit) "
+            f"sit at their active power limits (shift {isl.p_shift_mw.at[k]:.6g} "
+            f"MW); the others' primary droop sets f",
+            UserWarning,
+            stacklevel=3,
+        )

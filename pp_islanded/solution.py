@@ -52,8 +52,9 @@ def history_frame(rows: list[dict]) -> pd.DataFrame:
     return frame
 
 
-def history_row(iteration: int, f_island, p_mw, q_mvar, droop_index, max_mismatch_mva,
-                **extra) -> dict:
+def history_row(
+    iteration: int, f_island, p_mw, q_mvar, droop_index, max_mismatch_mva, **extra
+) -> dict:
     """One iteration record: island frequencies, each unit's P and Q, largest mismatch."""
     row = {"iteration": iteration}
     for k, f in enumerate(np.atleast_1d(f_island)):

@@ -71,9 +71,14 @@ def _check_droop_buses(net: pandapowerNet, name: str = "droop") -> None:
     exists = np.isfinite(buses) & np.isin(buses, net.bus.index.values.astype(float))
     if not exists.all():
         row = droop.index[~exists][0]
-        raise input_error(name, row, "bus", f"bus {droop.bus.at[row]!r} does not exist in "
-                                            "net.bus (a stale reference; fix it before "
-                                            "renumbering, dropping or merging buses)")
+        raise input_error(
+            name,
+            row,
+            "bus",
+            f"bus {droop.bus.at[row]!r} does not exist in "
+            "net.bus (a stale reference; fix it before "
+            "renumbering, dropping or merging buses)",
+        )
 
 
 def _mapped(values: Iterable, lookup: Mapping) -> np.ndarray:
@@ -101,8 +106,9 @@ def _without_package_tables(net: pandapowerNet) -> pandapowerNet:
 
 
 # ---------------------------------------------------------------------- renumbering
-def reindex_buses(net: pandapowerNet, bus_lookup: dict[int, int],
-                  allow_duplicate_index: bool = False) -> dict[int, int]:
+def reindex_buses(
+    net: pandapowerNet, bus_lookup: dict[int, int], allow_duplicate_index: bool = False
+) -> dict[int, int]:
     """``pandapower.toolbox.reindex_buses`` that also renumbers ``net.droop.bus``.
 
     Args:
@@ -118,14 +124,14 @@ def reindex_buses(net: pandapowerNet, bus_lookup: dict[int, int],
     droop unit refers to a bus that does not exist.
     """
     _check_droop_buses(net)
-    lookup = pp_toolbox.reindex_buses(net, bus_lookup,
-                                      allow_duplicate_index=allow_duplicate_index)
+    lookup = pp_toolbox.reindex_buses(net, bus_lookup, allow_duplicate_index=allow_duplicate_index)
     _map_droop_buses(net, lookup)
     return lookup
 
 
-def create_continuous_bus_index(net: pandapowerNet, start: int = 0,
-                                store_old_index: bool = False) -> dict[int, int]:
+def create_continuous_bus_index(
+    net: pandapowerNet, start: int = 0, store_old_index: bool = False
+) -> dict[int, int]:
     """``pandapower.toolbox.create_continuous_bus_index`` that also renumbers
     ``net.droop.bus``.
 
@@ -143,16 +149,16 @@ def create_continuous_bus_index(net: pandapowerNet, start: int = 0,
     exist.
     """
     _check_droop_buses(net)
-    lookup = pp_toolbox.create_continuous_bus_index(net, start=start,
-                                                    store_old_index=store_old_index)
+    lookup = pp_toolbox.create_continuous_bus_index(
+        net, start=start, store_old_index=store_old_index
+    )
     _map_droop_buses(net, lookup)
     return lookup
 
 
 def _map_droop_buses(net: pandapowerNet, lookup: Mapping) -> None:
     if _has_droop(net) and len(net["droop"]):
-        net["droop"]["bus"] = _mapped(net["droop"].bus.values, lookup).astype(
-            DROOP_COLUMNS["bus"])
+        net["droop"]["bus"] = _mapped(net["droop"].bus.values, lookup).astype(DROOP_COLUMNS["bus"])
     res_island = net.get("res_island")
     if isinstance(res_island, pd.DataFrame) and len(res_island) and "ref_bus" in res_island:
         net["res_island"]["ref_bus"] = _mapped(res_island.ref_bus.values, lookup)
@@ -192,9 +198,13 @@ def drop_buses(net: pandapowerNet, buses: Iterable[int], drop_elements: bool = T
 
 
 # ---------------------------------------------------------------------- selecting
-def select_subnet(net: pandapowerNet, buses: Iterable[int], include_switch_buses: bool = False,
-                  include_results: bool = False,
-                  keep_everything_else: bool = False) -> pandapowerNet:
+def select_subnet(
+    net: pandapowerNet,
+    buses: Iterable[int],
+    include_switch_buses: bool = False,
+    include_results: bool = False,
+    keep_everything_else: bool = False,
+) -> pandapowerNet:
     """``pandapower.toolbox.select_subnet`` whose subnet keeps the droop units at its buses.
 
     Args:
@@ -215,10 +225,13 @@ def select_subnet(net: pandapowerNet, buses: Iterable[int], include_switch_buses
     follow.)
     """
     _check_droop_buses(net)
-    sub = pp_toolbox.select_subnet(_without_package_tables(net), buses,
-                                   include_switch_buses=include_switch_buses,
-                                   include_results=include_results,
-                                   keep_everything_else=keep_everything_else)
+    sub = pp_toolbox.select_subnet(
+        _without_package_tables(net),
+        buses,
+        include_switch_buses=include_switch_buses,
+        include_results=include_results,
+        keep_everything_else=keep_everything_else,
+    )
     if _has_droop(net):
         droop = net["droop"]
         sub["droop"] = droop[droop.bus.isin(sub.bus.index).values].copy()
@@ -231,11 +244,17 @@ def select_subnet(net: pandapowerNet, buses: Iterable[int], include_switch_buses
 
 
 # ---------------------------------------------------------------------- merging
-def merge_nets(net1: pandapowerNet, net2: pandapowerNet, validate: bool = False,
-               merge_results: bool = True, tol: float = 1e-9, std_prio_on_net1: bool = True,
-               return_net2_reindex_lookup: bool = False,
-               net2_reindex_log_level: str | None = "info",
-               **runpp_kwargs) -> pandapowerNet | tuple[pandapowerNet, dict]:
+def merge_nets(
+    net1: pandapowerNet,
+    net2: pandapowerNet,
+    validate: bool = False,
+    merge_results: bool = True,
+    tol: float = 1e-9,
+    std_prio_on_net1: bool = True,
+    return_net2_reindex_lookup: bool = False,
+    net2_reindex_log_level: str | None = "info",
+    **runpp_kwargs,
+) -> pandapowerNet | tuple[pandapowerNet, dict]:
     """``pandapower.toolbox.merge_nets`` that merges the droop tables too.
 
     The merged ``droop`` table holds net1's rows unchanged and then net2's rows with their
@@ -268,17 +287,29 @@ def merge_nets(net1: pandapowerNet, net2: pandapowerNet, validate: bool = False,
     _check_droop_buses(net1)
     _check_droop_buses(net2)
     merged, lookups = pp_toolbox.merge_nets(
-        _without_package_tables(net1), _without_package_tables(net2), validate=False,
-        merge_results=merge_results, tol=tol, std_prio_on_net1=std_prio_on_net1,
-        return_net2_reindex_lookup=True, net2_reindex_log_level=net2_reindex_log_level)
+        _without_package_tables(net1),
+        _without_package_tables(net2),
+        validate=False,
+        merge_results=merge_results,
+        tol=tol,
+        std_prio_on_net1=std_prio_on_net1,
+        return_net2_reindex_lookup=True,
+        net2_reindex_log_level=net2_reindex_log_level,
+    )
     d1 = net1["droop"] if _has_droop(net1) else empty_droop_table()
     d2 = net2["droop"].copy() if _has_droop(net2) else empty_droop_table()
     if len(d2):
         d2["bus"] = _mapped(d2.bus.values, lookups.get("bus", {}))
         clash = d2.index.isin(d1.index)
         if clash.any():
-            start = int(max(d1.index.max(), d2.index[~clash].max() if (~clash).any()
-                            else d1.index.max())) + 1
+            start = (
+                int(
+                    max(
+                        d1.index.max(), d2.index[~clash].max() if (~clash).any() else d1.index.max()
+                    )
+                )
+                + 1
+            )
             old = d2.index[clash]
             lookups["droop"] = {int(o): start + i for i, o in enumerate(old)}
             d2.index = pd.Index(_mapped(d2.index.values, lookups["droop"]))
@@ -292,8 +323,14 @@ def merge_nets(net1: pandapowerNet, net2: pandapowerNet, validate: bool = False,
     return merged
 
 
-def _validate_merge(net1: pandapowerNet, net2: pandapowerNet, merged: pandapowerNet,
-                    lookups: dict, tol: float, **runpp_kwargs) -> None:
+def _validate_merge(
+    net1: pandapowerNet,
+    net2: pandapowerNet,
+    merged: pandapowerNet,
+    lookups: dict,
+    tol: float,
+    **runpp_kwargs,
+) -> None:
     """Raise UserWarning (pandapower's exception for this check) if the merged net's
     islanded solution differs from the inputs'."""
     from pp_islanded.run import runpp_droop
@@ -307,13 +344,22 @@ def _validate_merge(net1: pandapowerNet, net2: pandapowerNet, merged: pandapower
     runpp_droop(check, **runpp_kwargs)
     bus2 = _mapped(solved[1].bus.index.values, lookups.get("bus", {}))
     droop2 = _mapped(solved[1].droop.index.values, lookups.get("droop", {}))
-    pairs = [(solved[0].bus.index.values, solved[0].res_bus, solved[0].droop.index.values,
-              solved[0].res_droop), (bus2, solved[1].res_bus, droop2, solved[1].res_droop)]
+    pairs = [
+        (
+            solved[0].bus.index.values,
+            solved[0].res_bus,
+            solved[0].droop.index.values,
+            solved[0].res_droop,
+        ),
+        (bus2, solved[1].res_bus, droop2, solved[1].res_droop),
+    ]
     dev = 0.0
     for bus, res_bus, droop, res_droop in pairs:
-        for got, want in ((check.res_bus.vm_pu.loc[bus], res_bus.vm_pu),
-                          (check.res_droop.p_mw.loc[droop], res_droop.p_mw),
-                          (check.res_droop.q_mvar.loc[droop], res_droop.q_mvar)):
+        for got, want in (
+            (check.res_bus.vm_pu.loc[bus], res_bus.vm_pu),
+            (check.res_droop.p_mw.loc[droop], res_droop.p_mw),
+            (check.res_droop.q_mvar.loc[droop], res_droop.q_mvar),
+        ):
             a, b = got.values.astype(float), want.values.astype(float)
             both_nan = np.isnan(a) & np.isnan(b)
             diff = np.where(both_nan, 0.0, np.abs(a - b))

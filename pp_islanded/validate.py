@@ -37,13 +37,22 @@ F_REF_BAND = (0.5, 1.5)
 #: Plausible band for vm_ref_pu [pu]: outside it the value is almost surely in kV or V.
 VM_REF_BAND = (0.5, 1.5)
 
-NUMERIC_DROOP_COLUMNS = ("mp_hz_per_mw", "nq_pu_per_mvar", "p_ref_mw", "q_ref_mvar",
-                         "f_ref_hz", "vm_ref_pu")
+NUMERIC_DROOP_COLUMNS = (
+    "mp_hz_per_mw",
+    "nq_pu_per_mvar",
+    "p_ref_mw",
+    "q_ref_mvar",
+    "f_ref_hz",
+    "vm_ref_pu",
+)
 
 #: Elements that islanded operation does not support yet: (table, why).
 _UNSUPPORTED = (
-    ("xward", "extended wards hold their internal bus voltage like a generator; they are not "
-              "supported in islands yet (use a ward and an impedance)"),
+    (
+        "xward",
+        "extended wards hold their internal bus voltage like a generator; they are not "
+        "supported in islands yet (use a ward and an impedance)",
+    ),
     ("dcline", "DC lines are not supported in islanded operation"),
     ("svc", "FACTS devices are not supported in islanded operation"),
     ("tcsc", "FACTS devices are not supported in islanded operation"),
@@ -63,30 +72,37 @@ def validate_options(options: dict) -> None:
         return DroopInputError(f"option '{name}': {problem}", table=None, row=None, column=name)
 
     if options["algorithm"] not in ALGORITHMS:
-        raise bad("algorithm", f"unknown algorithm {options['algorithm']!r}; "
-                               f"choose one of {ALGORITHMS}")
+        raise bad(
+            "algorithm", f"unknown algorithm {options['algorithm']!r}; choose one of {ALGORITHMS}"
+        )
     if options["init"] not in INITS:
         raise bad("init", f"unknown init {options['init']!r}; choose one of {INITS}")
     if options["trafo_model"] not in TRAFO_MODELS:
-        raise bad("trafo_model", f"unknown trafo_model {options['trafo_model']!r}; "
-                                 f"choose one of {TRAFO_MODELS}")
+        raise bad(
+            "trafo_model",
+            f"unknown trafo_model {options['trafo_model']!r}; choose one of {TRAFO_MODELS}",
+        )
     if not _is_positive_int(options["max_iteration"]):
-        raise bad("max_iteration", f"must be a positive integer, got "
-                                   f"{options['max_iteration']!r}")
+        raise bad("max_iteration", f"must be a positive integer, got {options['max_iteration']!r}")
     for name in ("tolerance_mva", "tol_p_mw", "tol_q_mvar", "tol_vm_pu"):
         value = options[name]
         if not isinstance(value, numbers.Real) or not np.isfinite(value) or value <= 0:
             raise bad(name, f"must be a finite number > 0, got {value!r}")
     if options["load_z_model"] not in LOAD_Z_MODELS:
-        raise bad("load_z_model", f"unknown load_z_model {options['load_z_model']!r}; "
-                                  f"choose one of {LOAD_Z_MODELS}")
+        raise bad(
+            "load_z_model",
+            f"unknown load_z_model {options['load_z_model']!r}; choose one of {LOAD_Z_MODELS}",
+        )
     k = options["k"]
     if not isinstance(k, numbers.Real) or not np.isfinite(k) or k < 1:
         raise bad("k", f"the damping factor must be a finite number >= 1, got {k!r}")
     secondary = options.get("secondary")
     if not (secondary is None or (isinstance(secondary, str) and secondary in SECONDARY_MODES)):
-        raise bad("secondary", f"unknown secondary control {secondary!r}; choose one of "
-                               f"{SECONDARY_MODES} (voltage restoration is not supported)")
+        raise bad(
+            "secondary",
+            f"unknown secondary control {secondary!r}; choose one of "
+            f"{SECONDARY_MODES} (voltage restoration is not supported)",
+        )
     if secondary is None and options.get("secondary_f_hz") is not None:
         raise bad("secondary_f_hz", "a frequency target needs secondary='frequency'")
 
@@ -100,18 +116,31 @@ def validate_net(net) -> pd.DataFrame:
     slack = _validate_grid_elements(net)
     if "droop" not in net or not isinstance(net["droop"], pd.DataFrame):
         if not slack:
-            raise input_error("droop", None, None, "the net has no droop table; add "
-                                                   "grid-forming units with "
-                                                   "pp_islanded.create_droop (or an in-service "
-                                                   "ext_grid for a grid-connected net)")
+            raise input_error(
+                "droop",
+                None,
+                None,
+                "the net has no droop table; add "
+                "grid-forming units with "
+                "pp_islanded.create_droop (or an in-service "
+                "ext_grid for a grid-connected net)",
+            )
         droop = empty_droop_table()
     else:
         droop = net["droop"]
     for column in DROOP_COLUMNS:
-        if column not in droop.columns and column not in LIMIT_COLUMNS \
-                and column not in VIRTUAL_IMPEDANCE_COLUMNS and column not in SECONDARY_COLUMNS:
-            raise input_error("droop", None, column, "required column is missing (a net "
-                                                     "saved by an older version?)")
+        if (
+            column not in droop.columns
+            and column not in LIMIT_COLUMNS
+            and column not in VIRTUAL_IMPEDANCE_COLUMNS
+            and column not in SECONDARY_COLUMNS
+        ):
+            raise input_error(
+                "droop",
+                None,
+                column,
+                "required column is missing (a net saved by an older version?)",
+            )
     if droop.index.has_duplicates:
         dup = droop.index[droop.index.duplicated()][0]
         raise input_error("droop", dup, None, "duplicate row index")
@@ -127,8 +156,9 @@ def validate_net(net) -> pd.DataFrame:
     flags = in_service.map(lambda v: isinstance(v, (bool, np.bool_))).values.astype(bool)
     if not flags.all():
         row = droop.index[~flags][0]
-        raise input_error("droop", row, "in_service", f"must be True or False, got "
-                                                      f"{in_service.at[row]!r}")
+        raise input_error(
+            "droop", row, "in_service", f"must be True or False, got {in_service.at[row]!r}"
+        )
     active = droop[in_service.values.astype(bool)]
 
     raw_bus = active.bus
@@ -137,56 +167,77 @@ def validate_net(net) -> pd.DataFrame:
     bad = is_bool | ~np.isfinite(bus_num.values) | (bus_num.values % 1 != 0)
     if bad.any():
         row = active.index[bad][0]
-        raise input_error("droop", row, "bus", f"must be an integer bus index, got "
-                                               f"{raw_bus.at[row]!r}")
+        raise input_error(
+            "droop", row, "bus", f"must be an integer bus index, got {raw_bus.at[row]!r}"
+        )
     bus_int = bus_num.values.astype(np.int64)
     exists = np.isin(bus_int, bus.index.values)
     if not exists.all():
         row = active.index[~exists][0]
-        raise input_error("droop", row, "bus", f"bus {bus_int[~exists][0]} does not exist in "
-                                               "net.bus")
+        raise input_error(
+            "droop", row, "bus", f"bus {bus_int[~exists][0]} does not exist in net.bus"
+        )
     bus_on = bus.in_service.reindex(bus_int).values.astype(bool)
     if not bus_on.all():
         row = active.index[~bus_on][0]
-        raise input_error("droop", row, "bus", f"bus {bus_int[~bus_on][0]} is out of service "
-                                               "(take the unit out of service too)")
+        raise input_error(
+            "droop",
+            row,
+            "bus",
+            f"bus {bus_int[~bus_on][0]} is out of service (take the unit out of service too)",
+        )
 
     numeric = {}
     for column in NUMERIC_DROOP_COLUMNS:
         raw = active[column]
         values = pd.to_numeric(raw, errors="coerce").astype(float).values
-        is_bool = raw.map(lambda v: isinstance(v, (bool, np.bool_))).values.astype(bool) \
-            if raw.dtype == object else np.zeros(len(raw), dtype=bool)
+        is_bool = (
+            raw.map(lambda v: isinstance(v, (bool, np.bool_))).values.astype(bool)
+            if raw.dtype == object
+            else np.zeros(len(raw), dtype=bool)
+        )
         bad = is_bool | ~np.isfinite(values)
         if bad.any():
             row = active.index[bad][0]
-            raise input_error("droop", row, column, f"must be a finite number, got "
-                                                    f"{raw.at[row]!r}")
+            raise input_error("droop", row, column, f"must be a finite number, got {raw.at[row]!r}")
         numeric[column] = values
     for column in ("mp_hz_per_mw", "nq_pu_per_mvar"):
         bad = numeric[column] < 0
         if bad.any():
             row = active.index[bad][0]
-            raise input_error("droop", row, column, f"droop gain must be >= 0 (0: the unit "
-                                                    f"holds f_ref_hz / vm_ref_pu), got "
-                                                    f"{numeric[column][bad][0]!r}")
+            raise input_error(
+                "droop",
+                row,
+                column,
+                f"droop gain must be >= 0 (0: the unit "
+                f"holds f_ref_hz / vm_ref_pu), got "
+                f"{numeric[column][bad][0]!r}",
+            )
     virtual = _validate_virtual_impedance(active)
     _validate_voltage_holding(active, bus_int, numeric, virtual)
     f_lo, f_hi = F_REF_BAND[0] * net.f_hz, F_REF_BAND[1] * net.f_hz
     bad = (numeric["f_ref_hz"] < f_lo) | (numeric["f_ref_hz"] > f_hi)
     if bad.any():
         row = active.index[bad][0]
-        raise input_error("droop", row, "f_ref_hz",
-                          f"{numeric['f_ref_hz'][bad][0]!r} Hz is outside the plausible band "
-                          f"[{f_lo:g}, {f_hi:g}] Hz ({F_REF_BAND[0]:g}..{F_REF_BAND[1]:g} x "
-                          "net.f_hz)")
+        raise input_error(
+            "droop",
+            row,
+            "f_ref_hz",
+            f"{numeric['f_ref_hz'][bad][0]!r} Hz is outside the plausible band "
+            f"[{f_lo:g}, {f_hi:g}] Hz ({F_REF_BAND[0]:g}..{F_REF_BAND[1]:g} x "
+            "net.f_hz)",
+        )
     vm = numeric["vm_ref_pu"]
     bad = (vm < VM_REF_BAND[0]) | (vm > VM_REF_BAND[1])
     if bad.any():
         row = active.index[bad][0]
-        raise input_error("droop", row, "vm_ref_pu",
-                          f"{vm[bad][0]!r} pu is outside the plausible band "
-                          f"[{VM_REF_BAND[0]:g}, {VM_REF_BAND[1]:g}] pu (a value in kV?)")
+        raise input_error(
+            "droop",
+            row,
+            "vm_ref_pu",
+            f"{vm[bad][0]!r} pu is outside the plausible band "
+            f"[{VM_REF_BAND[0]:g}, {VM_REF_BAND[1]:g}] pu (a value in kV?)",
+        )
 
     limits = _validate_limits(active)
     participation = _validate_participation(active)
@@ -196,18 +247,22 @@ def validate_net(net) -> pd.DataFrame:
         if table not in net or not len(net[table]):
             continue
         tab = net[table]
-        on = tab.in_service.values.astype(bool) if "in_service" in tab else np.ones(len(tab),
-                                                                                      bool)
+        on = tab.in_service.values.astype(bool) if "in_service" in tab else np.ones(len(tab), bool)
         if "bus" in tab:
             on &= np.isin(tab.bus.values, bus.index[bus.in_service.values])
         if on.any():
             raise input_error(table, tab.index[on][0], "in_service", why)
 
     if len(active) == 0 and not slack:
-        raise input_error("droop", None, "in_service", "no in-service droop unit: an "
-                                                       "islanded net needs at least one "
-                                                       "grid-forming unit per island (or an "
-                                                       "in-service ext_grid / slack gen)")
+        raise input_error(
+            "droop",
+            None,
+            "in_service",
+            "no in-service droop unit: an "
+            "islanded net needs at least one "
+            "grid-forming unit per island (or an "
+            "in-service ext_grid / slack gen)",
+        )
     out = active.copy()
     out["bus"] = bus_int
     for column, values in numeric.items():
@@ -220,9 +275,12 @@ def validate_net(net) -> pd.DataFrame:
     return out
 
 
-def _validate_voltage_holding(active: pd.DataFrame, bus_int: np.ndarray,
-                              numeric: dict[str, np.ndarray],
-                              virtual: dict[str, np.ndarray] | None = None) -> None:
+def _validate_voltage_holding(
+    active: pd.DataFrame,
+    bus_int: np.ndarray,
+    numeric: dict[str, np.ndarray],
+    virtual: dict[str, np.ndarray] | None = None,
+) -> None:
     """At most one unit with ``nq_pu_per_mvar = 0`` (it holds its bus at vm_ref_pu) per bus.
 
     Two at one bus with different vm_ref_pu contradict each other; two with the same
@@ -244,11 +302,14 @@ def _validate_voltage_holding(active: pd.DataFrame, bus_int: np.ndarray,
     i = int(hold[second[0]])
     j = int(hold[np.flatnonzero(bus_int[hold] == bus_int[i])[0]])
     vm_i, vm_j = numeric["vm_ref_pu"][i], numeric["vm_ref_pu"][j]
-    why = (f"holds bus {bus_int[i]} at vm_ref_pu = {vm_i:g} pu, row {active.index[j]!r} at "
-           f"{vm_j:g} pu: contradictory voltage set-points" if vm_i != vm_j else
-           f"a second unit with nq_pu_per_mvar = 0 at bus {bus_int[i]} (row "
-           f"{active.index[j]!r}): their reactive power split is undetermined; give one of "
-           "them nq_pu_per_mvar > 0 or merge them")
+    why = (
+        f"holds bus {bus_int[i]} at vm_ref_pu = {vm_i:g} pu, row {active.index[j]!r} at "
+        f"{vm_j:g} pu: contradictory voltage set-points"
+        if vm_i != vm_j
+        else f"a second unit with nq_pu_per_mvar = 0 at bus {bus_int[i]} (row "
+        f"{active.index[j]!r}): their reactive power split is undetermined; give one of "
+        "them nq_pu_per_mvar > 0 or merge them"
+    )
     raise input_error("droop", active.index[i], "nq_pu_per_mvar", why)
 
 
@@ -256,14 +317,18 @@ def _as_float(raw: pd.Series) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(values as float, given = not NaN/None, bad = given but boolean, non-numeric or
     +-inf) of a table column."""
     num = pd.to_numeric(raw, errors="coerce").astype(float).values
-    is_bool = raw.map(lambda v: isinstance(v, (bool, np.bool_))).values.astype(bool) \
-        if raw.dtype == object else np.zeros(len(raw), dtype=bool)
+    is_bool = (
+        raw.map(lambda v: isinstance(v, (bool, np.bool_))).values.astype(bool)
+        if raw.dtype == object
+        else np.zeros(len(raw), dtype=bool)
+    )
     given = raw.notna().values
     return num, given, is_bool | (given & ~np.isfinite(num))
 
 
-def _optional_nonnegative(active: pd.DataFrame, column: str, given_hint: str,
-                          negative: str) -> tuple[np.ndarray, np.ndarray]:
+def _optional_nonnegative(
+    active: pd.DataFrame, column: str, given_hint: str, negative: str
+) -> tuple[np.ndarray, np.ndarray]:
     """An optional float column of the in-service droop rows ``active``: NaN = not given,
     otherwise a finite number >= 0 (booleans, non-numeric values, +-inf and negative values
     raise a DroopInputError naming the row and ``column``; ``given_hint``, ``negative``:
@@ -281,8 +346,9 @@ def _optional_nonnegative(active: pd.DataFrame, column: str, given_hint: str,
         num, given, bad = _as_float(raw)
     if bad.any():
         row = active.index[bad][0]
-        raise input_error("droop", row, column, f"must be a finite number >= 0 {given_hint}, "
-                                                f"got {raw.at[row]!r}")
+        raise input_error(
+            "droop", row, column, f"must be a finite number >= 0 {given_hint}, got {raw.at[row]!r}"
+        )
     neg = given & (num < 0)
     if neg.any():
         row = active.index[neg][0]
@@ -306,11 +372,17 @@ def _validate_virtual_impedance(active: pd.DataFrame) -> dict[str, np.ndarray]:
         if column not in active.columns:
             values[column] = np.zeros(n)
             continue
-        what = ("a negative virtual resistance" if column == "r_virtual_ohm" else
-                "a negative (capacitive) virtual reactance")
+        what = (
+            "a negative virtual resistance"
+            if column == "r_virtual_ohm"
+            else "a negative (capacitive) virtual reactance"
+        )
         num, given = _optional_nonnegative(
-            active, column, "[ohm] or NaN (no virtual impedance)",
-            f"must be >= 0 ohm ({what} is not supported)")
+            active,
+            column,
+            "[ohm] or NaN (no virtual impedance)",
+            f"must be >= 0 ohm ({what} is not supported)",
+        )
         values[column] = np.where(given, num, 0.0)
     return values
 
@@ -338,8 +410,12 @@ def _validate_limits(active: pd.DataFrame) -> dict[str, np.ndarray]:
         num, given, bad = _as_float(raw)
         if bad.any():
             row = active.index[bad][0]
-            raise input_error("droop", row, column, f"must be a finite number or NaN (no "
-                                                    f"limit), got {raw.at[row]!r}")
+            raise input_error(
+                "droop",
+                row,
+                column,
+                f"must be a finite number or NaN (no limit), got {raw.at[row]!r}",
+            )
         values[column] = num
 
     def refuse(bad: np.ndarray, column: str, problem) -> None:
@@ -350,22 +426,36 @@ def _validate_limits(active: pd.DataFrame) -> dict[str, np.ndarray]:
     p_min, p_max = values["p_min_mw"], values["p_max_mw"]
     q_min, q_max = values["q_min_mvar"], values["q_max_mvar"]
     sn = values["sn_mva"]
-    refuse(p_min > p_max, "p_min_mw",
-           lambda i: f"p_min_mw = {p_min[i]:g} MW is greater than p_max_mw = {p_max[i]:g} MW")
-    refuse(q_min > q_max, "q_min_mvar",
-           lambda i: f"q_min_mvar = {q_min[i]:g} MVAr is greater than q_max_mvar = "
-                     f"{q_max[i]:g} MVAr")
-    refuse(sn <= 0, "sn_mva", lambda i: f"the apparent power rating must be > 0 MVA, got "
-                                        f"{sn[i]:g}")
+    refuse(
+        p_min > p_max,
+        "p_min_mw",
+        lambda i: f"p_min_mw = {p_min[i]:g} MW is greater than p_max_mw = {p_max[i]:g} MW",
+    )
+    refuse(
+        q_min > q_max,
+        "q_min_mvar",
+        lambda i: f"q_min_mvar = {q_min[i]:g} MVAr is greater than q_max_mvar = {q_max[i]:g} MVAr",
+    )
+    refuse(sn <= 0, "sn_mva", lambda i: f"the apparent power rating must be > 0 MVA, got {sn[i]:g}")
     q0 = np.fmax(np.fmax(q_min, -q_max), 0.0)  # smallest |Q| the Q limits allow
-    refuse(q0 > sn, "sn_mva", lambda i: f"{sn[i]:g} MVA is below the |Q| = {q0[i]:g} MVAr "
-                                        "that q_min_mvar / q_max_mvar demand")
+    refuse(
+        q0 > sn,
+        "sn_mva",
+        lambda i: (
+            f"{sn[i]:g} MVA is below the |Q| = {q0[i]:g} MVAr that q_min_mvar / q_max_mvar demand"
+        ),
+    )
     with np.errstate(invalid="ignore"):
         p_cap = np.sqrt(sn * sn - q0 * q0)
-    refuse((p_min > p_cap) | (p_max < -p_cap), "sn_mva",
-           lambda i: f"{sn[i]:g} MVA leaves no active power within [p_min_mw, p_max_mw] = "
-                     f"[{p_min[i]:g}, {p_max[i]:g}] MW (|P| <= {p_cap[i]:.6g} MW with the "
-                     "Q limits)")
+    refuse(
+        (p_min > p_cap) | (p_max < -p_cap),
+        "sn_mva",
+        lambda i: (
+            f"{sn[i]:g} MVA leaves no active power within [p_min_mw, p_max_mw] = "
+            f"[{p_min[i]:g}, {p_max[i]:g}] MW (|P| <= {p_cap[i]:.6g} MW with the "
+            "Q limits)"
+        ),
+    )
     return values
 
 
@@ -383,8 +473,9 @@ def _validate_participation(active: pd.DataFrame) -> np.ndarray:
     n = len(active)
     if "participation" not in active.columns:
         return np.full(n, np.nan)
-    num, _ = _optional_nonnegative(active, "participation", "or NaN (weight 1/mp)",
-                                   "must be >= 0 (0: the unit takes no part)")
+    num, _ = _optional_nonnegative(
+        active, "participation", "or NaN (weight 1/mp)", "must be >= 0 (0: the unit takes no part)"
+    )
     return num
 
 
@@ -404,9 +495,11 @@ def secondary_targets(options: dict, n_island: int, f_nom: float) -> np.ndarray:
     Raises:
         DroopInputError: naming the option ``secondary_f_hz``.
     """
+
     def bad(problem):
-        return DroopInputError(f"option 'secondary_f_hz': {problem}", table=None, row=None,
-                               column="secondary_f_hz")
+        return DroopInputError(
+            f"option 'secondary_f_hz': {problem}", table=None, row=None, column="secondary_f_hz"
+        )
 
     out = np.full(n_island, np.nan)
     if options.get("secondary") is None:
@@ -419,31 +512,41 @@ def secondary_targets(options: dict, n_island: int, f_nom: float) -> np.ndarray:
     elif isinstance(value, dict):
         out[:] = f_nom
         for key, v in value.items():
-            if isinstance(key, (bool, np.bool_)) or not isinstance(key, numbers.Integral) \
-                    or not 0 <= int(key) < n_island:
-                raise bad(f"{key!r} is not an island number (0..{n_island - 1}, "
-                          f"net.res_island order)")
+            if (
+                isinstance(key, (bool, np.bool_))
+                or not isinstance(key, numbers.Integral)
+                or not 0 <= int(key) < n_island
+            ):
+                raise bad(
+                    f"{key!r} is not an island number (0..{n_island - 1}, net.res_island order)"
+                )
             if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Real):
                 raise bad(f"island {key!r}: must be a number [Hz] or NaN, got {v!r}")
             out[int(key)] = float(v)
     elif isinstance(value, (list, tuple, np.ndarray, pd.Series)):
         seq = list(value)
         if len(seq) != n_island:
-            raise bad(f"{len(seq)} values for {n_island} energised island(s); give one per "
-                      f"island (net.res_island order), a single number or a mapping")
+            raise bad(
+                f"{len(seq)} values for {n_island} energised island(s); give one per "
+                f"island (net.res_island order), a single number or a mapping"
+            )
         for i, v in enumerate(seq):
             if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Real):
                 raise bad(f"island {i}: must be a number [Hz] or NaN, got {v!r}")
             out[i] = float(v)
     else:
-        raise bad(f"must be None, a number [Hz], a sequence (one per island) or a mapping "
-                  f"{{island: Hz}}, got {value!r}")
+        raise bad(
+            f"must be None, a number [Hz], a sequence (one per island) or a mapping "
+            f"{{island: Hz}}, got {value!r}"
+        )
     lo, hi = F_REF_BAND[0] * f_nom, F_REF_BAND[1] * f_nom
     wrong = np.isinf(out) | (np.isfinite(out) & ((out < lo) | (out > hi)))
     if wrong.any():
         i = int(np.flatnonzero(wrong)[0])
-        raise bad(f"island {i}: {out[i]!r} Hz is outside the plausible band [{lo:g}, {hi:g}] "
-                  f"Hz ({F_REF_BAND[0]:g}..{F_REF_BAND[1]:g} x net.f_hz)")
+        raise bad(
+            f"island {i}: {out[i]!r} Hz is outside the plausible band [{lo:g}, {hi:g}] "
+            f"Hz ({F_REF_BAND[0]:g}..{F_REF_BAND[1]:g} x net.f_hz)"
+        )
     return out
 
 
@@ -462,47 +565,59 @@ def _validate_load_dependency(net) -> None:
     bad = ~np.isfinite(as_float) | (as_float != np.round(as_float))
     if bad.any():
         row = table.index[np.flatnonzero(bad)[0]]
-        raise input_error("load_dependency", row, "load",
-                          f"must be an integer load index, got {raw.at[row]!r}")
+        raise input_error(
+            "load_dependency", row, "load", f"must be an integer load index, got {raw.at[row]!r}"
+        )
     loads = as_float.astype(np.int64)
     missing = ~np.isin(loads, net.load.index.values)
     if missing.any():
         i = int(np.flatnonzero(missing)[0])
-        raise input_error("load_dependency", table.index[i], "load",
-                          f"load {loads[i]} does not exist in net.load")
+        raise input_error(
+            "load_dependency", table.index[i], "load", f"load {loads[i]} does not exist in net.load"
+        )
     dup = pd.Index(loads).duplicated()
     if dup.any():
         i = int(np.flatnonzero(dup)[0])
         first = table.index[int(np.flatnonzero(loads == loads[i])[0])]
         first = first.item() if isinstance(first, np.generic) else first
-        raise input_error("load_dependency", table.index[i], "load",
-                          f"load {loads[i]} already has a dependency (row {first!r}): at "
-                          "most one row per load")
+        raise input_error(
+            "load_dependency",
+            table.index[i],
+            "load",
+            f"load {loads[i]} already has a dependency (row {first!r}): at most one row per load",
+        )
     for column in ("vm_exponent_p", "vm_exponent_q", "kpf", "kqf"):
         values = pd.to_numeric(table[column], errors="coerce").values.astype(float)
         bad = ~np.isfinite(values)
         if bad.any():
             row = table.index[np.flatnonzero(bad)[0]]
-            raise input_error("load_dependency", row, column,
-                              f"must be a finite number, got {table[column].at[row]!r}")
+            raise input_error(
+                "load_dependency",
+                row,
+                column,
+                f"must be a finite number, got {table[column].at[row]!r}",
+            )
 
 
-def _numeric(table: str, tab: pd.DataFrame, column: str, *, positive: bool = False,
-             allow_nan: bool = False) -> np.ndarray:
+def _numeric(
+    table: str, tab: pd.DataFrame, column: str, *, positive: bool = False, allow_nan: bool = False
+) -> np.ndarray:
     """``tab[column]`` as floats; refuses non-numeric, booleans, +-inf, NaN (unless
     ``allow_nan``) and, with ``positive``, values <= 0, naming table, row and column."""
     raw = tab[column]
     values = pd.to_numeric(raw, errors="coerce").astype(float).values
-    is_bool = raw.map(lambda v: isinstance(v, (bool, np.bool_))).values.astype(bool) \
-        if raw.dtype == object else np.zeros(len(raw), dtype=bool)
+    is_bool = (
+        raw.map(lambda v: isinstance(v, (bool, np.bool_))).values.astype(bool)
+        if raw.dtype == object
+        else np.zeros(len(raw), dtype=bool)
+    )
     given = raw.notna().values
     bad = is_bool | (given & ~np.isfinite(values)) | (~given & (not allow_nan))
     if positive:
         bad |= np.isfinite(values) & (values <= 0)
     if bad.any():
         row = tab.index[bad][0]
-        what = "a finite number" + (" > 0" if positive else "") + (" or NaN" if allow_nan
-                                                                    else "")
+        what = "a finite number" + (" > 0" if positive else "") + (" or NaN" if allow_nan else "")
         raise input_error(table, row, column, f"must be {what}, got {raw.at[row]!r}")
     return values
 
@@ -531,8 +646,9 @@ def _validate_grid_elements(net) -> bool:
         flags = tab.in_service.map(lambda v: isinstance(v, (bool, np.bool_))).values
         if not flags.astype(bool).all():
             row = tab.index[~flags.astype(bool)][0]
-            raise input_error(table, row, "in_service", f"must be True or False, got "
-                                                        f"{tab.in_service.at[row]!r}")
+            raise input_error(
+                table, row, "in_service", f"must be True or False, got {tab.in_service.at[row]!r}"
+            )
         on = tab.in_service.values.astype(bool) & np.isin(tab.bus.values, live_bus)
         return tab[on]
 
@@ -547,14 +663,20 @@ def _validate_grid_elements(net) -> bool:
         _numeric("gen", gen, "vm_pu", positive=True)
         if "scaling" in gen:
             _numeric("gen", gen, "scaling")
-        lims = {c: _numeric("gen", gen, c, allow_nan=True) if c in gen
-                else np.full(len(gen), np.nan) for c in ("min_q_mvar", "max_q_mvar")}
+        lims = {
+            c: _numeric("gen", gen, c, allow_nan=True) if c in gen else np.full(len(gen), np.nan)
+            for c in ("min_q_mvar", "max_q_mvar")
+        }
         bad = lims["min_q_mvar"] > lims["max_q_mvar"]
         if bad.any():
             row = gen.index[bad][0]
-            raise input_error("gen", row, "min_q_mvar",
-                              f"min_q_mvar = {lims['min_q_mvar'][bad][0]:g} MVAr is greater "
-                              f"than max_q_mvar = {lims['max_q_mvar'][bad][0]:g} MVAr")
+            raise input_error(
+                "gen",
+                row,
+                "min_q_mvar",
+                f"min_q_mvar = {lims['min_q_mvar'][bad][0]:g} MVAr is greater "
+                f"than max_q_mvar = {lims['max_q_mvar'][bad][0]:g} MVAr",
+            )
         if "slack" in gen:
             slack_gen = bool(gen.slack.fillna(False).astype(bool).any())
     return bool(len(eg)) or slack_gen

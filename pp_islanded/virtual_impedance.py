@@ -107,8 +107,9 @@ def virtual_impedances(net, droop: pd.DataFrame) -> VirtualImpedances | None:
         return None
     bus = droop.bus.values.astype(np.int64)[unit]
     z_base = net.bus.vn_kv.loc[bus].values.astype(float) ** 2 / float(net.sn_mva)
-    return VirtualImpedances(unit=unit, terminal_pp=bus, r_pu=r[unit] / z_base,
-                             x_pu=x[unit] / z_base)
+    return VirtualImpedances(
+        unit=unit, terminal_pp=bus, r_pu=r[unit] / z_base, x_pu=x[unit] / z_base
+    )
 
 
 def append_internal_buses(net, ppc: dict, vi: VirtualImpedances) -> None:
@@ -150,13 +151,16 @@ def locate_in_ppci(ppci: dict, vi: VirtualImpedances) -> None:
     vi.bus = vi.n_active + np.arange(n)
     vi.branch = ppci["branch"].shape[0] - n + np.arange(n)
     br = ppci["branch"]
-    if not (np.array_equal(br[vi.branch, F_BUS].real.astype(np.int64), vi.bus)
-            and np.all(br[vi.branch, BR_X].real == vi.x_pu)):
+    if not (
+        np.array_equal(br[vi.branch, F_BUS].real.astype(np.int64), vi.bus)
+        and np.all(br[vi.branch, BR_X].real == vi.x_pu)
+    ):
         raise RuntimeError("internal error: virtual impedance branches not found in ppci")
 
 
-def terminal_power(model, V: np.ndarray, f_island: np.ndarray, p: np.ndarray,
-                   q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def terminal_power(
+    model, V: np.ndarray, f_island: np.ndarray, p: np.ndarray, q: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Injection (P, Q) [pu] of every droop unit at its terminal bus.
 
     ``p``, ``q`` are the units' internal powers (the droop laws'); for a unit with a
@@ -220,12 +224,23 @@ def add_to_working_net(work, model, sn_mva: float) -> np.ndarray:
         return out
     index = out[vi.bus]
     vn = work.bus.vn_kv.loc[vi.terminal_pp].values.astype(float)
-    pp.create_buses(work, len(vi), vn, index=index,
-                    name=[f"droop {d} internal" for d in model.droop_index[vi.unit]])
+    pp.create_buses(
+        work,
+        len(vi),
+        vn,
+        index=index,
+        name=[f"droop {d} internal" for d in model.droop_index[vi.unit]],
+    )
     for j in range(len(vi)):
-        pp.create_impedance(work, int(vi.terminal_pp[j]), int(index[j]),
-                            rft_pu=float(vi.r_pu[j]), xft_pu=float(vi.x_pu[j]),
-                            sn_mva=sn_mva, rtf_pu=float(vi.r_pu[j]),
-                            xtf_pu=float(vi.x_pu[j]),
-                            name=f"droop {model.droop_index[vi.unit[j]]} virtual impedance")
+        pp.create_impedance(
+            work,
+            int(vi.terminal_pp[j]),
+            int(index[j]),
+            rft_pu=float(vi.r_pu[j]),
+            xft_pu=float(vi.x_pu[j]),
+            sn_mva=sn_mva,
+            rtf_pu=float(vi.r_pu[j]),
+            xtf_pu=float(vi.x_pu[j]),
+            name=f"droop {model.droop_index[vi.unit[j]]} virtual impedance",
+        )
     return out

@@ -14,10 +14,12 @@ import pp_islanded as ppi
 
 # hypothesis profiles of the property tests: "ci" (default) keeps the run short,
 # HYPOTHESIS_PROFILE=thorough draws many more cases for local use
-settings.register_profile("ci", max_examples=10, deadline=None,
-                          suppress_health_check=[HealthCheck.too_slow])
-settings.register_profile("thorough", max_examples=300, deadline=None,
-                          suppress_health_check=[HealthCheck.too_slow])
+settings.register_profile(
+    "ci", max_examples=10, deadline=None, suppress_health_check=[HealthCheck.too_slow]
+)
+settings.register_profile(
+    "thorough", max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow]
+)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 
@@ -29,31 +31,64 @@ def meshed_mv_lv_net(trafo_model_ratio: bool = False) -> pp.pandapowerNet:
     mv = [pp.create_bus(net, 20.0, name=f"MV{i}") for i in range(5)]
     lv = [pp.create_bus(net, 0.4, name=f"LV{i}") for i in range(4)]
     for a, b, km in [(0, 1, 2.0), (1, 2, 1.5), (2, 3, 2.5), (3, 4, 1.0), (4, 0, 3.0), (1, 3, 2.0)]:
-        pp.create_line_from_parameters(net, mv[a], mv[b], km, r_ohm_per_km=0.161,
-                                       x_ohm_per_km=0.117, c_nf_per_km=273.0, max_i_ka=0.36)
-    pp.create_transformer_from_parameters(net, mv[2], lv[0], sn_mva=0.63, vn_hv_kv=20.0,
-                                          vn_lv_kv=0.4, vkr_percent=1.2, vk_percent=6.0,
-                                          pfe_kw=1.4, i0_percent=0.8, shift_degree=150.0)
+        pp.create_line_from_parameters(
+            net,
+            mv[a],
+            mv[b],
+            km,
+            r_ohm_per_km=0.161,
+            x_ohm_per_km=0.117,
+            c_nf_per_km=273.0,
+            max_i_ka=0.36,
+        )
+    pp.create_transformer_from_parameters(
+        net,
+        mv[2],
+        lv[0],
+        sn_mva=0.63,
+        vn_hv_kv=20.0,
+        vn_lv_kv=0.4,
+        vkr_percent=1.2,
+        vk_percent=6.0,
+        pfe_kw=1.4,
+        i0_percent=0.8,
+        shift_degree=150.0,
+    )
     for a, b in [(0, 1), (1, 2), (2, 3)]:
-        pp.create_line_from_parameters(net, lv[a], lv[b], 0.1, r_ohm_per_km=0.206,
-                                       x_ohm_per_km=0.080, c_nf_per_km=210.0, max_i_ka=0.27)
+        pp.create_line_from_parameters(
+            net,
+            lv[a],
+            lv[b],
+            0.1,
+            r_ohm_per_km=0.206,
+            x_ohm_per_km=0.080,
+            c_nf_per_km=210.0,
+            max_i_ka=0.27,
+        )
     pp.create_load(net, mv[1], p_mw=0.8, q_mvar=0.25)
-    pp.create_load(net, mv[3], p_mw=0.6, q_mvar=0.2, const_z_p_percent=40,
-                   const_i_q_percent=30)
+    pp.create_load(net, mv[3], p_mw=0.6, q_mvar=0.2, const_z_p_percent=40, const_i_q_percent=30)
     pp.create_load(net, mv[3], p_mw=0.3, q_mvar=0.05)  # mixes with the ZIP load at MV3
     pp.create_load(net, mv[4], p_mw=0.5, q_mvar=0.1, const_i_p_percent=100)
     pp.create_load(net, lv[2], p_mw=0.12, q_mvar=0.04)
-    pp.create_load(net, lv[3], p_mw=0.10, q_mvar=0.03, const_z_p_percent=100,
-                   const_z_q_percent=100)
+    pp.create_load(net, lv[3], p_mw=0.10, q_mvar=0.03, const_z_p_percent=100, const_z_q_percent=100)
     pp.create_sgen(net, lv[1], p_mw=0.05, q_mvar=0.0)
     pp.create_shunt(net, mv[4], q_mvar=-0.3, p_mw=0.001)  # capacitor bank
     pp.create_shunt(net, mv[0], q_mvar=0.1)  # reactor
-    ppi.create_droop(net, mv[0], mp_hz_per_mw=0.5, nq_pu_per_mvar=0.05, f_ref_hz=50.5,
-                     name="G0")
-    ppi.create_droop(net, mv[2], mp_hz_per_mw=0.8, nq_pu_per_mvar=0.08, p_ref_mw=0.2,
-                     q_ref_mvar=0.05, f_ref_hz=50.3, vm_ref_pu=1.02, name="G1")
-    ppi.create_droop(net, lv[3], mp_hz_per_mw=4.0, nq_pu_per_mvar=0.5, f_ref_hz=50.2,
-                     vm_ref_pu=1.01, name="G2")
+    ppi.create_droop(net, mv[0], mp_hz_per_mw=0.5, nq_pu_per_mvar=0.05, f_ref_hz=50.5, name="G0")
+    ppi.create_droop(
+        net,
+        mv[2],
+        mp_hz_per_mw=0.8,
+        nq_pu_per_mvar=0.08,
+        p_ref_mw=0.2,
+        q_ref_mvar=0.05,
+        f_ref_hz=50.3,
+        vm_ref_pu=1.02,
+        name="G1",
+    )
+    ppi.create_droop(
+        net, lv[3], mp_hz_per_mw=4.0, nq_pu_per_mvar=0.5, f_ref_hz=50.2, vm_ref_pu=1.01, name="G2"
+    )
     return net
 
 
@@ -89,8 +124,7 @@ def input_tables_json(net) -> str:
     """The net without results and private keys, as pandapower JSON (for 'unchanged')."""
     clean = pp.create_empty_network()
     for key in net.keys():
-        if key.startswith("res_") or key.startswith("_") or key in ("converged",
-                                                                     "OPF_converged"):
+        if key.startswith("res_") or key.startswith("_") or key in ("converged", "OPF_converged"):
             continue
         clean[key] = net[key]
     return json.dumps(json.loads(pp.to_json(clean)), sort_keys=True)

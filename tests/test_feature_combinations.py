@@ -25,16 +25,18 @@ def combined_net(pcc_closed: bool, gen: bool) -> pp.pandapowerNet:
     net.load["const_z_p_percent"] = 50.0
     net.load["const_z_q_percent"] = 50.0
     if gen:
-        pp.create_gen(net, GEN_BUS, p_mw=0.02, vm_pu=GEN_VM, min_q_mvar=-0.01,
-                      max_q_mvar=0.01)
+        pp.create_gen(net, GEN_BUS, p_mw=0.02, vm_pu=GEN_VM, min_q_mvar=-0.01, max_q_mvar=0.01)
     return net
 
 
 OPTIONS = dict(secondary="frequency", load_z_model="series_rl", enforce_q_lims=True)
 
 
-@pytest.fixture(scope="module", params=[(True, True), (False, False), (False, True)],
-                ids=["grid-connected+gen", "islanded", "islanded+gen"])
+@pytest.fixture(
+    scope="module",
+    params=[(True, True), (False, False), (False, True)],
+    ids=["grid-connected+gen", "islanded", "islanded+gen"],
+)
 def solved(request):
     closed, gen = request.param
     out = {}
@@ -54,8 +56,7 @@ def test_algorithms_agree(solved):
     np.testing.assert_allclose(b.res_island.f_hz, a.res_island.f_hz, rtol=0, atol=1e-6)
     np.testing.assert_allclose(b.res_bus.vm_pu, a.res_bus.vm_pu, rtol=0, atol=1e-6)
     for column in ("p_mw", "q_mvar", "p_internal_mw", "vm_internal_pu", "p_shift_mw"):
-        np.testing.assert_allclose(b.res_droop[column], a.res_droop[column], rtol=0,
-                                   atol=1e-6)
+        np.testing.assert_allclose(b.res_droop[column], a.res_droop[column], rtol=0, atol=1e-6)
     np.testing.assert_allclose(b.res_load.q_mvar, a.res_load.q_mvar, rtol=0, atol=1e-6)
 
 
@@ -85,14 +86,18 @@ def test_each_feature_holds(solved, algorithm):
     # S_int - |I|^2 Z_v (reactive: Q_t < Q_int)
     d, r = net.droop, net.res_droop
     np.testing.assert_allclose(
-        r.vm_internal_pu, d.vm_ref_pu - d.nq_pu_per_mvar * (r.q_internal_mvar - d.q_ref_mvar),
-        rtol=0, atol=1e-7)
+        r.vm_internal_pu,
+        d.vm_ref_pu - d.nq_pu_per_mvar * (r.q_internal_mvar - d.q_ref_mvar),
+        rtol=0,
+        atol=1e-7,
+    )
     assert np.all(r.q_mvar < r.q_internal_mvar)
     # series R-L loads below/at f_nom: at 50 Hz they draw exactly the |V|^2 law
     vm = net.res_bus.vm_pu.loc[net.load.bus].values
     p0 = net.load.p_mw.values * net.load.scaling.values
-    np.testing.assert_allclose(net.res_load.p_mw.values, p0 * (0.5 + 0.5 * vm ** 2), rtol=0,
-                               atol=1e-9)
+    np.testing.assert_allclose(
+        net.res_load.p_mw.values, p0 * (0.5 + 0.5 * vm**2), rtol=0, atol=1e-9
+    )
     if gen:
         q = net.res_gen.q_mvar.iloc[0]
         at_limit = abs(abs(q) - 0.01) < 1e-9

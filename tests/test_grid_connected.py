@@ -34,21 +34,34 @@ def solve(net, algorithm="newton", **kwargs):
 
 def assert_same_as_pandapower(ref, got, atol=1e-8):
     np.testing.assert_allclose(got.res_bus.vm_pu, ref.res_bus.vm_pu, atol=atol, rtol=0)
-    np.testing.assert_allclose(got.res_bus.va_degree, ref.res_bus.va_degree, atol=1e3 * atol,
-                               rtol=0)
-    np.testing.assert_allclose(got.res_bus[["p_mw", "q_mvar"]], ref.res_bus[["p_mw", "q_mvar"]],
-                               atol=1e3 * atol, rtol=0)
+    np.testing.assert_allclose(
+        got.res_bus.va_degree, ref.res_bus.va_degree, atol=1e3 * atol, rtol=0
+    )
+    np.testing.assert_allclose(
+        got.res_bus[["p_mw", "q_mvar"]], ref.res_bus[["p_mw", "q_mvar"]], atol=1e3 * atol, rtol=0
+    )
     for table in ("res_ext_grid", "res_gen"):
         if len(ref[table]):
-            np.testing.assert_allclose(got[table][["p_mw", "q_mvar"]],
-                                       ref[table][["p_mw", "q_mvar"]], atol=1e3 * atol, rtol=0)
+            np.testing.assert_allclose(
+                got[table][["p_mw", "q_mvar"]],
+                ref[table][["p_mw", "q_mvar"]],
+                atol=1e3 * atol,
+                rtol=0,
+            )
     if len(ref.res_gen):
-        np.testing.assert_allclose(got.res_gen[["vm_pu", "va_degree"]],
-                                   ref.res_gen[["vm_pu", "va_degree"]], atol=1e3 * atol, rtol=0)
+        np.testing.assert_allclose(
+            got.res_gen[["vm_pu", "va_degree"]],
+            ref.res_gen[["vm_pu", "va_degree"]],
+            atol=1e3 * atol,
+            rtol=0,
+        )
     if len(ref.res_line):
-        np.testing.assert_allclose(got.res_line[["p_from_mw", "q_to_mvar", "i_ka"]],
-                                   ref.res_line[["p_from_mw", "q_to_mvar", "i_ka"]],
-                                   atol=1e3 * atol, rtol=0)
+        np.testing.assert_allclose(
+            got.res_line[["p_from_mw", "q_to_mvar", "i_ka"]],
+            ref.res_line[["p_from_mw", "q_to_mvar", "i_ka"]],
+            atol=1e3 * atol,
+            rtol=0,
+        )
 
 
 def q_limited_case30():
@@ -61,16 +74,28 @@ def zip_case9():
     """ZIP loads at a gen bus and at the ext_grid bus (the gens' Q must count them at their
     real voltage, as pandapower does)."""
     net = pn.case9()
-    pp.create_load(net, net.gen.bus.iloc[0], p_mw=20, q_mvar=10, const_z_p_percent=50,
-                   const_z_q_percent=50)
-    pp.create_load(net, net.ext_grid.bus.iloc[0], p_mw=20, q_mvar=10, const_i_p_percent=50,
-                   const_i_q_percent=50)
+    pp.create_load(
+        net, net.gen.bus.iloc[0], p_mw=20, q_mvar=10, const_z_p_percent=50, const_z_q_percent=50
+    )
+    pp.create_load(
+        net,
+        net.ext_grid.bus.iloc[0],
+        p_mw=20,
+        q_mvar=10,
+        const_i_p_percent=50,
+        const_i_q_percent=50,
+    )
     return net
 
 
-PLAIN_NETS = {"example_simple": pn.example_simple, "case9": pn.case9, "case14": pn.case14,
-              "case30_q_limited": q_limited_case30, "mv_oberrhein": pn.mv_oberrhein,
-              "case9_zip": zip_case9}
+PLAIN_NETS = {
+    "example_simple": pn.example_simple,
+    "case9": pn.case9,
+    "case14": pn.case14,
+    "case30_q_limited": q_limited_case30,
+    "mv_oberrhein": pn.mv_oberrhein,
+    "case9_zip": zip_case9,
+}
 
 
 # ---------------------------------------------------------------- plain pandapower nets
@@ -87,8 +112,11 @@ def test_plain_pandapower_net_equals_runpp(name, enforce_q_lims, algorithm):
     assert_same_as_pandapower(ref, got)
     assert got.res_island.grid_connected.all()
     assert (got.res_island.f_hz == net.f_hz).all()
-    np.testing.assert_allclose(got.res_island.p_grid_mw.sum(), ref.res_ext_grid.p_mw.sum()
-                               + ref.res_gen.p_mw[ref.gen.slack].sum(), atol=1e-6)
+    np.testing.assert_allclose(
+        got.res_island.p_grid_mw.sum(),
+        ref.res_ext_grid.p_mw.sum() + ref.res_gen.p_mw[ref.gen.slack].sum(),
+        atol=1e-6,
+    )
 
 
 def test_q_limits_bind_in_the_reference_case():
@@ -134,10 +162,12 @@ def test_units_follow_their_laws_at_grid_frequency(grid_cigre, algorithm):
     isl = net.res_island.iloc[0]
     assert isl.grid_connected and isl.f_hz == grid_cigre.f_hz
     d, r = grid_cigre.droop, net.res_droop
-    np.testing.assert_allclose(r.p_mw, d.p_ref_mw + (d.f_ref_hz - 50.0) / d.mp_hz_per_mw,
-                               rtol=1e-12)
-    np.testing.assert_allclose(r.q_mvar, d.q_ref_mvar + (d.vm_ref_pu - r.vm_pu)
-                               / d.nq_pu_per_mvar, atol=1e-8)
+    np.testing.assert_allclose(
+        r.p_mw, d.p_ref_mw + (d.f_ref_hz - 50.0) / d.mp_hz_per_mw, rtol=1e-12
+    )
+    np.testing.assert_allclose(
+        r.q_mvar, d.q_ref_mvar + (d.vm_ref_pu - r.vm_pu) / d.nq_pu_per_mvar, atol=1e-8
+    )
     # the ext_grid supplies the rest: load + losses - units
     p_eg = net.res_ext_grid.p_mw.iloc[0]
     np.testing.assert_allclose(p_eg, isl.p_load_mw + isl.p_loss_mw - r.p_mw.sum(), atol=1e-8)
@@ -149,18 +179,24 @@ def test_newton_and_nested_agree_grid_connected(grid_cigre):
     a, b = solve(grid_cigre, "newton"), solve(grid_cigre, "nested")
     np.testing.assert_allclose(a.res_bus.vm_pu, b.res_bus.vm_pu, atol=1e-8)
     np.testing.assert_allclose(a.res_bus.va_degree, b.res_bus.va_degree, atol=1e-6)
-    np.testing.assert_allclose(a.res_droop[["p_mw", "q_mvar"]], b.res_droop[["p_mw", "q_mvar"]],
-                               atol=1e-8)
-    np.testing.assert_allclose(a.res_ext_grid[["p_mw", "q_mvar"]],
-                               b.res_ext_grid[["p_mw", "q_mvar"]], atol=1e-8)
+    np.testing.assert_allclose(
+        a.res_droop[["p_mw", "q_mvar"]], b.res_droop[["p_mw", "q_mvar"]], atol=1e-8
+    )
+    np.testing.assert_allclose(
+        a.res_ext_grid[["p_mw", "q_mvar"]], b.res_ext_grid[["p_mw", "q_mvar"]], atol=1e-8
+    )
     assert len(a.res_droop_history) - 1 <= 4  # Newton: quadratic, few steps
 
 
 def test_frozen_units_as_sgens_give_the_same_voltages(grid_cigre):
     net = solve(grid_cigre)
     frozen = copy.deepcopy(grid_cigre)
-    pp.create_sgens(frozen, grid_cigre.droop.bus.values, p_mw=net.res_droop.p_mw.values,
-                    q_mvar=net.res_droop.q_mvar.values)
+    pp.create_sgens(
+        frozen,
+        grid_cigre.droop.bus.values,
+        p_mw=net.res_droop.p_mw.values,
+        q_mvar=net.res_droop.q_mvar.values,
+    )
     del frozen["droop"]
     pp.runpp(frozen, tolerance_mva=1e-11)
     np.testing.assert_allclose(frozen.res_bus.vm_pu, net.res_bus.vm_pu, atol=1e-9)
@@ -185,9 +221,11 @@ def test_pcc_transition(grid_cigre, algorithm):
     np.testing.assert_allclose(f_island, study.res_island.f_hz.iloc[0], atol=1e-9)
     assert f_island < 50.0 - 0.5  # the units now carry the whole load: f drops
     np.testing.assert_allclose(islanded.res_droop.p_mw, study.res_droop.p_mw, atol=1e-8)
-    np.testing.assert_allclose(islanded.res_droop.p_mw.sum(),
-                               study.res_island.p_load_mw.iloc[0]
-                               + study.res_island.p_loss_mw.iloc[0], atol=2e-7)  # tol_p_mw
+    np.testing.assert_allclose(
+        islanded.res_droop.p_mw.sum(),
+        study.res_island.p_load_mw.iloc[0] + study.res_island.p_loss_mw.iloc[0],
+        atol=2e-7,
+    )  # tol_p_mw
     assert (islanded.res_droop.p_mw > connected.res_droop.p_mw + 1e-3).all()
     np.testing.assert_allclose(islanded.res_ext_grid.p_mw, 0.0, atol=1e-9)  # unloaded
     assert islanded.res_island.p_grid_mw.iloc[0] == 0.0
@@ -255,8 +293,9 @@ def test_pv_gen_in_a_droop_island_newton_and_nested_agree(cigre_with_gen, cigre)
     assert a.res_island.f_hz.iloc[0] > solve(cigre).res_island.f_hz.iloc[0] + 0.1
     # the bus balance: droop units + gen = load + losses
     isl = a.res_island.iloc[0]
-    np.testing.assert_allclose(isl.p_droop_mw + a.res_gen.p_mw.sum(),
-                               isl.p_load_mw + isl.p_loss_mw, atol=1e-9)
+    np.testing.assert_allclose(
+        isl.p_droop_mw + a.res_gen.p_mw.sum(), isl.p_load_mw + isl.p_loss_mw, atol=1e-9
+    )
 
 
 @pytest.mark.parametrize("second_gen", [False, True])
@@ -266,8 +305,7 @@ def test_pv_gen_q_limit_in_a_droop_island(cigre_with_gen, second_gen):
     cigre_with_gen.gen["max_q_mvar"] = 0.01  # it wants ~0.05 MVAr at 1.0 pu
     if second_gen:
         bus = int(cigre_with_gen.bus.index[cigre_with_gen.bus.name == "Bus R15"][0])
-        pp.create_gen(cigre_with_gen, bus, p_mw=0.01, vm_pu=0.99, min_q_mvar=-0.03,
-                      max_q_mvar=0.03)
+        pp.create_gen(cigre_with_gen, bus, p_mw=0.01, vm_pu=0.99, min_q_mvar=-0.03, max_q_mvar=0.03)
     a = solve(cigre_with_gen, enforce_q_lims=True)
     b = solve(cigre_with_gen, "nested", enforce_q_lims=True)
     for net in (a, b):
@@ -367,8 +405,14 @@ def test_time_series_with_the_pcc_opening_half_way(grid_cigre):
     steps = 6
     pcc = grid_cigre.switch.index[grid_cigre.switch.name == "PCC"][0]
     closed = pd.DataFrame({"closed": [True] * 3 + [False] * 3})
-    ConstControl(grid_cigre, "switch", "closed", element_index=[pcc], data_source=DFData(closed),
-                 profile_name=["closed"])
+    ConstControl(
+        grid_cigre,
+        "switch",
+        "closed",
+        element_index=[pcc],
+        data_source=DFData(closed),
+        profile_name=["closed"],
+    )
     ow = OutputWriter(grid_cigre, time_steps=range(steps), log_variables=[])
     ow.log_variable("res_island", "f_hz", index=[0])
     ow.log_variable("res_ext_grid", "p_mw")

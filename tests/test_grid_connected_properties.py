@@ -20,17 +20,26 @@ def grid_feeders(draw):
     1..6 droop units (random gains and set-points, sometimes p_max) and 0..2 PV gens (their
     vm_pu within 2e-3 pu of the bus voltage without them)."""
     n = draw(st.integers(4, 30))
-    rng = np.random.default_rng(draw(st.integers(0, 2 ** 32 - 1)))
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
     net = pp.create_empty_network(sn_mva=1.0, f_hz=50.0)
     buses = [pp.create_bus(net, 0.4) for _ in range(n)]
     for i in range(1, n):
-        pp.create_line_from_parameters(net, buses[int(rng.integers(0, i))], buses[i],
-                                       float(rng.uniform(0.01, 0.1)),
-                                       float(rng.uniform(0.1, 0.8)),
-                                       float(rng.uniform(0.05, 0.3)),
-                                       float(rng.uniform(0.0, 300.0)), 0.3)
-    pp.create_ext_grid(net, buses[0], vm_pu=float(rng.uniform(0.98, 1.03)),
-                       va_degree=float(rng.uniform(-10.0, 10.0)))
+        pp.create_line_from_parameters(
+            net,
+            buses[int(rng.integers(0, i))],
+            buses[i],
+            float(rng.uniform(0.01, 0.1)),
+            float(rng.uniform(0.1, 0.8)),
+            float(rng.uniform(0.05, 0.3)),
+            float(rng.uniform(0.0, 300.0)),
+            0.3,
+        )
+    pp.create_ext_grid(
+        net,
+        buses[0],
+        vm_pu=float(rng.uniform(0.98, 1.03)),
+        va_degree=float(rng.uniform(-10.0, 10.0)),
+    )
     for b in buses[1:]:
         if rng.random() < 0.7:
             p = float(rng.uniform(0.001, 0.008))
@@ -38,10 +47,15 @@ def grid_feeders(draw):
     k = draw(st.integers(1, min(6, n - 1)))
     units = rng.choice(np.arange(1, n), k, replace=False)
     p_max = np.where(rng.random(k) < 0.3, rng.uniform(0.002, 0.01, k), np.nan)
-    ppi.create_droops(net, units, mp_hz_per_mw=rng.uniform(20.0, 100.0, k),
-                      nq_pu_per_mvar=rng.uniform(2.0, 10.0, k),
-                      f_ref_hz=rng.uniform(49.9, 50.6, k), vm_ref_pu=rng.uniform(0.98, 1.03, k),
-                      p_max_mw=p_max)
+    ppi.create_droops(
+        net,
+        units,
+        mp_hz_per_mw=rng.uniform(20.0, 100.0, k),
+        nq_pu_per_mvar=rng.uniform(2.0, 10.0, k),
+        f_ref_hz=rng.uniform(49.9, 50.6, k),
+        vm_ref_pu=rng.uniform(0.98, 1.03, k),
+        p_max_mw=p_max,
+    )
     free = np.setdiff1d(np.arange(1, n), units)
     gen_buses = rng.choice(free, min(draw(st.integers(0, 2)), len(free)), replace=False)
     if len(gen_buses):
@@ -50,8 +64,12 @@ def grid_feeders(draw):
         plain = copy.deepcopy(net)
         ppi.runpp_droop(plain)
         for b in gen_buses:
-            pp.create_gen(net, int(b), p_mw=float(rng.uniform(0.0, 0.005)),
-                          vm_pu=float(plain.res_bus.vm_pu.at[b] + rng.uniform(-0.002, 0.002)))
+            pp.create_gen(
+                net,
+                int(b),
+                p_mw=float(rng.uniform(0.0, 0.005)),
+                vm_pu=float(plain.res_bus.vm_pu.at[b] + rng.uniform(-0.002, 0.002)),
+            )
     return net
 
 
@@ -64,8 +82,9 @@ def test_grid_connected_solution_is_pandapowers_with_frozen_units(net):
     d, r = net.droop, net.res_droop
     p_law = d.p_ref_mw + (d.f_ref_hz - 50.0) / d.mp_hz_per_mw
     np.testing.assert_allclose(r.p_mw, np.fmin(p_law, d.p_max_mw.fillna(np.inf)), atol=1e-12)
-    np.testing.assert_allclose(r.q_mvar, d.q_ref_mvar + (d.vm_ref_pu - r.vm_pu)
-                               / d.nq_pu_per_mvar, atol=1e-8)
+    np.testing.assert_allclose(
+        r.q_mvar, d.q_ref_mvar + (d.vm_ref_pu - r.vm_pu) / d.nq_pu_per_mvar, atol=1e-8
+    )
     frozen = copy.deepcopy(net)
     pp.create_sgens(frozen, d.bus.values, p_mw=r.p_mw.values, q_mvar=r.q_mvar.values)
     del frozen["droop"]

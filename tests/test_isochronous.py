@@ -66,9 +66,11 @@ def test_cigre_dg4_isochronous_both_algorithms():
         assert q_law_error_pu(net).max() < 1e-7
         others = net.droop.index != DG4
         d = net.droop[others]
-        np.testing.assert_allclose(net.res_droop.p_mw[others],
-                                   d.p_ref_mw + (d.f_ref_hz - 50.0) / d.mp_hz_per_mw,
-                                   atol=1e-12)
+        np.testing.assert_allclose(
+            net.res_droop.p_mw[others],
+            d.p_ref_mw + (d.f_ref_hz - 50.0) / d.mp_hz_per_mw,
+            atol=1e-12,
+        )
         # DG4 carries the rest: load plus losses minus the drooping units
         isl = net.res_island.iloc[0]
         rest = isl.p_load_mw + isl.p_loss_mw - net.res_droop.p_mw[others].sum()
@@ -84,8 +86,9 @@ def test_cigre_dg4_isochronous_both_algorithms():
 def test_two_isochronous_units_in_one_island_refused(algorithm):
     net = cigre_iso()
     net.droop.loc[1, "mp_hz_per_mw"] = 0.0
-    with pytest.raises(ppi.DroopInputError,
-                       match=r"net\.droop row 3, column 'mp_hz_per_mw': a second isochronous"):
+    with pytest.raises(
+        ppi.DroopInputError, match=r"net\.droop row 3, column 'mp_hz_per_mw': a second isochronous"
+    ):
         ppi.runpp_droop(net, algorithm=algorithm)
     assert not net.converged
 
@@ -143,10 +146,17 @@ def test_isochronous_and_voltage_holding_unit_together():
 def test_voltage_holding_units_same_bus_refused(algorithm):
     net = ppi.networks.cigre_lv_residential_island()
     net.droop.loc[2, "nq_pu_per_mvar"] = 0.0
-    ppi.create_droop(net, net.droop.bus.at[2], mp_hz_per_mw=50.0, nq_pu_per_mvar=0.0,
-                     f_ref_hz=51.0, vm_ref_pu=1.01)
-    with pytest.raises(ppi.DroopInputError,
-                       match=r"row 6, column 'nq_pu_per_mvar': holds bus .* contradictory"):
+    ppi.create_droop(
+        net,
+        net.droop.bus.at[2],
+        mp_hz_per_mw=50.0,
+        nq_pu_per_mvar=0.0,
+        f_ref_hz=51.0,
+        vm_ref_pu=1.01,
+    )
+    with pytest.raises(
+        ppi.DroopInputError, match=r"row 6, column 'nq_pu_per_mvar': holds bus .* contradictory"
+    ):
         ppi.runpp_droop(net, algorithm=algorithm)
 
 
@@ -175,6 +185,7 @@ def test_isochronous_unit_leaves_p_min_to_hold_the_frequency():
     """Meshed net, G0 isochronous with p_min between its lossless share (2.495 MW) and its
     share with losses (2.529 MW): the start puts G0 at p_min (f free, above f_ref); the
     losses bring f below f_ref, G0 leaves p_min and holds 50.5 Hz again (Newton: 2 passes)."""
+
     def make():
         net = meshed_mv_lv_net()
         net.droop.loc[0, ["mp_hz_per_mw", "p_min_mw"]] = [0.0, 2.51]
@@ -243,17 +254,26 @@ def test_isochronous_only_unit_infeasible(algorithm):
         ppi.runpp_droop(net, algorithm=algorithm)
 
 
-@pytest.mark.parametrize("changes", [
-    # isochronous DG4 holding 50 Hz with its Q on its rating's circle (dQ/dP_iso column)
-    {(DG4, "mp_hz_per_mw"): 0.0, (DG4, "f_ref_hz"): 50.0, (DG4, "sn_mva"): 0.1012},
-    # isochronous DG4 holding 50 Hz at q_max
-    {(DG4, "mp_hz_per_mw"): 0.0, (DG4, "f_ref_hz"): 50.0, (DG4, "q_max_mvar"): 0.005},
-    # a voltage-holding unit at p_max
-    {(2, "nq_pu_per_mvar"): 0.0, (2, "p_max_mw"): 0.02},
-    # isochronous DG4, voltage-holding DG1 and DG2 at p_max
-    {(DG4, "mp_hz_per_mw"): 0.0, (DG4, "f_ref_hz"): 50.0, (0, "nq_pu_per_mvar"): 0.0,
-     (0, "vm_ref_pu"): 1.01, (1, "p_max_mw"): 0.01},
-], ids=["iso-sn-circle", "iso-q-max", "vfix-p-max", "iso-vfix-p-max"])
+@pytest.mark.parametrize(
+    "changes",
+    [
+        # isochronous DG4 holding 50 Hz with its Q on its rating's circle (dQ/dP_iso column)
+        {(DG4, "mp_hz_per_mw"): 0.0, (DG4, "f_ref_hz"): 50.0, (DG4, "sn_mva"): 0.1012},
+        # isochronous DG4 holding 50 Hz at q_max
+        {(DG4, "mp_hz_per_mw"): 0.0, (DG4, "f_ref_hz"): 50.0, (DG4, "q_max_mvar"): 0.005},
+        # a voltage-holding unit at p_max
+        {(2, "nq_pu_per_mvar"): 0.0, (2, "p_max_mw"): 0.02},
+        # isochronous DG4, voltage-holding DG1 and DG2 at p_max
+        {
+            (DG4, "mp_hz_per_mw"): 0.0,
+            (DG4, "f_ref_hz"): 50.0,
+            (0, "nq_pu_per_mvar"): 0.0,
+            (0, "vm_ref_pu"): 1.01,
+            (1, "p_max_mw"): 0.01,
+        },
+    ],
+    ids=["iso-sn-circle", "iso-q-max", "vfix-p-max", "iso-vfix-p-max"],
+)
 def test_combinations_with_limits_agree(changes):
     def make():
         net = ppi.networks.cigre_lv_residential_island()

@@ -74,11 +74,13 @@ def assert_consistent(net, atol=1e-6):
     p_hi = d.p_max_mw.fillna(inf).values
     sn = d.sn_mva.fillna(inf).values
     p_hi, p_lo = np.minimum(p_hi, sn), np.maximum(p_lo, -sn)
-    cap = np.sqrt(np.maximum(sn ** 2 - p ** 2, 0))
+    cap = np.sqrt(np.maximum(sn**2 - p**2, 0))
     q_hi = np.minimum(d.q_max_mvar.fillna(inf).values, cap)
     q_lo = np.maximum(d.q_min_mvar.fillna(-inf).values, -cap)
-    for law, x, lo, hi, at_lo, at_hi in ((p_law, p, p_lo, p_hi, r.at_p_min, r.at_p_max),
-                                         (q_law, q, q_lo, q_hi, r.at_q_min, r.at_q_max)):
+    for law, x, lo, hi, at_lo, at_hi in (
+        (p_law, p, p_lo, p_hi, r.at_p_min, r.at_p_max),
+        (q_law, q, q_lo, q_hi, r.at_q_min, r.at_q_max),
+    ):
         free = ~(at_lo.values | at_hi.values)
         np.testing.assert_allclose(x[free], law[free], rtol=0, atol=atol)
         assert np.all(x[free] <= hi[free] + atol) and np.all(x[free] >= lo[free] - atol)
@@ -107,8 +109,9 @@ def test_p_max_holds_the_unit_and_lowers_the_frequency(unlimited):
         f_free = unlimited[algorithm].res_island.f_hz.iloc[0]
         assert net.res_island.f_hz.iloc[0] < f_free - 0.05
         # the island is still balanced by the others
-        assert r.p_mw.sum() == pytest.approx(net.res_island.p_load_mw.iloc[0]
-                                             + net.res_island.p_loss_mw.iloc[0], abs=1e-6)
+        assert r.p_mw.sum() == pytest.approx(
+            net.res_island.p_load_mw.iloc[0] + net.res_island.p_loss_mw.iloc[0], abs=1e-6
+        )
 
 
 def test_p_limit_newton_iterations_stay_few():
@@ -138,8 +141,7 @@ def test_q_max_holds_the_unit_and_frees_its_voltage(unlimited):
     assert len(history) - 1 <= 8
     # the others pick up the reactive power DG4 no longer gives
     others = newton.res_droop.index != DG4
-    assert (newton.res_droop.q_mvar[others]
-            > unlimited["newton"].res_droop.q_mvar[others]).all()
+    assert (newton.res_droop.q_mvar[others] > unlimited["newton"].res_droop.q_mvar[others]).all()
 
 
 # ---------------------------------------------------------------- apparent power
@@ -177,15 +179,14 @@ def test_unit_starting_at_its_limits_leaves_them_again(unlimited):
         assert_consistent(net)
         ref = unlimited[algorithm]
         np.testing.assert_allclose(net.res_droop.p_mw, ref.res_droop.p_mw, rtol=0, atol=1e-6)
-        np.testing.assert_allclose(net.res_droop.q_mvar, ref.res_droop.q_mvar, rtol=0,
-                                   atol=1e-6)
-        assert net.res_island.f_hz.iloc[0] == pytest.approx(ref.res_island.f_hz.iloc[0],
-                                                            abs=1e-6)
+        np.testing.assert_allclose(net.res_droop.q_mvar, ref.res_droop.q_mvar, rtol=0, atol=1e-6)
+        assert net.res_island.f_hz.iloc[0] == pytest.approx(ref.res_island.f_hz.iloc[0], abs=1e-6)
 
 
 def test_flat_start_below_every_p_min_still_solves():
     """At init='flat' (f = 50 Hz) every unit's law is below p_min = 30 kW: the start must
     not hold all of them (no unit would set f)."""
+
     def make():
         net = ppi.networks.cigre_lv_residential_island()
         net.droop["p_min_mw"] = 0.030
@@ -292,8 +293,9 @@ def test_limits_per_island():
 
 def test_net_without_limit_columns_solves_as_before(unlimited):
     net = ppi.networks.cigre_lv_residential_island()
-    net.droop = net.droop.drop(columns=["p_min_mw", "p_max_mw", "q_min_mvar", "q_max_mvar",
-                                        "sn_mva"])
+    net.droop = net.droop.drop(
+        columns=["p_min_mw", "p_max_mw", "q_min_mvar", "q_max_mvar", "sn_mva"]
+    )
     solve(net, "newton")
     ref = unlimited["newton"]
     np.testing.assert_allclose(net.res_bus.vm_pu, ref.res_bus.vm_pu, rtol=0, atol=1e-12)
@@ -304,8 +306,10 @@ def test_net_without_limit_columns_solves_as_before(unlimited):
 def test_all_units_at_q_limits_fail_with_the_reason(algorithm):
     net = ppi.networks.cigre_lv_residential_island()
     net.droop["q_max_mvar"] = 0.0105  # 63 kVAr for 63.7 kVAr of load plus line losses
-    with pytest.raises(ppi.IslandedNotConverged,
-                       match="every droop unit of island 0 sits at a reactive power limit"):
+    with pytest.raises(
+        ppi.IslandedNotConverged,
+        match="every droop unit of island 0 sits at a reactive power limit",
+    ):
         ppi.runpp_droop(net, algorithm=algorithm)
 
 
@@ -338,19 +342,30 @@ _limit = st.one_of(st.none(), st.floats(0.0, 0.06))
 
 
 @settings(max_examples=60, deadline=None)
-@given(p_lo=st.lists(st.one_of(st.none(), st.floats(-0.02, 0.03)), min_size=6, max_size=6),
-       width=st.lists(_limit, min_size=6, max_size=6),
-       demand=st.floats(-0.1, 0.4))
+@given(
+    p_lo=st.lists(st.one_of(st.none(), st.floats(-0.02, 0.03)), min_size=6, max_size=6),
+    width=st.lists(_limit, min_size=6, max_size=6),
+    demand=st.floats(-0.1, 0.4),
+)
 def test_balance_frequency_solves_the_clipped_balance(p_lo, width, demand):
     """For random P limits the returned f makes the clipped laws sum to the demand, or, if
     the demand is out of reach, every unit sits at the limit and the shortfall is the gap."""
     model = _cigre_model()
     lo = np.array([-np.inf if v is None else v for v in p_lo])
-    hi = np.array([np.inf if w is None else (0.0 if v is None else v) + w
-                   for v, w in zip(p_lo, width, strict=True)])
-    model.limits = DroopLimits(p_lo=lo / model.base_mva, p_hi=hi / model.base_mva,
-                               q_min=np.full(6, -np.inf), q_max=np.full(6, np.inf),
-                               sn=np.full(6, np.inf), any=True)
+    hi = np.array(
+        [
+            np.inf if w is None else (0.0 if v is None else v) + w
+            for v, w in zip(p_lo, width, strict=True)
+        ]
+    )
+    model.limits = DroopLimits(
+        p_lo=lo / model.base_mva,
+        p_hi=hi / model.base_mva,
+        q_min=np.full(6, -np.inf),
+        q_max=np.full(6, np.inf),
+        sn=np.full(6, np.inf),
+        any=True,
+    )
     d = demand / model.base_mva
     f, shortfall = model.balance_frequency(np.array([d]))
     p_law, _ = model.droop_pq(np.ones(model.n_bus), f)
@@ -376,6 +391,7 @@ def test_infeasible_second_island_is_named(algorithm):
 def test_meshed_net_with_p_q_and_sn_limits_at_once():
     """ZIP loads, a transformer and shunts: G1 at p_max, G0 at q_min (it absorbs reactive
     power), G2 at its rating's circle with P on its law; both algorithms agree."""
+
     def make():
         net = meshed_mv_lv_net()
         net.droop.loc[1, "p_max_mw"] = 0.5

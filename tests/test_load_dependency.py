@@ -14,8 +14,7 @@ EP, EQ, KPF, KQF = 1.5, 2.5, 1.0, -0.5
 
 def dependent_cigre(net, kpf: float = KPF, kqf: float = KQF) -> np.ndarray:
     loads = net.load.index.values[:2]
-    ppi.create_load_dependencies(net, loads, vm_exponent_p=EP, vm_exponent_q=EQ, kpf=kpf,
-                                 kqf=kqf)
+    ppi.create_load_dependencies(net, loads, vm_exponent_p=EP, vm_exponent_q=EQ, kpf=kpf, kqf=kqf)
     return loads
 
 
@@ -24,8 +23,8 @@ def expected_draw(net, loads, ep=EP, eq=EQ, kpf=KPF, kqf=KQF):
     df = (f - net.f_hz) / net.f_hz
     vm = net.res_bus.vm_pu.loc[net.load.bus.loc[loads]].values
     s = net.load.scaling.loc[loads].values
-    p = net.load.p_mw.loc[loads].values * s * vm ** ep * (1 + kpf * df)
-    q = net.load.q_mvar.loc[loads].values * s * vm ** eq * (1 + kqf * df)
+    p = net.load.p_mw.loc[loads].values * s * vm**ep * (1 + kpf * df)
+    q = net.load.q_mvar.loc[loads].values * s * vm**eq * (1 + kqf * df)
     return p, q
 
 
@@ -40,8 +39,13 @@ def test_create_table_dtypes_and_index(cigre):
     assert i == 0 and list(idx) == [1, 2]
     dep = cigre.load_dependency
     assert dict(dep.dtypes.astype(str)) == {
-        "load": "uint32", "vm_exponent_p": "float64", "vm_exponent_q": "float64",
-        "kpf": "float64", "kqf": "float64", "in_service": "bool"}
+        "load": "uint32",
+        "vm_exponent_p": "float64",
+        "vm_exponent_q": "float64",
+        "kpf": "float64",
+        "kqf": "float64",
+        "in_service": "bool",
+    }
     assert dep.kpf.tolist() == [0.0, 1.0, 2.0] and dep.vm_exponent_p.iloc[0] == 2.0
 
 
@@ -62,7 +66,8 @@ def test_res_load_is_the_formula_at_solved_state(solved, algorithm):
         other -= net.res_sgen.p_mw[net.sgen.bus == bus].sum()
     droop = net.res_droop.p_mw[net.droop.bus == bus].sum()
     assert net.res_bus.p_mw.at[bus] == pytest.approx(
-        net.res_load.p_mw.loc[at_bus].sum() + other - droop, abs=1e-12)
+        net.res_load.p_mw.loc[at_bus].sum() + other - droop, abs=1e-12
+    )
 
 
 def test_newton_and_nested_agree(solved):
@@ -112,8 +117,9 @@ def test_frequency_relief_raises_frequency(cigre, algorithm):
 def test_out_of_service_row_and_missing_table_leave_loads_unchanged(cigre):
     ref = copy.deepcopy(cigre)
     ppi.runpp_droop(ref)
-    ppi.create_load_dependency(cigre, cigre.load.index[0], vm_exponent_p=2.0, kpf=3.0,
-                               in_service=False)
+    ppi.create_load_dependency(
+        cigre, cigre.load.index[0], vm_exponent_p=2.0, kpf=3.0, in_service=False
+    )
     ppi.runpp_droop(cigre)
     assert np.abs(ref.res_bus.vm_pu - cigre.res_bus.vm_pu).max() < 1e-12
     assert abs(ref.res_island.f_hz.iloc[0] - cigre.res_island.f_hz.iloc[0]) < 1e-12
@@ -130,8 +136,7 @@ def test_constant_power_dependency_equals_plain_load(cigre):
 
 def test_dependent_load_at_zip_bus_nested(meshed):
     # MV3 mixes a ZIP load with a plain load: make the plain one dependent
-    ppi.create_load_dependency(meshed, 2, vm_exponent_p=1.2, vm_exponent_q=3.0, kpf=0.8,
-                               kqf=1.5)
+    ppi.create_load_dependency(meshed, 2, vm_exponent_p=1.2, vm_exponent_q=3.0, kpf=0.8, kqf=1.5)
     ppi.create_load_dependency(meshed, 0, vm_exponent_p=2.0, kpf=-0.5)
     nets = {}
     for algorithm in ALGORITHMS:
@@ -145,7 +150,8 @@ def test_dependent_load_at_zip_bus_nested(meshed):
     f = a.res_island.f_hz.iloc[0]
     vm = a.res_bus.vm_pu.at[a.load.bus.at[2]]
     assert a.res_load.p_mw.at[2] == pytest.approx(
-        a.load.p_mw.at[2] * vm ** 1.2 * (1 + 0.8 * (f - 50) / 50), abs=1e-10)
+        a.load.p_mw.at[2] * vm**1.2 * (1 + 0.8 * (f - 50) / 50), abs=1e-10
+    )
 
 
 def test_pandapower_zip_reference_for_exponent_one(cigre):

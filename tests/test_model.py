@@ -33,8 +33,9 @@ def test_ybus_at_nominal_frequency_equals_pandapower(trafo_model):
     model = build_model(net, trafo_model)
     y_pp, lk_pp = pandapower_ybus(net, trafo_model)
     buses = net.bus.index.values
-    ours = model.ybus([net.f_hz]).toarray()[np.ix_(model.bus_lookup[buses],
-                                                    model.bus_lookup[buses])]
+    ours = model.ybus([net.f_hz]).toarray()[
+        np.ix_(model.bus_lookup[buses], model.bus_lookup[buses])
+    ]
     theirs = y_pp.toarray()[np.ix_(lk_pp[buses], lk_pp[buses])]
     np.testing.assert_allclose(ours, theirs, rtol=1e-12, atol=1e-9 * np.abs(theirs).max())
 
@@ -51,7 +52,7 @@ def test_dybus_df_matches_finite_differences(trafo_model):
 def test_line_admittance_follows_the_frequency_law(cigre):
     model = build_model(cigre)
     line = cigre.line.iloc[0]
-    base_z = 0.4 ** 2 / cigre.sn_mva
+    base_z = 0.4**2 / cigre.sn_mva
     r = line.r_ohm_per_km * line.length_km / base_z
     x = line.x_ohm_per_km * line.length_km / base_z
     for f in (48.0, 50.0, 52.5):
@@ -60,8 +61,9 @@ def test_line_admittance_follows_the_frequency_law(cigre):
 
 
 def test_frequency_factor_signs():
-    np.testing.assert_allclose(frequency_factor(np.array([2.0, -2.0, 0.0]), 1.1),
-                               [1.1, 1 / 1.1, 1.1])
+    np.testing.assert_allclose(
+        frequency_factor(np.array([2.0, -2.0, 0.0]), 1.1), [1.1, 1 / 1.1, 1.1]
+    )
 
 
 def test_voltage_dependent_loads_are_per_load_not_averaged():
@@ -72,16 +74,18 @@ def test_voltage_dependent_loads_are_per_load_not_averaged():
     la, lb = net.load.loc[a], net.load.loc[b]
     p, q = la.p_mw + lb.p_mw, la.q_mvar + lb.q_mvar
     merged.load.loc[a, ["p_mw", "q_mvar"]] = p, q
-    for col, base, tot in (("const_z_p_percent", "p_mw", p), ("const_i_p_percent", "p_mw", p),
-                           ("const_z_q_percent", "q_mvar", q),
-                           ("const_i_q_percent", "q_mvar", q)):
+    for col, base, tot in (
+        ("const_z_p_percent", "p_mw", p),
+        ("const_i_p_percent", "p_mw", p),
+        ("const_z_q_percent", "q_mvar", q),
+        ("const_i_q_percent", "q_mvar", q),
+    ):
         merged.load.loc[a, col] = (la[col] * la[base] + lb[col] * lb[base]) / tot
     merged.load = merged.load.drop(b)
     ppi.runpp_droop(net)
     ppi.runpp_droop(merged)
     np.testing.assert_allclose(net.res_bus.vm_pu, merged.res_bus.vm_pu, atol=1e-10)
-    assert net.res_island.f_hz.iloc[0] == pytest.approx(merged.res_island.f_hz.iloc[0],
-                                                        abs=1e-10)
+    assert net.res_island.f_hz.iloc[0] == pytest.approx(merged.res_island.f_hz.iloc[0], abs=1e-10)
     vm = net.res_bus.vm_pu.at[3]
-    expected_p = la.p_mw * (1 - 0.4 + 0.4 * vm ** 2)
+    expected_p = la.p_mw * (1 - 0.4 + 0.4 * vm**2)
     assert net.res_load.p_mw.at[a] == pytest.approx(expected_p, rel=1e-10)

@@ -35,12 +35,41 @@ def feature_net() -> pp.pandapowerNet:
         pp.create_line_from_parameters(net, hv[a], hv[b], 1.5, 0.16, 0.12, 250.0, 0.4)
     pp.create_line_from_parameters(net, hv[1], hv[3], 1.0, 0.05, -0.04, 0.0, 0.4)
     pp.create_transformer3w_from_parameters(
-        net, hv[2], mv, lv, 20.0, 6.0, 0.4, 1.0, 0.6, 0.4, vk_hv_percent=6.0,
-        vk_mv_percent=5.0, vk_lv_percent=4.5, vkr_hv_percent=0.8, vkr_mv_percent=0.7,
-        vkr_lv_percent=0.6, pfe_kw=2.0, i0_percent=0.6, shift_mv_degree=30,
-        shift_lv_degree=150)
-    pp.create_impedance(net, lv, lv2, rft_pu=0.01, xft_pu=0.05, rtf_pu=0.012, xtf_pu=0.06,
-                        sn_mva=1.0, gf_pu=0.0, bf_pu=0.002, gt_pu=0.0, bt_pu=-0.001)
+        net,
+        hv[2],
+        mv,
+        lv,
+        20.0,
+        6.0,
+        0.4,
+        1.0,
+        0.6,
+        0.4,
+        vk_hv_percent=6.0,
+        vk_mv_percent=5.0,
+        vk_lv_percent=4.5,
+        vkr_hv_percent=0.8,
+        vkr_mv_percent=0.7,
+        vkr_lv_percent=0.6,
+        pfe_kw=2.0,
+        i0_percent=0.6,
+        shift_mv_degree=30,
+        shift_lv_degree=150,
+    )
+    pp.create_impedance(
+        net,
+        lv,
+        lv2,
+        rft_pu=0.01,
+        xft_pu=0.05,
+        rtf_pu=0.012,
+        xtf_pu=0.06,
+        sn_mva=1.0,
+        gf_pu=0.0,
+        bf_pu=0.002,
+        gt_pu=0.0,
+        bt_pu=-0.001,
+    )
     pp.create_transformer_from_parameters(net, hv[0], lv3, 0.4, 20.0, 0.4, 1.0, 4.0, 1.0, 0.5)
     pp.create_shunt(net, hv[3], q_mvar=-0.4, p_mw=0.0, vn_kv=20.0)
     pp.create_shunt(net, mv, q_mvar=0.05, vn_kv=6.0)
@@ -49,24 +78,38 @@ def feature_net() -> pp.pandapowerNet:
     pp.create_load(net, mv, p_mw=0.3, q_mvar=0.1)
     pp.create_load(net, lv3, p_mw=0.1, q_mvar=0.02)
     ppi.create_droop(net, hv[0], 0.6, 0.05, f_ref_hz=50.4, name="A")
-    ppi.create_droop(net, hv[2], 0.9, 0.07, p_ref_mw=0.1, q_ref_mvar=0.02, f_ref_hz=50.2,
-                     vm_ref_pu=1.01, name="B")
+    ppi.create_droop(
+        net,
+        hv[2],
+        0.9,
+        0.07,
+        p_ref_mw=0.1,
+        q_ref_mvar=0.02,
+        f_ref_hz=50.2,
+        vm_ref_pu=1.01,
+        name="B",
+    )
     ppi.create_droop(net, lv2, 5.0, 0.8, f_ref_hz=50.3, q_ref_mvar=-0.01, name="C")
     return net
 
 
 def assert_agree(net_newton, net_nested):
     """The agreement asked of the nested method: 1e-6 pu, 1e-5 Hz, 1e-5 MW and MVAr."""
-    np.testing.assert_allclose(net_nested.res_island.f_hz, net_newton.res_island.f_hz,
-                               rtol=0, atol=1e-5)
-    np.testing.assert_allclose(net_nested.res_bus.vm_pu, net_newton.res_bus.vm_pu,
-                               rtol=0, atol=1e-6)
-    np.testing.assert_allclose(net_nested.res_bus.va_degree, net_newton.res_bus.va_degree,
-                               rtol=0, atol=1e-4)
-    np.testing.assert_allclose(net_nested.res_droop.p_mw, net_newton.res_droop.p_mw,
-                               rtol=0, atol=1e-5)
-    np.testing.assert_allclose(net_nested.res_droop.q_mvar, net_newton.res_droop.q_mvar,
-                               rtol=0, atol=1e-5)
+    np.testing.assert_allclose(
+        net_nested.res_island.f_hz, net_newton.res_island.f_hz, rtol=0, atol=1e-5
+    )
+    np.testing.assert_allclose(
+        net_nested.res_bus.vm_pu, net_newton.res_bus.vm_pu, rtol=0, atol=1e-6
+    )
+    np.testing.assert_allclose(
+        net_nested.res_bus.va_degree, net_newton.res_bus.va_degree, rtol=0, atol=1e-4
+    )
+    np.testing.assert_allclose(
+        net_nested.res_droop.p_mw, net_newton.res_droop.p_mw, rtol=0, atol=1e-5
+    )
+    np.testing.assert_allclose(
+        net_nested.res_droop.q_mvar, net_newton.res_droop.q_mvar, rtol=0, atol=1e-5
+    )
 
 
 def solved(make, algorithm, **kwargs):
@@ -110,12 +153,15 @@ def _ybus_both(net, trafo_model, f_hz, **pp_kwargs):
 
 
 @pytest.mark.parametrize("trafo_model", ["t", "pi"])
-@pytest.mark.parametrize("make, pp_kwargs", [
-    (meshed_mv_lv_net, {}),
-    (feature_net, {}),
-    (feature_net, {"trafo3w_losses": "star"}),
-    (feature_net, {"trafo3w_losses": "mv"}),
-])
+@pytest.mark.parametrize(
+    "make, pp_kwargs",
+    [
+        (meshed_mv_lv_net, {}),
+        (feature_net, {}),
+        (feature_net, {"trafo3w_losses": "star"}),
+        (feature_net, {"trafo3w_losses": "mv"}),
+    ],
+)
 def test_scaled_copy_ybus_equals_model(make, pp_kwargs, trafo_model):
     net = make()
     before = input_tables_json(net)
@@ -124,8 +170,9 @@ def test_scaled_copy_ybus_equals_model(make, pp_kwargs, trafo_model):
     np.testing.assert_allclose(y_pp, y_model, rtol=1e-12, atol=1e-12)
     scale = np.abs(y_model).max()
     # and the scaling did something: at 50 Hz the matrices differ
-    assert np.abs(y_model - _ybus_both(make(), trafo_model, 50.0, **pp_kwargs)[0]).max() \
-        > 1e-6 * scale
+    assert (
+        np.abs(y_model - _ybus_both(make(), trafo_model, 50.0, **pp_kwargs)[0]).max() > 1e-6 * scale
+    )
 
 
 def test_scaling_rules_element_by_element():
@@ -141,8 +188,8 @@ def test_scaling_rules_element_by_element():
     np.testing.assert_allclose(work.shunt.q_mvar[cap], net.shunt.q_mvar[cap] * r)
     np.testing.assert_allclose(work.shunt.q_mvar[~cap], net.shunt.q_mvar[~cap] / r)
     t, tw = net.trafo, work.trafo
-    x = np.sqrt(t.vk_percent ** 2 - t.vkr_percent ** 2)
-    np.testing.assert_allclose(np.sqrt(tw.vk_percent ** 2 - tw.vkr_percent ** 2), x * r)
+    x = np.sqrt(t.vk_percent**2 - t.vkr_percent**2)
+    np.testing.assert_allclose(np.sqrt(tw.vk_percent**2 - tw.vkr_percent**2), x * r)
     b = np.sqrt((t.i0_percent / 100 * t.sn_mva) ** 2 - (t.pfe_kw / 1e3) ** 2)
     bw = np.sqrt((tw.i0_percent / 100 * tw.sn_mva) ** 2 - (tw.pfe_kw / 1e3) ** 2)
     np.testing.assert_allclose(bw, b / r)
@@ -156,10 +203,23 @@ def test_scaling_rules_element_by_element():
 def test_shunt_step_table_is_resolved_then_scaled():
     net = ppi.networks.cigre_lv_residential_island()
     net["shunt_characteristic_table"] = pd.DataFrame(
-        {"id_characteristic": [0, 0, 0], "step": [1, 2, 3], "q_mvar": [-0.005, -0.01, -0.015],
-         "p_mw": [0.0, 0.0001, 0.0002]})
-    pp.create_shunt(net, int(net.load.bus.iloc[2]), q_mvar=-0.004, step=2, max_step=3,
-                    step_dependency_table=True, id_characteristic_table=0, vn_kv=0.4)
+        {
+            "id_characteristic": [0, 0, 0],
+            "step": [1, 2, 3],
+            "q_mvar": [-0.005, -0.01, -0.015],
+            "p_mw": [0.0, 0.0001, 0.0002],
+        }
+    )
+    pp.create_shunt(
+        net,
+        int(net.load.bus.iloc[2]),
+        q_mvar=-0.004,
+        step=2,
+        max_step=3,
+        step_dependency_table=True,
+        id_characteristic_table=0,
+        vn_kv=0.4,
+    )
     work = scale_net_to_frequency(net, 49.0)
     assert work.shunt.q_mvar.iloc[0] == pytest.approx(-0.01 * 49.0 / 50.0)
     assert work.shunt.p_mw.iloc[0] == pytest.approx(0.0001)
@@ -199,9 +259,11 @@ def test_psim_reference(k):
 
 
 # ---------------------------------------------------------------- agreement with Newton
-@pytest.mark.parametrize("make", [ppi.networks.cigre_lv_residential_island, meshed_mv_lv_net,
-                                  feature_net, two_island_net],
-                         ids=["cigre", "meshed_zip_trafo", "trafo3w_impedance", "two_islands"])
+@pytest.mark.parametrize(
+    "make",
+    [ppi.networks.cigre_lv_residential_island, meshed_mv_lv_net, feature_net, two_island_net],
+    ids=["cigre", "meshed_zip_trafo", "trafo3w_impedance", "two_islands"],
+)
 def test_agrees_with_newton_and_leaves_net_unchanged(make):
     newton = solved(make, "newton")
     net, unchanged = shared(make, "nested")
@@ -216,11 +278,12 @@ def test_honours_f_ref_p_ref_q_ref_vm_ref():
     net, _ = shared(feature_net, "nested")
     d, r = net.droop, net.res_droop
     f = net.res_island.f_hz.iloc[0]
-    np.testing.assert_allclose(f, d.f_ref_hz - d.mp_hz_per_mw * (r.p_mw - d.p_ref_mw),
-                               rtol=0, atol=1e-6)
-    np.testing.assert_allclose(r.vm_pu, d.vm_ref_pu - d.nq_pu_per_mvar * (r.q_mvar
-                                                                            - d.q_ref_mvar),
-                               rtol=0, atol=1e-7)
+    np.testing.assert_allclose(
+        f, d.f_ref_hz - d.mp_hz_per_mw * (r.p_mw - d.p_ref_mw), rtol=0, atol=1e-6
+    )
+    np.testing.assert_allclose(
+        r.vm_pu, d.vm_ref_pu - d.nq_pu_per_mvar * (r.q_mvar - d.q_ref_mvar), rtol=0, atol=1e-7
+    )
 
 
 # ---------------------------------------------------------------- slack bus
@@ -266,8 +329,7 @@ def test_multi_island_scales_and_solves_each_island():
     f = nested.res_island.f_hz.values
     assert len(f) == 2 and abs(f[0] - f[1]) > 0.5  # really different frequencies
     # each capacitor at its own island's frequency (q ~ f): a 1 % error would be 1e-4 MVAr
-    np.testing.assert_allclose(nested.res_shunt.q_mvar, newton.res_shunt.q_mvar, rtol=0,
-                               atol=1e-6)
+    np.testing.assert_allclose(nested.res_shunt.q_mvar, newton.res_shunt.q_mvar, rtol=0, atol=1e-6)
     history = nested.res_droop_history
     for col in ("f_hz_0", "f_hz_1", "p_slack_mw_0", "p_slack_mw_1", "vm_slack_pu_1"):
         assert col in history.columns
@@ -293,8 +355,16 @@ def test_iterations_count_real_pandapower_calls(monkeypatch):
     assert sol.converged and sol.algorithm == "nested"
     assert sol.iterations == len(calls) == len(sol.history)
     h = sol.history
-    for col in ("loop", "vm_slack_pu", "p_slack_mw", "q_slack_mvar", "f_hz_0",
-                "max_mismatch_mva", "p_mw_0", "q_mvar_5"):
+    for col in (
+        "loop",
+        "vm_slack_pu",
+        "p_slack_mw",
+        "q_slack_mvar",
+        "f_hz_0",
+        "max_mismatch_mva",
+        "p_mw_0",
+        "q_mvar_5",
+    ):
         assert col in h.columns
     assert h.loop.iloc[0] == "p" and h.loop.iloc[-1] == "q"
     # the first pass runs at the top of the default search interval [0.8, 1.2] pu
@@ -318,8 +388,7 @@ def test_not_converged_raises():
 
 def test_bad_search_interval_is_refused():
     with pytest.raises(DroopInputError, match="vm_min_pu"):
-        solved(ppi.networks.cigre_lv_residential_island, "nested", vm_min_pu=1.1,
-               vm_max_pu=1.0)
+        solved(ppi.networks.cigre_lv_residential_island, "nested", vm_min_pu=1.1, vm_max_pu=1.0)
 
 
 def test_voltage_dependent_load_at_the_slack_bus():
@@ -330,12 +399,14 @@ def test_voltage_dependent_load_at_the_slack_bus():
     dead = pp.create_bus(net, 0.4)  # no unit in its island: de-energised
     for a, b in [(0, 1), (1, 2), (1, 3)]:
         pp.create_line_from_parameters(net, buses[a], buses[b], 0.2, 0.7, 0.3, 280.0, 0.3)
-    pp.create_load(net, buses[2], p_mw=0.0128, q_mvar=0.0061, const_z_p_percent=67,
-                   const_i_q_percent=65)
+    pp.create_load(
+        net, buses[2], p_mw=0.0128, q_mvar=0.0061, const_z_p_percent=67, const_i_q_percent=65
+    )
     pp.create_load(net, buses[3], p_mw=0.01, q_mvar=0.002)
     pp.create_load(net, dead, p_mw=0.01, q_mvar=0.002, const_z_p_percent=50)
-    ppi.create_droop(net, buses[2], mp_hz_per_mw=78.0, nq_pu_per_mvar=2.6, f_ref_hz=50.9,
-                     vm_ref_pu=1.02)
+    ppi.create_droop(
+        net, buses[2], mp_hz_per_mw=78.0, nq_pu_per_mvar=2.6, f_ref_hz=50.9, vm_ref_pu=1.02
+    )
     newton = copy.deepcopy(net)
     with pytest.warns(UserWarning, match="de-energised"):
         ppi.runpp_droop(newton)

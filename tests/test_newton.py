@@ -45,11 +45,10 @@ def test_droop_laws_and_bus_balance_hold(meshed):
     ppi.runpp_droop(meshed)
     d, r = meshed.droop, meshed.res_droop
     f = meshed.res_island.f_hz.values[r.island.values]
-    np.testing.assert_allclose(f, d.f_ref_hz - d.mp_hz_per_mw * (r.p_mw - d.p_ref_mw),
-                               atol=1e-9)
-    np.testing.assert_allclose(r.vm_pu, d.vm_ref_pu - d.nq_pu_per_mvar * (r.q_mvar
-                                                                          - d.q_ref_mvar),
-                               atol=1e-9)
+    np.testing.assert_allclose(f, d.f_ref_hz - d.mp_hz_per_mw * (r.p_mw - d.p_ref_mw), atol=1e-9)
+    np.testing.assert_allclose(
+        r.vm_pu, d.vm_ref_pu - d.nq_pu_per_mvar * (r.q_mvar - d.q_ref_mvar), atol=1e-9
+    )
     np.testing.assert_allclose(r.vm_pu, meshed.res_bus.vm_pu.loc[d.bus].values)
     # the sum of bus consumption equals minus the branch losses
     losses = meshed.res_line.pl_mw.sum() + meshed.res_trafo.pl_mw.sum()
@@ -148,8 +147,11 @@ def test_results_tables_mean_what_pandapower_means(meshed):
     # shunts follow their frequency law: capacitor ~ f, reactor ~ 1/f
     f = meshed.res_island.f_hz.iloc[0]
     vm_sh = meshed.res_bus.vm_pu.loc[meshed.shunt.bus].values
-    expected = meshed.shunt.q_mvar.values * vm_sh ** 2 * np.where(
-        meshed.shunt.q_mvar.values < 0, f / 50.0, 50.0 / f)
+    expected = (
+        meshed.shunt.q_mvar.values
+        * vm_sh**2
+        * np.where(meshed.shunt.q_mvar.values < 0, f / 50.0, 50.0 / f)
+    )
     np.testing.assert_allclose(meshed.res_shunt.q_mvar, expected, rtol=1e-12)
     # the droop units appear in res_bus like sgens
     with warnings.catch_warnings():
@@ -158,6 +160,9 @@ def test_results_tables_mean_what_pandapower_means(meshed):
     bus0 = meshed.droop.bus.iloc[0]
     load_p = meshed.res_load.p_mw[meshed.load.bus == bus0].sum()
     assert meshed.res_bus.p_mw.at[bus0] == pytest.approx(
-        load_p + meshed.res_shunt.p_mw[meshed.shunt.bus == bus0].sum()
-        - meshed.res_droop.p_mw.iloc[0], abs=1e-12)
+        load_p
+        + meshed.res_shunt.p_mw[meshed.shunt.bus == bus0].sum()
+        - meshed.res_droop.p_mw.iloc[0],
+        abs=1e-12,
+    )
     assert len(sgen_net.res_bus) == 0

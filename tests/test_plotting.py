@@ -74,8 +74,7 @@ def test_plot_active_power_newton_kw_and_mw(cigre_newton):
     assert ax.get_xlabel() == "iteration"
     assert _labels(ax) == [f"unit {d}" for d in range(N_UNITS)]
     np.testing.assert_allclose(ax.get_lines()[3].get_ydata(), history["p_mw_3"].values * 1e3)
-    ax = plotting.plot_active_power(history, power_unit="MW",
-                                    labels=cigre_newton.droop.name)
+    ax = plotting.plot_active_power(history, power_unit="MW", labels=cigre_newton.droop.name)
     assert ax.get_ylabel() == "active power P [MW]"
     assert _labels(ax) == list(cigre_newton.droop.name)
     np.testing.assert_allclose(ax.get_lines()[3].get_ydata(), history["p_mw_3"].values)
@@ -89,13 +88,15 @@ def test_plot_reactive_power_newton(cigre_newton):
     assert _lines(ax) == N_UNITS
     assert ax.get_ylabel() == "reactive power Q [kVAr]"
     assert ax.get_xlabel() == "iteration"
-    np.testing.assert_allclose(ax.get_lines()[0].get_ydata(),
-                               history["q_mvar_0"].values * 1e3)
+    np.testing.assert_allclose(ax.get_lines()[0].get_ydata(), history["q_mvar_0"].values * 1e3)
     # the final iterate is the written result
     assert ax.get_lines()[0].get_ydata()[-1] == pytest.approx(
-        cigre_newton.res_droop.q_mvar.iloc[0] * 1e3, abs=1e-6)
-    assert plotting.plot_reactive_power(history, power_unit="MW").get_ylabel() == \
-        "reactive power Q [MVAr]"
+        cigre_newton.res_droop.q_mvar.iloc[0] * 1e3, abs=1e-6
+    )
+    assert (
+        plotting.plot_reactive_power(history, power_unit="MW").get_ylabel()
+        == "reactive power Q [MVAr]"
+    )
 
 
 def test_plot_voltage_newton_has_no_voltage_lines(cigre_newton):
@@ -109,9 +110,13 @@ def test_plot_voltage_newton_has_no_voltage_lines(cigre_newton):
 
 def test_plot_voltage_from_bus_voltage_frame(cigre_newton):
     history = cigre_newton.res_droop_history
-    vm = pd.DataFrame({b: np.linspace(1.0, v, len(history))
-                       for b, v in cigre_newton.res_bus.vm_pu.iloc[:4].items()},
-                      index=history.index)
+    vm = pd.DataFrame(
+        {
+            b: np.linspace(1.0, v, len(history))
+            for b, v in cigre_newton.res_bus.vm_pu.iloc[:4].items()
+        },
+        index=history.index,
+    )
     ax = plotting.plot_voltage(history, vm=vm)
     assert _lines(ax) == 4
     assert _labels(ax) == [f"bus {b}" for b in vm.columns]
@@ -119,11 +124,19 @@ def test_plot_voltage_from_bus_voltage_frame(cigre_newton):
 
 
 def test_plot_voltage_uses_slack_column():
-    history = pd.DataFrame({"f_hz_0": [50.0, 49.9, 49.9], "p_mw_0": [0.0, 0.1, 0.1],
-                            "q_mvar_0": [0.0, 0.02, 0.02], "max_mismatch_mva": [1, 0.1, 0.0],
-                            "loop": ["p", "p", "q"], "vm_slack_pu": [1.05, 1.05, 1.0],
-                            "p_slack_mw": [0.1, 0.0, 0.0], "q_slack_mvar": [0.02, 0.02, 0.0]},
-                           index=pd.Index([0, 1, 2], name="iteration"))
+    history = pd.DataFrame(
+        {
+            "f_hz_0": [50.0, 49.9, 49.9],
+            "p_mw_0": [0.0, 0.1, 0.1],
+            "q_mvar_0": [0.0, 0.02, 0.02],
+            "max_mismatch_mva": [1, 0.1, 0.0],
+            "loop": ["p", "p", "q"],
+            "vm_slack_pu": [1.05, 1.05, 1.0],
+            "p_slack_mw": [0.1, 0.0, 0.0],
+            "q_slack_mvar": [0.02, 0.02, 0.0],
+        },
+        index=pd.Index([0, 1, 2], name="iteration"),
+    )
     ax = plotting.plot_voltage(history)
     assert _lines(ax) == 1
     assert _labels(ax) == ["slack bus"]
@@ -139,9 +152,12 @@ def test_plot_history_newton_from_net_and_frame(cigre_newton):
     axes = fig.axes
     assert len(axes) == 4
     assert [_lines(a) for a in axes] == [1, N_UNITS, N_UNITS, 0]
-    assert [a.get_ylabel() for a in axes] == ["frequency f [Hz]", "active power P [kW]",
-                                              "reactive power Q [kVAr]",
-                                              "voltage magnitude |V| [pu]"]
+    assert [a.get_ylabel() for a in axes] == [
+        "frequency f [Hz]",
+        "active power P [kW]",
+        "reactive power Q [kVAr]",
+        "voltage magnitude |V| [pu]",
+    ]
     assert axes[2].get_xlabel() == "iteration" and axes[3].get_xlabel() == "iteration"
     assert _labels(axes[1]) == list(cigre_newton.droop.name)
     assert "Newton" in fig.get_suptitle()
@@ -179,8 +195,7 @@ def test_plot_island_cigre(cigre_newton):
     np.testing.assert_allclose(np.sort(buses.get_ydata()), np.sort(net.res_bus.vm_pu.values))
     ref = ax_v.get_lines()[3]
     assert ref.get_xdata()[0] == 0.0
-    assert ref.get_ydata()[0] == pytest.approx(
-        net.res_bus.vm_pu[net.res_island.ref_bus.iloc[0]])
+    assert ref.get_ydata()[0] == pytest.approx(net.res_bus.vm_pu[net.res_island.ref_bus.iloc[0]])
     # 17 line segments, each a pair of points and a NaN break
     assert np.isnan(ax_v.get_lines()[0].get_xdata()).sum() == len(net.line)
     assert len(ax_s.patches) == 2 * N_UNITS
@@ -242,8 +257,7 @@ def test_plot_history_nested(cigre_nested):
     axes = fig.axes
     assert [_lines(a) for a in axes] == [1, N_UNITS, N_UNITS, 1]
     assert _labels(axes[3]) == ["slack bus"]
-    np.testing.assert_allclose(axes[3].get_lines()[0].get_ydata(),
-                               history["vm_slack_pu"].values)
+    np.testing.assert_allclose(axes[3].get_lines()[0].get_ydata(), history["vm_slack_pu"].values)
     assert "nested" in fig.get_suptitle()
 
 

@@ -7,8 +7,11 @@ from pathlib import Path
 import pytest
 
 README = Path(__file__).resolve().parents[1] / "README.md"
-BLOCKS = [b for b in re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
-          if re.search(r"^import pp_islanded", b, flags=re.M)]
+BLOCKS = [
+    b
+    for b in re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
+    if re.search(r"^import pp_islanded", b, flags=re.M)
+]
 
 
 def test_readme_has_examples():

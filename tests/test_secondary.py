@@ -61,8 +61,9 @@ def solve_both(make, **kwargs) -> dict[str, pp.pandapowerNet]:
     assert np.abs(a.res_droop.q_mvar - b.res_droop.q_mvar).max() < 1e-6
     assert np.abs(a.res_droop.p_shift_mw - b.res_droop.p_shift_mw).max() < 1e-6
     assert (a.res_island.restored == b.res_island.restored).all()
-    assert (a.res_droop[["at_p_min", "at_p_max"]] == b.res_droop[["at_p_min", "at_p_max"]]
-            ).all().all()
+    assert (
+        (a.res_droop[["at_p_min", "at_p_max"]] == b.res_droop[["at_p_min", "at_p_max"]]).all().all()
+    )
     return nets
 
 
@@ -97,8 +98,11 @@ def test_frequency_restored_exactly_to_nominal(algorithm):
     assert balance_error_mw(net) < (1e-8 if algorithm == "newton" else 2e-7)
     # the units are on their shifted laws: P = p_ref + shift + (f_ref - f)/mp
     d = net.droop
-    np.testing.assert_allclose(net.res_droop.p_mw, d.p_ref_mw + net.res_droop.p_shift_mw
-                               + (d.f_ref_hz - 50.0) / d.mp_hz_per_mw, atol=1e-12)
+    np.testing.assert_allclose(
+        net.res_droop.p_mw,
+        d.p_ref_mw + net.res_droop.p_shift_mw + (d.f_ref_hz - 50.0) / d.mp_hz_per_mw,
+        atol=1e-12,
+    )
 
 
 def test_newton_keeps_quadratic_convergence():
@@ -125,13 +129,15 @@ def test_shift_in_proportion_to_participation(algorithm):
     run(net, algorithm)
     shift = net.res_droop.p_shift_mw.values
     total = net.res_island.p_shift_mw.iloc[0]
-    np.testing.assert_allclose(shift, np.array([0.5, 0.25, 0, 0.25, 0, 0]) * total, rtol=1e-12,
-                               atol=1e-15)
+    np.testing.assert_allclose(
+        shift, np.array([0.5, 0.25, 0, 0.25, 0, 0]) * total, rtol=1e-12, atol=1e-15
+    )
     # the units that do not participate sit on their primary law at 50 Hz
     out = [2, 4, 5]
     d = net.droop.loc[out]
-    np.testing.assert_allclose(net.res_droop.p_mw.loc[out], (d.f_ref_hz - 50.0)
-                               / d.mp_hz_per_mw, atol=1e-12)
+    np.testing.assert_allclose(
+        net.res_droop.p_mw.loc[out], (d.f_ref_hz - 50.0) / d.mp_hz_per_mw, atol=1e-12
+    )
 
 
 def test_mixed_explicit_and_default_weights():
@@ -141,20 +147,24 @@ def test_mixed_explicit_and_default_weights():
     net = cigre(participation=weights)
     run(net, "newton")
     w = np.where(np.isnan(weights), 1.0 / mp, weights)
-    np.testing.assert_allclose(net.res_droop.p_shift_mw,
-                               w / w.sum() * net.res_island.p_shift_mw.iloc[0], rtol=1e-12)
+    np.testing.assert_allclose(
+        net.res_droop.p_shift_mw, w / w.sum() * net.res_island.p_shift_mw.iloc[0], rtol=1e-12
+    )
 
 
 @pytest.mark.parametrize("case", ["default", "participation", "p_max", "saturated"])
 def test_against_primary_solve_with_shifted_set_points(case):
     """Independent construction: the net without secondary control but with p_ref moved by
     the reported shifts has the same steady state (f at the target where restored)."""
-    make = {"default": cigre,
-            "participation": lambda: cigre(participation=[1.0, 0.0, 2.0, 0.0, 0.0, 1.0]),
-            "p_max": lambda: cigre(p_max_mw=[np.nan, np.nan, np.nan, 0.035, np.nan, np.nan]),
-            "saturated": lambda: cigre(participation=[1.0, 0, 0, 1.0, 0, 0],
-                                       p_max_mw=[0.05, np.nan, np.nan, 0.06, np.nan, np.nan]),
-            }[case]
+    make = {
+        "default": cigre,
+        "participation": lambda: cigre(participation=[1.0, 0.0, 2.0, 0.0, 0.0, 1.0]),
+        "p_max": lambda: cigre(p_max_mw=[np.nan, np.nan, np.nan, 0.035, np.nan, np.nan]),
+        "saturated": lambda: cigre(
+            participation=[1.0, 0, 0, 1.0, 0, 0],
+            p_max_mw=[0.05, np.nan, np.nan, 0.06, np.nan, np.nan],
+        ),
+    }[case]
     net = make()
     run(net, "newton")
     shifted = make()
@@ -163,8 +173,7 @@ def test_against_primary_solve_with_shifted_set_points(case):
     if case != "saturated":
         assert net.res_island.restored.iloc[0]
         assert shifted.res_island.f_hz.iloc[0] == pytest.approx(50.0, abs=1e-9)
-    assert shifted.res_island.f_hz.iloc[0] == pytest.approx(net.res_island.f_hz.iloc[0],
-                                                            abs=1e-9)
+    assert shifted.res_island.f_hz.iloc[0] == pytest.approx(net.res_island.f_hz.iloc[0], abs=1e-9)
     np.testing.assert_allclose(shifted.res_bus.vm_pu, net.res_bus.vm_pu, atol=1e-10)
     np.testing.assert_allclose(shifted.res_bus.va_degree, net.res_bus.va_degree, atol=1e-8)
     np.testing.assert_allclose(shifted.res_droop.p_mw, net.res_droop.p_mw, atol=1e-10)
@@ -175,18 +184,22 @@ def test_against_primary_solve_with_shifted_set_points(case):
 AGREEMENT_CASES = {
     "default": cigre,
     "participation": lambda: cigre(participation=[1.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
-    "p_max on a participant": lambda: cigre(p_max_mw=[np.nan, np.nan, np.nan, 0.035, np.nan,
-                                                      np.nan]),
+    "p_max on a participant": lambda: cigre(
+        p_max_mw=[np.nan, np.nan, np.nan, 0.035, np.nan, np.nan]
+    ),
     "f_ref above nominal": lambda: cigre(f_ref_hz=52.0),
-    "sn and q limits": lambda: cigre(sn_mva=[0.05, np.nan, np.nan, 0.045, np.nan, np.nan],
-                                     q_max_mvar=[np.nan, 0.01, np.nan, np.nan, np.nan, 0.01]),
+    "sn and q limits": lambda: cigre(
+        sn_mva=[0.05, np.nan, np.nan, 0.045, np.nan, np.nan],
+        q_max_mvar=[np.nan, 0.01, np.nan, np.nan, np.nan, 0.01],
+    ),
 }
 
 
 def _dependent_loads() -> pp.pandapowerNet:
     net = cigre()
-    ppi.create_load_dependencies(net, net.load.index, vm_exponent_p=1.0, vm_exponent_q=2.0,
-                                 kpf=2.0, kqf=-1.0)
+    ppi.create_load_dependencies(
+        net, net.load.index, vm_exponent_p=1.0, vm_exponent_q=2.0, kpf=2.0, kqf=-1.0
+    )
     return net
 
 
@@ -246,8 +259,9 @@ def test_participant_at_p_max_gives_what_its_limit_leaves():
 
 def saturated_net() -> pp.pandapowerNet:
     """DG1 and DG4 alone participate and cannot cover the load at 50 Hz."""
-    return cigre(participation=[1.0, 0, 0, 1.0, 0, 0],
-                 p_max_mw=[0.05, np.nan, np.nan, 0.06, np.nan, np.nan])
+    return cigre(
+        participation=[1.0, 0, 0, 1.0, 0, 0], p_max_mw=[0.05, np.nan, np.nan, 0.06, np.nan, np.nan]
+    )
 
 
 @pytest.mark.parametrize("algorithm", ALGORITHMS)
@@ -264,15 +278,20 @@ def test_all_participants_saturated_frequency_floats(algorithm):
     assert r.at_p_max.tolist() == [True, False, False, True, False, False]
     np.testing.assert_allclose(r.p_mw.loc[[0, 3]], [0.05, 0.06], atol=1e-12)
     # the others droop at the floating f; the participants' shift is what their limit leaves
-    np.testing.assert_allclose(r.p_mw.loc[[1, 2, 4, 5]],
-                               primary_law_mw(net)[[1, 2, 4, 5]], atol=1e-9)
+    np.testing.assert_allclose(
+        r.p_mw.loc[[1, 2, 4, 5]], primary_law_mw(net)[[1, 2, 4, 5]], atol=1e-9
+    )
     d = net.droop
-    np.testing.assert_allclose(r.p_shift_mw.loc[[0, 3]], [0.05, 0.06] - (
-        d.f_ref_hz - isl.f_hz).loc[[0, 3]] / d.mp_hz_per_mw.loc[[0, 3]], atol=1e-9)
+    np.testing.assert_allclose(
+        r.p_shift_mw.loc[[0, 3]],
+        [0.05, 0.06] - (d.f_ref_hz - isl.f_hz).loc[[0, 3]] / d.mp_hz_per_mw.loc[[0, 3]],
+        atol=1e-9,
+    )
     assert (r.p_shift_mw.loc[[1, 2, 4, 5]] == 0).all()
     # the same as primary droop with the two units pinned at p_max
-    pinned = cigre(p_ref_mw=[1.0, 0, 0, 1.0, 0, 0],
-                   p_max_mw=[0.05, np.nan, np.nan, 0.06, np.nan, np.nan])
+    pinned = cigre(
+        p_ref_mw=[1.0, 0, 0, 1.0, 0, 0], p_max_mw=[0.05, np.nan, np.nan, 0.06, np.nan, np.nan]
+    )
     ppi.runpp_droop(pinned, algorithm=algorithm)
     assert pinned.res_island.f_hz.iloc[0] == pytest.approx(isl.f_hz, abs=1e-6)
     np.testing.assert_allclose(pinned.res_bus.vm_pu, net.res_bus.vm_pu, atol=1e-8)
@@ -285,8 +304,12 @@ def test_saturated_newton_and_nested_agree():
 def test_losses_push_the_participants_over_their_limits():
     """Lossless, DG1 + DG4 can restore 50 Hz (limits 0.1198 MW against 0.1188 MW needed),
     with the losses they cannot: Newton's active set moves to the floating f."""
-    nets = solve_both(lambda: cigre(participation=[1.0, 0, 0, 1.0, 0, 0],
-                                    p_max_mw=[0.05, np.nan, np.nan, 0.0698, np.nan, np.nan]))
+    nets = solve_both(
+        lambda: cigre(
+            participation=[1.0, 0, 0, 1.0, 0, 0],
+            p_max_mw=[0.05, np.nan, np.nan, 0.0698, np.nan, np.nan],
+        )
+    )
     for net in nets.values():
         assert not net.res_island.restored.iloc[0]
         assert 49.98 < net.res_island.f_hz.iloc[0] < 50.0
@@ -294,8 +317,13 @@ def test_losses_push_the_participants_over_their_limits():
 
 
 def test_surplus_participants_at_p_min_frequency_above_target():
-    nets = solve_both(lambda: cigre(f_ref_hz=52.0, participation=[1.0, 0, 0, 1.0, 0, 0],
-                                    p_min_mw=[0.03, np.nan, np.nan, 0.03, np.nan, np.nan]))
+    nets = solve_both(
+        lambda: cigre(
+            f_ref_hz=52.0,
+            participation=[1.0, 0, 0, 1.0, 0, 0],
+            p_min_mw=[0.03, np.nan, np.nan, 0.03, np.nan, np.nan],
+        )
+    )
     for net in nets.values():
         assert not net.res_island.restored.iloc[0]
         assert net.res_island.f_hz.iloc[0] > 50.0
@@ -324,9 +352,11 @@ def test_per_island_targets_sequence():
         r = net.res_droop
         # island 0: units 0 and 1 share by 1/mp (20 and 40 Hz/MW), island 1: unit 2 alone
         assert r.p_shift_mw.at[0] == pytest.approx(2 * r.p_shift_mw.at[1], rel=1e-12)
-        np.testing.assert_allclose(net.res_island.p_shift_mw,
-                                   [r.p_shift_mw.at[0] + r.p_shift_mw.at[1],
-                                    r.p_shift_mw.at[2]], atol=1e-15)
+        np.testing.assert_allclose(
+            net.res_island.p_shift_mw,
+            [r.p_shift_mw.at[0] + r.p_shift_mw.at[1], r.p_shift_mw.at[2]],
+            atol=1e-15,
+        )
 
 
 def test_per_island_targets_mapping_and_opt_out():
@@ -349,8 +379,9 @@ def test_one_island_restored_the_other_saturated():
     def make():
         net = two_island_net()
         net.droop.loc[2, "p_max_mw"] = 0.06  # island 1 needs about 0.081 MW
-        ppi.create_droop(net, 5, mp_hz_per_mw=30.0, nq_pu_per_mvar=3.0, f_ref_hz=50.4,
-                         participation=0.0)  # primary droop only
+        ppi.create_droop(
+            net, 5, mp_hz_per_mw=30.0, nq_pu_per_mvar=3.0, f_ref_hz=50.4, participation=0.0
+        )  # primary droop only
         return net
 
     nets = solve_both(make, secondary_f_hz=[50.1, 50.0])
@@ -392,9 +423,11 @@ def test_isochronous_unit_at_its_limit_is_not_restored():
 def test_target_contradicting_an_isochronous_unit_is_refused():
     net = iso_net()
     before = input_tables_json(net)
-    with pytest.raises(ppi.DroopInputError,
-                       match=r"net\.droop row 3, column 'f_ref_hz': secondary frequency "
-                             r"control asks for 50\.1 Hz"):
+    with pytest.raises(
+        ppi.DroopInputError,
+        match=r"net\.droop row 3, column 'f_ref_hz': secondary frequency "
+        r"control asks for 50\.1 Hz",
+    ):
         ppi.runpp_droop(net, secondary="frequency", secondary_f_hz=50.1)
     assert input_tables_json(net) == before
 
@@ -430,16 +463,14 @@ def test_old_net_without_participation_column():
     assert net.res_island.f_hz.iloc[0] == 50.0
     reference = cigre()
     run(reference, "newton")
-    np.testing.assert_allclose(net.res_droop.p_shift_mw, reference.res_droop.p_shift_mw,
-                               atol=1e-15)
+    np.testing.assert_allclose(net.res_droop.p_shift_mw, reference.res_droop.p_shift_mw, atol=1e-15)
 
 
 def test_create_droop_participation_keyword():
     net = pp.create_empty_network()
     b = pp.create_bus(net, 0.4)
     i = ppi.create_droop(net, b, 50.0, 4.0, participation=2.5)
-    j = ppi.create_droop_from_limits(net, b, 0.04, 0.02, 51.0, 49.0, 1.05, 0.95,
-                                     participation=0.0)
+    j = ppi.create_droop_from_limits(net, b, 0.04, 0.02, 51.0, 49.0, 1.05, 0.95, participation=0.0)
     k = ppi.create_droop(net, b, 50.0, 4.0)
     assert net.droop.participation.loc[[i, j]].tolist() == [2.5, 0.0]
     assert np.isnan(net.droop.participation.at[k])
@@ -467,32 +498,37 @@ def test_bad_participation(value):
     if not isinstance(value, float):
         net.droop["participation"] = net.droop.participation.astype(object)
     net.droop.loc[4, "participation"] = value
-    err = refused(net, r"net\.droop row 4, column 'participation': must be",
-                  secondary="frequency")
+    err = refused(net, r"net\.droop row 4, column 'participation': must be", secondary="frequency")
     assert (err.table, err.row, err.column) == ("droop", 4, "participation")
 
 
 def test_island_without_participant_refused():
     net = two_island_net()
     net.droop["participation"] = [1.0, 1.0, 0.0]
-    refused(net, r"net\.droop row 2, column 'participation': no unit of island 1",
-            secondary="frequency")
+    refused(
+        net, r"net\.droop row 2, column 'participation': no unit of island 1", secondary="frequency"
+    )
     ppi.runpp_droop(net, secondary="frequency", secondary_f_hz=[50.0, np.nan])  # left out
     assert net.res_island.restored.tolist() == [True, False]
 
 
-@pytest.mark.parametrize("kwargs, match", [
-    ({"secondary": "voltage"}, r"option 'secondary': unknown secondary control 'voltage'"),
-    ({"secondary": True}, r"option 'secondary': unknown"),
-    ({"secondary_f_hz": 50.0}, r"option 'secondary_f_hz': a frequency target needs"),
-    ({"secondary": "frequency", "secondary_f_hz": [50.0, 50.0]},
-     r"option 'secondary_f_hz': 2 values for 1 energised island"),
-    ({"secondary": "frequency", "secondary_f_hz": 314.16}, r"outside the plausible band"),
-    ({"secondary": "frequency", "secondary_f_hz": np.inf}, r"outside the plausible band"),
-    ({"secondary": "frequency", "secondary_f_hz": "50"}, r"must be None, a number"),
-    ({"secondary": "frequency", "secondary_f_hz": {3: 50.0}}, r"3 is not an island number"),
-    ({"secondary": "frequency", "secondary_f_hz": [None]}, r"island 0: must be a number"),
-])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"secondary": "voltage"}, r"option 'secondary': unknown secondary control 'voltage'"),
+        ({"secondary": True}, r"option 'secondary': unknown"),
+        ({"secondary_f_hz": 50.0}, r"option 'secondary_f_hz': a frequency target needs"),
+        (
+            {"secondary": "frequency", "secondary_f_hz": [50.0, 50.0]},
+            r"option 'secondary_f_hz': 2 values for 1 energised island",
+        ),
+        ({"secondary": "frequency", "secondary_f_hz": 314.16}, r"outside the plausible band"),
+        ({"secondary": "frequency", "secondary_f_hz": np.inf}, r"outside the plausible band"),
+        ({"secondary": "frequency", "secondary_f_hz": "50"}, r"must be None, a number"),
+        ({"secondary": "frequency", "secondary_f_hz": {3: 50.0}}, r"3 is not an island number"),
+        ({"secondary": "frequency", "secondary_f_hz": [None]}, r"island 0: must be a number"),
+    ],
+)
 def test_bad_secondary_options(kwargs, match):
     err = refused(cigre(), match, **kwargs)
     assert err.table is None and err.column in ("secondary", "secondary_f_hz")
@@ -508,13 +544,20 @@ def test_run_timeseries_with_secondary_control():
     steps = 4
     profile = np.array([0.6, 0.8, 1.0, 0.7])
     p = pd.DataFrame(np.outer(profile, net.load.p_mw.values), columns=net.load.index)
-    ConstControl(net, "load", "p_mw", element_index=net.load.index, data_source=DFData(p),
-                 profile_name=list(net.load.index))
+    ConstControl(
+        net,
+        "load",
+        "p_mw",
+        element_index=net.load.index,
+        data_source=DFData(p),
+        profile_name=list(net.load.index),
+    )
     ow = OutputWriter(net, time_steps=range(steps), log_variables=[])
     ow.log_variable("res_island", "f_hz", index=[0])
     ow.log_variable("res_island", "p_shift_mw", index=[0])
-    run_timeseries(net, time_steps=range(steps), run=ppi.runpp_droop, verbose=False,
-                   secondary="frequency")
+    run_timeseries(
+        net, time_steps=range(steps), run=ppi.runpp_droop, verbose=False, secondary="frequency"
+    )
     np.testing.assert_array_equal(ow.output["res_island.f_hz"][0].values, 50.0)
     shift = ow.output["res_island.p_shift_mw"][0].values
     assert np.all(np.sign(np.diff(shift)) == np.sign(np.diff(profile)))
@@ -531,8 +574,10 @@ def test_random_participation_and_limits_newton_and_nested_agree(seed):
     for net in nets.values():
         r = net.res_droop
         on_law = (weights != 0) & ~r.at_p_max.values
-        x = r.p_shift_mw.values[on_law] / np.where(np.isnan(weights), 1.0 / net.droop.mp_hz_per_mw,
-                                                   weights)[on_law]
+        x = (
+            r.p_shift_mw.values[on_law]
+            / np.where(np.isnan(weights), 1.0 / net.droop.mp_hz_per_mw, weights)[on_law]
+        )
         if net.res_island.restored.iloc[0]:  # participants on their laws: shift = alpha * s
             np.testing.assert_allclose(x, x[0], rtol=1e-9)
         assert (r.p_shift_mw.values[weights == 0] == 0).all()

@@ -21,8 +21,9 @@ def test_solved_net_round_trips_and_resolves_identically(meshed, tmp_path):
         assert loaded.droop.equals(meshed.droop)
         assert (loaded.droop.dtypes == meshed.droop.dtypes).all()
         pd.testing.assert_frame_equal(loaded.res_droop, meshed.res_droop, check_dtype=False)
-        pd.testing.assert_frame_equal(loaded.res_island, meshed.res_island,
-                                      check_dtype=False, check_index_type=False)
+        pd.testing.assert_frame_equal(
+            loaded.res_island, meshed.res_island, check_dtype=False, check_index_type=False
+        )
         ppi.runpp_droop(loaded)
         pd.testing.assert_frame_equal(loaded.res_bus, meshed.res_bus, rtol=0, atol=1e-12)
         pd.testing.assert_frame_equal(loaded.res_droop, meshed.res_droop, rtol=0, atol=1e-12)
@@ -30,8 +31,14 @@ def test_solved_net_round_trips_and_resolves_identically(meshed, tmp_path):
 
 
 def test_load_dependencies_round_trip_and_resolve_identically(meshed, tmp_path):
-    ppi.create_load_dependencies(meshed, [0, 2, 4], vm_exponent_p=[1.5, 0.7, 2.0],
-                                 vm_exponent_q=2.5, kpf=[1.0, 0.0, 2.0], kqf=-0.5)
+    ppi.create_load_dependencies(
+        meshed,
+        [0, 2, 4],
+        vm_exponent_p=[1.5, 0.7, 2.0],
+        vm_exponent_q=2.5,
+        kpf=[1.0, 0.0, 2.0],
+        kqf=-0.5,
+    )
     for loaded in round_trips(meshed, tmp_path):
         pd.testing.assert_frame_equal(loaded.load_dependency, meshed.load_dependency)
         assert (loaded.load_dependency.dtypes == meshed.load_dependency.dtypes).all()

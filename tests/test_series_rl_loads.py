@@ -23,8 +23,11 @@ def rl_cigre(net):
     """CIGRE island with three mixed ZIP loads whose Z shares become series R-L."""
     loads = net.load.index.values[:3]
     net.load.loc[loads[0], ["const_z_p_percent", "const_z_q_percent"]] = 100.0
-    net.load.loc[loads[1], ["const_z_p_percent", "const_z_q_percent",
-                            "const_i_p_percent"]] = [40.0, 60.0, 30.0]
+    net.load.loc[loads[1], ["const_z_p_percent", "const_z_q_percent", "const_i_p_percent"]] = [
+        40.0,
+        60.0,
+        30.0,
+    ]
     net.load.loc[loads[2], ["const_z_q_percent", "const_i_q_percent"]] = [50.0, 20.0]
     return loads
 
@@ -42,7 +45,7 @@ def expected_draw(net, loads):
     s_z = p0 * czp + 1j * q0 * czq  # MVA at 1 pu, f_nom
     z = 1 / np.conj(s_z)  # pu on the load's MVA scale at 1 pu voltage
     z_f = z.real + 1j * z.imag * np.where(z.imag >= 0, k, 1 / k)
-    s_rl = vm ** 2 / np.conj(z_f)
+    s_rl = vm**2 / np.conj(z_f)
     p = p0 * (1 - cip - czp) + p0 * cip * vm + s_rl.real
     q = q0 * (1 - ciq - czq) + q0 * ciq * vm + s_rl.imag
     return p, q
@@ -73,8 +76,11 @@ def test_differs_from_the_admittance_law_off_nominal(solved, _cigre_base):
     ld = net.load.loc[loads]
     q0 = ld.q_mvar.values * ld.scaling.values
     ciq, czq = ld.const_i_q_percent.values / 100, ld.const_z_q_percent.values / 100
-    np.testing.assert_allclose(net.res_load.q_mvar.loc[loads].values,
-                               q0 * (1 - ciq - czq + ciq * vm + czq * vm ** 2), atol=1e-10)
+    np.testing.assert_allclose(
+        net.res_load.q_mvar.loc[loads].values,
+        q0 * (1 - ciq - czq + ciq * vm + czq * vm**2),
+        atol=1e-10,
+    )
     # the 100 % Z load (R > X) at f < f_nom: smaller X, so per |V|^2 more P and less Q
     # than at f_nom, where both models agree
     first = loads[0]
@@ -127,16 +133,20 @@ def test_frozen_pandapower_net_with_hand_shunts_reproduces_voltages():
     net = meshed_mv_lv_net()
     # plain pandapower averages fractions per bus and applies them to sgens: keep ZIP
     # loads alone at their buses (see test_selfconsistency)
-    net.load = net.load.drop(net.load.index[(net.load.bus == 3)
-                                            & (net.load.const_z_p_percent == 0)])
+    net.load = net.load.drop(
+        net.load.index[(net.load.bus == 3) & (net.load.const_z_p_percent == 0)]
+    )
     net.droop.loc[net.droop.bus == 8, "bus"] = 7
     ppi.runpp_droop(net, load_z_model="series_rl", tolerance_mva=1e-11)
     work = frozen_pandapower_net(net)
     k = net.res_island.f_hz.iloc[0] / net.f_hz
     for idx in net.load.index:
         ld = net.load.loc[idx]
-        s_z = (ld.p_mw * ld.const_z_p_percent + 1j * ld.q_mvar * ld.const_z_q_percent) \
-            / 100 * ld.scaling
+        s_z = (
+            (ld.p_mw * ld.const_z_p_percent + 1j * ld.q_mvar * ld.const_z_q_percent)
+            / 100
+            * ld.scaling
+        )
         if s_z == 0:
             continue
         z = 1 / np.conj(s_z)
@@ -146,10 +156,12 @@ def test_frozen_pandapower_net_with_hand_shunts_reproduces_voltages():
         rest = 1 - ld.const_z_p_percent / 100, 1 - ld.const_z_q_percent / 100
         work.load.loc[idx, "p_mw"] = ld.p_mw * rest[0]
         work.load.loc[idx, "q_mvar"] = ld.q_mvar * rest[1]
-        work.load.loc[idx, "const_i_p_percent"] = (ld.const_i_p_percent / rest[0]
-                                                   if rest[0] > 0 else 0.0)
-        work.load.loc[idx, "const_i_q_percent"] = (ld.const_i_q_percent / rest[1]
-                                                   if rest[1] > 0 else 0.0)
+        work.load.loc[idx, "const_i_p_percent"] = (
+            ld.const_i_p_percent / rest[0] if rest[0] > 0 else 0.0
+        )
+        work.load.loc[idx, "const_i_q_percent"] = (
+            ld.const_i_q_percent / rest[1] if rest[1] > 0 else 0.0
+        )
         work.load.loc[idx, ["const_z_p_percent", "const_z_q_percent"]] = 0.0
     pp.runpp(work, tolerance_mva=1e-11, max_iteration=30)
     np.testing.assert_allclose(work.res_bus.vm_pu, net.res_bus.vm_pu, rtol=0, atol=1e-8)

@@ -13,10 +13,21 @@ def test_run_timeseries_with_const_control_and_output_writer(cigre, tmp_path):
     hours = np.arange(steps)
     profile = 0.6 + 0.4 * np.sin(np.pi * hours / (steps - 1))  # a daily load shape
     p = pd.DataFrame(np.outer(profile, cigre.load.p_mw.values), columns=cigre.load.index)
-    ConstControl(cigre, "load", "p_mw", element_index=cigre.load.index,
-                 data_source=DFData(p), profile_name=list(cigre.load.index))
-    ow = OutputWriter(cigre, time_steps=range(steps), output_path=str(tmp_path),
-                      output_file_type=".json", log_variables=[])
+    ConstControl(
+        cigre,
+        "load",
+        "p_mw",
+        element_index=cigre.load.index,
+        data_source=DFData(p),
+        profile_name=list(cigre.load.index),
+    )
+    ow = OutputWriter(
+        cigre,
+        time_steps=range(steps),
+        output_path=str(tmp_path),
+        output_file_type=".json",
+        log_variables=[],
+    )
     ow.log_variable("res_island", "f_hz", index=[0])  # islands have no input table
     ow.log_variable("res_droop", "p_mw")
     run_timeseries(cigre, time_steps=range(steps), run=ppi.runpp_droop, verbose=False)
@@ -25,7 +36,7 @@ def test_run_timeseries_with_const_control_and_output_writer(cigre, tmp_path):
     p_units = ow.output["res_droop.p_mw"]
     assert len(f) == steps and np.isfinite(f).all()
     # more load, lower frequency: f follows the profile in reverse
-    assert np.all(np.diff(f[: steps // 2]) < 0) and np.all(np.diff(f[steps // 2 + 1:]) > 0)
+    assert np.all(np.diff(f[: steps // 2]) < 0) and np.all(np.diff(f[steps // 2 + 1 :]) > 0)
     # every step obeys the P-f law of DG1: f = 51 - 50 * P
     np.testing.assert_allclose(f, 51.0 - 50.0 * p_units[0].values, atol=1e-9)
     # the units deliver the load plus losses at every step

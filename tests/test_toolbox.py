@@ -38,15 +38,18 @@ def assert_same_solution(net, ref, bus_map=None, droop_map=None):
     """Same island frequencies, unit P/Q/vm and bus voltages (mapped indices)."""
     bus_map = bus_map or {}
     droop_map = droop_map or {}
-    np.testing.assert_allclose(np.sort(net.res_island.f_hz.values),
-                               np.sort(ref.res_island.f_hz.values), rtol=0, atol=ATOL)
+    np.testing.assert_allclose(
+        np.sort(net.res_island.f_hz.values), np.sort(ref.res_island.f_hz.values), rtol=0, atol=ATOL
+    )
     d_new = [droop_map.get(d, d) for d in ref.res_droop.index]
     for col in ("p_mw", "q_mvar", "vm_pu"):
-        np.testing.assert_allclose(net.res_droop.loc[d_new, col].values,
-                                   ref.res_droop[col].values, rtol=0, atol=ATOL)
+        np.testing.assert_allclose(
+            net.res_droop.loc[d_new, col].values, ref.res_droop[col].values, rtol=0, atol=ATOL
+        )
     b_new = [bus_map.get(b, b) for b in ref.res_bus.index]
-    np.testing.assert_allclose(net.res_bus.loc[b_new, "vm_pu"].values,
-                               ref.res_bus.vm_pu.values, rtol=0, atol=ATOL)
+    np.testing.assert_allclose(
+        net.res_bus.loc[b_new, "vm_pu"].values, ref.res_bus.vm_pu.values, rtol=0, atol=ATOL
+    )
 
 
 def assert_stale_bus_error(net, row):
@@ -92,11 +95,13 @@ def test_wrappers_refuse_an_already_stale_reference_and_change_nothing():
     net = meshed_mv_lv_net()
     net.droop.loc[1, "bus"] = 77
     before = input_tables_json(net)
-    for call in (lambda: ptb.reindex_buses(net, {0: 10}),
-                 lambda: ptb.create_continuous_bus_index(net, start=3),
-                 lambda: ptb.drop_buses(net, [0]),
-                 lambda: ptb.select_subnet(net, [0, 1]),
-                 lambda: ptb.merge_nets(net, two_island_net())):
+    for call in (
+        lambda: ptb.reindex_buses(net, {0: 10}),
+        lambda: ptb.create_continuous_bus_index(net, start=3),
+        lambda: ptb.drop_buses(net, [0]),
+        lambda: ptb.select_subnet(net, [0, 1]),
+        lambda: ptb.merge_nets(net, two_island_net()),
+    ):
         with pytest.raises(ppi.DroopInputError, match=r"net\.droop row 1, column 'bus'"):
             call()
         assert input_tables_json(net) == before
@@ -136,8 +141,9 @@ def test_plain_create_continuous_bus_index_can_point_at_a_wrong_existing_bus():
     # buses 0, 2, 3, ..., 7, 20 -> 0..7: the units' buses 2 and 6 became 1 and 5
     assert correct.droop.bus.tolist() == [0, 1, 5]
     assert plain.droop.bus.tolist() == [0, 2, 6]  # existing buses, the wrong ones
-    assert_same_solution(solved(correct), ref,
-                         bus_map={0: 0, 1: 7, 2: 1, 3: 2, 4: 3, 5: 4, 6: 5, 7: 6})
+    assert_same_solution(
+        solved(correct), ref, bus_map={0: 0, 1: 7, 2: 1, 3: 2, 4: 3, 5: 4, 6: 5, 7: 6}
+    )
     solved(plain)  # no error: the net is valid, only not the intended one
     moved = np.abs(plain.res_droop.p_mw.values - ref.res_droop.p_mw.values).max()
     assert moved > 1e-6
@@ -152,12 +158,15 @@ def test_drop_buses_drops_the_droop_units_there():
     assert net.res_droop.index.tolist() == [0, 1]
     solved(net)
     assert len(net.res_island) == 1
-    np.testing.assert_allclose(net.res_island.f_hz.values, ref.res_island.f_hz.values[:1],
-                               rtol=0, atol=ATOL)
-    np.testing.assert_allclose(net.res_droop.p_mw.values, ref.res_droop.p_mw.values[:2],
-                               rtol=0, atol=ATOL)
-    np.testing.assert_allclose(net.res_bus.vm_pu.values, ref.res_bus.vm_pu.values[:4],
-                               rtol=0, atol=ATOL)
+    np.testing.assert_allclose(
+        net.res_island.f_hz.values, ref.res_island.f_hz.values[:1], rtol=0, atol=ATOL
+    )
+    np.testing.assert_allclose(
+        net.res_droop.p_mw.values, ref.res_droop.p_mw.values[:2], rtol=0, atol=ATOL
+    )
+    np.testing.assert_allclose(
+        net.res_bus.vm_pu.values, ref.res_bus.vm_pu.values[:4], rtol=0, atol=ATOL
+    )
 
 
 def test_drop_buses_without_elements_keeps_units_like_pandapower():
@@ -189,17 +198,21 @@ def test_select_subnet_keeps_the_droop_units_of_its_buses(keep_everything_else):
     ref = solved(two_island_net())
     before = input_tables_json(ref)
     for buses, units, island in (([0, 1, 2, 3], [0, 1], 0), ([4, 5, 6, 7], [2], 1)):
-        sub = ptb.select_subnet(ref, buses, include_results=True,
-                                keep_everything_else=keep_everything_else)
+        sub = ptb.select_subnet(
+            ref, buses, include_results=True, keep_everything_else=keep_everything_else
+        )
         pd.testing.assert_frame_equal(sub.droop, ref.droop.loc[units])
         pd.testing.assert_frame_equal(sub.res_droop, ref.res_droop.loc[units])
         solved(sub)
-        np.testing.assert_allclose(sub.res_island.f_hz.values, [ref.res_island.f_hz[island]],
-                                   rtol=0, atol=ATOL)
-        np.testing.assert_allclose(sub.res_droop.p_mw.values, ref.res_droop.p_mw[units].values,
-                                   rtol=0, atol=ATOL)
-        np.testing.assert_allclose(sub.res_bus.vm_pu.values, ref.res_bus.vm_pu[buses].values,
-                                   rtol=0, atol=ATOL)
+        np.testing.assert_allclose(
+            sub.res_island.f_hz.values, [ref.res_island.f_hz[island]], rtol=0, atol=ATOL
+        )
+        np.testing.assert_allclose(
+            sub.res_droop.p_mw.values, ref.res_droop.p_mw[units].values, rtol=0, atol=ATOL
+        )
+        np.testing.assert_allclose(
+            sub.res_bus.vm_pu.values, ref.res_bus.vm_pu[buses].values, rtol=0, atol=ATOL
+        )
     assert input_tables_json(ref) == before
 
 
@@ -235,25 +248,36 @@ def test_merge_nets_maps_net2_buses_and_renumbers_droop_rows():
     assert merged.droop.bus.tolist() == [0, 2, 8, 9, 11, 15]
     cols = [c for c in DROOP_COLUMNS if c != "bus"]
     pd.testing.assert_frame_equal(merged.droop.loc[[0, 1, 2], cols], net1.droop[cols])
-    pd.testing.assert_frame_equal(merged.droop.loc[[3, 4, 5], cols].reset_index(drop=True),
-                                  net2.droop[cols].reset_index(drop=True))
+    pd.testing.assert_frame_equal(
+        merged.droop.loc[[3, 4, 5], cols].reset_index(drop=True),
+        net2.droop[cols].reset_index(drop=True),
+    )
     assert_droop_dtypes(merged)
     assert "res_droop" not in merged and "res_island" not in merged
     solved(merged)
     assert len(merged.res_island) == 3
     for column in ("p_mw", "q_mvar", "vm_pu"):
-        np.testing.assert_allclose(merged.res_droop.loc[[0, 1, 2], column].values,
-                                   net1.res_droop[column].values, rtol=0, atol=ATOL)
-    np.testing.assert_allclose(merged.res_bus.vm_pu[net1.bus.index].values,
-                               net1.res_bus.vm_pu.values, rtol=0, atol=ATOL)
+        np.testing.assert_allclose(
+            merged.res_droop.loc[[0, 1, 2], column].values,
+            net1.res_droop[column].values,
+            rtol=0,
+            atol=ATOL,
+        )
+    np.testing.assert_allclose(
+        merged.res_bus.vm_pu[net1.bus.index].values, net1.res_bus.vm_pu.values, rtol=0, atol=ATOL
+    )
     f_all = np.concatenate([net1.res_island.f_hz.values, net2.res_island.f_hz.values])
-    np.testing.assert_allclose(np.sort(merged.res_island.f_hz.values), np.sort(f_all),
-                               rtol=0, atol=ATOL)
+    np.testing.assert_allclose(
+        np.sort(merged.res_island.f_hz.values), np.sort(f_all), rtol=0, atol=ATOL
+    )
     for d_old, d_new in lookups["droop"].items():
-        assert merged.res_droop.p_mw[d_new] == pytest.approx(net2.res_droop.p_mw[d_old],
-                                                             abs=ATOL)
-    np.testing.assert_allclose(merged.res_bus.vm_pu[[bus2[b] for b in net2.bus.index]].values,
-                               net2.res_bus.vm_pu.values, rtol=0, atol=ATOL)
+        assert merged.res_droop.p_mw[d_new] == pytest.approx(net2.res_droop.p_mw[d_old], abs=ATOL)
+    np.testing.assert_allclose(
+        merged.res_bus.vm_pu[[bus2[b] for b in net2.bus.index]].values,
+        net2.res_bus.vm_pu.values,
+        rtol=0,
+        atol=ATOL,
+    )
 
 
 def test_merge_nets_renumbers_only_clashing_droop_indices():
@@ -276,9 +300,13 @@ def test_merge_nets_validate_runs_the_islanded_power_flow():
 def test_plain_merge_nets_puts_net2_units_on_net1_buses():
     """Not caught by validation: the stale numbers are net1's (existing) buses; only the
     warning about net2's de-energised islands shows it."""
-    merged = pp_toolbox.merge_nets(meshed_mv_lv_net(), two_island_net(), validate=False,
-                                   return_net2_reindex_lookup=False,
-                                   net2_reindex_log_level=None)
+    merged = pp_toolbox.merge_nets(
+        meshed_mv_lv_net(),
+        two_island_net(),
+        validate=False,
+        return_net2_reindex_lookup=False,
+        net2_reindex_log_level=None,
+    )
     assert merged.droop.bus.tolist() == [0, 2, 8, 0, 2, 6]  # net2's units at net1's buses
     with pytest.warns(UserWarning, match="de-energised"):
         ppi.runpp_droop(merged)

@@ -31,8 +31,9 @@ def test_non_integer_bus_reference(cigre):
     check(cigre, r"net\.droop row 1, column 'bus': must be an integer")
 
 
-@pytest.mark.parametrize("column", ["mp_hz_per_mw", "nq_pu_per_mvar", "p_ref_mw",
-                                    "q_ref_mvar", "f_ref_hz", "vm_ref_pu"])
+@pytest.mark.parametrize(
+    "column", ["mp_hz_per_mw", "nq_pu_per_mvar", "p_ref_mw", "q_ref_mvar", "f_ref_hz", "vm_ref_pu"]
+)
 @pytest.mark.parametrize("value", [np.nan, np.inf, "fast"])
 def test_nan_inf_non_numeric_values(cigre, column, value):
     if isinstance(value, str):
@@ -82,14 +83,17 @@ def test_bus_with_non_positive_vn_kv(cigre):
     check(cigre, r"net\.bus row 10, column 'vn_kv': must be > 0 kV")
 
 
-@pytest.mark.parametrize("option, value, match", [
-    ("algorithm", "fbsw", "option 'algorithm': unknown algorithm"),
-    ("init", "dc", "option 'init': unknown init"),
-    ("trafo_model", "x", "option 'trafo_model'"),
-    ("max_iteration", 0, "option 'max_iteration': must be a positive integer"),
-    ("tolerance_mva", -1.0, "option 'tolerance_mva': must be a finite number > 0"),
-    ("k", 0.5, "option 'k': the damping factor must be"),
-])
+@pytest.mark.parametrize(
+    "option, value, match",
+    [
+        ("algorithm", "fbsw", "option 'algorithm': unknown algorithm"),
+        ("init", "dc", "option 'init': unknown init"),
+        ("trafo_model", "x", "option 'trafo_model'"),
+        ("max_iteration", 0, "option 'max_iteration': must be a positive integer"),
+        ("tolerance_mva", -1.0, "option 'tolerance_mva': must be a finite number > 0"),
+        ("k", 0.5, "option 'k': the damping factor must be"),
+    ],
+)
 def test_bad_options(cigre, option, value, match):
     check(cigre, match, **{option: value})
 
@@ -108,8 +112,9 @@ def test_shunt_table_not_modified_by_pandapower_conversion(cigre):
 
 
 def test_xward_is_refused(cigre):
-    pp.create_xward(cigre, 10, ps_mw=0.0, qs_mvar=0.0, pz_mw=0.0, qz_mvar=0.0, r_ohm=0.1,
-                    x_ohm=0.1, vm_pu=1.0)
+    pp.create_xward(
+        cigre, 10, ps_mw=0.0, qs_mvar=0.0, pz_mw=0.0, qz_mvar=0.0, r_ohm=0.1, x_ohm=0.1, vm_pu=1.0
+    )
     check(cigre, r"net\.xward row 0, column 'in_service': extended wards")
 
 
@@ -135,8 +140,11 @@ def test_net_without_limit_columns_is_accepted(cigre):
 @pytest.mark.parametrize("value", [np.inf, -np.inf])
 def test_infinite_limit_is_refused(cigre, column, value):
     cigre.droop.loc[2, column] = value
-    check(cigre, rf"net\.droop row 2, column '{column}': must be a finite number or NaN "
-                 r"\(no limit\)")
+    check(
+        cigre,
+        rf"net\.droop row 2, column '{column}': must be a finite number or NaN "
+        r"\(no limit\)",
+    )
 
 
 @pytest.mark.parametrize("column", LIMITS)
@@ -149,14 +157,20 @@ def test_non_numeric_limit_is_refused(cigre, column, value):
 
 def test_p_min_above_p_max_is_refused(cigre):
     cigre.droop.loc[4, ["p_min_mw", "p_max_mw"]] = 0.03, 0.02
-    check(cigre, r"net\.droop row 4, column 'p_min_mw': p_min_mw = 0\.03 MW is greater than "
-                 r"p_max_mw = 0\.02 MW")
+    check(
+        cigre,
+        r"net\.droop row 4, column 'p_min_mw': p_min_mw = 0\.03 MW is greater than "
+        r"p_max_mw = 0\.02 MW",
+    )
 
 
 def test_q_min_above_q_max_is_refused(cigre):
     cigre.droop.loc[0, ["q_min_mvar", "q_max_mvar"]] = 0.01, -0.01
-    check(cigre, r"net\.droop row 0, column 'q_min_mvar': q_min_mvar = 0\.01 MVAr is greater "
-                 r"than q_max_mvar = -0\.01 MVAr")
+    check(
+        cigre,
+        r"net\.droop row 0, column 'q_min_mvar': q_min_mvar = 0\.01 MVAr is greater "
+        r"than q_max_mvar = -0\.01 MVAr",
+    )
 
 
 @pytest.mark.parametrize("value", [-0.05, 0.0])
@@ -189,15 +203,21 @@ def test_duplicate_droop_index(cigre):
 def test_load_dependency_on_missing_load(cigre):
     ppi.create_load_dependency(cigre, cigre.load.index[0], vm_exponent_p=1.0)
     ppi.create_load_dependency(cigre, 999, vm_exponent_p=1.0, index=7)
-    check(cigre, r"net\.load_dependency row 7, column 'load': load 999 does not exist in "
-                 r"net\.load")
+    check(
+        cigre,
+        r"net\.load_dependency row 7, column 'load': load 999 does not exist in "
+        r"net\.load",
+    )
 
 
 def test_load_dependency_duplicate_load(cigre):
     load = int(cigre.load.index[0])
     ppi.create_load_dependencies(cigre, [load, load], kpf=[1.0, 2.0], index=[3, 5])
-    check(cigre, rf"net\.load_dependency row 5, column 'load': load {load} already has a "
-                 r"dependency \(row 3\)")
+    check(
+        cigre,
+        rf"net\.load_dependency row 5, column 'load': load {load} already has a "
+        r"dependency \(row 3\)",
+    )
 
 
 @pytest.mark.parametrize("column", ["vm_exponent_p", "vm_exponent_q", "kpf", "kqf"])

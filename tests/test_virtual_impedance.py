@@ -50,10 +50,11 @@ def explicit(net) -> tuple[pp.pandapowerNet, dict]:
             continue
         bus = int(net.droop.at[d, "bus"])
         vn = float(net.bus.at[bus, "vn_kv"])
-        z_base = vn ** 2 / net.sn_mva
+        z_base = vn**2 / net.sn_mva
         internal = pp.create_bus(ex, vn, name=f"internal {d}")
-        imp = pp.create_impedance(ex, internal, bus, rft_pu=r / z_base, xft_pu=x / z_base,
-                                  sn_mva=net.sn_mva)
+        imp = pp.create_impedance(
+            ex, internal, bus, rft_pu=r / z_base, xft_pu=x / z_base, sn_mva=net.sn_mva
+        )
         ex.droop.loc[d, "bus"] = internal
         where[d] = (internal, imp)
     ex.droop[VI] = np.nan
@@ -77,12 +78,14 @@ def relative_angles(net, res_bus: pd.DataFrame) -> np.ndarray:
 def assert_matches_explicit(net, ex, where, tol=TOL):
     """Frequency, voltages, terminal P/Q, internal E and internal P/Q agree to ``tol``."""
     buses = net.bus.index
-    ref_of_unit = dict(zip(net.res_droop.index, net.res_island.ref_bus[net.res_droop.island],
-                           strict=True))
+    ref_of_unit = dict(
+        zip(net.res_droop.index, net.res_island.ref_bus[net.res_droop.island], strict=True)
+    )
     np.testing.assert_allclose(net.res_island.f_hz, ex.res_island.f_hz, rtol=0, atol=tol)
     np.testing.assert_allclose(net.res_bus.vm_pu, ex.res_bus.vm_pu.loc[buses], rtol=0, atol=tol)
-    np.testing.assert_allclose(relative_angles(net, net.res_bus),
-                               relative_angles(net, ex.res_bus), rtol=0, atol=1e3 * tol)
+    np.testing.assert_allclose(
+        relative_angles(net, net.res_bus), relative_angles(net, ex.res_bus), rtol=0, atol=1e3 * tol
+    )
     # res_bus: the unit injects at its bus (like an sgen), explicitly the impedance feeds it
     p_bus, q_bus = ex.res_bus.p_mw.loc[buses].copy(), ex.res_bus.q_mvar.loc[buses].copy()
     for d, (_, imp) in where.items():
@@ -103,11 +106,18 @@ def assert_matches_explicit(net, ex, where, tol=TOL):
         ref = int(ref_of_unit[d])
         e_vm = ex.res_bus.at[internal, "vm_pu"]
         e_va = ex.res_bus.at[internal, "va_degree"] - ex.res_bus.at[ref, "va_degree"]
-        np.testing.assert_allclose(rd.loc[d, ["p_mw", "q_mvar"]].values.astype(float),
-                                   terminal.astype(float), rtol=0, atol=tol)
-        np.testing.assert_allclose(rd.loc[d, ["p_internal_mw", "q_internal_mvar"]].values
-                                   .astype(float), xd.loc[d, ["p_mw", "q_mvar"]].values
-                                   .astype(float), rtol=0, atol=tol)
+        np.testing.assert_allclose(
+            rd.loc[d, ["p_mw", "q_mvar"]].values.astype(float),
+            terminal.astype(float),
+            rtol=0,
+            atol=tol,
+        )
+        np.testing.assert_allclose(
+            rd.loc[d, ["p_internal_mw", "q_internal_mvar"]].values.astype(float),
+            xd.loc[d, ["p_mw", "q_mvar"]].values.astype(float),
+            rtol=0,
+            atol=tol,
+        )
         assert rd.at[d, "vm_internal_pu"] == pytest.approx(e_vm, abs=tol)
         va_e = rd.at[d, "va_internal_degree"] - net.res_bus.at[ref, "va_degree"]
         assert va_e == pytest.approx(e_va, abs=1e3 * tol)
@@ -141,12 +151,11 @@ def test_matches_explicit_model(cigre, case, algorithm):
     ppi.runpp_droop(net, algorithm=algorithm)
     # nested: the same temporary slack buses (the explicit net's default would be the
     # internal bus of an island's first unit), so both follow the same loops
-    ppi.runpp_droop(ex, algorithm=algorithm,
-                    slack_bus=[int(b) for b in net.res_island.ref_bus])
+    ppi.runpp_droop(ex, algorithm=algorithm, slack_bus=[int(b) for b in net.res_island.ref_bus])
     assert_matches_explicit(net, ex, where)
     # the internal buses stay out of res_bus; the terminal P/Q differ from the internal
     pd.testing.assert_index_equal(net.res_bus.index, net.bus.index)
-    assert (net.res_island.n_bus.sum() == len(net.bus))
+    assert net.res_island.n_bus.sum() == len(net.bus)
     d = list(where)[0]
     assert net.res_droop.at[d, "q_mvar"] < net.res_droop.at[d, "q_internal_mvar"]
     assert net.res_droop.at[d, "vm_internal_pu"] > net.res_droop.at[d, "vm_pu"]
@@ -174,8 +183,11 @@ def test_newton_and_nested_agree(cigre):
     np.testing.assert_allclose(net.res_bus.vm_pu, newton["res_bus"].vm_pu, atol=3e-7)
     np.testing.assert_allclose(net.res_bus.va_degree, newton["res_bus"].va_degree, atol=1e-5)
     cols = ["p_mw", "q_mvar", "p_internal_mw", "q_internal_mvar", "vm_internal_pu"]
-    np.testing.assert_allclose(net.res_droop[cols].values.astype(float),
-                               newton["res_droop"][cols].values.astype(float), atol=1e-7)
+    np.testing.assert_allclose(
+        net.res_droop[cols].values.astype(float),
+        newton["res_droop"][cols].values.astype(float),
+        atol=1e-7,
+    )
 
 
 def test_reactance_scales_with_frequency(cigre):
@@ -189,19 +201,20 @@ def test_reactance_scales_with_frequency(cigre):
         ppi.runpp_droop(net, algorithm=algorithm)
         f = net.res_island.f_hz[0]
         assert f > 52.0
-        z_base = 0.4 ** 2 / net.sn_mva
+        z_base = 0.4**2 / net.sn_mva
         for d in (1, 3):
             row = net.res_droop.loc[d]
             e = row.vm_internal_pu * np.exp(1j * np.deg2rad(row.va_internal_degree))
             v = row.vm_pu * np.exp(1j * np.deg2rad(row.va_degree))
             r, x = net.droop.at[d, "r_virtual_ohm"], net.droop.at[d, "x_virtual_ohm"]
-            s_t = {ff: v * np.conj((e - v) / ((r + 1j * x * ff / 50.0) / z_base)) * net.sn_mva
-                   for ff in (f, 50.0)}
+            s_t = {
+                ff: v * np.conj((e - v) / ((r + 1j * x * ff / 50.0) / z_base)) * net.sn_mva
+                for ff in (f, 50.0)
+            }
             s_int = e * np.conj((e - v) / ((r + 1j * x * f / 50.0) / z_base)) * net.sn_mva
             assert row.p_mw + 1j * row.q_mvar == pytest.approx(s_t[f], abs=1e-9)
             # (the droop law's value; the bus balance holds to tolerance_mva = 1e-8)
-            assert row.p_internal_mw + 1j * row.q_internal_mvar == pytest.approx(s_int,
-                                                                                 abs=2e-8)
+            assert row.p_internal_mw + 1j * row.q_internal_mvar == pytest.approx(s_int, abs=2e-8)
             assert abs(row.q_mvar - s_t[50.0].imag) > 1e-4  # the f_nom reactance is wrong
         ppi.runpp_droop(ex, algorithm=algorithm)
         assert_matches_explicit(net, ex, where)
@@ -268,8 +281,7 @@ def test_two_voltage_holding_units_at_one_bus_with_virtual_impedances(cigre):
     ppi.runpp_droop(net)
     ppi.runpp_droop(ex)
     assert_matches_explicit(net, ex, where)
-    np.testing.assert_allclose(net.res_droop.vm_internal_pu.loc[[2, 6]], [1.0, 1.01],
-                               atol=1e-9)
+    np.testing.assert_allclose(net.res_droop.vm_internal_pu.loc[[2, 6]], [1.0, 1.01], atol=1e-9)
 
 
 @pytest.mark.parametrize("algorithm", ALGORITHMS)
@@ -323,8 +335,9 @@ def test_results_balance_at_the_terminals(cigre):
     assert isl.p_loss_mw == pytest.approx(p_line_loss, abs=1e-9)  # no virtual impedance loss
     bus = int(net.droop.at[3, "bus"])
     load = net.res_load.p_mw[net.load.bus == bus].sum()
-    assert net.res_bus.at[bus, "p_mw"] == pytest.approx(load - net.res_droop.at[3, "p_mw"],
-                                                        abs=1e-12)
+    assert net.res_bus.at[bus, "p_mw"] == pytest.approx(
+        load - net.res_droop.at[3, "p_mw"], abs=1e-12
+    )
 
 
 def test_restart_from_results_uses_the_internal_voltages(cigre):
@@ -366,8 +379,9 @@ def test_create_keywords(cigre):
     idx = ppi.create_droops(cigre, [5, 6], 50.0, 4.0, x_virtual_ohm=[0.1, 0.2])
     assert cigre.droop.loc[idx, "x_virtual_ohm"].tolist() == [0.1, 0.2]
     assert cigre.droop.loc[idx, "r_virtual_ohm"].isna().all()
-    idx = ppi.create_droop_from_limits(cigre, 5, 0.03, 0.02, 51.0, 49.0, 1.05, 0.95,
-                                       x_virtual_ohm=0.3)
+    idx = ppi.create_droop_from_limits(
+        cigre, 5, 0.03, 0.02, 51.0, 49.0, 1.05, 0.95, x_virtual_ohm=0.3
+    )
     assert cigre.droop.at[idx, "x_virtual_ohm"] == 0.3
 
 
@@ -378,8 +392,11 @@ def test_bad_values_are_refused(cigre, column, value):
         cigre.droop[column] = cigre.droop[column].astype(object)
     cigre.droop.loc[2, column] = value
     before = input_tables_json(cigre)
-    match = (rf"net\.droop row 2, column '{column}': must be >= 0 ohm" if value == -0.01 else
-             rf"net\.droop row 2, column '{column}': must be a finite number >= 0")
+    match = (
+        rf"net\.droop row 2, column '{column}': must be >= 0 ohm"
+        if value == -0.01
+        else rf"net\.droop row 2, column '{column}': must be a finite number >= 0"
+    )
     with pytest.raises(ppi.DroopInputError, match=match):
         ppi.runpp_droop(cigre)
     assert not cigre.converged
@@ -402,8 +419,9 @@ def test_model_branch_follows_the_frequency_law():
     vi = model.virtual
     assert len(vi) == 2 and model.n_bus == len(net.bus) + 2
     np.testing.assert_array_equal(model.d_bus[vi.unit], vi.bus)
-    np.testing.assert_array_equal(model.d_term_bus[vi.unit],
-                                  model.bus_lookup[net.droop.bus.values[vi.unit]])
+    np.testing.assert_array_equal(
+        model.d_term_bus[vi.unit], model.bus_lookup[net.droop.bus.values[vi.unit]]
+    )
     f = np.array([51.7])
     y = model.ybus(f).toarray()
     z_base = net.bus.vn_kv.loc[net.droop.bus.values[vi.unit]].values ** 2 / net.sn_mva
