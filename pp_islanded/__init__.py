@@ -9,6 +9,7 @@ net.res_island.f_hz, net.res_droop, net.res_bus
 from importlib import metadata as _metadata
 
 from pp_islanded import networks, plotting
+from pp_islanded.batch import profiles_from_controllers, run_batch
 from pp_islanded.create import (
     create_droop,
     create_droop_from_limits,
@@ -51,5 +52,7 @@ __all__ = [
     "droop_gains_from_limits",
     "networks",
     "plotting",
+    "profiles_from_controllers",
+    "run_batch",
     "runpp_droop",
 ]

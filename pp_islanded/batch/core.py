@@ -1,0 +1,208 @@
+"""``run_batch``: many steps of injections and set-points on one net, results as arrays.
+
+Validation (profiles, output) -> one private working copy -> the step loop through the
+:class:`~pp_islanded.batch.solver.StepSolver` seam, serial or in chunks on a Dask cluster
+(:mod:`pp_islanded.batch.distributed`) -> one DataFrame per logged result column, like
+pandapower's ``OutputWriter.output``. Failed steps: NaN results, ``converged`` False and
+one warning (or ``IslandedNotConverged`` naming the step with ``raise_on_divergence``).
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from pp_islanded.batch.profiles import ProfileTarget, validate_profiles
+from pp_islanded.batch.solver import OutputSpec, StepSolver, parse_output, working_copy
+from pp_islanded.exceptions import DroopInputError, IslandedNotConverged
+
+
+@dataclass
+class ChunkResult:
+    """The results of consecutive steps: ``values[k]`` (steps x columns[k]) per output."""
+
+    values: list[np.ndarray | None]
+    columns: list[pd.Index | None]
+    converged: np.ndarray
+    errors: dict[int, str]
+
+
+def run_steps(
+    solver: StepSolver,
+    targets: Sequence[ProfileTarget],
+    steps: pd.Index,
+    raise_on_divergence: bool = False,
+    advance: Callable[[int], None] | None = None,
+) -> ChunkResult:
+    """Solve ``steps`` (positions 0..n-1 of every target's values) one after the other.
+
+    Args:
+        solver: the step solver (owns the working net).
+        targets: the profiles, ``values`` aligned with ``steps``.
+        steps: the step labels (for messages).
+        raise_on_divergence: raise at the first failed step instead of going on.
+        advance: called with 1 after every step (progress bar).
+
+    Returns:
+        A :class:`ChunkResult`; rows of failed steps (and all rows before the first
+        converged step allocated them) are NaN.
+    """
+    n = len(steps)
+    n_out = len(solver.outputs)
+    values: list[np.ndarray | None] = [None] * n_out
+    converged = np.zeros(n, dtype=bool)
+    errors: dict[int, str] = {}
+    for i in range(n):
+        try:
+            res = solver.solve([t.values[i] for t in targets])
+        except IslandedNotConverged as err:
+            solver.reset()
+            if raise_on_divergence:
+                err.args = (f"run_batch, time step {steps[i]!r}: {err.args[0]}", *err.args[1:])
+                err.time_step = steps[i]
+                raise
+            errors[i] = str(err)
+        else:
+            converged[i] = True
+            for k, arr in enumerate(res):
+                if values[k] is None:
+                    values[k] = np.full((n, len(arr)), np.nan)
+                values[k][i] = arr
+        if advance is not None:
+            advance(1)
+    columns = [None] * n_out
+    if solver.columns is not None:
+        columns = [solver.columns[s.key] for s in solver.outputs]
+    return ChunkResult(values, columns, converged, errors)
+
+
+def _progress_bar(total: int, enabled: bool):
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, disable=not enabled, unit="step", desc="run_batch", leave=True)
+
+
+def _assemble(
+    outputs: Sequence[OutputSpec], steps: pd.Index, chunks: Sequence[ChunkResult]
+) -> dict[str, pd.DataFrame]:
+    """Concatenate chunk results in step order into the OutputWriter-like dict."""
+    out: dict[str, pd.DataFrame] = {}
+    for k, spec in enumerate(outputs):
+        columns = next((c.columns[k] for c in chunks if c.columns[k] is not None), None)
+        if columns is None:
+            columns = pd.Index(spec.index or [])
+        blocks = []
+        for c in chunks:
+            n = len(c.converged)
+            if c.values[k] is None:
+                blocks.append(np.full((n, len(columns)), np.nan))
+            elif not c.columns[k].equals(columns):
+                df = pd.DataFrame(c.values[k], columns=c.columns[k])
+                blocks.append(df.reindex(columns=columns).to_numpy())
+            else:
+                blocks.append(c.values[k])
+        data = np.concatenate(blocks) if blocks else np.empty((0, len(columns)))
+        out[spec.key] = pd.DataFrame(data, index=steps.copy(), columns=columns.copy())
+    conv = np.concatenate([c.converged for c in chunks]) if chunks else np.zeros(0, bool)
+    out["converged"] = pd.Series(conv, index=steps.copy(), name="converged")
+    return out
+
+
+def _warn_failed(steps: pd.Index, chunks: Sequence[ChunkResult]) -> None:
+    failed, first = [], None
+    offset = 0
+    for c in chunks:
+        for i, msg in c.errors.items():
+            failed.append(steps[offset + i])
+            first = first or msg
+        offset += len(c.converged)
+    if failed:
+        shown = ", ".join(repr(s) for s in failed[:20]) + (" ..." if len(failed) > 20 else "")
+        warnings.warn(
+            f"run_batch: {len(failed)} of {len(steps)} time steps did not converge (NaN "
+            f"results, converged False): {shown}. First error: {first}",
+            UserWarning,
+            stacklevel=3,
+        )
+
+
+def run_batch(
+    net,
+    profiles: Mapping[str, pd.DataFrame],
+    time_steps: Sequence | None = None,
+    output: Sequence | None = None,
+    algorithm: str = "newton",
+    progress: bool = True,
+    client=None,
+    raise_on_divergence: bool = False,
+    **kwargs,
+) -> dict[str, pd.DataFrame]:
+    """Solve many time steps of injections and set-points on one net (a batch calculation).
+
+    Every step writes its profile values into a private working copy of ``net`` and solves
+    it like :func:`~pp_islanded.runpp_droop`, warm-started from the previous step; the
+    results of every step equal a separate ``runpp_droop`` of that step (to the solver's
+    tolerance) and ``pandapower.timeseries.run_timeseries(net, run=runpp_droop)`` with
+    ConstControls on the same profiles. ``net`` itself is not modified (neither its inputs
+    nor its ``res_*`` tables); its controllers are ignored (see
+    :func:`profiles_from_controllers`).
+
+    Args:
+        net: pandapower net with a ``droop`` table.
+        profiles: ``{"table.column": DataFrame}``, rows the time steps, columns element
+            indices of ``net[table]``; keys: ``load``/``sgen``/``storage`` ``p_mw``,
+            ``q_mvar``, ``scaling``; ``droop`` ``p_ref_mw`` [MW], ``q_ref_mvar`` [MVAr],
+            ``f_ref_hz`` [Hz], ``vm_ref_pu``; ``gen`` ``p_mw``, ``vm_pu``, ``scaling``;
+            ``ext_grid`` ``vm_pu``, ``va_degree``.
+        time_steps: labels of the profiles' index to run, in this order (None: all).
+        output: result columns to log, ``"res_table.column"`` or ``(res_table, column[,
+            index])``; None: ``res_island.f_hz``, ``res_bus.vm_pu``, ``res_bus.va_degree``,
+            ``res_droop.p_mw``, ``res_droop.q_mvar``, ``res_line.loading_percent``.
+        algorithm: ``"newton"`` or ``"nested"``.
+        progress: show a tqdm progress bar with steps/s.
+        client: a ``dask.distributed.Client``: the steps run in chunks on its workers.
+        raise_on_divergence: raise at the first failed step instead of NaN results.
+        **kwargs: further options of :func:`~pp_islanded.runpp_droop` (``init`` is set
+            by the batch path).
+
+    Returns:
+        ``{"res_table.column": DataFrame (steps x element index), "converged": Series}``,
+        like pandapower's ``OutputWriter.output``; rows of failed steps are NaN.
+
+    Raises:
+        DroopInputError: invalid profiles, time steps or output (before anything runs).
+        IslandedNotConverged: with ``raise_on_divergence``, the first failed step (its
+            message and ``time_step`` attribute name the step).
+    """
+    if algorithm not in ("newton", "nested"):
+        raise DroopInputError(
+            f"option 'algorithm': must be 'newton' or 'nested', got {algorithm!r}",
+            column="algorithm",
+        )
+    steps, targets = validate_profiles(net, profiles, time_steps)
+    outputs = parse_output(output)
+    work = working_copy(net)
+    if client is not None:
+        from pp_islanded.batch.distributed import run_distributed
+
+        chunks = run_distributed(
+            client,
+            work,
+            targets,
+            outputs,
+            steps,
+            algorithm,
+            kwargs,
+            raise_on_divergence,
+            progress,
+        )
+    else:
+        solver = StepSolver(work, targets, outputs, algorithm, kwargs)
+        with _progress_bar(len(steps), progress) as bar:
+            chunks = [run_steps(solver, targets, steps, raise_on_divergence, bar.update)]
+    _warn_failed(steps, chunks)
+    return _assemble(outputs, steps, chunks)

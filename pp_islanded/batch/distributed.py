@@ -1,0 +1,112 @@
+"""The batch path on a Dask cluster (``run_batch(..., client=Client)``).
+
+The steps are split into consecutive chunks (a few per worker), the working net is sent
+to the workers once (``client.scatter(..., broadcast=True)``), each worker runs the serial
+batch path (:func:`~pp_islanded.batch.core.run_steps`) on its chunks and the chunks are
+gathered in step order. Each chunk starts cold at its first step and warm-starts after;
+the results equal the serial run to the solver's accuracy. A chunk whose worker is lost
+is recomputed on another worker by the scheduler; a chunk that raises is retried
+(``retries``). Needs the ``[dask]`` extra (``dask[distributed]``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import pandas as pd
+
+from pp_islanded.batch.profiles import ProfileTarget
+from pp_islanded.batch.solver import OutputSpec
+
+#: chunks per worker: more chunks balance the load, fewer keep more warm starts.
+CHUNKS_PER_WORKER = 2
+#: a chunk that raised (other than a failed step) is run again this often.
+RETRIES = 2
+
+
+def _run_chunk(net, targets, outputs, steps, algorithm, options, raise_on_divergence):
+    """One chunk on a worker: the serial batch path on a copy of the scattered net."""
+    import copy
+
+    from pp_islanded.batch.core import run_steps
+    from pp_islanded.batch.solver import StepSolver
+
+    solver = StepSolver(copy.deepcopy(net), targets, outputs, algorithm, options)
+    return run_steps(solver, targets, steps, raise_on_divergence)
+
+
+def chunk_bounds(n_steps: int, n_chunks: int) -> list[tuple[int, int]]:
+    """``n_chunks`` (at most ``n_steps``) consecutive (start, stop) ranges covering the steps."""
+    n_chunks = max(1, min(n_chunks, n_steps))
+    edges = np.linspace(0, n_steps, n_chunks + 1).round().astype(int)
+    return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a]
+
+
+def run_distributed(
+    client,
+    net,
+    targets: Sequence[ProfileTarget],
+    outputs: Sequence[OutputSpec],
+    steps: pd.Index,
+    algorithm: str,
+    options: dict,
+    raise_on_divergence: bool,
+    progress: bool,
+    n_chunks: int | None = None,
+) -> list:
+    """Run the steps in chunks on ``client``'s workers; the chunk results in step order.
+
+    Args:
+        client: a ``dask.distributed.Client``.
+        net: the working copy of the net (scattered once to every worker).
+        targets: the validated profiles.
+        outputs: the logged result columns.
+        steps: the step labels.
+        algorithm: ``"newton"`` or ``"nested"``.
+        options: further keywords of ``runpp_droop``.
+        raise_on_divergence: a failed step raises (from the gather) instead of NaN.
+        progress: a tqdm bar over the steps of finished chunks.
+        n_chunks: number of chunks (default ``CHUNKS_PER_WORKER`` x workers).
+
+    Returns:
+        One :class:`~pp_islanded.batch.core.ChunkResult` per chunk, in step order.
+    """
+    from dask.distributed import as_completed
+
+    from pp_islanded.batch.core import _progress_bar
+
+    if n_chunks is None:
+        n_workers = max(1, len(client.scheduler_info().get("workers", {})))
+        n_chunks = CHUNKS_PER_WORKER * n_workers
+    bounds = chunk_bounds(len(steps), n_chunks)
+    if not bounds:
+        return []
+    net_future = client.scatter(net, broadcast=True)
+    futures = [
+        client.submit(
+            _run_chunk,
+            net_future,
+            [t.chunk(a, b) for t in targets],
+            list(outputs),
+            steps[a:b],
+            algorithm,
+            options,
+            raise_on_divergence,
+            pure=False,
+            retries=RETRIES,
+        )
+        for a, b in bounds
+    ]
+    sizes = {f.key: b - a for f, (a, b) in zip(futures, bounds, strict=True)}
+    try:
+        with _progress_bar(len(steps), progress) as bar:
+            for fut in as_completed(futures):
+                if fut.status == "error":
+                    fut.result()  # raises the chunk's error (e.g. IslandedNotConverged)
+                bar.update(sizes[fut.key])
+        return client.gather(futures)
+    finally:
+        for f in futures:
+            f.cancel()
+        net_future.cancel()

@@ -1,0 +1,102 @@
+"""Cheap fingerprints of a net: its topology and parameters vs its injections and set-points.
+
+:func:`fingerprint` hashes every input table of a net (``bus``, ``line``, ``trafo``,
+``switch``, ``impedance``, ``shunt``, ``droop``, ``load_dependency``, ... and the scalars
+``f_hz`` and ``sn_mva``) in two parts:
+
+* ``topology``: every column except those of :data:`INJECTION_COLUMNS` (buses, branch
+  parameters, switch states, droop gains, limits and virtual impedances, load ZIP
+  fractions, ``in_service`` flags, ...);
+* ``injections``: the columns of :data:`INJECTION_COLUMNS` (load/sgen/storage p, q and
+  scaling, the droop set-points ``p_ref_mw``, ``q_ref_mvar``, ``f_ref_hz``, ``vm_ref_pu``,
+  gen and ext_grid set-points).
+
+A solver that kept a model built for an equal ``topology`` fingerprint may reuse it and only
+update the injections; any other change asks for a rebuild. Result tables (``res_*``),
+private keys (``_*``), controllers and the descriptive ``name``/``geo`` columns are not
+hashed. Cost: well under a millisecond for the CIGRE feeder (raw column bytes, blake2b).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from typing import NamedTuple
+
+import numpy as np
+import pandas as pd
+
+#: Columns that only change injections or set-points: {table: columns}. The batch API's
+#: profile keys ("table.column") are exactly these.
+INJECTION_COLUMNS: dict[str, tuple[str, ...]] = {
+    "load": ("p_mw", "q_mvar", "scaling"),
+    "sgen": ("p_mw", "q_mvar", "scaling"),
+    "storage": ("p_mw", "q_mvar", "scaling"),
+    "gen": ("p_mw", "vm_pu", "scaling"),
+    "ext_grid": ("vm_pu", "va_degree"),
+    "droop": ("p_ref_mw", "q_ref_mvar", "f_ref_hz", "vm_ref_pu"),
+}
+
+#: Scalar attributes of the net that enter the solve.
+SCALARS = ("f_hz", "sn_mva")
+
+#: Tables and columns that never enter a power flow.
+_SKIP_TABLES = {"controller", "bus_geodata", "line_geodata", "std_types"}
+_SKIP_COLUMNS = {"name", "geo"}
+
+
+class Fingerprint(NamedTuple):
+    """Hex digests of a net's ``topology`` (and parameters) and of its ``injections``."""
+
+    topology: str
+    injections: str
+
+
+def _update_column(h, name: str, values) -> None:
+    h.update(name.encode())
+    arr = np.asarray(values)
+    if arr.dtype.kind in "biuf":
+        h.update(arr.dtype.str.encode())
+        h.update(np.ascontiguousarray(arr).tobytes())
+    else:  # object / string columns (e.g. line type, tap side)
+        h.update("\x1f".join(map(repr, arr.tolist())).encode())
+
+
+def _tables(net):
+    for key in sorted(net.keys()):
+        if key.startswith(("res_", "_")) or key in _SKIP_TABLES:
+            continue
+        value = net[key]
+        if isinstance(value, pd.DataFrame):
+            yield key, value
+
+
+def fingerprint(net) -> Fingerprint:
+    """The :class:`Fingerprint` of ``net``'s input tables.
+
+    Args:
+        net: a pandapower net (with or without a ``droop`` table).
+
+    Returns:
+        ``Fingerprint(topology, injections)``: equal topology digests mean that only
+        columns of :data:`INJECTION_COLUMNS` may differ between two nets.
+    """
+    topo = hashlib.blake2b(digest_size=16)
+    inj = hashlib.blake2b(digest_size=16)
+    for attr in SCALARS:
+        topo.update(f"{attr}={net.get(attr)!r}".encode())
+    for key, df in _tables(net):
+        injection = INJECTION_COLUMNS.get(key, ())
+        topo.update(f"[{key}]".encode())
+        _update_column(topo, "index", df.index.values)
+        inj.update(f"[{key}]".encode())
+        _update_column(inj, "index", df.index.values)
+        for col in df.columns:
+            if col in _SKIP_COLUMNS:
+                continue
+            _update_column(inj if col in injection else topo, str(col), df[col].values)
+    return Fingerprint(topo.hexdigest(), inj.hexdigest())
+
+
+def only_injections_changed(old: Fingerprint, new: Fingerprint) -> bool:
+    """True when two fingerprints share the topology (injections may or may not differ)."""
+    return old.topology == new.topology

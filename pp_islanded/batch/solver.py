@@ -1,0 +1,183 @@
+"""The one seam of the batch path: :class:`StepSolver` solves one time step.
+
+``StepSolver(net, targets, outputs, ...)`` owns a private working copy of the net;
+``solve(step_values)`` writes one step's injections and set-points into it, solves and
+returns the requested result columns as float arrays. Today it calls
+:func:`~pp_islanded.runpp_droop` on the working copy, warm-started from the previous
+converged step (``init="results"``); after a failed step the next one starts cold again,
+so a fault never leaks into the steps after it. A later solver that keeps the built model
+between steps (updating only the injections) replaces this class and nothing else: the
+batch loop, the Dask chunks and the result assembly only call ``solve``, ``reset`` and
+read ``columns``.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from pp_islanded.batch.profiles import ProfileTarget
+from pp_islanded.exceptions import DroopInputError, input_error
+
+#: Results logged by default, as pandapower's OutputWriter keys ("res_table.column").
+DEFAULT_OUTPUT: tuple[str, ...] = (
+    "res_island.f_hz",
+    "res_bus.vm_pu",
+    "res_bus.va_degree",
+    "res_droop.p_mw",
+    "res_droop.q_mvar",
+    "res_line.loading_percent",
+)
+
+#: warm-started steps iterate to ``tolerance_mva`` times this (see :meth:`StepSolver.solve`).
+WARM_TOLERANCE_FACTOR = 1e-3
+
+
+@dataclass(frozen=True)
+class OutputSpec:
+    """One logged result column: ``net[table][column]`` at ``index`` (None: every row)."""
+
+    table: str
+    column: str
+    index: tuple | None = None
+
+    @property
+    def key(self) -> str:
+        """``"res_table.column"``, the key in the result dict."""
+        return f"{self.table}.{self.column}"
+
+
+def parse_output(output) -> list[OutputSpec]:
+    """``output`` of :func:`run_batch` as :class:`OutputSpec` s.
+
+    Accepts None (:data:`DEFAULT_OUTPUT`), or a sequence of ``"res_table.column"`` strings,
+    ``(res_table, column)`` or ``(res_table, column, index)`` tuples.
+    """
+    if output is None:
+        output = DEFAULT_OUTPUT
+    if isinstance(output, str):
+        output = [output]
+    specs = []
+    for item in output:
+        if isinstance(item, str):
+            table, _, column = item.partition(".")
+            index = None
+        elif isinstance(item, Sequence) and len(item) in (2, 3):
+            table, column = item[0], item[1]
+            index = None if len(item) == 2 or item[2] is None else tuple(np.atleast_1d(item[2]))
+        else:
+            raise DroopInputError(f"output: cannot read {item!r}", column="output")
+        if not str(table).startswith("res_") or not column:
+            raise DroopInputError(
+                f"output: {item!r} is not 'res_table.column' (e.g. 'res_bus.vm_pu')",
+                table=str(table),
+                column=str(column) or None,
+            )
+        specs.append(OutputSpec(str(table), str(column), index))
+    keys = [s.key for s in specs]
+    if len(set(keys)) != len(keys):
+        raise DroopInputError(f"output: a result column is logged twice: {keys}", column="output")
+    return specs
+
+
+def working_copy(net):
+    """A deep copy of ``net`` without its controllers (their data sources stay behind)."""
+    shallow = copy.copy(net)
+    if "controller" in shallow:
+        shallow["controller"] = net["controller"].iloc[0:0]
+    return copy.deepcopy(shallow)
+
+
+class StepSolver:
+    """Solves the steps of a batch one at a time on a private working copy of a net.
+
+    Args:
+        net: the working copy (the solver writes into it; see :func:`working_copy`).
+        targets: the validated profiles (their ``table``, ``column`` and ``rows``).
+        outputs: the result columns to return.
+        algorithm: ``"newton"`` or ``"nested"``.
+        options: further keywords of :func:`~pp_islanded.runpp_droop`.
+    """
+
+    def __init__(
+        self,
+        net,
+        targets: Sequence[ProfileTarget],
+        outputs: Sequence[OutputSpec],
+        algorithm: str = "newton",
+        options: dict | None = None,
+    ):
+        self.net = net
+        self.targets = list(targets)
+        self.outputs = list(outputs)
+        self.algorithm = algorithm
+        self.options = dict(options or {})
+        self.options.pop("init", None)
+        self.columns: dict[str, pd.Index] | None = None
+        self._base = {}
+        for t in self.targets:
+            if (t.table, t.column) not in self._base:
+                self._base[t.table, t.column] = net[t.table][t.column].to_numpy(np.float64).copy()
+        self._warm = False
+
+    def reset(self) -> None:
+        """Start the next step cold (``init="auto"``), e.g. after a failed step."""
+        self._warm = False
+
+    def _write(self, step_values: Sequence[np.ndarray]) -> None:
+        columns = {key: base.copy() for key, base in self._base.items()}
+        for t, values in zip(self.targets, step_values, strict=True):
+            columns[t.table, t.column][t.rows] = values
+        for (table, column), values in columns.items():
+            self.net[table][column] = values
+
+    def _read(self) -> list[np.ndarray]:
+        if self.columns is None:
+            self.columns = {}
+            for spec in self.outputs:
+                table = self.net.get(spec.table)
+                if not isinstance(table, pd.DataFrame) or spec.column not in table:
+                    raise input_error(spec.table, None, spec.column, "output: no such result")
+                index = table.index if spec.index is None else pd.Index(spec.index)
+                self.columns[spec.key] = index
+        out = []
+        for spec in self.outputs:
+            series = self.net[spec.table][spec.column]
+            index = self.columns[spec.key]
+            if not series.index.equals(index):
+                series = series.reindex(index)
+            out.append(series.to_numpy(dtype=np.float64, na_value=np.nan))
+        return out
+
+    def solve(self, step_values: Sequence[np.ndarray]) -> list[np.ndarray]:
+        """Solve one step.
+
+        Args:
+            step_values: one array per target (its values at this step, in its unit).
+
+        Returns:
+            One float array per output (its ``columns``).
+
+        Raises:
+            IslandedNotConverged: the step did not converge or is infeasible; the next
+                step then starts cold.
+        """
+        from pp_islanded.run import runpp_droop
+
+        self._write(step_values)
+        options = dict(self.options)
+        if self._warm:
+            # a warm start converges in fewer steps, so its last iterate would sit near the
+            # edge of the tolerance: iterate further, onto a cold solve's accuracy
+            tol = options.get("tolerance_mva", 1e-8)
+            options.update(init="results", tolerance_mva=tol * WARM_TOLERANCE_FACTOR)
+        else:
+            options["init"] = "auto"
+        self._warm = False
+        runpp_droop(self.net, algorithm=self.algorithm, **options)
+        self._warm = True
+        return self._read()
