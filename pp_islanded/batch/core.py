@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from pp_islanded.batch.profiles import ProfileTarget, validate_profiles
+from pp_islanded.batch.profiles import ProfileTarget, step_label, validate_profiles
 from pp_islanded.batch.solver import OutputSpec, StepSolver, parse_output, working_copy
 from pp_islanded.exceptions import DroopInputError, IslandedNotConverged
 
@@ -62,8 +62,9 @@ def run_steps(
         except IslandedNotConverged as err:
             solver.reset()
             if raise_on_divergence:
-                err.args = (f"run_batch, time step {steps[i]!r}: {err.args[0]}", *err.args[1:])
-                err.time_step = steps[i]
+                label = step_label(steps[i])
+                err.args = (f"run_batch, time step {label!r}: {err.args[0]}", *err.args[1:])
+                err.time_step = label
                 raise
             errors[i] = str(err)
         else:
@@ -117,7 +118,7 @@ def _warn_failed(steps: pd.Index, chunks: Sequence[ChunkResult]) -> None:
     offset = 0
     for c in chunks:
         for i, msg in c.errors.items():
-            failed.append(steps[offset + i])
+            failed.append(step_label(steps[offset + i]))
             first = first or msg
         offset += len(c.converged)
     if failed:

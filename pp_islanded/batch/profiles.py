@@ -54,6 +54,11 @@ class ProfileTarget:
         )
 
 
+def step_label(label):
+    """A step label as a plain Python value (numpy scalars print as ``np.int64(3)``)."""
+    return label.item() if isinstance(label, np.generic) else label
+
+
 def _split_key(key) -> tuple[str, str]:
     if not isinstance(key, str) or key not in PROFILE_KEYS:
         table, _, column = str(key).partition(".")
@@ -106,7 +111,8 @@ def _check_values(key: str, table: str, column: str, df: pd.DataFrame) -> np.nda
             table,
             df.columns[j],
             column,
-            f"profile {key!r}: value at time step {df.index[i]!r} is {values[i, j]!r}; "
+            f"profile {key!r}: value at time step {step_label(df.index[i])!r} is "
+            f"{float(values[i, j])!r}; "
             f"every value must be finite ({int(bad.sum())} are not)",
         )
     return values
@@ -174,7 +180,7 @@ def _common_steps(checked: list, time_steps) -> pd.Index:
                 None,
                 column,
                 f"profile {key!r} has no rows for time steps "
-                f"{missing[:10].tolist()}{' ...' if len(missing) > 10 else ''}",
+                f"{[step_label(m) for m in missing[:10]]}{' ...' if len(missing) > 10 else ''}",
             )
     return steps
 

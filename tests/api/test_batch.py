@@ -1,0 +1,330 @@
+"""run_batch: every step equals a separate runpp_droop and pandapower's run_timeseries;
+profiles are checked before anything runs; failed steps; the interrupt; the net unchanged."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pandas as pd
+import pytest
+from conftest import input_tables_json
+from pandapower.control import ConstControl
+from pandapower.timeseries import DFData, OutputWriter, run_timeseries
+
+import pp_islanded as ppi
+from pp_islanded.batch import DEFAULT_OUTPUT, StepSolver
+
+STEPS = 10
+#: absolute tolerance per logged column (pu, degree, Hz, MW, MVAr; percent for loading)
+ATOL = {"res_line.loading_percent": 1e-7}
+
+
+def make_profiles(net, steps: int = STEPS, seed: int = 0) -> dict[str, pd.DataFrame]:
+    """Load p and q, droop p_ref and vm_ref over ``steps`` steps (labels 100, 101, ...)."""
+    rng = np.random.default_rng(seed)
+    index = pd.RangeIndex(100, 100 + steps)
+    scale = 0.6 + 0.4 * rng.random((steps, len(net.load)))
+    return {
+        "load.p_mw": pd.DataFrame(scale * net.load.p_mw.values, index, net.load.index),
+        "load.q_mvar": pd.DataFrame(scale * net.load.q_mvar.values, index, net.load.index),
+        "droop.p_ref_mw": pd.DataFrame(
+            0.01 * rng.random((steps, 3)), index, net.droop.index[[0, 2, 4]]
+        ),
+        "droop.vm_ref_pu": pd.DataFrame(
+            1.0 + 0.01 * rng.random((steps, 2)), index, net.droop.index[[1, 5]]
+        ),
+    }
+
+
+def solve_step(net, profiles: dict, step, **kwargs):
+    """An independent cold runpp_droop of one step on a copy of ``net``."""
+    one = copy.deepcopy(net)
+    for key, df in profiles.items():
+        table, column = key.split(".")
+        one[table].loc[df.columns, column] = df.loc[step].values
+    ppi.runpp_droop(one, **kwargs)
+    return one
+
+
+def assert_step_equal(res: dict, net_step, step) -> None:
+    for key in DEFAULT_OUTPUT:
+        table, column = key.split(".")
+        want = net_step[table][column]
+        got = res[key].loc[step, want.index]
+        np.testing.assert_allclose(got.values, want.values, atol=ATOL.get(key, 1e-9), err_msg=key)
+
+
+@pytest.fixture
+def profiles(cigre):
+    return make_profiles(cigre)
+
+
+def test_every_step_equals_a_separate_runpp_droop(cigre, profiles):
+    res = ppi.run_batch(cigre, profiles, progress=False)
+    steps = profiles["load.p_mw"].index
+    assert set(res) == {*DEFAULT_OUTPUT, "converged"}
+    assert res["converged"].all() and res["converged"].index.equals(steps)
+    assert res["res_bus.vm_pu"].columns.equals(cigre.bus.index)
+    assert res["res_droop.p_mw"].columns.equals(cigre.droop.index)
+    for step in steps:
+        assert_step_equal(res, solve_step(cigre, profiles, step), step)
+
+
+def test_equals_run_timeseries_with_const_controls(cigre, profiles, tmp_path):
+    ts = copy.deepcopy(cigre)
+    for key, df in profiles.items():
+        table, column = key.split(".")
+        ConstControl(
+            ts,
+            table,
+            column,
+            element_index=df.columns,
+            data_source=DFData(df),
+            profile_name=df.columns,
+        )
+    steps = profiles["load.p_mw"].index
+    ow = OutputWriter(ts, time_steps=steps, output_path=str(tmp_path), log_variables=[])
+    for key in DEFAULT_OUTPUT:
+        table, column = key.split(".")
+        index = [0] if table == "res_island" else None
+        ow.log_variable(table, column, index=index)
+    run_timeseries(ts, time_steps=steps, run=ppi.runpp_droop, verbose=False)
+
+    from_ctrl = ppi.profiles_from_controllers(ts)
+    assert set(from_ctrl) == set(profiles)
+    for key, df in profiles.items():
+        pd.testing.assert_frame_equal(from_ctrl[key], df, check_names=False)
+    res = ppi.run_batch(ts, from_ctrl, progress=False)
+    for key in DEFAULT_OUTPUT:
+        want = ow.output[key]
+        got = res[key].loc[want.index, want.columns]
+        np.testing.assert_allclose(got.values, want.values, atol=ATOL.get(key, 1e-9), err_msg=key)
+
+
+def test_net_unchanged_inputs_and_results(cigre, profiles):
+    ppi.runpp_droop(cigre)
+    before = input_tables_json(cigre)
+    results = {k: cigre[k].copy() for k in ("res_bus", "res_droop", "res_island", "res_line")}
+    ppi.run_batch(cigre, profiles, progress=False)
+    assert input_tables_json(cigre) == before
+    for key, df in results.items():
+        pd.testing.assert_frame_equal(cigre[key], df, check_exact=True, obj=key)
+
+
+def test_time_steps_and_output_choose_rows_and_columns(cigre, profiles):
+    steps = [105, 101, 103]
+    res = ppi.run_batch(
+        cigre,
+        profiles,
+        time_steps=steps,
+        output=["res_bus.vm_pu", ("res_droop", "p_mw", [4, 0]), "res_load.p_mw"],
+        progress=False,
+    )
+    assert list(res) == ["res_bus.vm_pu", "res_droop.p_mw", "res_load.p_mw", "converged"]
+    assert res["res_droop.p_mw"].columns.tolist() == [4, 0]
+    assert res["res_bus.vm_pu"].index.tolist() == steps
+    for step in steps:
+        one = solve_step(cigre, profiles, step)
+        np.testing.assert_allclose(res["res_bus.vm_pu"].loc[step], one.res_bus.vm_pu, atol=1e-9)
+        np.testing.assert_allclose(
+            res["res_droop.p_mw"].loc[step], one.res_droop.p_mw.loc[[4, 0]], atol=1e-9
+        )
+        # the load follows the profile (constant-power loads)
+        np.testing.assert_allclose(
+            res["res_load.p_mw"].loc[step], profiles["load.p_mw"].loc[step], atol=1e-12
+        )
+
+
+def test_scaling_and_sgen_profiles(cigre):
+    import pandapower as pp
+
+    pp.create_sgen(cigre, int(cigre.load.bus.iloc[0]), p_mw=0.01)
+    index = pd.RangeIndex(3)
+    profiles = {
+        "load.scaling": pd.DataFrame([[0.8], [1.0], [1.1]], index, [cigre.load.index[1]]),
+        "sgen.p_mw": pd.DataFrame([[0.0], [0.02], [0.04]], index, cigre.sgen.index),
+        "droop.f_ref_hz": pd.DataFrame([[51.0], [50.9], [51.1]], index, [3]),
+    }
+    res = ppi.run_batch(cigre, profiles, progress=False)
+    for step in index:
+        assert_step_equal(res, solve_step(cigre, profiles, step), step)
+
+
+@pytest.fixture
+def no_solve(monkeypatch):
+    def fail(*args, **kwargs):
+        raise AssertionError("solved before the input was checked")
+
+    monkeypatch.setattr(StepSolver, "solve", fail)
+
+
+@pytest.mark.parametrize(
+    ("change", "table", "column", "match"),
+    [
+        (lambda p, n: p.update({"line.length_km": p["load.p_mw"]}), "line", "length_km", "unknown"),
+        (lambda p, n: p.update({"load.in_service": p["load.p_mw"]}), "load", "in_service", "unk"),
+        (lambda p, n: p.update({"loadp_mw": p["load.p_mw"]}), "loadp_mw", None, "unknown key"),
+        (
+            lambda p, n: p["load.p_mw"].rename(columns={n.load.index[0]: 999}, inplace=True),
+            "load",
+            "p_mw",
+            "not in net.load",
+        ),
+        (
+            lambda p, n: p.update({"sgen.p_mw": pd.DataFrame({0: [0.0] * STEPS})}),
+            "sgen",
+            "p_mw",
+            "not in net.sgen",
+        ),
+        (
+            lambda p, n: p.update({"droop.p_ref_mw": p["droop.p_ref_mw"].iloc[:-1]}),
+            "droop",
+            "p_ref_mw",
+            "other time steps",
+        ),
+        (
+            lambda p, n: p["load.q_mvar"].iloc.__setitem__((3, 1), np.nan),
+            "load",
+            "q_mvar",
+            "time step 103",
+        ),
+        (
+            lambda p, n: p["droop.vm_ref_pu"].iloc.__setitem__((0, 0), np.inf),
+            "droop",
+            "vm_ref_pu",
+            "finite",
+        ),
+        (
+            lambda p, n: p.update({"load.scaling": p["load.p_mw"].values}),
+            "load",
+            "scaling",
+            "DataFrame",
+        ),
+    ],
+    ids=[
+        "other-column",
+        "in-service",
+        "no-dot",
+        "element",
+        "empty-table",
+        "steps",
+        "nan",
+        "inf",
+        "not-frame",
+    ],
+)
+def test_invalid_profiles_raise_before_anything_runs(
+    cigre, profiles, no_solve, change, table, column, match
+):
+    before = input_tables_json(cigre)
+    change(profiles, cigre)
+    with pytest.raises(ppi.DroopInputError, match=match) as info:
+        ppi.run_batch(cigre, profiles, progress=False)
+    assert info.value.table == table and info.value.column == column
+    assert input_tables_json(cigre) == before
+
+
+def test_invalid_time_steps_and_output(cigre, profiles, no_solve):
+    with pytest.raises(ppi.DroopInputError, match=r"no rows for time steps \[7\]"):
+        ppi.run_batch(cigre, profiles, time_steps=[100, 7], progress=False)
+    with pytest.raises(ppi.DroopInputError, match="res_table.column"):
+        ppi.run_batch(cigre, profiles, output=["bus.vm_pu"], progress=False)
+    with pytest.raises(ppi.DroopInputError, match="nothing to run"):
+        ppi.run_batch(cigre, {}, progress=False)
+    with pytest.raises(ppi.DroopInputError, match="algorithm"):
+        ppi.run_batch(cigre, profiles, algorithm="fast", progress=False)
+
+
+def faulty(cigre, profiles, bad_step: int = 104):
+    """Unit limits that cover every step but ``bad_step``, whose load is doubled."""
+    cigre.droop["p_max_mw"] = 0.05  # 300 kW of units for at most 194 kW of load
+    faulty_profiles = {k: v.copy() for k, v in profiles.items()}
+    faulty_profiles["load.p_mw"].loc[bad_step] *= 2.0
+    return faulty_profiles
+
+
+def test_a_failed_step_is_nan_and_the_others_as_without_it(cigre, profiles):
+    bad = 104
+    faulty_profiles = faulty(cigre, profiles, bad)
+    with pytest.warns(UserWarning, match=r"1 of 10 time steps did not converge.*: 104\. ") as w:
+        res = ppi.run_batch(cigre, faulty_profiles, progress=False)
+    assert sum("did not converge" in str(x.message) for x in w) == 1
+    assert res["converged"].tolist() == [s != bad for s in res["converged"].index]
+    for key in DEFAULT_OUTPUT:
+        assert res[key].loc[bad].isna().all(), key
+    others = [s for s in profiles["load.p_mw"].index if s != bad]
+    clean = ppi.run_batch(cigre, faulty_profiles, time_steps=others, progress=False)
+    for key in DEFAULT_OUTPUT:
+        np.testing.assert_allclose(
+            res[key].loc[others].values, clean[key].values, atol=ATOL.get(key, 1e-9), err_msg=key
+        )
+    # and each of them equals a separate solve (the step after the fault starts cold)
+    assert_step_equal(res, solve_step(cigre, faulty_profiles, bad + 1), bad + 1)
+
+
+def test_raise_on_divergence_names_the_step(cigre, profiles):
+    faulty_profiles = faulty(cigre, profiles, 106)
+    before = input_tables_json(cigre)
+    with pytest.raises(ppi.IslandInfeasible, match=r"time step 106") as info:
+        ppi.run_batch(cigre, faulty_profiles, raise_on_divergence=True, progress=False)
+    assert isinstance(info.value, ppi.IslandedNotConverged)
+    assert info.value.time_step == 106
+    assert input_tables_json(cigre) == before
+
+
+def test_interrupt_leaves_the_net_as_it_was(cigre, profiles, monkeypatch):
+    ppi.runpp_droop(cigre)
+    before = input_tables_json(cigre)
+    res_bus = cigre.res_bus.copy()
+    solve = StepSolver.solve
+    calls = []
+
+    def interrupted(self, values):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return solve(self, values)
+
+    monkeypatch.setattr(StepSolver, "solve", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        ppi.run_batch(cigre, profiles, progress=False)
+    assert len(calls) == 3
+    assert input_tables_json(cigre) == before
+    pd.testing.assert_frame_equal(cigre.res_bus, res_bus, check_exact=True)
+
+
+def test_progress_bar_shows_steps_per_second(cigre, profiles, capsys):
+    ppi.run_batch(cigre, profiles, time_steps=[100, 101], progress=True)
+    err = capsys.readouterr().err
+    assert "run_batch" in err and "2/2" in err and "step/s" in err
+    ppi.run_batch(cigre, profiles, time_steps=[100, 101], progress=False)
+    assert capsys.readouterr().err == ""
+
+
+def test_profiles_from_controllers_rejects_what_the_batch_cannot_run(cigre):
+    df = pd.DataFrame({0: [0.1, 0.2]})
+    assert ppi.profiles_from_controllers(cigre) == {}
+    ConstControl(
+        cigre, "line", "length_km", element_index=[0], data_source=DFData(df), profile_name=[0]
+    )
+    with pytest.raises(ppi.DroopInputError, match="unknown key 'line.length_km'") as info:
+        ppi.profiles_from_controllers(cigre)
+    assert info.value.table == "controller"
+    cigre.controller = cigre.controller.iloc[0:0]
+    ConstControl(
+        cigre,
+        "load",
+        "p_mw",
+        element_index=[0],
+        data_source=DFData(df),
+        profile_name=[0],
+        scale_factor=2.0,
+    )
+    ConstControl(cigre, "load", "p_mw", element_index=[1], data_source=DFData(df), profile_name=[0])
+    prof = ppi.profiles_from_controllers(cigre)
+    np.testing.assert_array_equal(prof["load.p_mw"].values, [[0.2, 0.1], [0.4, 0.2]])
+    assert prof["load.p_mw"].columns.tolist() == [0, 1]
+    ConstControl(cigre, "load", "p_mw", element_index=[1], data_source=DFData(df), profile_name=[0])
+    with pytest.raises(ppi.DroopInputError, match="more than one ConstControl"):
+        ppi.profiles_from_controllers(cigre)
