@@ -37,6 +37,7 @@ def run_steps(
     steps: pd.Index,
     raise_on_divergence: bool = False,
     advance: Callable[[int], None] | None = None,
+    warmup: int = 0,
 ) -> ChunkResult:
     """Solve ``steps`` (positions 0..n-1 of every target's values) one after the other.
 
@@ -46,27 +47,35 @@ def run_steps(
         steps: the step labels (for messages).
         raise_on_divergence: raise at the first failed step instead of going on.
         advance: called with 1 after every step (progress bar).
+        warmup: the first ``warmup`` steps only warm the solver up (a Dask chunk starts at
+            the step before its first, as the serial run would reach it): solved, not
+            returned.
 
     Returns:
         A :class:`ChunkResult`; rows of failed steps (and all rows before the first
         converged step allocated them) are NaN.
     """
-    n = len(steps)
+    for i in range(warmup):
+        try:
+            solver.solve([t.values[i] for t in targets])
+        except IslandedNotConverged:
+            solver.reset()
+    n = len(steps) - warmup
     n_out = len(solver.outputs)
     values: list[np.ndarray | None] = [None] * n_out
     converged = np.zeros(n, dtype=bool)
     errors: dict[int, str] = {}
     for i in range(n):
         try:
-            res = solver.solve([t.values[i] for t in targets])
+            res = solver.solve([t.values[warmup + i] for t in targets])
         except IslandedNotConverged as err:
             solver.reset()
             if raise_on_divergence:
-                label = step_label(steps[i])
+                label = step_label(steps[warmup + i])
                 err.args = (f"run_batch, time step {label!r}: {err.args[0]}", *err.args[1:])
                 err.time_step = label
                 raise
-            errors[i] = str(err)
+            errors[i] = str(err)  # position within the returned steps
         else:
             converged[i] = True
             for k, arr in enumerate(res):
@@ -106,7 +115,10 @@ def _assemble(
                 blocks.append(df.reindex(columns=columns).to_numpy())
             else:
                 blocks.append(c.values[k])
-        data = np.concatenate(blocks) if blocks else np.empty((0, len(columns)))
+        if len(blocks) == 1:  # the serial run: no copy of the (steps x columns) array
+            data = blocks[0]
+        else:
+            data = np.concatenate(blocks) if blocks else np.empty((0, len(columns)))
         out[spec.key] = pd.DataFrame(data, index=steps.copy(), columns=columns.copy())
     conv = np.concatenate([c.converged for c in chunks]) if chunks else np.zeros(0, bool)
     out["converged"] = pd.Series(conv, index=steps.copy(), name="converged")

@@ -3,8 +3,9 @@
 The steps are split into consecutive chunks (a few per worker), the working net is sent
 to the workers once (``client.scatter(..., broadcast=True)``), each worker runs the serial
 batch path (:func:`~pp_islanded.batch.core.run_steps`) on its chunks and the chunks are
-gathered in step order. Each chunk starts cold at its first step and warm-starts after;
-the results equal the serial run to the solver's accuracy. A chunk whose worker is lost
+gathered in step order. Each chunk but the first starts cold one step early (that step
+only warms it up), so its steps are solved as in the serial run and equal it to the
+solver's accuracy. A chunk whose worker is lost
 is recomputed on another worker by the scheduler; a chunk that raises is retried
 (``retries``). Needs the ``[dask]`` extra (``dask[distributed]``).
 """
@@ -25,7 +26,7 @@ CHUNKS_PER_WORKER = 2
 RETRIES = 2
 
 
-def _run_chunk(net, targets, outputs, steps, algorithm, options, raise_on_divergence):
+def _run_chunk(net, targets, outputs, steps, algorithm, options, raise_on_divergence, warmup):
     """One chunk on a worker: the serial batch path on a copy of the scattered net."""
     import copy
 
@@ -33,7 +34,7 @@ def _run_chunk(net, targets, outputs, steps, algorithm, options, raise_on_diverg
     from pp_islanded.batch.solver import StepSolver
 
     solver = StepSolver(copy.deepcopy(net), targets, outputs, algorithm, options)
-    return run_steps(solver, targets, steps, raise_on_divergence)
+    return run_steps(solver, targets, steps, raise_on_divergence, warmup=warmup)
 
 
 def chunk_bounds(n_steps: int, n_chunks: int) -> list[tuple[int, int]]:
@@ -87,12 +88,13 @@ def run_distributed(
         client.submit(
             _run_chunk,
             net_future,
-            [t.chunk(a, b) for t in targets],
+            [t.chunk(max(a - 1, 0), b) for t in targets],
             list(outputs),
-            steps[a:b],
+            steps[max(a - 1, 0) : b],
             algorithm,
             options,
             raise_on_divergence,
+            int(a > 0),
             pure=False,
             retries=RETRIES,
         )

@@ -1,0 +1,107 @@
+"""run_batch on a Dask LocalCluster: equal to the serial run, robust to a lost worker."""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+
+import numpy as np
+import pytest
+
+import pp_islanded as ppi
+from pp_islanded.batch import DEFAULT_OUTPUT
+from pp_islanded.batch.distributed import chunk_bounds
+
+distributed = pytest.importorskip("dask.distributed")
+
+STEPS = 24
+#: numba off: every worker would JIT-compile pandapower's kernels first (~20 s)
+
+
+@pytest.fixture(scope="module")
+def client():
+    cluster = distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+    )
+    with distributed.Client(cluster) as c:
+        yield c
+    cluster.close()
+
+
+@pytest.fixture
+def profiles(cigre):
+    from test_batch import make_profiles
+
+    return make_profiles(cigre, STEPS, seed=3)
+
+
+def assert_equal(got: dict, want: dict, atol: float = 1e-10) -> None:
+    assert list(got) == list(want)
+    np.testing.assert_array_equal(got["converged"].values, want["converged"].values)
+    for key in DEFAULT_OUTPUT:
+        assert got[key].index.equals(want[key].index)
+        assert got[key].columns.equals(want[key].columns)
+        tol = atol * 100 if key == "res_line.loading_percent" else atol
+        np.testing.assert_allclose(got[key].values, want[key].values, atol=tol, err_msg=key)
+
+
+def test_chunk_bounds_cover_the_steps_in_order():
+    assert chunk_bounds(10, 4) == [(0, 2), (2, 5), (5, 8), (8, 10)]
+    assert chunk_bounds(3, 8) == [(0, 1), (1, 2), (2, 3)]
+    assert chunk_bounds(0, 4) == []
+
+
+def test_dask_equals_serial(cigre, profiles, client):
+    serial = ppi.run_batch(cigre, profiles, progress=False, numba=False)
+    assert serial["converged"].all()
+    parallel = ppi.run_batch(cigre, profiles, progress=False, client=client, numba=False)
+    assert_equal(parallel, serial)
+
+
+def test_dask_failed_steps_as_serial(cigre, profiles, client):
+    from test_batch import faulty
+
+    bad = 100 + STEPS // 2
+    faulty_profiles = faulty(cigre, profiles, bad)
+    with pytest.warns(UserWarning, match=f"1 of {STEPS} time steps.*: {bad}\\. "):
+        serial = ppi.run_batch(cigre, faulty_profiles, progress=False)
+    with pytest.warns(UserWarning, match=f"1 of {STEPS} time steps.*: {bad}\\. "):
+        parallel = ppi.run_batch(cigre, faulty_profiles, progress=False, client=client)
+    assert not parallel["converged"].loc[bad]
+    assert_equal(parallel, serial)
+    with pytest.raises(ppi.IslandedNotConverged, match=f"time step {bad}"):
+        ppi.run_batch(
+            cigre, faulty_profiles, progress=False, client=client, raise_on_divergence=True
+        )
+
+
+@pytest.mark.slow
+def test_a_lost_worker_is_recomputed(cigre, profiles, client):
+    from test_batch import make_profiles
+
+    long = make_profiles(cigre, 4 * STEPS, seed=4)
+    serial = ppi.run_batch(cigre, long, progress=False, numba=False)
+    pids = client.run(os.getpid)
+    killed = {}
+
+    def kill_a_busy_worker():
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            busy = [a for a, keys in client.processing().items() if keys and a in pids]
+            if busy:
+                time.sleep(0.5)  # mid-chunk
+                os.kill(pids[busy[0]], signal.SIGKILL)
+                killed["at"] = time.monotonic()
+                return
+            time.sleep(0.02)
+
+    killer = threading.Thread(target=kill_a_busy_worker)
+    killer.start()
+    parallel = ppi.run_batch(cigre, long, progress=False, client=client, numba=False)
+    done = time.monotonic()
+    killer.join()
+    assert "at" in killed and killed["at"] < done, "no worker was lost during the run"
+    assert_equal(parallel, serial)
+    client.wait_for_workers(2, timeout=60)  # the nanny restarted the lost one
