@@ -4,7 +4,8 @@
 ``solve(step_values)`` writes one step's injections and set-points into it, solves and
 returns the requested result columns as float arrays. Today it calls
 :func:`~pp_islanded.runpp_droop` on the working copy, warm-started from the previous
-converged step (``init="results"``); after a failed step the next one starts cold again,
+converged step (``init="results"``, iterated to the accuracy of a cold solve, see
+:meth:`StepSolver._warm_tolerance`); after a failed step the next one starts cold again,
 so a fault never leaks into the steps after it. A later solver that keeps the built model
 between steps (updating only the injections) replaces this class and nothing else: the
 batch loop, the Dask chunks and the result assembly only call ``solve``, ``reset`` and
@@ -21,7 +22,7 @@ import numpy as np
 import pandas as pd
 
 from pp_islanded.batch.profiles import ProfileTarget
-from pp_islanded.exceptions import DroopInputError, input_error
+from pp_islanded.exceptions import DroopInputError, IslandedNotConverged, input_error
 
 #: Results logged by default, as pandapower's OutputWriter keys ("res_table.column").
 DEFAULT_OUTPUT: tuple[str, ...] = (
@@ -123,6 +124,14 @@ class StepSolver:
             if (t.table, t.column) not in self._base:
                 self._base[t.table, t.column] = net[t.table][t.column].to_numpy(np.float64).copy()
         self._warm = False
+        self._floor = 0.0  # the mismatch [MVA] a cold solve reached, x10
+
+    def _warm_tolerance(self, tol: float) -> float:
+        """A warm start converges in fewer iterations, so its last iterate would sit near
+        the edge of ``tol``: it iterates on to ``tol`` x :data:`WARM_TOLERANCE_FACTOR`, or
+        to 10x the mismatch the first cold step reached where that is larger (the
+        accuracy of a cold solve), never above ``tol``."""
+        return min(tol, max(tol * WARM_TOLERANCE_FACTOR, self._floor))
 
     def reset(self) -> None:
         """Start the next step cold (``init="auto"``), e.g. after a failed step."""
@@ -162,22 +171,35 @@ class StepSolver:
         Returns:
             One float array per output (its ``columns``).
 
+        A warm start that fails is retried cold, so a step converges exactly where a
+        separate ``runpp_droop`` of it converges.
+
         Raises:
-            IslandedNotConverged: the step did not converge or is infeasible; the next
-                step then starts cold.
+            IslandedNotConverged: the step did not converge or is infeasible (cold); the
+                next step then starts cold.
         """
         from pp_islanded.run import runpp_droop
 
         self._write(step_values)
-        options = dict(self.options)
+        tol = self.options.get("tolerance_mva", 1e-8)
         if self._warm:
-            # a warm start converges in fewer steps, so its last iterate would sit near the
-            # edge of the tolerance: iterate further, onto a cold solve's accuracy
-            tol = options.get("tolerance_mva", 1e-8)
-            options.update(init="results", tolerance_mva=tol * WARM_TOLERANCE_FACTOR)
-        else:
-            options["init"] = "auto"
+            try:
+                runpp_droop(
+                    self.net,
+                    algorithm=self.algorithm,
+                    init="results",
+                    **{**self.options, "tolerance_mva": self._warm_tolerance(tol)},
+                )
+                return self._read()
+            except IslandedNotConverged as err:
+                # solve this step cold, as on its own; where only the tighter tolerance
+                # was missed, it lies below what this net's arithmetic reaches: aim above
+                if err.max_mismatch_mva < tol:
+                    self._floor = 10.0 * err.max_mismatch_mva
         self._warm = False
-        runpp_droop(self.net, algorithm=self.algorithm, **options)
+        runpp_droop(self.net, algorithm=self.algorithm, init="auto", **self.options)
+        history = self.net.get("res_droop_history")
+        if self._floor == 0.0 and history is not None and "max_mismatch_mva" in history:
+            self._floor = 10.0 * float(history["max_mismatch_mva"].iloc[-1])
         self._warm = True
         return self._read()
