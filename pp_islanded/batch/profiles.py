@@ -146,7 +146,7 @@ def validate_profiles(
     steps = _common_steps(checked, time_steps)
     targets = []
     for key, table, column, df, rows in checked:
-        values = _check_values(key, table, column, df.loc[steps])
+        values = _check_values(key, table, column, df if df.index.equals(steps) else df.loc[steps])
         targets.append(ProfileTarget(table, column, df.columns.to_numpy(), rows, values))
     return steps, targets
 
