@@ -10,6 +10,8 @@ Side by side in one process, one thread (issue 13, item 3):
 * ``case33bw``: ``run_timeseries(run=runpp_droop)`` vs ``run_timeseries(run=pp.runpp)``
   on MATPOWER's case33bw (ConstControl on load p and q, the same OutputWriter), with
   runpp_droop on the grid-connected net and on an island with four units (target >= 1.5x);
+* ``dask`` (not run by default): the 1,001-node island, 1,500 steps, serial vs a 2-worker
+  LocalCluster (target speed-up >= 1.4x);
 * ``memory``: peak memory of ``run_batch``'s results for 8,760 steps x 1,001 buses (the
   solve stubbed after one real step: it measures result storage and assembly).
 
@@ -273,6 +275,33 @@ def bench_memory(steps: int) -> None:
     )
 
 
+def bench_dask(steps: int, repeat: int) -> None:
+    """run_batch on the 1,001-node island: serial vs a 2-worker LocalCluster (processes)."""
+    from dask.distributed import Client, LocalCluster
+
+    net = radial_feeder()
+    profiles = daily_profiles(net, steps, units=[1, 2, 3])
+    with LocalCluster(n_workers=2, threads_per_worker=1, dashboard_address=None) as cluster:
+        with Client(cluster) as client:
+            warm = {k: v.iloc[:4] for k, v in profiles.items()}
+            ppi.run_batch(net, warm, progress=False, client=client)  # imports, JIT on workers
+            ppi.run_batch(net, warm, progress=False)
+            t_serial, serial = timed(lambda: ppi.run_batch(net, profiles, progress=False), repeat)
+            t_dask, par = timed(
+                lambda: ppi.run_batch(net, profiles, progress=False, client=client), repeat
+            )
+    diff = {
+        k.split(".", 1)[1]: float(np.nanmax(np.abs(par[k].values - serial[k].values)))
+        for k in DEFAULT_OUTPUT[:-1]
+    }
+    diff = ", ".join(f"{k} {v:.0e}" for k, v in diff.items())
+    print(
+        f"dask radial 1,001 nodes {steps} steps: serial {steps / t_serial:.1f} steps/s, "
+        f"2-worker LocalCluster {steps / t_dask:.1f} steps/s, speed-up {t_serial / t_dask:.2f} "
+        f"(max difference to serial: {diff})"
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--steps", type=int, default=None, help="cap on every case's steps")
@@ -281,7 +310,7 @@ def main() -> None:
         "--cases",
         nargs="+",
         default=["cigre", "radial", "case33bw", "memory"],
-        choices=["cigre", "radial", "case33bw", "memory"],
+        choices=["cigre", "radial", "case33bw", "memory", "dask"],
     )
     args = parser.parse_args()
 
@@ -313,6 +342,8 @@ def main() -> None:
             bench_case33bw(n(1000), args.repeat, tmp)
     if "memory" in args.cases:
         bench_memory(n(8760))
+    if "dask" in args.cases:
+        bench_dask(n(1500), args.repeat)
 
 
 if __name__ == "__main__":

@@ -91,7 +91,7 @@ def run_steps(
 
 
 def _progress_bar(total: int, enabled: bool):
-    from tqdm.auto import tqdm
+    from tqdm import tqdm
 
     return tqdm(total=total, disable=not enabled, unit="step", desc="run_batch", leave=True)
 
