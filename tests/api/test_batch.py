@@ -328,3 +328,37 @@ def test_profiles_from_controllers_rejects_what_the_batch_cannot_run(cigre):
     ConstControl(cigre, "load", "p_mw", element_index=[1], data_source=DFData(df), profile_name=[0])
     with pytest.raises(ppi.DroopInputError, match="more than one ConstControl"):
         ppi.profiles_from_controllers(cigre)
+
+
+def test_grid_connected_set_points():
+    net = ppi.networks.cigre_lv_residential_grid_connected()
+    index = pd.RangeIndex(3)
+    profiles = {
+        "ext_grid.vm_pu": pd.DataFrame([[1.0], [1.02], [0.99]], index, net.ext_grid.index),
+        "load.p_mw": pd.DataFrame(
+            np.outer([1.0, 0.7, 1.2], net.load.p_mw.values), index, net.load.index
+        ),
+    }
+    res = ppi.run_batch(net, profiles, progress=False)
+    for step in index:
+        assert_step_equal(res, solve_step(net, profiles, step), step)
+
+
+@pytest.mark.slow
+def test_nested_algorithm(two_islands):
+    """The nested loops (their own tolerances, 1e-7 MW) warm-started from the last step."""
+    loads = two_islands.load.index
+    profiles = {
+        "load.p_mw": pd.DataFrame(
+            np.outer([1.0, 1.1], two_islands.load.p_mw.values), [0, 1], loads
+        ),
+    }
+    res = ppi.run_batch(two_islands, profiles, algorithm="nested", progress=False)
+    assert res["res_island.f_hz"].shape == (2, 2)
+    for step in (0, 1):
+        one = solve_step(two_islands, profiles, step, algorithm="nested")
+        for key in ("res_island.f_hz", "res_bus.vm_pu", "res_droop.p_mw"):
+            table, column = key.split(".")
+            np.testing.assert_allclose(
+                res[key].loc[step, one[table].index], one[table][column], atol=1e-7, err_msg=key
+            )
