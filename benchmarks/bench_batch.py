@@ -182,20 +182,24 @@ def check_pgm(net_grid, profiles, out, source_bus) -> float:
     return float(np.abs(u - ref.res_bus.vm_pu.values).max())
 
 
-def vs_pgm(name, island, grid, source_bus, steps, repeat, units) -> None:
-    profiles = daily_profiles(island, steps, units=units)
+def vs_pgm(name, island, grid, source_bus, steps, repeat, units, pgm_steps) -> None:
+    """run_batch on ``steps`` steps vs PGM on all ``pgm_steps`` (PGM is cheap; its
+    steps/s grow with the batch size, so it always runs the full batch)."""
+    profiles = daily_profiles(island, pgm_steps, units=units)
+    ours = {k: v.iloc[:steps] for k, v in profiles.items()}
     model, ids = pgm_model(grid, source_bus)
     pgm_batch(model, ids, profiles)  # warm-up
     ppi.run_batch(island, {k: v.iloc[:3] for k, v in profiles.items()}, progress=False)
     t_pgm, out = timed(lambda: pgm_batch(model, ids, profiles), repeat)
-    t_ours, res = timed(lambda: ppi.run_batch(island, profiles, progress=False), repeat)
+    t_ours, res = timed(lambda: ppi.run_batch(island, ours, progress=False), repeat)
     ok = bool(res["converged"].all())
-    err = check_batch(island, profiles, res, profiles["load.p_mw"].index[[0, steps // 2, -1]])
+    err = check_batch(island, ours, res, ours["load.p_mw"].index[[0, steps // 2, -1]])
+    r_ours, r_pgm = steps / t_ours, pgm_steps / t_pgm
     print(
-        f"{name}: {steps} steps  run_batch {steps / t_ours:9.1f} steps/s (all converged: {ok}; "
-        f"vs separate runpp_droop {err:.1e})  PGM {steps / t_pgm:9.1f} steps/s "
+        f"{name}: run_batch {steps} steps {r_ours:9.1f} steps/s (all converged: {ok}; "
+        f"vs separate runpp_droop {err:.1e})  PGM {pgm_steps} steps {r_pgm:9.1f} steps/s "
         f"(vs pp.runpp {check_pgm(grid, profiles, out, source_bus):.1e} pu)  "
-        f"ratio {t_pgm / t_ours:.4f}"
+        f"ratio {r_ours / r_pgm:.4f}"
     )
 
 
@@ -324,7 +328,7 @@ def main() -> None:
         del grid["droop"]
         r1 = int(grid.bus.index[grid.bus.name == "Bus R1"][0])
         pp.create_ext_grid(grid, r1)
-        vs_pgm("CIGRE island", island, grid, r1, n(8760), args.repeat, units=[1, 3, 5])
+        vs_pgm("CIGRE island", island, grid, r1, n(8760), args.repeat, [1, 3, 5], 8760)
     if "radial" in args.cases:
         vs_pgm(
             "radial 1,001 nodes",
@@ -333,7 +337,8 @@ def main() -> None:
             0,
             n(1000),
             args.repeat,
-            units=[1, 2, 3],
+            [1, 2, 3],
+            1000,
         )
     if "case33bw" in args.cases:
         import tempfile

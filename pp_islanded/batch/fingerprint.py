@@ -14,7 +14,7 @@
 A solver that kept a model built for an equal ``topology`` fingerprint may reuse it and only
 update the injections; any other change asks for a rebuild. Result tables (``res_*``),
 private keys (``_*``), controllers and the descriptive ``name``/``geo`` columns are not
-hashed. Cost: well under a millisecond for the CIGRE feeder (raw column bytes, blake2b).
+hashed. Cost (raw column bytes, blake2b): about 1-2 ms for the CIGRE feeder.
 """
 
 from __future__ import annotations
@@ -90,6 +90,9 @@ def fingerprint(net) -> Fingerprint:
         _update_column(topo, "index", df.index.values)
         inj.update(f"[{key}]".encode())
         _update_column(inj, "index", df.index.values)
+        if len(df) == 0:  # an empty table: its columns only
+            topo.update("\x1f".join(map(str, df.columns)).encode())
+            continue
         for col in df.columns:
             if col in _SKIP_COLUMNS:
                 continue
