@@ -12,7 +12,7 @@ Side by side in one process, one thread (issue 13, item 3):
   runpp_droop on the grid-connected net and on an island with four units (target >= 1.5x);
 * ``dask`` (not run by default): the 1,001-node island, 1,500 steps, serial vs a 2-worker
   LocalCluster (target speed-up >= 1.4x);
-* ``memory``: peak memory of ``run_batch``'s results for 8,760 steps x 1,001 buses (the
+* ``memory``: peak memory of ``run_batch``'s results for 8,760 steps x 1,001 buses (always; the
   solve stubbed after one real step: it measures result storage and assembly).
 
 Equality checks: run_batch against separate runpp_droop solves, PGM against pp.runpp.
@@ -346,7 +346,7 @@ def main() -> None:
         with tempfile.TemporaryDirectory() as tmp:
             bench_case33bw(n(1000), args.repeat, tmp)
     if "memory" in args.cases:
-        bench_memory(n(8760))
+        bench_memory(8760)  # the solve is stubbed: always the full size
     if "dask" in args.cases:
         bench_dask(n(1500), args.repeat)
 
