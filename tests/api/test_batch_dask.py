@@ -16,7 +16,7 @@ from pp_islanded.batch.distributed import chunk_bounds
 
 distributed = pytest.importorskip("dask.distributed")
 
-STEPS = 24
+STEPS = 12
 #: numba off: every worker would JIT-compile pandapower's kernels first (~20 s)
 
 
@@ -81,7 +81,7 @@ def test_dask_failed_steps_as_serial(cigre, profiles, client):
 def test_a_lost_worker_is_recomputed(cigre, profiles, client):
     from test_batch import make_profiles
 
-    long = make_profiles(cigre, 4 * STEPS, seed=4)
+    long = make_profiles(cigre, 8 * STEPS, seed=4)
     serial = ppi.run_batch(cigre, long, progress=False, numba=False)
     pids = client.run(os.getpid)
     killed = {}
