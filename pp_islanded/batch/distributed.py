@@ -83,7 +83,8 @@ def run_distributed(
     bounds = chunk_bounds(len(steps), n_chunks)
     if not bounds:
         return []
-    net_future = client.scatter(net, broadcast=True)
+    # in a list: the net (a dict subclass) must travel as one value, not table by table
+    (net_future,) = client.scatter([net], broadcast=True)
     futures = [
         client.submit(
             _run_chunk,
