@@ -14,7 +14,8 @@
 A solver that kept a model built for an equal ``topology`` fingerprint may reuse it and only
 update the injections; any other change asks for a rebuild. Result tables (``res_*``),
 private keys (``_*``), controllers and the descriptive ``name``/``geo`` columns are not
-hashed. Cost (raw column bytes, blake2b): about 1-2 ms for the CIGRE feeder.
+hashed. Cost (raw column bytes from pandas' blocks, blake2b): about 1 ms for the CIGRE
+feeder, 3 ms for a 1,001-bus feeder; independent of how pandas laid out the columns.
 """
 
 from __future__ import annotations
@@ -70,6 +71,25 @@ def _tables(net):
             yield key, value
 
 
+def _columns(df: pd.DataFrame) -> list:
+    """The columns of ``df`` as (name, values) in column order, read from pandas' blocks
+    where it can (a Series per column costs ~10 us), one column at a time otherwise."""
+    try:
+        blocks = df._mgr.blocks
+        found: dict[int, object] = {}
+        for blk in blocks:
+            values = blk.values
+            locs = blk.mgr_locs.indexer
+            if isinstance(values, np.ndarray) and values.ndim == 2:
+                for row, loc in enumerate(np.arange(len(df.columns))[locs]):
+                    found[int(loc)] = values[row]
+        if len(found) != len(df.columns):
+            raise AttributeError  # extension arrays: the general path
+        return [(df.columns[i], found[i]) for i in range(len(df.columns))]
+    except (AttributeError, TypeError, IndexError):
+        return [(c, df[c].values) for c in df.columns]
+
+
 def fingerprint(net) -> Fingerprint:
     """The :class:`Fingerprint` of ``net``'s input tables.
 
@@ -93,10 +113,10 @@ def fingerprint(net) -> Fingerprint:
         if len(df) == 0:  # an empty table: its columns only
             topo.update("\x1f".join(map(str, df.columns)).encode())
             continue
-        for col in df.columns:
+        for col, values in _columns(df):
             if col in _SKIP_COLUMNS:
                 continue
-            _update_column(inj if col in injection else topo, str(col), df[col].values)
+            _update_column(inj if col in injection else topo, str(col), values)
     return Fingerprint(topo.hexdigest(), inj.hexdigest())
 
 

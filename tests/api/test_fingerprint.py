@@ -54,6 +54,10 @@ def test_fingerprint_is_stable(base):
     assert fingerprint(net) == fingerprint(base)
     net.bus["name"] = "renamed"
     assert fingerprint(net) == fingerprint(base)
+    # a column written anew with the same values (pandas moves it to a block of its own)
+    net.line["length_km"] = net.line.length_km.to_numpy().copy()
+    net.load["p_mw"] = net.load.p_mw.to_numpy().copy()
+    assert fingerprint(net) == fingerprint(base)
 
 
 @pytest.mark.parametrize("change", TOPOLOGY_CHANGES.values(), ids=TOPOLOGY_CHANGES.keys())
