@@ -35,6 +35,8 @@ if TYPE_CHECKING:  # pragma: no cover - typing only
 
 _POWER_SCALE = {"kW": (1e3, "kW", "kVAr"), "MW": (1.0, "MW", "MVAr")}
 _MARKER_LIMIT = 60  # draw markers on history lines up to this many iterations
+LEGEND_UNITS = 8  # units named in a legend; the rest are drawn grey as "others"
+_ANNOTATE_UNITS = 12  # name the units on the voltage profile up to this many (else the top)
 
 
 def _pyplot():
@@ -100,6 +102,37 @@ def _x(history: pd.DataFrame) -> np.ndarray:
     return np.asarray(history.index, dtype=float)
 
 
+def iteration_count(net_or_history: Any) -> int:
+    """Iterations of a solve from its history: Newton steps or inner power flows.
+
+    The one count that :mod:`pp_islanded.cli`, :func:`plot_history` and
+    ``net._ppc["iterations"]`` agree on: a Newton history has one row for the start and one
+    per step (so ``len - 1``), a nested history (column ``loop``) one row per inner power
+    flow (``len``).
+
+    Args:
+        net_or_history: a solved net or its ``res_droop_history``.
+
+    Returns:
+        The number of iterations.
+    """
+    history = _history(net_or_history)
+    if len(history) == 0:
+        return 0
+    return len(history) if "loop" in history.columns else len(history) - 1
+
+
+def _top(values: np.ndarray, n: int) -> np.ndarray:
+    """Boolean mask of the ``n`` entries of largest magnitude (NaN counts as 0)."""
+    mask = np.zeros(len(values), dtype=bool)
+    if len(values) <= n:
+        mask[:] = True
+        return mask
+    order = np.argsort(-np.nan_to_num(np.abs(values), nan=0.0), kind="stable")
+    mask[order[:n]] = True
+    return mask
+
+
 def _finish(ax: Axes, ylabel: str, title: str, n_lines: int) -> Axes:
     ax.set_xlabel("iteration")
     ax.set_ylabel(ylabel)
@@ -147,17 +180,28 @@ def _plot_units(
     ylabel: str,
     title: str,
     labels: Mapping | None,
+    legend_units: int = LEGEND_UNITS,
+    center: float = 0.0,
 ) -> Axes:
     ax = _axes(ax)
     cols = _columns(history, prefix)
-    for col, index in cols:
-        ax.plot(
-            _x(history),
-            history[col].to_numpy(float) * scale,
-            label=_unit_label(index, labels),
-            **_style(len(history)),
-        )
-    return _finish(ax, ylabel, title, len(cols))
+    x = _x(history)
+    last = np.array([history[c].to_numpy(float)[-1] if len(history) else 0.0 for c, _ in cols])
+    named = _top(last - center, legend_units)
+    others = int((~named).sum())
+    first_other = True
+    for (col, index), show in zip(cols, named, strict=True):
+        y = history[col].to_numpy(float) * scale
+        if show:
+            ax.plot(x, y, label=_unit_label(index, labels), **_style(len(history)))
+        else:
+            label = f"{others} others" if first_other else "_nolegend_"
+            ax.plot(x, y, color="0.65", lw=0.7, alpha=0.7, label=label, zorder=1)
+            first_other = False
+    ax = _finish(ax, ylabel, title, int(named.sum()) + (1 if others else 0))
+    if others:
+        ax.set_title(f"{title} (top {legend_units} by |value| named)")
+    return ax
 
 
 def plot_active_power(
@@ -165,6 +209,7 @@ def plot_active_power(
     ax: Axes | None = None,
     power_unit: str = "kW",
     labels: Mapping[Any, str] | None = None,
+    legend_units: int = LEGEND_UNITS,
 ) -> Axes:
     """Active power P of each droop unit against iteration (``p_mw_<droop index>``).
 
@@ -177,6 +222,9 @@ def plot_active_power(
         power_unit: ``"kW"`` or ``"MW"``.
         labels: legend label per droop index (e.g. ``net.droop.name``); default
             ``"unit <index>"``.
+        legend_units: with more units than this, only the ``legend_units`` largest by
+            final |P| are coloured and named; the rest are grey lines, one legend entry
+            ``"<n> others"``.
 
     Returns:
         The Axes.
@@ -190,6 +238,7 @@ def plot_active_power(
         f"active power P [{p_unit}]",
         "Active power of the droop units",
         labels,
+        legend_units,
     )
 
 
@@ -198,6 +247,7 @@ def plot_reactive_power(
     ax: Axes | None = None,
     power_unit: str = "kW",
     labels: Mapping[Any, str] | None = None,
+    legend_units: int = LEGEND_UNITS,
 ) -> Axes:
     """Reactive power Q of each droop unit against iteration (``q_mvar_<droop index>``).
 
@@ -210,6 +260,8 @@ def plot_reactive_power(
         power_unit: ``"kW"`` (kVAr) or ``"MW"`` (MVAr).
         labels: legend label per droop index (e.g. ``net.droop.name``); default
             ``"unit <index>"``.
+        legend_units: with more units than this, only the ``legend_units`` largest by
+            final |Q| are coloured and named (the rest grey, ``"<n> others"``).
 
     Returns:
         The Axes.
@@ -223,27 +275,66 @@ def plot_reactive_power(
         f"reactive power Q [{q_unit}]",
         "Reactive power of the droop units",
         labels,
+        legend_units,
     )
 
 
+def _law_voltages(history: pd.DataFrame, net: Any) -> pd.DataFrame:
+    """|V| [pu] at each unit's bus per iteration from its Q-V law and the history's Q.
+
+    Newton evaluates every unit on its law at the iterate, Q = q_ref + (vm_ref - |V|)/nq,
+    so |V| = vm_ref - nq (Q - q_ref) (|E| behind a virtual impedance); a unit with nq = 0
+    holds vm_ref. Units that end at a Q limit are left out (their Q is the limit).
+    """
+    droop = net["droop"] if "droop" in net else None
+    res = net.get("res_droop") if hasattr(net, "get") else None
+    out = {}
+    if droop is None or res is None or "loop" in history.columns:
+        return pd.DataFrame(index=history.index)
+    for col, d in _columns(history, "q_mvar_"):
+        if d not in droop.index or d not in res.index:
+            continue
+        at_limit = any(bool(res.at[d, c]) for c in ("at_q_min", "at_q_max") if c in res)
+        if at_limit:
+            continue
+        row = droop.loc[d]
+        nq = float(row["nq_pu_per_mvar"])
+        q_ref = float(row.get("q_ref_mvar", 0.0))
+        vm_ref = float(row.get("vm_ref_pu", 1.0))
+        q = history[col].to_numpy(float)
+        out[d] = vm_ref - nq * (q - q_ref) if nq > 0 else np.full(len(q), vm_ref)
+    return pd.DataFrame(out, index=history.index)
+
+
 def plot_voltage(
-    history: pd.DataFrame, ax: Axes | None = None, vm: pd.DataFrame | None = None
+    history: pd.DataFrame,
+    ax: Axes | None = None,
+    vm: pd.DataFrame | None = None,
+    net: Any = None,
+    labels: Mapping[Any, str] | None = None,
+    legend_units: int = LEGEND_UNITS,
 ) -> Axes:
     """Bus voltage magnitude [pu] against iteration.
 
-    What is drawn (the history holds no bus voltages yet):
+    What is drawn (the history holds no bus voltages):
 
     * ``vm`` given: one line per column of ``vm`` (index = iteration, columns = buses,
       values in pu; the column name is the legend label, ``"bus <name>"``);
     * else, if the history has ``vm_slack_pu`` (``algorithm="nested"``): the voltage of the
       temporary slack bus, i.e. the set-point V_sb moved by the bisection, one line;
-    * else (``algorithm="newton"``): nothing but a note on the Axes that the history
-      records no bus voltages (no lines).
+    * else, with ``net`` (``algorithm="newton"``): the voltage at each droop unit's bus
+      implied by its Q-V law, |V| = vm_ref_pu - nq_pu_per_mvar (Q - q_ref_mvar) (Newton
+      evaluates every unit on its law at each iterate; |E| behind a virtual impedance;
+      vm_ref_pu for nq = 0); units that end at a Q limit are left out;
+    * else: nothing but a note on the Axes that the history records no bus voltages.
 
     Args:
         history: the convergence history (``net.res_droop_history``).
         ax: Axes to draw into; a new figure when None.
         vm: optional bus voltages per iteration [pu].
+        net: the solved net, for the droop units' law voltages (Newton).
+        labels: legend label per droop index (e.g. ``net.droop.name``).
+        legend_units: units named at most (by final |V - 1|), the rest grey "others".
 
     Returns:
         The Axes.
@@ -251,6 +342,7 @@ def plot_voltage(
     ax = _axes(ax)
     n_lines = 0
     title = "Bus voltage"
+    law = _law_voltages(history, net) if net is not None and vm is None else None
     if vm is not None:
         for col in vm.columns:
             ax.plot(
@@ -270,6 +362,20 @@ def plot_voltage(
         )
         n_lines = 1
         title = "Voltage of the temporary slack bus"
+    elif law is not None and len(law.columns):
+        frame = law.rename(columns=lambda d: f"q_mvar_{d}")
+        ax = _plot_units(
+            frame,
+            ax,
+            "q_mvar_",
+            1.0,
+            "voltage magnitude |V| [pu]",
+            "Voltage at the droop units (from their Q-V laws)",
+            labels,
+            legend_units,
+            center=1.0,
+        )
+        return ax
     else:
         ax.text(
             0.5,
@@ -294,9 +400,11 @@ def plot_history(
     Args:
         net_or_history: a net solved with :func:`pp_islanded.runpp_droop` (the legend then
             uses ``net.droop.name``) or its history DataFrame.
-        vm: optional bus voltages per iteration [pu], see :func:`plot_voltage`.
+        vm: optional bus voltages per iteration [pu], see :func:`plot_voltage`; by default
+            the nested slack voltage, or (Newton, a net given) the droop units' voltages
+            from their Q-V laws.
         power_unit: ``"kW"`` (kW / kVAr, default) or ``"MW"`` (MW / MVAr).
-        title: figure title; by default the number of iterations.
+        title: figure title; by default the algorithm and :func:`iteration_count`.
 
     Returns:
         The Figure; its axes in the order frequency, active power, reactive power, voltage.
@@ -310,14 +418,15 @@ def plot_history(
     plot_frequency(history, ax=axes[0, 0])
     plot_active_power(history, ax=axes[0, 1], power_unit=power_unit, labels=labels)
     plot_reactive_power(history, ax=axes[1, 0], power_unit=power_unit, labels=labels)
-    plot_voltage(history, ax=axes[1, 1], vm=vm)
+    net = None if isinstance(net_or_history, pd.DataFrame) else net_or_history
+    plot_voltage(history, ax=axes[1, 1], vm=vm, net=net, labels=labels)
     for ax in axes[0]:
         ax.set_xlabel("")
     algorithm = "nested" if "loop" in history.columns else "Newton"
     fig.suptitle(
         title
         if title is not None
-        else f"Convergence history ({algorithm}, {len(history)} iterations)"
+        else f"Convergence history ({algorithm}, {iteration_count(history)} iterations)"
     )
     fig.tight_layout()
     return fig
@@ -349,6 +458,92 @@ def _distance(graph, ref_bus: int) -> pd.Series:
     return pd.Series(dist, name="distance_km", dtype=float).sort_index()
 
 
+def _unit_names(droop: pd.DataFrame, units: Sequence) -> list[str]:
+    names = droop["name"] if "name" in droop else pd.Series(None, index=droop.index)
+    return [
+        str(names.at[d]) if isinstance(names.at[d], str) and names.at[d] else f"unit {d}"
+        for d in units
+    ]
+
+
+def _empty_droop(net: Any) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """``net.droop`` and ``net.res_droop``, or empty tables for a net without units."""
+    droop = net["droop"] if "droop" in net else None
+    if droop is None:
+        droop = pd.DataFrame({"bus": [], "name": [], "in_service": []}, dtype=object)
+    res = net.get("res_droop")
+    if res is None or "island" not in res:
+        res = pd.DataFrame({"p_mw": [], "q_mvar": [], "island": []}, dtype=float)
+    return droop, res
+
+
+def _profile(ax_v, graph, net, droop, res_droop, isl, n, tag):
+    """One island's voltage profile along the feeder (lines, buses, units, reference)."""
+    vm = net.res_bus.vm_pu
+    ref = int(net.res_island.at[isl, "ref_bus"])
+    dist = _distance(graph, ref)
+    dist = dist[dist.index.isin(vm.index[vm.notna()])]
+    buses = dist.index
+    color = f"C{n % 10}"
+    xs, ys = [], []
+    for u, v in graph.edges(buses):
+        if u in dist.index and v in dist.index:
+            xs += [dist[u], dist[v], np.nan]
+            ys += [vm[u], vm[v], np.nan]
+    ax_v.plot(xs, ys, color=color, lw=1.2, alpha=0.6, label=f"lines{tag}")
+    ax_v.plot(dist.values, vm[buses].values, "o", color=color, ms=4, label=f"buses{tag}")
+    units = droop.index[droop.bus.isin(buses) & droop.in_service.astype(bool)]
+    if len(units):
+        ub = droop.loc[units, "bus"].values.astype(int)
+        ax_v.plot(
+            dist[ub].values,
+            vm[ub].values,
+            "s",
+            mfc="none",
+            mec="k",
+            ms=8,
+            label=f"droop units{tag}",
+        )
+        p = res_droop.p_mw.reindex(units).to_numpy(float)
+        shown = _top(p, _ANNOTATE_UNITS)
+        for b, name, show in zip(ub, _unit_names(droop, units), shown, strict=True):
+            if show:
+                ax_v.annotate(
+                    name,
+                    (dist[b], vm[b]),
+                    textcoords="offset points",
+                    xytext=(4, 5),
+                    fontsize="x-small",
+                )
+    ax_v.plot([0.0], [vm[ref]], "*", color="k", ms=11, label=f"reference bus{tag}")
+
+
+def _sharing(ax_s, droop, res_droop, islands, scale, p_unit, q_unit, f_text):
+    """Bar chart of the units' P and Q (generator sign)."""
+    shown = res_droop.index[res_droop.island.isin(islands)]
+    x = np.arange(len(shown))
+    width = 0.38
+    p = res_droop.loc[shown, "p_mw"].to_numpy(float) * scale
+    q = res_droop.loc[shown, "q_mvar"].to_numpy(float) * scale
+    ax_s.bar(x - width / 2, p, width, label=f"P [{p_unit}]", color="C0")
+    ax_s.bar(x + width / 2, q, width, label=f"Q [{q_unit}]", color="C1")
+    names = _unit_names(droop, shown)
+    if len(shown) <= 30:
+        ax_s.set_xticks(x, names, rotation=0 if len(shown) <= 8 else 45)
+        ax_s.set_xlabel("droop unit")
+    else:  # too many to name: ticks at a few positions, labelled by droop index
+        step = int(np.ceil(len(shown) / 10))
+        ax_s.set_xticks(x[::step], [str(d) for d in shown[::step]])
+        ax_s.set_xlabel(f"droop unit (net.droop index; {len(shown)} units)")
+    ax_s.set_ylabel(f"P [{p_unit}], Q [{q_unit}]")
+    ax_s.set_title(
+        f"Power sharing (f = {f_text})" if len(shown) else f"No droop units (f = {f_text})"
+    )
+    ax_s.axhline(0.0, color="k", lw=0.6)
+    ax_s.grid(True, axis="y", alpha=0.3)
+    ax_s.legend(fontsize="small")
+
+
 def plot_island(
     net: Any, ax: Sequence[Axes] | None = None, island: int | None = None, power_unit: str = "kW"
 ) -> Figure:
@@ -357,8 +552,11 @@ def plot_island(
     Left: ``net.res_bus.vm_pu`` [pu] against the distance [km] along the lines from the
     island's reference bus ``net.res_island.ref_bus`` (:func:`feeder_distance`); each
     in-service branch is a segment between its two buses, the droop units' buses are marked
-    and named, the reference bus is a star. Right: bar chart of each unit's
-    ``net.res_droop.p_mw`` and ``q_mvar`` (generator sign) in kW / kVAr (or MW / MVAr).
+    and (up to 12, else the 12 largest by |P|) named, the reference bus is a star. Right:
+    bar chart of each unit's ``net.res_droop.p_mw`` and ``q_mvar`` (generator sign) in
+    kW / kVAr (or MW / MVAr); with more than 30 units the ticks show droop indices. A net
+    without ``net.droop`` (grid-connected, solved by :func:`pp_islanded.runpp_droop`) draws
+    the profile and an empty sharing chart.
 
     Args:
         net: a net solved with :func:`pp_islanded.runpp_droop`.
@@ -370,12 +568,18 @@ def plot_island(
         The Figure.
 
     Raises:
-        ValueError: the net holds no islanded result (``net.res_island`` empty).
+        ValueError: the net holds no islanded result (``net.res_island`` empty), or
+            ``island`` is not one of its islands (the message lists them).
     """
     scale, p_unit, q_unit = _power(power_unit)
     res_island = net.get("res_island") if hasattr(net, "get") else None
     if res_island is None or len(res_island) == 0:
         raise ValueError("no islanded result in the net: run pp_islanded.runpp_droop first")
+    if island is not None and island not in res_island.index:
+        raise ValueError(
+            f"island {island!r} does not exist; the net's islands (net.res_island index) "
+            f"are {[int(k) for k in res_island.index]}"
+        )
     islands = list(res_island.index) if island is None else [island]
     if ax is None:
         fig, (ax_v, ax_s) = _pyplot().subplots(
@@ -386,82 +590,17 @@ def plot_island(
         fig = ax_v.figure
 
     graph = _graph(net)
-    vm = net.res_bus.vm_pu
-    droop = net.droop
-    res_droop = net.res_droop
+    droop, res_droop = _empty_droop(net)
     for n, isl in enumerate(islands):
-        ref = int(res_island.at[isl, "ref_bus"])
-        dist = _distance(graph, ref)
-        dist = dist[dist.index.isin(vm.index[vm.notna()])]
-        buses = dist.index
-        color = f"C{n % 10}"
         tag = f" (island {isl})" if len(islands) > 1 else ""
-        xs, ys = [], []
-        for u, v in graph.edges(buses):
-            if u in dist.index and v in dist.index:
-                xs += [dist[u], dist[v], np.nan]
-                ys += [vm[u], vm[v], np.nan]
-        ax_v.plot(xs, ys, color=color, lw=1.2, alpha=0.6, label=f"lines{tag}")
-        ax_v.plot(dist.values, vm[buses].values, "o", color=color, ms=4, label=f"buses{tag}")
-        units = droop.index[droop.bus.isin(buses) & droop.in_service.astype(bool)]
-        if len(units):
-            ub = droop.loc[units, "bus"].values
-            ax_v.plot(
-                dist[ub].values,
-                vm[ub].values,
-                "s",
-                mfc="none",
-                mec="k",
-                ms=8,
-                label=f"droop units{tag}",
-            )
-            for d, b in zip(units, ub, strict=True):
-                name = droop.at[d, "name"]
-                ax_v.annotate(
-                    str(name) if isinstance(name, str) and name else f"unit {d}",
-                    (dist[b], vm[b]),
-                    textcoords="offset points",
-                    xytext=(4, 5),
-                    fontsize="x-small",
-                )
-        ax_v.plot([0.0], [vm[ref]], "*", color="k", ms=11, label=f"reference bus{tag}")
+        _profile(ax_v, graph, net, droop, res_droop, isl, n, tag)
     ax_v.set_xlabel("distance from the reference bus [km]")
     ax_v.set_ylabel("voltage magnitude |V| [pu]")
     ax_v.set_title("Voltage profile along the feeder")
     ax_v.grid(True, alpha=0.3)
     ax_v.legend(fontsize="small")
-
-    shown = res_droop.index[res_droop.island.isin(islands)]
-    names = [
-        str(droop.at[d, "name"])
-        if isinstance(droop.at[d, "name"], str) and droop.at[d, "name"]
-        else f"unit {d}"
-        for d in shown
-    ]
-    x = np.arange(len(shown))
-    width = 0.38
-    ax_s.bar(
-        x - width / 2,
-        res_droop.loc[shown, "p_mw"].to_numpy(float) * scale,
-        width,
-        label=f"P [{p_unit}]",
-        color="C0",
-    )
-    ax_s.bar(
-        x + width / 2,
-        res_droop.loc[shown, "q_mvar"].to_numpy(float) * scale,
-        width,
-        label=f"Q [{q_unit}]",
-        color="C1",
-    )
-    ax_s.set_xticks(x, names, rotation=0 if len(shown) <= 8 else 45)
-    ax_s.set_xlabel("droop unit")
-    ax_s.set_ylabel(f"P [{p_unit}], Q [{q_unit}]")
     f_text = ", ".join(f"{res_island.at[i, 'f_hz']:.5f} Hz" for i in islands)
-    ax_s.set_title(f"Power sharing (f = {f_text})")
-    ax_s.axhline(0.0, color="k", lw=0.6)
-    ax_s.grid(True, axis="y", alpha=0.3)
-    ax_s.legend(fontsize="small")
+    _sharing(ax_s, droop, res_droop, islands, scale, p_unit, q_unit, f_text)
     if ax is None:
         fig.tight_layout()
     return fig
