@@ -189,18 +189,18 @@ def _plot_units(
     last = np.array([history[c].to_numpy(float)[-1] if len(history) else 0.0 for c, _ in cols])
     named = _top(last - center, legend_units)
     others = int((~named).sum())
-    first_other = True
     for (col, index), show in zip(cols, named, strict=True):
-        y = history[col].to_numpy(float) * scale
         if show:
+            y = history[col].to_numpy(float) * scale
             ax.plot(x, y, label=_unit_label(index, labels), **_style(len(history)))
-        else:
-            label = f"{others} others" if first_other else "_nolegend_"
-            ax.plot(x, y, color="0.65", lw=0.7, alpha=0.7, label=label, zorder=1)
-            first_other = False
+    grey = [col for (col, _), show in zip(cols, named, strict=True) if not show]
+    for n, col in enumerate(grey):  # after the named ones: "others" last in the legend
+        label = f"{others} others" if n == 0 else "_nolegend_"
+        y = history[col].to_numpy(float) * scale
+        ax.plot(x, y, color="0.65", lw=0.7, alpha=0.7, label=label, zorder=1)
     ax = _finish(ax, ylabel, title, int(named.sum()) + (1 if others else 0))
     if others:
-        ax.set_title(f"{title} (top {legend_units} by |value| named)")
+        ax.set_title(f"{title} (top {legend_units} named)")
     return ax
 
 
@@ -370,7 +370,7 @@ def plot_voltage(
             "q_mvar_",
             1.0,
             "voltage magnitude |V| [pu]",
-            "Voltage at the droop units (from their Q-V laws)",
+            "Voltage at the droop units (Q-V laws)",
             labels,
             legend_units,
             center=1.0,

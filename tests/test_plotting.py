@@ -151,7 +151,7 @@ def test_plot_history_newton_from_net_and_frame(cigre_newton):
     assert isinstance(fig, Figure)
     axes = fig.axes
     assert len(axes) == 4
-    assert [_lines(a) for a in axes] == [1, N_UNITS, N_UNITS, 0]
+    assert [_lines(a) for a in axes] == [1, N_UNITS, N_UNITS, N_UNITS]  # law voltages
     assert [a.get_ylabel() for a in axes] == [
         "frequency f [Hz]",
         "active power P [kW]",
