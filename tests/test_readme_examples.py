@@ -20,4 +20,5 @@ def test_readme_has_examples():
 
 @pytest.mark.parametrize("code", BLOCKS, ids=[f"block{i}" for i in range(len(BLOCKS))])
 def test_readme_example_runs(code, capsys):
+    assert re.search(r"^assert ", code, flags=re.M), "an example must check its result"
     exec(compile(code, str(README), "exec"), {"__name__": "readme_example"})
