@@ -21,6 +21,7 @@ import copy
 import json
 import sys
 import time
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -306,6 +307,11 @@ names that is not allowed, not a pandapower net, validation), 4 not converged,
 """
 
 
+def _format_warning(message, category, filename, lineno, line=None) -> str:
+    """Warnings as one line on stderr (``warning: ...``), without the source line."""
+    return f"warning: {' '.join(str(message).split())}\n"
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``python -m pp_islanded`` (demo options and ``solve``)."""
     parser = argparse.ArgumentParser(
@@ -342,6 +348,7 @@ def main(argv: list[str] | None = None) -> int:
         argv: arguments without the program name; None: ``sys.argv[1:]``.
     """
     args = build_parser().parse_args(argv)
+    warnings.formatwarning = _format_warning
     try:
         if args.command == "solve":
             return run_solve(args)
