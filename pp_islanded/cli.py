@@ -348,7 +348,7 @@ def main(argv: list[str] | None = None) -> int:
         argv: arguments without the program name; None: ``sys.argv[1:]``.
     """
     args = build_parser().parse_args(argv)
-    warnings.formatwarning = _format_warning
+    previous, warnings.formatwarning = warnings.formatwarning, _format_warning
     try:
         if args.command == "solve":
             return run_solve(args)
@@ -364,3 +364,5 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as err:  # noqa: BLE001 - the promise: never a traceback
         print(f"error: unexpected {type(err).__name__}: {_one_line(err)}", file=sys.stderr)
         return EXIT_CODES["unexpected"]
+    finally:
+        warnings.formatwarning = previous

@@ -78,7 +78,9 @@ def _style(n_rows: int) -> dict:
 
 
 def _x(history: pd.DataFrame) -> np.ndarray:
-    return np.asarray(history.index, dtype=float)
+    """Iteration numbers: Newton 0 (the start) .. n, nested 1 .. n (one per power flow)."""
+    x = np.asarray(history.index, dtype=float)
+    return x + 1.0 if "loop" in history.columns and len(x) and x[0] == 0 else x
 
 
 def iteration_count(net_or_history: Any) -> int:

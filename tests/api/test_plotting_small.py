@@ -128,3 +128,12 @@ def test_plot_island_without_droop_table():
     )
     assert len(ax_s.patches) == 0
     assert "50.00000 Hz" in ax_s.get_title()
+
+
+def test_x_axis_ends_at_the_iteration_count(cigre):
+    ax = plotting.plot_frequency(cigre.res_droop_history)
+    assert ax.get_lines()[0].get_xdata()[-1] == cigre._ppc["iterations"]
+    nested = cigre.res_droop_history.assign(loop="p")  # a nested history: one row per flow
+    ax = plotting.plot_frequency(nested)
+    assert ax.get_lines()[0].get_xdata()[0] == 1.0
+    assert ax.get_lines()[0].get_xdata()[-1] == plotting.iteration_count(nested) == len(nested)
