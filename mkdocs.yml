@@ -1,7 +1,5 @@
 site_name: pp_islanded
 site_description: Islanded (droop-controlled) AC microgrid power flow for pandapower
-repo_url: https://github.com/pp-islanded/pp_islanded
-edit_uri: ""
 docs_dir: docs
 site_dir: site
 strict: true
