@@ -69,7 +69,7 @@ injection (Q_dg = Q_d + Q_sb) until |Q_sb| < tol_q_mvar / 10 and the other units
 settle. Refused (DroopInputError; use ``algorithm="newton"``): two such units in one island,
 and Q limits on such a unit.
 
-Grid-connected islands (an in-service ext_grid or slack gen, ``model.grid``): the user's
+Grid-connected islands (an in-service ext_grid or slack gen, ``model.topology.grid``): the user's
 ext_grid is the slack of the inner power flows (no temporary slack), f = net.f_hz, the
 units' P are their (limited) laws at that f, no P-loop sharing and no bisection: only the Q
 loop runs there, a fixed point on |V|. Gens: pandapower solves them natively in every inner
@@ -468,20 +468,22 @@ class _ZipRewrite:
 
     def __init__(self, work: pandapowerNet, model: IslandModel):
         self.active = bool(model.net["_options"]["voltage_depend_loads"]) and len(work.load) > 0
-        zip_bus = np.flatnonzero((model.s_i != 0) | (model.s_z != 0))
+        zip_bus = np.flatnonzero((model.loads.s_i != 0) | (model.loads.s_z != 0))
         self.active &= len(zip_bus) > 0
         if not self.active:
             return
         base = model.base_mva
-        s_user = -(model.s_const + model.s_i + model.s_z)[zip_bus] * base  # PD + jQD [MVA]
+        s_user = (
+            -(model.loads.s_const + model.loads.s_i + model.loads.s_z)[zip_bus] * base
+        )  # PD + jQD [MVA]
         self.s_user = s_user
-        self.s_i = -model.s_i[zip_bus] * base
-        self.s_z = -model.s_z[zip_bus] * base
+        self.s_i = -model.loads.s_i[zip_bus] * base
+        self.s_z = -model.loads.s_z[zip_bus] * base
         self.zip_bus = zip_bus
         # droop units at these buses (their injection is part of T in pandapower)
         pos = np.full(model.n_bus, -1, dtype=np.int64)
         pos[zip_bus] = np.arange(len(zip_bus))
-        self.d_pos = pos[model.d_bus]
+        self.d_pos = pos[model.units.bus]
         pp_bus = model.ppci_to_pp_bus()[zip_bus]
         n = len(zip_bus)
         names = [f"nested ZIP compensation {b}" for b in pp_bus]
@@ -497,7 +499,7 @@ class _ZipRewrite:
         self.dummy_rows = work.load.index.get_indexer(dummies)
         self.shunt_rows = work.shunt.index.get_indexer(self.shunts)
         # every load row at these buses (user loads and dummies)
-        load_ppci = model.bus_lookup[work.load.bus.values.astype(np.int64)]
+        load_ppci = model.topology.bus_lookup[work.load.bus.values.astype(np.int64)]
         live = load_ppci < model.n_bus
         load_pos = np.where(live, pos[np.clip(load_ppci, 0, model.n_bus - 1)], -1)
         self.load_rows = np.flatnonzero(load_pos >= 0)
@@ -576,20 +578,20 @@ def _voltage_holding_units(model: IslandModel) -> tuple[np.ndarray, np.ndarray]:
     In a grid-connected island (not returned here) each such unit is a pandapower gen at
     vm_ref on the working copy, whose Q goes to the unit (any number per island).
     """
-    all_units = np.flatnonzero(model.vfix)
-    units = all_units[~model.grid[model.d_island[all_units]]]  # grid islands: as a gen
-    isl = model.d_island[units]
+    all_units = np.flatnonzero(model.units.vfix)
+    units = all_units[~model.topology.grid[model.units.island[all_units]]]  # grid islands: as a gen
+    isl = model.units.island[units]
     _, first = np.unique(isl, return_index=True)
     if len(first) < len(units):
         u = int(units[np.setdiff1d(np.arange(len(units)), first)[0]])
         raise input_error(
             "droop",
-            model.droop_index[u],
+            model.units.index[u],
             "nq_pu_per_mvar",
             "algorithm='nested' supports one unit with nq_pu_per_mvar = 0 per "
             "island (its bus holds the temporary slack); use algorithm='newton'",
         )
-    lim = model.limits
+    lim = model.units.limits
     limited = (
         np.isfinite(lim.q_min[all_units])
         | np.isfinite(lim.q_max[all_units])
@@ -599,7 +601,7 @@ def _voltage_holding_units(model: IslandModel) -> tuple[np.ndarray, np.ndarray]:
         u = int(all_units[np.flatnonzero(limited)[0]])
         raise input_error(
             "droop",
-            model.droop_index[u],
+            model.units.index[u],
             "nq_pu_per_mvar",
             "algorithm='nested' does not support Q limits (q_min_mvar, "
             "q_max_mvar, sn_mva) on a unit with nq_pu_per_mvar = 0; use "
@@ -611,12 +613,12 @@ def _voltage_holding_units(model: IslandModel) -> tuple[np.ndarray, np.ndarray]:
 def _slack_buses(net: pandapowerNet, model: IslandModel, slack_bus) -> np.ndarray:
     """The pandapower bus of each island's temporary slack (validated); in a
     grid-connected island the bus of its (first) ext_grid / slack gen, which is the slack."""
-    ref_pp = model.ppci_to_pp_bus()[model.ref_bus]
+    ref_pp = model.ppci_to_pp_bus()[model.topology.ref_bus]
     if slack_bus is None:
         out = ref_pp
     else:
         out = _given_slack_buses(net, model, slack_bus)
-        moved = model.grid & (out != ref_pp)
+        moved = model.topology.grid & (out != ref_pp)
         if moved.any():
             warnings.warn(
                 f"option 'slack_bus' ignored in the grid-connected island(s) "
@@ -625,16 +627,16 @@ def _slack_buses(net: pandapowerNet, model: IslandModel, slack_bus) -> np.ndarra
                 UserWarning,
                 stacklevel=4,
             )
-        out = np.where(model.grid, ref_pp, out)
+        out = np.where(model.topology.grid, ref_pp, out)
     return out
 
 
 def _pv_slack(model: IslandModel, candidate: np.ndarray, pinned: np.ndarray) -> np.ndarray:
-    """Per island: the position in ``model.pv_bus`` of the PV gen bus that carries the
+    """Per island: the position in ``model.topology.pv_bus`` of the PV gen bus that carries the
     temporary slack (the first in ppci order not ``pinned`` at a Q limit), -1 where none or
     the island is not a ``candidate``."""
     out = np.full(model.n_island, -1, dtype=np.int64)
-    isl = model.pv_island
+    isl = model.topology.pv_island
     take = np.flatnonzero(candidate[isl] & ~pinned)
     if not len(take):
         return out
@@ -644,17 +646,17 @@ def _pv_slack(model: IslandModel, candidate: np.ndarray, pinned: np.ndarray) -> 
 
 
 def _pin_gens(net: pandapowerNet, model: IslandModel, pos: np.ndarray, upper: np.ndarray) -> None:
-    """Pin the gens at the PV buses ``model.pv_bus[pos]`` of ``net`` (a private copy) at
+    """Pin the gens at the PV buses ``model.topology.pv_bus[pos]`` of ``net`` (a private copy) at
     their Q limit (``upper``: max_q_mvar, else min_q_mvar): each becomes an sgen with its
     P (p_mw * scaling) and that Q, the gen is taken out of service (a PQ bus, as
     pandapower's ``enforce_q_lims`` makes it; starting the inner power flows with it as a
     PV bus at a far-off slack voltage could diverge)."""
     gen = net.gen
-    lk = model.bus_lookup[gen.bus.values.astype(np.int64)]
+    lk = model.topology.bus_lookup[gen.bus.values.astype(np.int64)]
     on = gen.in_service.values.astype(bool) & (lk < model.n_bus)
     default = float(net["_options"].get("q_lim_default", 1e9))
     for p, up in zip(pos, upper, strict=True):
-        rows = gen.index[on & (lk == model.pv_bus[p])]
+        rows = gen.index[on & (lk == model.topology.pv_bus[p])]
         column = "max_q_mvar" if up else "min_q_mvar"
         q = gen.loc[rows, column].astype(float).fillna(default if up else -default).values
         scale = gen.loc[rows, "scaling"].astype(float).values if "scaling" in gen else 1.0
@@ -686,14 +688,14 @@ def _given_slack_buses(net: pandapowerNet, model: IslandModel, slack_bus) -> np.
             raise DroopInputError(
                 f"option 'slack_bus': {b!r} is not a bus index of net.bus", column="slack_bus"
             )
-        lk = int(model.bus_lookup[int(b)])
+        lk = int(model.topology.bus_lookup[int(b)])
         if not bool(net.bus.in_service.at[int(b)]) or lk >= model.n_bus:
             raise DroopInputError(
                 f"option 'slack_bus': bus {int(b)} is out of service or not "
                 "energised (no droop unit in its island)",
                 column="slack_bus",
             )
-        isl = int(model.bus_island[lk])
+        isl = int(model.topology.bus_island[lk])
         if isl in seen:
             raise DroopInputError(
                 f"option 'slack_bus': two slack buses in island {isl}; give one bus per island",
@@ -716,9 +718,9 @@ def _element_islands(
     ranges = net["_pd2ppc_lookups"]["branch"]
     br_is = np.asarray(model.ppci["internal"]["branch_is"], dtype=bool)
     ppci_row = np.cumsum(br_is) - 1
-    lk = np.asarray(model.bus_lookup)[net.bus.index.values.astype(np.int64)]
+    lk = np.asarray(model.topology.bus_lookup)[net.bus.index.values.astype(np.int64)]
     live = (lk >= 0) & (lk < model.n_bus)
-    island_of_bus_row = np.where(live, model.bus_island[np.where(live, lk, 0)], -1)
+    island_of_bus_row = np.where(live, model.topology.bus_island[np.where(live, lk, 0)], -1)
     out = {}
     for table in scaler.nominal:
         pos = scaler.element_bus[table]
@@ -727,7 +729,7 @@ def _element_islands(
             rows = ranges[table][0] + np.arange(len(net[table]))
             on = br_is[rows]
             # (the working copy's extra rows, virtual impedances, take their bus's island)
-            isl[np.flatnonzero(on)] = model.branch_island[ppci_row[rows[on]]]
+            isl[np.flatnonzero(on)] = model.topology.branch_island[ppci_row[rows[on]]]
         out[table] = isl
     return out
 
@@ -745,7 +747,7 @@ def _bus_rows(model: IslandModel, work: pandapowerNet) -> np.ndarray:
     n = model.n_bus
     net = model.net
     rows = np.full(n, -1, dtype=np.int64)
-    lk_m = np.asarray(model.bus_lookup, dtype=np.int64)
+    lk_m = np.asarray(model.topology.bus_lookup, dtype=np.int64)
     lk_w = np.asarray(work["_pd2ppc_lookups"]["bus"], dtype=np.int64)
 
     def take(idx_m: np.ndarray, idx_w: np.ndarray) -> None:
@@ -760,7 +762,7 @@ def _bus_rows(model: IslandModel, work: pandapowerNet) -> np.ndarray:
         idx_w = aux_w.get(element)
         if idx_w is not None and len(idx_w) == len(idx_m):
             take(np.asarray(idx_m, dtype=np.int64), np.asarray(idx_w, dtype=np.int64))
-    vi = model.virtual
+    vi = model.units.virtual
     if vi is not None:
         rows[vi.bus] = lk_w[internal_bus_start(net) + np.arange(len(vi))]
     br_m = model.ppc["branch"]
@@ -786,8 +788,8 @@ def _search_interval(model: IslandModel, options: dict) -> tuple[np.ndarray, np.
     ni = model.n_island
     lo = np.full(ni, np.inf)
     hi = np.full(ni, -np.inf)
-    np.minimum.at(lo, model.d_island, model.vm_ref)
-    np.maximum.at(hi, model.d_island, model.vm_ref)
+    np.minimum.at(lo, model.units.island, model.units.vm_ref)
+    np.maximum.at(hi, model.units.island, model.units.vm_ref)
     none = ~np.isfinite(lo)  # an island without droop unit (grid-connected): unused
     lo[none], hi[none] = 1.0, 1.0
     lo -= VM_SEARCH_MARGIN_PU
@@ -833,12 +835,12 @@ class _WorkingNet:
         # the nominal reactances (it rescales the impedances' xft_pu, xtf_pu with f)
         work_bus = add_to_working_net(work, model, float(net.sn_mva))
         self.scaler = FrequencyScaler(work, model.f_nom)
-        self.rl_shunt_bus = np.unique(model.rl_bus)  # model buses of the R-L shunts
+        self.rl_shunt_bus = np.unique(model.loads.rl_bus)  # model buses of the R-L shunts
         self.rl_shunts = self._series_rl_shunts(work, model, self.rl_shunt_bus)
         self.zip = _ZipRewrite(work, model)
         # dependent loads (net.load_dependency): each carries its draw at the last voltages
         # and f as constant power (scaling 1, no ZIP fractions of its own; see run)
-        self.dep_rows = model.dep_load.copy()
+        self.dep_rows = model.loads.dep_load.copy()
         if len(self.dep_rows):
             for column in (
                 "const_i_p_percent",
@@ -850,20 +852,20 @@ class _WorkingNet:
                     _set(work.load, column, self.dep_rows, np.zeros(len(self.dep_rows)))
             _set(work.load, "scaling", self.dep_rows, np.ones(len(self.dep_rows)))
         self.vm_last = np.ones(model.n_bus)
-        d_bus_pp = model.droop_bus_pp.copy()
-        if model.virtual is not None:  # units with a virtual impedance: at the internal bus
-            d_bus_pp[model.virtual.unit] = work_bus[model.virtual.bus]
+        d_bus_pp = model.units.bus_pp.copy()
+        if model.units.virtual is not None:  # units with a virtual impedance: at the internal bus
+            d_bus_pp[model.units.virtual.unit] = work_bus[model.units.virtual.bus]
         nd = len(d_bus_pp)
         self.sgens = pp.create_sgens(
             work,
             d_bus_pp,
             p_mw=np.zeros(nd),
             q_mvar=np.zeros(nd),
-            name=[f"droop {d}" for d in model.droop_index],
+            name=[f"droop {d}" for d in model.units.index],
         )
         # a temporary slack in every island without its own (a grid-connected island keeps
         # its ext_grids / slack gens)
-        self.temp = np.flatnonzero(~model.grid)
+        self.temp = np.flatnonzero(~model.topology.grid)
         self.ext_grids = np.array(
             [
                 pp.create_ext_grid(
@@ -885,8 +887,8 @@ class _WorkingNet:
                 work,
                 d_bus_pp[self.gvfix_u],
                 p_mw=np.zeros(len(self.gvfix_u)),
-                vm_pu=model.vm_ref[self.gvfix_u],
-                name=[f"nested voltage of droop {model.droop_index[u]}" for u in self.gvfix_u],
+                vm_pu=model.units.vm_ref[self.gvfix_u],
+                name=[f"nested voltage of droop {model.units.index[u]}" for u in self.gvfix_u],
             )
             if len(self.gvfix_u)
             else np.zeros(0, dtype=np.int64)
@@ -927,7 +929,7 @@ class _WorkingNet:
         self.n_pf = 0
         # pandapower's DC start divides by every branch's x: a branch without reactance
         # (e.g. a purely resistive virtual impedance) needs a flat first power flow
-        self.first_init = "flat" if np.any(model.branches.x == 0) else "auto"
+        self.first_init = "flat" if np.any(model.network.branches.x == 0) else "auto"
 
     @staticmethod
     def _series_rl_shunts(work: pandapowerNet, model: IslandModel, buses: np.ndarray) -> np.ndarray:
@@ -936,7 +938,7 @@ class _WorkingNet:
         the rest) and give each of their model ``buses`` a shunt that :meth:`run` sets to the R-L
         admittance at the island frequency (created after the scaler, so never rescaled by
         it). Returns the shunts' positions in ``work.shunt``."""
-        rows = model.rl_load
+        rows = model.loads.rl_load
         if not len(rows):
             return np.zeros(0, dtype=np.int64)
         load = work.load
@@ -982,9 +984,9 @@ class _WorkingNet:
             )
             if len(self.rl_shunts):  # S at 1 pu of each bus's series R-L load shares
                 y = (
-                    model._per_bus(model.series_rl_loads(np.ones(model.n_bus), f), model.rl_bus)[
-                        self.rl_shunt_bus
-                    ]
+                    model.loads.per_bus(
+                        model.loads.series_rl_loads(np.ones(model.n_bus), f), model.loads.rl_bus
+                    )[self.rl_shunt_bus]
                     * model.base_mva
                 )
                 _set(work.shunt, "p_mw", self.rl_shunts, y.real)
@@ -1000,12 +1002,12 @@ class _WorkingNet:
         for _ in range(_DEP_MAX_PASSES if len(self.dep_rows) else 1):
             s_dep = None
             if len(self.dep_rows):
-                draw = model.dependent_loads(self.vm_last, f) * base
+                draw = model.loads.dependent_loads(self.vm_last, f) * base
                 _set(work.load, "p_mw", self.dep_rows, draw.real)
                 _set(work.load, "q_mvar", self.dep_rows, draw.imag)
                 s_dep = np.bincount(
-                    model.dep_bus, weights=draw.real, minlength=model.n_bus
-                ) + 1j * np.bincount(model.dep_bus, weights=draw.imag, minlength=model.n_bus)
+                    model.loads.dep_bus, weights=draw.real, minlength=model.n_bus
+                ) + 1j * np.bincount(model.loads.dep_bus, weights=draw.imag, minlength=model.n_bus)
             self.zip.update(p_mw, q_mvar, s_dep)
             init = "results" if self.n_pf else self.first_init
             self.n_pf += 1
@@ -1022,7 +1024,9 @@ class _WorkingNet:
         if len(self.gvfix_u):
             self.q_gvfix = work.res_gen.q_mvar.loc[self.gvfix_gens].values / base
         V = ppc_bus[row, VM].real * np.exp(1j * np.deg2rad(ppc_bus[row, VA].real))
-        V *= np.exp(1j * (model.ref_va - np.angle(V[model.ref_bus])))[model.bus_island]
+        V *= np.exp(1j * (model.topology.ref_va - np.angle(V[model.topology.ref_bus])))[
+            model.topology.bus_island
+        ]
         # the slack's injection, from the model at the solved voltages (pandapower's
         # res_ext_grid counts the loads at the slack bus at their 1 pu power, ignoring their
         # voltage dependence, which would bias both loops when a ZIP load sits there)
@@ -1059,12 +1063,15 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
         A :class:`~pp_islanded.solution.Solution`; ``iterations`` is the number of inner
         ``pandapower.runpp`` calls, ``history`` has one row per inner power flow.
     """
-    pinned = np.zeros(len(model.pv_bus), dtype=bool)
+    pinned = np.zeros(len(model.topology.pv_bus), dtype=bool)
     work = net
     runs: list[Solution] = []
+    base_model = model
     while True:
-        sol = _solve_nested_once(work, model, options, pinned)
+        sol = _solve_nested_once(work, base_model, options, pinned)
         runs.append(sol)
+        if base_model.secondary.any:  # the set-points as shifted by the solved signals
+            model = base_model.with_secondary_signal(sol.extra["secondary_signal"])
         slack_pv = sol.extra["pv_slack"]
         slack_pv = slack_pv[slack_pv >= 0]
         if not options.get("enforce_q_lims") or not sol.converged or not len(slack_pv):
@@ -1073,10 +1080,10 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Solut
         p_d, q_d = model.droop_injection(
             np.abs(V), f, sol.p_state, sol.q_state, sol.extra["p_fix"], sol.extra["q_fix"]
         )[:2]
-        q_b = model.bus_residual(V, f, p_d, q_d).imag[model.pv_bus[slack_pv]]
+        q_b = model.bus_residual(V, f, p_d, q_d).imag[model.topology.pv_bus[slack_pv]]
         tol = float(options["tol_q_mvar"]) / model.base_mva
-        over = q_b > model.pv_qmax[slack_pv] + tol
-        under = q_b < model.pv_qmin[slack_pv] - tol
+        over = q_b > model.topology.pv_qmax[slack_pv] + tol
+        under = q_b < model.topology.pv_qmin[slack_pv] - tol
         if not (over | under).any():
             break
         if work is net:
@@ -1110,7 +1117,7 @@ def _solve_nested_once(
     vfix_u, vfix_isl = _voltage_holding_units(model)
     slack_pp = _slack_buses(net, model, options.get("slack_bus"))
     # an island with a voltage-holding unit (nq = 0): the slack sits at its bus at vm_ref
-    vfix_bus = working_buses(net, model)[model.d_bus[vfix_u]]  # internal bus with a Z_v
+    vfix_bus = working_buses(net, model)[model.units.bus[vfix_u]]  # internal bus with a Z_v
     moved = slack_pp[vfix_isl] != vfix_bus
     if options.get("slack_bus") is not None and moved.any():
         warnings.warn(
@@ -1126,9 +1133,9 @@ def _solve_nested_once(
     # an island (not grid-connected, no nq = 0 unit) with PV gens: the slack sits at its
     # first PV gen's bus at that gen's vm_pu (no bisection), the gens' fixed P is taken out
     # of the slack's P and their Q is free (the gen holds the voltage there)
-    pv_first = _pv_slack(model, ~model.grid & ~has_vfix, pinned)
+    pv_first = _pv_slack(model, ~model.topology.grid & ~has_vfix, pinned)
     pv_isl = np.flatnonzero(pv_first >= 0)
-    pv_bus_pp = model.ppci_to_pp_bus()[model.pv_bus[pv_first[pv_isl]]]
+    pv_bus_pp = model.ppci_to_pp_bus()[model.topology.pv_bus[pv_first[pv_isl]]]
     moved = slack_pp[pv_isl] != pv_bus_pp
     if options.get("slack_bus") is not None and moved.any():
         warnings.warn(
@@ -1143,46 +1150,48 @@ def _solve_nested_once(
     lo, hi = _search_interval(model, options)
     # Q loop tolerance: the loop's residual must not flip the sign of Q_sb the bisection
     # reads: sum_d |Q_dg - Q_d| <= tol_v * sum_d 1/nq_d  <=  tol_q / 10
-    s_mvar_per_pu = np.bincount(model.d_island, weights=base * model.inv_nq, minlength=ni)
+    s_mvar_per_pu = np.bincount(model.units.island, weights=base * model.units.inv_nq, minlength=ni)
     with np.errstate(divide="ignore"):
         tol_v_eff = np.minimum(tol_v, 0.1 * tol_q / s_mvar_per_pu)
     hi_start = hi.copy()
-    gvfix_u = np.flatnonzero(model.vfix & model.grid[model.d_island])
+    gvfix_u = np.flatnonzero(model.units.vfix & model.topology.grid[model.units.island])
     wn = _WorkingNet(net, model, options, slack_pp, gvfix_u)
-    wn.p_gen_slack[pv_isl] = model.pv_p[pv_first[pv_isl]] * base
+    wn.p_gen_slack[pv_isl] = model.topology.pv_p[pv_first[pv_isl]] * base
 
-    sec = model.secondary_any
+    sec = model.secondary.any
     restorable = np.zeros(ni, dtype=bool)
+    base_model, signal = model, np.zeros(ni)  # the secondary signals s_k: solver state
     if sec:  # secondary control: s_k of the lossless balance at the target f_t
         s_k, restorable = model.secondary_balance(model.lossless_demand())
-        model.set_secondary(s_k)
+        signal = model.secondary.signal(s_k)
+        model = base_model.with_secondary_signal(signal)
     f, _, p_fix = model.balance_frequency(model.lossless_demand(), return_p_fix=True)
     if options.get("init") == "flat":
-        f = np.where(model.island_iso >= 0, f, model.f_nom)
-    f = np.where(restorable, model.f_target, f)
+        f = np.where(model.units.island_iso >= 0, f, model.f_nom)
+    f = np.where(restorable, model.secondary.f_target, f)
     # grid-connected islands: f = net.f_hz, their ext_grid is the slack (no P loop sharing,
     # no bisection); only the Q loop runs there (the units' Q-V laws, a fixed point on |V|)
-    grid = model.grid
+    grid = model.topology.grid
     vsb = hi.copy()
-    vsb[vfix_isl] = model.vm_ref[vfix_u]
-    sl_ref = ~model.slack_extra
-    vsb[model.slack_island[sl_ref]] = model.slack_vm[sl_ref]
-    vsb[pv_isl] = model.pv_vm[pv_first[pv_isl]]
-    q_fix = np.where(model.vfix, model.q_ref, np.nan)
-    start = model.limit_droop(*model.droop_pq(vsb[model.bus_island], f, p_fix, q_fix))
+    vsb[vfix_isl] = model.units.vm_ref[vfix_u]
+    sl_ref = ~model.topology.slack_extra
+    vsb[model.topology.slack_island[sl_ref]] = model.topology.slack_vm[sl_ref]
+    vsb[pv_isl] = model.topology.pv_vm[pv_first[pv_isl]]
+    q_fix = np.where(model.units.vfix, model.units.q_ref, np.nan)
+    start = model.limit_droop(*model.droop_pq(vsb[model.topology.bus_island], f, p_fix, q_fix))
     p_d, q_d = start.p, start.q
 
     def vfix_q(q_now: np.ndarray, q_sb: np.ndarray) -> np.ndarray:
         """Q [pu] of the nq = 0 units: their injection plus their island slack's Q (the
         slack sits at their bus; in a grid-connected island: plus their gen's Q; NaN for
         the other units)."""
-        out = np.where(model.vfix, q_now + q_sb[model.d_island] / base, np.nan)
+        out = np.where(model.units.vfix, q_now + q_sb[model.units.island] / base, np.nan)
         out[gvfix_u] = q_now[gvfix_u] + wn.q_gvfix
         return out
 
     history: list[dict] = []
     state = {
-        "V": vsb[model.bus_island].astype(complex),
+        "V": vsb[model.topology.bus_island].astype(complex),
         "f": f.copy(),
         "p_sb": np.full(ni, np.inf),
         "q_sb": np.full(ni, np.inf),
@@ -1208,7 +1217,7 @@ def _solve_nested_once(
                     }
                 )
         history.append(
-            history_row(wn.n_pf - 1, f, p_d * base, q_d * base, model.droop_index, mis, **extra)
+            history_row(wn.n_pf - 1, f, p_d * base, q_d * base, model.units.index, mis, **extra)
         )
         state.update(V=V, f=f.copy(), p_sb=p_sb, q_sb=q_sb)
         return V, p_sb, q_sb
@@ -1235,14 +1244,15 @@ def _solve_nested_once(
                 if n_p == max_it:
                     message = f"P loop: |P_slack| >= tol_p_mw after {max_it} power flows"
                     raise _StopError
-                demand = np.bincount(model.d_island, weights=p_d, minlength=ni) + p_sb / base
+                demand = np.bincount(model.units.island, weights=p_d, minlength=ni) + p_sb / base
                 if sec:  # share P_sb among the participants by alpha at f = f_t
                     s_k, restorable = model.secondary_balance(demand)
-                    model.set_secondary(np.where(open_p, s_k, model.secondary_signal))
+                    signal = model.secondary.signal(np.where(open_p, s_k, signal))
+                    model = base_model.with_secondary_signal(signal)
                 f_new, shortfall, p_fix_new = model.balance_frequency(demand, return_p_fix=True)
-                f_new = np.where(restorable, model.f_target, f_new)
+                f_new = np.where(restorable, model.secondary.f_target, f_new)
                 f = np.where(open_p, f_new, f)
-                p_fix = np.where(open_p[model.d_island], p_fix_new, p_fix)
+                p_fix = np.where(open_p[model.units.island], p_fix_new, p_fix)
                 saturated |= open_p & (shortfall != 0)
                 p_d = model.limit_droop(*model.droop_pq(np.abs(V), f, p_fix)).p
             # -- Q loop: damped droop update until the voltages settle
@@ -1261,11 +1271,11 @@ def _solve_nested_once(
                 vm = np.abs(V)
                 q_fix = vfix_q(q_d, q_sb)
                 q_dg = model.limit_droop(*model.droop_pq(vm, f, p_fix, q_fix)).q
-                dv = _island_max(np.abs(vm - vm_prev), model.bus_island, ni)
-                law = _island_max(np.abs(q_dg - q_d) * model.nq, model.d_island, ni)
+                dv = _island_max(np.abs(vm - vm_prev), model.topology.bus_island, ni)
+                law = _island_max(np.abs(q_dg - q_d) * model.units.nq, model.units.island, ni)
                 vm_prev = vm
                 q_open = has_vfix & (np.abs(q_sb) >= 0.1 * tol_q)
-                q_open[model.d_island[gvfix_u[np.abs(wn.q_gvfix) * base >= 0.1 * tol_q]]] = True
+                q_open[model.units.island[gvfix_u[np.abs(wn.q_gvfix) * base >= 0.1 * tol_q]]] = True
                 if np.all(np.maximum(dv, law) < tol_v_eff) and not q_open.any():
                     break
             # -- outer check and bisection of the slack voltage
@@ -1276,7 +1286,7 @@ def _solve_nested_once(
             short = saturated & ~open_q & (np.abs(p_sb) >= tol_p) & ~grid
             if short.any():  # every unit at its P limit and the slack still supplies P_sb
                 i = int(np.flatnonzero(short)[0])
-                p_units = float(p_d[model.d_island == i].sum()) * base
+                p_units = float(p_d[model.units.island == i].sum()) * base
                 raise island_infeasible(
                     i,
                     p_units + float(p_sb[i]),
@@ -1332,7 +1342,7 @@ def _solve_nested_once(
         # every bus without slack or droop unit must balance in the model too
         plain = np.ones(model.n_bus, dtype=bool)
         plain[wn.slack_ppci] = False
-        plain[model.d_bus] = False
+        plain[model.units.bus] = False
         check_p = absF.copy()
         check_p[~plain] = np.abs(F.real[~plain])
         check_p[wn.slack_ppci] = 0.0
@@ -1365,7 +1375,7 @@ def _solve_nested_once(
         q_state=final.q_state,
         extra={
             "p_fix": p_fix,
-            "q_fix": np.where(model.vfix, final.q, np.nan),
+            "q_fix": np.where(model.units.vfix, final.q, np.nan),
             "outer_iterations": outer,
             "slack_bus": slack_pp,
             "vm_slack_pu": vsb,
@@ -1373,7 +1383,7 @@ def _solve_nested_once(
             "p_slack_mw": state["p_sb"],
             "q_slack_mvar": state["q_sb"],
             "k": k,
-            "secondary_signal": model.secondary_signal.copy(),
+            "secondary_signal": signal.copy(),
             "pv_slack": pv_first,
         },
     )
@@ -1383,11 +1393,11 @@ def _with_gens(model: IslandModel, F: np.ndarray) -> np.ndarray:
     """The model mismatch ``F`` [pu] with the ext_grids' and gens' injection: a slack bus of
     a grid-connected island balances (its P and Q are free), a PV bus keeps its P equation
     less its gens' fixed P (its Q is free: pandapower holds its voltage)."""
-    if not len(model.slack_bus) and not len(model.pv_bus):
+    if not len(model.topology.slack_bus) and not len(model.topology.pv_bus):
         return F
     F = F.copy()
-    F[model.slack_bus] = 0.0
-    F[model.pv_bus] = F[model.pv_bus].real - model.pv_p
+    F[model.topology.slack_bus] = 0.0
+    F[model.topology.pv_bus] = F[model.topology.pv_bus].real - model.topology.pv_p
     return F
 
 

@@ -102,15 +102,15 @@ def start_from_previous(model: IslandModel, prev: dict | None) -> dict | None:
     if prev is None:
         return None
     res = prev["res_bus"]
-    lookup = model.bus_lookup[res.index.values]
+    lookup = model.topology.bus_lookup[res.index.values]
     ok = lookup < model.n_bus
     vm = np.full(model.n_bus, np.nan)
     va = np.full(model.n_bus, np.nan)
     vm[lookup[ok]] = res.vm_pu.values[ok]
     va[lookup[ok]] = np.deg2rad(res.va_degree.values[ok])
-    vi = model.virtual
+    vi = model.units.virtual
     if vi is not None and "internal" in prev:  # internal buses behind virtual impedances
-        e = prev["internal"].reindex(model.droop_index[vi.unit])
+        e = prev["internal"].reindex(model.units.index[vi.unit])
         vm[vi.bus] = e.vm_internal_pu.values
         va[vi.bus] = np.deg2rad(e.va_internal_degree.values)
     f = np.full(model.n_island, np.nan)
@@ -122,7 +122,9 @@ def start_from_previous(model: IslandModel, prev: dict | None) -> dict | None:
 def write_results(net, model: IslandModel, sol: Solution) -> None:
     """Fill ``res_*`` of ``net`` from the converged solution ``sol``."""
     base = model.base_mva
-    ppci = model.ppci
+    if model.secondary.any:  # the units' set-points as shifted by the solved signals
+        model = model.with_secondary_signal(sol.extra["secondary_signal"])
+    ppci = _result_copy(model.ppci)  # the model is never written
     V = sol.V
     f = sol.f_island
     ppci["bus"][:, VM] = np.abs(V)
@@ -137,14 +139,14 @@ def write_results(net, model: IslandModel, sol: Solution) -> None:
     ppci["et"] = sol.elapsed_s
     Ybus = model.ybus(f)
     ppci["internal"]["Ybus"] = Ybus
-    nd = len(model.d_bus)
+    nd = len(model.units.bus)
     p_state = sol.p_state if sol.p_state is not None else np.zeros(nd, dtype=np.int8)
     q_state = sol.q_state if sol.q_state is not None else np.zeros(nd, dtype=np.int8)
     p_d, q_d = model.droop_injection(
         np.abs(V), f, p_state, q_state, sol.extra.get("p_fix"), sol.extra.get("q_fix")
     )[:2]
-    p_grid = _gen_results(model, V, Ybus, f, p_d, q_d)
-    ppc = _copy_results_ppci_to_ppc(ppci, model.ppc, "pf")
+    p_grid = _gen_results(model, ppci, V, Ybus, f, p_d, q_d)
+    ppc = _copy_results_ppci_to_ppc(ppci, _result_copy(model.ppc), "pf")
     for element in ("ext_grid", "gen"):  # only elements at out-of-service buses: no lookup
         lookups = net["_pd2ppc_lookups"]
         if len(net[element]) and lookups.get(element) is None:
@@ -156,18 +158,18 @@ def write_results(net, model: IslandModel, sol: Solution) -> None:
     # shunts: pandapower evaluates them at f_nom; apply each one's frequency law
     if len(net.shunt):
         q_nom = net.res_shunt.q_mvar.values.astype(float)
-        ppci_bus = model.bus_lookup[net.shunt.bus.values.astype(np.int64)]
+        ppci_bus = model.topology.bus_lookup[net.shunt.bus.values.astype(np.int64)]
         live = (ppci_bus < model.n_bus) & (q_nom != 0)
         k = np.ones(len(q_nom))
-        k[live] = f[model.bus_island[ppci_bus[live]]] / model.f_nom
+        k[live] = f[model.topology.bus_island[ppci_bus[live]]] / model.f_nom
         net.res_shunt["q_mvar"] = q_nom * frequency_factor(-q_nom, k)
 
     # what the dependent loads (net.load_dependency) and the loads with a series R-L
     # impedance share (load_z_model="series_rl") actually draw at their bus's |V| and their
     # island's f (pandapower's res_load holds p0 or its ZIP model); res_bus sums these
     for rows, draw_of in (
-        (model.dep_load, model.dependent_loads),
-        (model.rl_load, model.load_draw),
+        (model.loads.dep_load, model.loads.dependent_loads),
+        (model.loads.rl_load, model.loads.load_draw),
     ):
         if len(rows):
             draw = draw_of(np.abs(V), f) * base
@@ -181,7 +183,7 @@ def write_results(net, model: IslandModel, sol: Solution) -> None:
     p_d, q_d, p_int, q_int = p_d * base, q_d * base, p_int * base, q_int * base
     res_bus_p, res_bus_q = _element_bus_sums(net)
     bus_pos = pd.Index(net.bus.index)
-    pos = bus_pos.get_indexer(model.droop_bus_pp)
+    pos = bus_pos.get_indexer(model.units.bus_pp)
     np.subtract.at(res_bus_p, pos, p_d)
     np.subtract.at(res_bus_q, pos, q_d)
     net.res_bus["p_mw"] = res_bus_p
@@ -192,7 +194,7 @@ def write_results(net, model: IslandModel, sol: Solution) -> None:
         if isinstance(net.get("droop"), pd.DataFrame)
         else pd.Index([], dtype=np.int64)
     )
-    pos = droop_index.get_indexer(model.droop_index)
+    pos = droop_index.get_indexer(model.units.index)
     n = len(droop_index)
     columns = {
         "p_mw": np.zeros(n),
@@ -203,9 +205,9 @@ def write_results(net, model: IslandModel, sol: Solution) -> None:
     }
     columns["p_mw"][pos] = p_d
     columns["q_mvar"][pos] = q_d
-    columns["vm_pu"][pos] = np.abs(V[model.d_term_bus])
-    columns["va_degree"][pos] = np.rad2deg(np.angle(V[model.d_term_bus]))
-    columns["island"][pos] = model.d_island
+    columns["vm_pu"][pos] = np.abs(V[model.units.term_bus])
+    columns["va_degree"][pos] = np.rad2deg(np.angle(V[model.units.term_bus]))
+    columns["island"][pos] = model.units.island
     for name, st, side in (
         ("at_p_min", p_state, -1),
         ("at_p_max", p_state, 1),
@@ -218,24 +220,24 @@ def write_results(net, model: IslandModel, sol: Solution) -> None:
     for name, values in (
         ("p_internal_mw", p_int),
         ("q_internal_mvar", q_int),
-        ("vm_internal_pu", np.abs(V[model.d_bus])),
-        ("va_internal_degree", np.rad2deg(np.angle(V[model.d_bus]))),
+        ("vm_internal_pu", np.abs(V[model.units.bus])),
+        ("va_internal_degree", np.rad2deg(np.angle(V[model.units.bus]))),
     ):
         columns[name] = np.zeros(n) if name.startswith(("p_", "q_")) else np.full(n, np.nan)
         columns[name][pos] = values
     # secondary frequency control: each unit's shift of its output [MW] (of the internal
     # source's P, which its droop law sets, behind a virtual impedance)
     shift = (
-        model.secondary_unit_shift(p_int / base, f) * base if model.secondary_any else np.zeros(nd)
+        model.secondary_unit_shift(p_int / base, f) * base if model.secondary.any else np.zeros(nd)
     )
     columns["p_shift_mw"] = np.zeros(n)
     columns["p_shift_mw"][pos] = shift
     net["res_droop"] = pd.DataFrame(columns, index=droop_index)
 
     s_loss = s_from + s_to
-    if model.virtual is not None:  # the virtual impedances are the units', not the net's
+    if model.units.virtual is not None:  # the virtual impedances are the units', not the net's
         s_loss = s_loss.copy()
-        s_loss[model.virtual.branch] = 0.0
+        s_loss[model.units.virtual.branch] = 0.0
     net["res_island"] = island_table(net, model, sol, p_d, q_d, s_loss, shift, p_grid)
     net["res_droop_history"] = sol.history
     net["converged"] = True
@@ -279,8 +281,26 @@ def _element_bus_sums(net) -> tuple[np.ndarray, np.ndarray]:
     return p, q
 
 
+def _result_copy(ppx: dict) -> dict:
+    """A copy of a ppc / ppci dict whose tables and internal dict results may be written to
+    (the other entries are shared, read only)."""
+    out = dict(ppx)
+    for key in ("bus", "branch", "gen"):
+        if key in out:
+            out[key] = out[key].copy()
+    if isinstance(out.get("internal"), dict):
+        out["internal"] = dict(out["internal"])
+    return out
+
+
 def _gen_results(
-    model: IslandModel, V: np.ndarray, Ybus, f: np.ndarray, p_d: np.ndarray, q_d: np.ndarray
+    model: IslandModel,
+    ppci: dict,
+    V: np.ndarray,
+    Ybus,
+    f: np.ndarray,
+    p_d: np.ndarray,
+    q_d: np.ndarray,
 ) -> np.ndarray:
     """Fill ``PG``, ``QG`` of the ppci gen table (ext_grids, gens) from the solution.
 
@@ -293,21 +313,21 @@ def _gen_results(
         The slack elements' P + jQ [MVA] summed per island (generator sign).
     """
     ni = model.n_island
-    gen = model.ppci["gen"]
-    on = model.gen_on
+    gen = ppci["gen"]  # a copy of the model's, written here
+    on = model.topology.gen_on
     if not len(on):
         return np.zeros(ni, dtype=complex)
     base = model.base_mva
     s_res = model.bus_residual(V, f, p_d, q_d, Ybus)
-    bus = model.ppci["bus"].copy()
+    bus = ppci["bus"].copy()
     bus[:, PD] = 0.0  # s_res already holds the loads (with their V and f dependence)
     bus[:, QD] = 0.0
-    gbus = model.gen_bus
+    gbus = model.topology.gen_bus
     _update_q(base, bus, gen, gbus, s_res[gbus], on)
-    ref_gens = np.asarray(model.ppci["internal"]["ref_gens"], dtype=np.int64)
-    _update_p(base, bus, gen, model.slack_bus, gbus, s_res, ref_gens)
+    ref_gens = np.asarray(ppci["internal"]["ref_gens"], dtype=np.int64)
+    _update_p(base, bus, gen, model.topology.slack_bus, gbus, s_res, ref_gens)
     s_ref = gen[ref_gens, PG] + 1j * gen[ref_gens, QG]
-    isl = model.bus_island[gen[ref_gens, GEN_BUS].real.astype(np.int64)]
+    isl = model.topology.bus_island[gen[ref_gens, GEN_BUS].real.astype(np.int64)]
     return np.bincount(isl, weights=s_ref.real, minlength=ni) + 1j * np.bincount(
         isl, weights=s_ref.imag, minlength=ni
     )
@@ -323,35 +343,40 @@ def island_table(
         s_grid = np.zeros(model.n_island, dtype=complex)
     ni = model.n_island
     base = model.base_mva
-    ref_pp = model.ppci_to_pp_bus()[model.ref_bus]
+    ref_pp = model.ppci_to_pp_bus()[model.topology.ref_bus]
     load_isl = np.zeros(ni, dtype=complex)
     if len(net.load):
-        lb = model.bus_lookup[net.load.bus.values.astype(np.int64)]
+        lb = model.topology.bus_lookup[net.load.bus.values.astype(np.int64)]
         live = lb < model.n_bus
         s = (net.res_load.p_mw.values + 1j * net.res_load.q_mvar.values)[live]
         load_isl = np.bincount(
-            model.bus_island[lb[live]], weights=s.real, minlength=ni
-        ) + 1j * np.bincount(model.bus_island[lb[live]], weights=s.imag, minlength=ni)
-    pp_lookup = model.bus_lookup[net.bus.index.values]
-    n_bus = np.bincount(model.bus_island[pp_lookup[pp_lookup < model.n_bus]], minlength=ni)
+            model.topology.bus_island[lb[live]], weights=s.real, minlength=ni
+        ) + 1j * np.bincount(model.topology.bus_island[lb[live]], weights=s.imag, minlength=ni)
+    pp_lookup = model.topology.bus_lookup[net.bus.index.values]
+    n_bus = np.bincount(model.topology.bus_island[pp_lookup[pp_lookup < model.n_bus]], minlength=ni)
     table = pd.DataFrame(
         {
             "f_hz": sol.f_island,
             "ref_bus": ref_pp.astype(np.int64),
             "n_bus": n_bus,
-            "n_droop": np.bincount(model.d_island, minlength=ni),
-            "p_droop_mw": np.bincount(model.d_island, weights=p_d, minlength=ni),
-            "q_droop_mvar": np.bincount(model.d_island, weights=q_d, minlength=ni),
+            "n_droop": np.bincount(model.units.island, minlength=ni),
+            "p_droop_mw": np.bincount(model.units.island, weights=p_d, minlength=ni),
+            "q_droop_mvar": np.bincount(model.units.island, weights=q_d, minlength=ni),
             "p_load_mw": load_isl.real,
             "q_load_mvar": load_isl.imag,
-            "p_loss_mw": np.bincount(model.branch_island, weights=s_loss.real, minlength=ni) * base,
-            "q_loss_mvar": np.bincount(model.branch_island, weights=s_loss.imag, minlength=ni)
+            "p_loss_mw": np.bincount(
+                model.topology.branch_island, weights=s_loss.real, minlength=ni
+            )
             * base,
-            "f_target_hz": model.f_target,
-            "p_shift_mw": np.bincount(model.d_island, weights=shift, minlength=ni),
-            "restored": np.isfinite(model.f_target)
-            & (np.abs(sol.f_island - model.f_target) <= RESTORED_TOL_HZ),
-            "grid_connected": model.grid,
+            "q_loss_mvar": np.bincount(
+                model.topology.branch_island, weights=s_loss.imag, minlength=ni
+            )
+            * base,
+            "f_target_hz": model.secondary.f_target,
+            "p_shift_mw": np.bincount(model.units.island, weights=shift, minlength=ni),
+            "restored": np.isfinite(model.secondary.f_target)
+            & (np.abs(sol.f_island - model.secondary.f_target) <= RESTORED_TOL_HZ),
+            "grid_connected": model.topology.grid,
             "p_grid_mw": s_grid.real,
             "q_grid_mvar": s_grid.imag,
         },

@@ -13,7 +13,7 @@ from pandapower.auxiliary import _init_runpp_options, pandapowerNet
 
 from pp_islanded.conversion import pd2ppc_islanded
 from pp_islanded.exceptions import IslandedNotConverged
-from pp_islanded.model import IslandModel
+from pp_islanded.model import IslandModel, build_from_ppc
 from pp_islanded.newton import solve_newton
 from pp_islanded.results import (
     clear_results,
@@ -94,8 +94,35 @@ def _hint(algorithm: str) -> str:
     )
 
 
+def build_model(net: pandapowerNet, **options) -> IslandModel:
+    """Validate and convert ``net`` and build its immutable island model.
+
+    The first half of :func:`runpp_droop` (which is ``build_model`` -> solve -> write): the
+    model can be solved repeatedly (``solve_newton(model)``) and never changes; a model
+    with other set-points is :meth:`IslandModel.with_set_points`.
+
+    Args:
+        net: pandapower net with a ``droop`` table (sets ``net._options`` like
+            ``pp.runpp``; results are not touched).
+        **options: the keywords of :func:`runpp_droop` (:data:`default_options`, e.g.
+            ``trafo_model``, ``load_z_model``, ``secondary``, ``secondary_f_hz``) and further
+            pandapower ``runpp`` options (e.g. ``trafo3w_losses``).
+
+    Returns:
+        The :class:`~pp_islanded.model.IslandModel` of the net's energised islands.
+
+    Raises:
+        DroopInputError: invalid droop table, net or option (names table, row, column).
+    """
+    merged = dict(default_options)
+    merged.update({k: v for k, v in options.items() if k in default_options})
+    validate_options(merged)
+    droop = validate_net(net)
+    return build_island_model(net, droop, merged, **options)
+
+
 def build_island_model(net: pandapowerNet, droop, options: dict, **kwargs) -> IslandModel:
-    """Convert ``net`` with pandapower's builders and build the frequency-aware model.
+    """Convert the validated ``net`` with pandapower's builders and build the model.
 
     Args:
         net: the validated net (sets ``net._options``, ``net._ppc``... like ``pp.runpp``).
@@ -141,7 +168,13 @@ def build_island_model(net: pandapowerNet, droop, options: dict, **kwargs) -> Is
             UserWarning,
             stacklevel=3,
         )
-    return IslandModel(
+    f_target = None
+    if options["secondary"] is not None:
+
+        def f_target(n_island: int) -> np.ndarray:
+            return secondary_targets(options, n_island, float(net.f_hz))
+
+    return build_from_ppc(
         net,
         ppc,
         ppci,
@@ -149,6 +182,8 @@ def build_island_model(net: pandapowerNet, droop, options: dict, **kwargs) -> Is
         options["trafo_model"],
         load_z_model=options["load_z_model"],
         virtual=virtual,
+        f_target=f_target,
+        participation=droop.participation.values,
     )
 
 
@@ -250,14 +285,7 @@ def runpp_droop(
     )
     prev = previous_state(net) if init == "results" else None
     clear_results(net)
-    validate_options(options)
-    droop = validate_net(net)
-
-    model = build_island_model(net, droop, options, **kwargs)
-    if options["secondary"] is not None:
-        model.configure_secondary(
-            secondary_targets(options, model.n_island, model.f_nom), droop.participation.values
-        )
+    model = build_model(net, **{**kwargs, **options})
 
     if options["algorithm"] == "newton":
         sol = solve_newton(

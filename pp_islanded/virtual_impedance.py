@@ -166,7 +166,7 @@ def terminal_power(
     ``p``, ``q`` are the units' internal powers (the droop laws'); for a unit with a
     virtual impedance S_t = -S_to of its series branch, i.e. V_t conj((E - V_t)/z_v(f)).
     """
-    vi = model.virtual
+    vi = model.units.virtual
     if vi is None:
         return p, q
     _, s_to = model.branch_flows(V, f_island)
@@ -186,8 +186,8 @@ def working_buses(net, model) -> np.ndarray:
     """pandapower bus index in the working copy of every model ppci bus (the net's own
     buses: the first pandapower bus of the ppci bus; internal buses: theirs)."""
     out = model.ppci_to_pp_bus()
-    if model.virtual is not None:
-        out[model.virtual.bus] = internal_bus_start(net) + np.arange(len(model.virtual))
+    if model.units.virtual is not None:
+        out[model.units.virtual.bus] = internal_bus_start(net) + np.arange(len(model.units.virtual))
     return out
 
 
@@ -197,9 +197,9 @@ def working_bus_to_ppci(net, model, buses: np.ndarray) -> np.ndarray:
     start = internal_bus_start(net)
     internal = buses >= start
     out = np.empty(len(buses), dtype=np.int64)
-    out[~internal] = model.bus_lookup[buses[~internal]]
+    out[~internal] = model.topology.bus_lookup[buses[~internal]]
     if internal.any():
-        out[internal] = model.virtual.bus[buses[internal] - start]
+        out[internal] = model.units.virtual.bus[buses[internal] - start]
     return out
 
 
@@ -219,7 +219,7 @@ def add_to_working_net(work, model, sn_mva: float) -> np.ndarray:
     import pandapower as pp
 
     out = working_buses(work, model)
-    vi = model.virtual
+    vi = model.units.virtual
     if vi is None:
         return out
     index = out[vi.bus]
@@ -229,7 +229,7 @@ def add_to_working_net(work, model, sn_mva: float) -> np.ndarray:
         len(vi),
         vn,
         index=index,
-        name=[f"droop {d} internal" for d in model.droop_index[vi.unit]],
+        name=[f"droop {d} internal" for d in model.units.index[vi.unit]],
     )
     for j in range(len(vi)):
         pp.create_impedance(
@@ -241,6 +241,6 @@ def add_to_working_net(work, model, sn_mva: float) -> np.ndarray:
             sn_mva=sn_mva,
             rtf_pu=float(vi.r_pu[j]),
             xtf_pu=float(vi.x_pu[j]),
-            name=f"droop {model.droop_index[vi.unit[j]]} virtual impedance",
+            name=f"droop {model.units.index[vi.unit[j]]} virtual impedance",
         )
     return out

@@ -7,6 +7,7 @@ on its law and within its limits, or at a limit with its law asking beyond it.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import numpy as np
@@ -358,7 +359,7 @@ def test_balance_frequency_solves_the_clipped_balance(p_lo, width, demand):
             for v, w in zip(p_lo, width, strict=True)
         ]
     )
-    model.limits = DroopLimits(
+    limits = DroopLimits(
         p_lo=lo / model.base_mva,
         p_hi=hi / model.base_mva,
         q_min=np.full(6, -np.inf),
@@ -366,16 +367,17 @@ def test_balance_frequency_solves_the_clipped_balance(p_lo, width, demand):
         sn=np.full(6, np.inf),
         any=True,
     )
+    model = dataclasses.replace(model, units=dataclasses.replace(model.units, limits=limits))
     d = demand / model.base_mva
     f, shortfall = model.balance_frequency(np.array([d]))
     p_law, _ = model.droop_pq(np.ones(model.n_bus), f)
-    p = np.clip(p_law, model.limits.p_lo, model.limits.p_hi)
+    p = np.clip(p_law, model.units.limits.p_lo, model.units.limits.p_hi)
     assert np.isfinite(f[0])
     if shortfall[0] == 0:
         assert p.sum() == pytest.approx(d, abs=1e-12)
     else:
         assert p.sum() + shortfall[0] == pytest.approx(d, abs=1e-12)
-        limit = model.limits.p_hi if shortfall[0] > 0 else model.limits.p_lo
+        limit = model.units.limits.p_hi if shortfall[0] > 0 else model.units.limits.p_lo
         np.testing.assert_allclose(p, limit, rtol=0, atol=1e-12)
 
 

@@ -34,7 +34,7 @@ def test_ybus_at_nominal_frequency_equals_pandapower(trafo_model):
     y_pp, lk_pp = pandapower_ybus(net, trafo_model)
     buses = net.bus.index.values
     ours = model.ybus([net.f_hz]).toarray()[
-        np.ix_(model.bus_lookup[buses], model.bus_lookup[buses])
+        np.ix_(model.topology.bus_lookup[buses], model.topology.bus_lookup[buses])
     ]
     theirs = y_pp.toarray()[np.ix_(lk_pp[buses], lk_pp[buses])]
     np.testing.assert_allclose(ours, theirs, rtol=1e-12, atol=1e-9 * np.abs(theirs).max())

@@ -142,7 +142,7 @@ def _ybus_both(net, trafo_model, f_hz, **pp_kwargs):
     pp.create_ext_grid(work, int(net.droop.bus.iloc[0]))
     pp.runpp(work, trafo_model=trafo_model, calculate_voltage_angles=True, **pp_kwargs)
     y_pp = work._ppc["internal"]["Ybus"].toarray()
-    lk_model = np.asarray(model.bus_lookup)
+    lk_model = np.asarray(model.topology.bus_lookup)
     lk_work = np.asarray(work._pd2ppc_lookups["bus"])
     n = min(len(lk_model), len(lk_work))  # pandapower buses and trafo3w star buses
     ok = (lk_model[:n] >= 0) & (lk_model[:n] < model.n_bus)

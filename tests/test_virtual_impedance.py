@@ -416,11 +416,11 @@ def test_model_branch_follows_the_frequency_law():
     net = meshed_vi()
     options = dict(ppi.default_options)
     model = build_island_model(net, validate_net(net), options)
-    vi = model.virtual
+    vi = model.units.virtual
     assert len(vi) == 2 and model.n_bus == len(net.bus) + 2
-    np.testing.assert_array_equal(model.d_bus[vi.unit], vi.bus)
+    np.testing.assert_array_equal(model.units.bus[vi.unit], vi.bus)
     np.testing.assert_array_equal(
-        model.d_term_bus[vi.unit], model.bus_lookup[net.droop.bus.values[vi.unit]]
+        model.units.term_bus[vi.unit], model.topology.bus_lookup[net.droop.bus.values[vi.unit]]
     )
     f = np.array([51.7])
     y = model.ybus(f).toarray()
@@ -428,7 +428,7 @@ def test_model_branch_follows_the_frequency_law():
     r = net.droop.r_virtual_ohm.values[vi.unit] / z_base
     x = net.droop.x_virtual_ohm.values[vi.unit] / z_base
     y_v = 1.0 / (r + 1j * x * f[0] / net.f_hz)
-    term = model.d_term_bus[vi.unit]
+    term = model.units.term_bus[vi.unit]
     np.testing.assert_allclose(y[vi.bus, vi.bus], y_v, rtol=1e-12)
     np.testing.assert_allclose(y[vi.bus, term], -y_v, rtol=1e-12)
     h = 1e-4

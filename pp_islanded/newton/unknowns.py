@@ -1,0 +1,201 @@
+"""The Newton solver's unknowns: what each slot of the step means, in one place.
+
+Slots, in the order of the Jacobian's columns: one angle per bus but each island's
+reference, one |V| per bus and one f_k per island. A slot whose quantity is held takes
+another unknown instead (the pattern of pandapipes' named slots):
+
+* angle of a further slack bus of an island -> that slack's P (dF_P/dP = -1);
+* |V| of a voltage-holding unit's bus (nq = 0, off its Q limits) -> its Q, of a slack or a
+  PV bus holding its voltage -> the gens' Q (dF_Q/dQ = -1);
+* f_k held by an isochronous unit (off its P limits) -> its P (dF/dP = -(1 + j dQ/dP) at
+  its bus), by secondary control -> the signal s_k (-alpha_d (1 + j dQ/dP) at the
+  participants' buses), by the grid -> the reference slack's P (-1 at its bus).
+
+:class:`Unknowns` builds the Jacobian's columns and applies the step from that one map;
+:class:`NewtonState` holds everything a solve changes (the model is never written).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.sparse import bmat, csr_matrix
+
+from pp_islanded.model import IslandModel
+
+
+@dataclass
+class NewtonState:
+    """Iterate and active set of one Newton solve (ppci order, pu; f [Hz]).
+
+    ``model`` is the model at the current secondary signals ``sig`` (the base model when
+    secondary control is off); the ``hold_*`` masks say which slots hold another unknown.
+    """
+
+    model: IslandModel
+    vm: np.ndarray
+    va: np.ndarray
+    f: np.ndarray
+    p_fix: np.ndarray
+    q_fix: np.ndarray
+    p_state: np.ndarray
+    q_state: np.ndarray
+    pv_state: np.ndarray
+    q_gen: np.ndarray
+    p_slack: np.ndarray
+    sig: np.ndarray
+    hold_isl: np.ndarray
+    hold_bus: np.ndarray
+    sec_hold: np.ndarray
+    gen_bus_held: np.ndarray
+
+    @property
+    def voltage(self) -> np.ndarray:
+        """Complex bus voltages [pu]."""
+        return self.vm * np.exp(1j * self.va)
+
+
+class Unknowns:
+    """The slot map of one solve of ``base`` (the model without secondary signals)."""
+
+    def __init__(self, base: IslandModel):
+        top, units = base.topology, base.units
+        self.base = base
+        self.nb, self.ni = base.n_bus, base.n_island
+        ref = np.zeros(self.nb, dtype=bool)
+        ref[top.ref_bus] = True
+        self.pvpq = np.flatnonzero(~ref)  # angle slots
+        self.npvpq = n = len(self.pvpq)
+        self.extra_bus = top.slack_bus[top.slack_extra]
+        self.extra_col = np.searchsorted(self.pvpq, self.extra_bus)  # their angle slots
+        self.free_va = np.ones(n, dtype=bool)
+        self.free_va[self.extra_col] = False
+        if len(self.extra_bus):
+            eye = (np.arange(n), np.arange(n))
+            self.keep_va = csr_matrix((self.free_va.astype(float), eye), shape=(n, n))
+            self.col_p_extra = csr_matrix(
+                (-np.ones(len(self.extra_bus)), (self.extra_bus, self.extra_col)),
+                shape=(self.nb, n),
+            )
+        self.has_gens = bool(len(top.slack_bus) or len(top.pv_bus))
+        self.grid_isl = np.flatnonzero(top.grid)
+        self.iso_u = np.flatnonzero(units.iso)
+        self.vfix_u = np.flatnonzero(units.vfix)
+        self.sec = base.secondary.any
+        self.rows = np.arange(self.nb)
+
+    # ------------------------------------------------------------------ held quantities
+    def hold(self, st: NewtonState, p_now: np.ndarray, q_now: np.ndarray) -> None:
+        """Fix f / |V| where an isochronous / voltage-holding unit is off its limits; its P
+        / Q (from ``p_now`` / ``q_now`` where not yet known) takes the slot. Likewise at
+        slack buses (always), PV buses holding their voltage and secondary islands."""
+        model = st.model
+        units, top = model.units, model.topology
+        on_p = units.iso & (st.p_state == 0)
+        on_q = units.vfix & (st.q_state == 0)
+        st.p_fix = np.where(on_p, np.where(np.isfinite(st.p_fix), st.p_fix, p_now), np.nan)
+        st.q_fix = np.where(on_q, np.where(np.isfinite(st.q_fix), st.q_fix, q_now), np.nan)
+        st.hold_isl[:] = False
+        st.hold_isl[units.island[on_p]] = True
+        st.f[units.island[on_p]] = units.f_ref[on_p]
+        st.hold_bus[:] = False
+        st.hold_bus[units.bus[on_q]] = True
+        st.vm[units.bus[on_q]] = units.vm_ref[on_q]
+        if self.sec:  # f_k = f_t while a participant is on its law; s_k takes the slot
+            st.sec_hold[:] = model.secondary_holding(st.p_state)
+            st.hold_isl[st.sec_hold] = True
+            st.f[st.sec_hold] = model.secondary.f_target[st.sec_hold]
+        st.hold_isl[self.grid_isl] = True
+        st.f[self.grid_isl] = model.f_nom
+        holding = top.pv_bus[st.pv_state == 0]
+        st.gen_bus_held[:] = False
+        st.gen_bus_held[top.slack_bus] = True
+        st.gen_bus_held[holding] = True
+        st.hold_bus[st.gen_bus_held] = True
+        st.vm[holding] = top.pv_vm[st.pv_state == 0]
+
+    def s_gen(self, st: NewtonState) -> np.ndarray | None:
+        """Injection of the ext_grids and gens per bus [pu] (None without any)."""
+        if not self.has_gens:
+            return None
+        top = st.model.topology
+        out = np.zeros(self.nb, dtype=complex)
+        q_pv = np.where(
+            st.pv_state > 0,
+            top.pv_qmax,
+            np.where(st.pv_state < 0, top.pv_qmin, st.q_gen[top.pv_bus]),
+        )
+        out[top.pv_bus] = top.pv_p + 1j * q_pv
+        out[top.slack_bus] += st.p_slack + 1j * st.q_gen[top.slack_bus]
+        return out
+
+    # ------------------------------------------------------------------ the Jacobian
+    def jacobian(self, st: NewtonState, V, Ybus, dY, inj, dsbus_dv) -> csr_matrix:
+        """The Jacobian [d(P, Q) / d slots] at the state; ``inj``: the droop injection's
+        (p, q, dP/df, dQ/d|V|, dQ/df, dQ/dP) (:meth:`IslandModel.droop_injection`)."""
+        model = st.model
+        nb, rows = self.nb, self.rows
+        _, _, dp_df, dq_dvm, dq_df, dq_dp = inj
+        dS_dVm, dS_dVa = dsbus_dv(Ybus, V)
+        load_dvm, load_df = model.loads.derivatives(st.vm, st.f)
+        diag_vm = load_dvm + 1j * (model.units.C @ dq_dvm)
+        dF_dVm = dS_dVm - csr_matrix((diag_vm, (rows, rows)), shape=(nb, nb))
+        if st.hold_bus.any():  # |V_b| held: the slot of Q_b, dF_Q/dQ_b = -1
+            keep = csr_matrix(((~st.hold_bus).astype(float), (rows, rows)), shape=(nb, nb))
+            dF_dVm = dF_dVm @ keep - csr_matrix((1j * st.hold_bus, (rows, rows)), shape=(nb, nb))
+        dF_dVa = dS_dVa.tocsc()[:, self.pvpq]
+        if len(self.extra_bus):  # further slacks: their P takes the angle slot
+            dF_dVa = dF_dVa @ self.keep_va + self.col_p_extra
+        dF_df = self._frequency_columns(st, V, dY, dp_df, dq_df, dq_dp, load_df)
+        return bmat(
+            [[dF_dVa.real, dF_dVm.real, dF_df.real], [dF_dVa.imag, dF_dVm.imag, dF_df.imag]],
+            format="csc",
+        )
+
+    def _f_slot_units(self, st: NewtonState) -> tuple[np.ndarray, np.ndarray | float]:
+        """Units whose P (isochronous) or shift (secondary participants) fills an f slot,
+        and their weights (1, alpha_d)."""
+        units = st.model.units
+        on_p = self.iso_u[st.p_state[self.iso_u] == 0]
+        if not self.sec:
+            return on_p, 1.0
+        alpha = st.model.secondary.alpha
+        sp = np.flatnonzero((alpha > 0) & (st.p_state == 0) & st.sec_hold[units.island])
+        w_p = np.concatenate([np.ones(len(on_p)), alpha[sp]])
+        return np.concatenate([on_p, sp]), w_p
+
+    def _frequency_columns(self, st, V, dY, dp_df, dq_df, dq_dp, load_df) -> csr_matrix:
+        """dF/df_k, or the column of the unknown that holds island k's f slot."""
+        model = st.model
+        units, top = model.units, model.topology
+        col_f = V * np.conj(dY @ V) - units.C @ (dp_df + 1j * dq_df) - load_df
+        col_f = np.where(st.hold_isl[top.bus_island], 0.0, col_f)  # f_k held there
+        on_p, w_p = self._f_slot_units(st)
+        grid = self.grid_isl
+        values = np.concatenate([col_f, -w_p * (1.0 + 1j * dq_dp[on_p]), -np.ones(len(grid))])
+        r = np.concatenate([self.rows, units.bus[on_p], top.ref_bus[grid]])
+        c = np.concatenate([top.bus_island, units.island[on_p], grid])
+        return csr_matrix((values, (r, c)), shape=(self.nb, self.ni))
+
+    # ------------------------------------------------------------------ the step
+    def apply(self, st: NewtonState, dx: np.ndarray) -> None:
+        """Apply the Newton step ``dx`` to each slot's unknown."""
+        n, nb = self.npvpq, self.nb
+        units, top = self.base.units, self.base.topology
+        d_va = dx[:n]
+        st.va[self.pvpq] += np.where(self.free_va, d_va, 0.0) if len(self.extra_bus) else d_va
+        d_vm = dx[n : n + nb]
+        d_f = dx[n + nb :]
+        st.vm += np.where(st.hold_bus, 0.0, d_vm)
+        st.f = st.f + np.where(st.hold_isl, 0.0, d_f)
+        st.p_fix[self.iso_u] += d_f[units.island[self.iso_u]]  # NaN stays NaN (not held)
+        if self.sec and st.sec_hold.any():
+            st.sig = self.base.secondary.signal(st.sig + np.where(st.sec_hold, d_f, 0.0))
+            st.model = self.base.with_secondary_signal(st.sig)
+        st.q_fix[self.vfix_u] += d_vm[units.bus[self.vfix_u]]
+        if self.has_gens:
+            sl_ref = ~top.slack_extra
+            st.q_gen[st.gen_bus_held] += d_vm[st.gen_bus_held]
+            st.p_slack[sl_ref] += d_f[top.slack_island[sl_ref]]
+            st.p_slack[top.slack_extra] += d_va[self.extra_col]
