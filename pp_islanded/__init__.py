@@ -18,7 +18,7 @@ from pp_islanded.create import (
     droop_gains_from_limits,
 )
 from pp_islanded.exceptions import DroopInputError, IslandedNotConverged, IslandInfeasible
-from pp_islanded.run import default_options, runpp_droop
+from pp_islanded.run import build_model, default_options, runpp_droop
 
 try:
     __version__ = _metadata.version("pp_islanded")
@@ -41,6 +41,7 @@ __all__ = [
     "DroopInputError",
     "IslandInfeasible",
     "IslandedNotConverged",
+    "build_model",
     "convergence_history",
     "create_droop",
     "create_droop_from_limits",

@@ -235,3 +235,25 @@ def test_load_dependency_non_integer_load(cigre):
     cigre.load_dependency["load"] = cigre.load_dependency["load"].astype(object)
     cigre.load_dependency.loc[0, "load"] = "first"
     check(cigre, r"net\.load_dependency row 0, column 'load': must be an integer load")
+
+
+@pytest.mark.parametrize("algorithm", ["newton", "nested"])
+def test_gains_with_a_lossless_frequency_below_zero_are_refused_before_iterating(cigre, algorithm):
+    """Droop gains 100 times too large put the island's lossless frequency below 0 Hz: the
+    call is refused before any iteration, naming a row of the island and the frequency."""
+    cigre.droop["mp_hz_per_mw"] *= 100
+    d = cigre.droop
+    # the lossless balance by hand: sum_d (p_ref_d + (f_ref_d - f)/mp_d) = sum of the loads
+    demand = float((cigre.load.p_mw * cigre.load.scaling).sum())
+    inv = 1.0 / d.mp_hz_per_mw
+    f = float(((d.p_ref_mw + d.f_ref_hz * inv).sum() - demand) / inv.sum())
+    assert f < 0
+    before = input_tables_json(cigre)
+    with pytest.raises(ppi.DroopInputError) as err:
+        ppi.runpp_droop(cigre, algorithm=algorithm)
+    e = err.value
+    assert (e.table, e.row, e.column) == ("droop", d.index[0], "mp_hz_per_mw")
+    assert f"{f:.6g} Hz" in str(e)
+    assert len(cigre.res_droop_history) == 0  # no iteration ran
+    assert not cigre.converged
+    assert input_tables_json(cigre) == before

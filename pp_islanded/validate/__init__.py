@@ -6,6 +6,7 @@ checks that need the island partition (:mod:`pp_islanded.validate.islands`) are 
 the model's builders, before any solve.
 """
 
+from pp_islanded.validate.droop import F_REF_BAND, NUMERIC_DROOP_COLUMNS, VM_REF_BAND
 from pp_islanded.validate.islands import (
     check_isochronous_units,
     check_lossless_frequency,
@@ -13,17 +14,14 @@ from pp_islanded.validate.islands import (
     check_secondary_targets,
     check_voltage_holding,
 )
-from pp_islanded.validate.net import (
+from pp_islanded.validate.net import validate_net
+from pp_islanded.validate.options import (
     ALGORITHMS,
-    F_REF_BAND,
     INITS,
     LOAD_Z_MODELS,
-    NUMERIC_DROOP_COLUMNS,
     SECONDARY_MODES,
     TRAFO_MODELS,
-    VM_REF_BAND,
     secondary_targets,
-    validate_net,
     validate_options,
 )
 
