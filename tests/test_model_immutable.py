@@ -38,7 +38,7 @@ def test_attribute_assignment_raises(model):
         model.units = None
     for name in PARTS:
         with pytest.raises(dataclasses.FrozenInstanceError):
-            setattr(getattr(model, name), "n_bus", 0)
+            getattr(model, name).n_bus = 0
     with pytest.raises(dataclasses.FrozenInstanceError):
         model.units.limits.p_hi = None
 
