@@ -8,6 +8,9 @@ net.res_island.f_hz, net.res_droop, net.res_bus
 
 from importlib import metadata as _metadata
 
+import pandas as pd
+from pandapower.auxiliary import pandapowerNet
+
 from pp_islanded import networks, plotting
 from pp_islanded.create import (
     create_droop,
@@ -26,7 +29,7 @@ except _metadata.PackageNotFoundError:  # pragma: no cover - run from a source t
     __version__ = "0+unknown"
 
 
-def convergence_history(net):
+def convergence_history(net: pandapowerNet) -> pd.DataFrame:
     """The iteration history of the last :func:`runpp_droop` call (``net.res_droop_history``).
 
     One row per Newton iteration (``newton``) or per inner power flow (``nested``); columns

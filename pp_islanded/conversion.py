@@ -26,6 +26,7 @@ import numpy as np
 from pandapower.auxiliary import (
     _replace_nans_with_default_limits,
     _select_is_elements_numba,
+    pandapowerNet,
 )
 from pandapower.build_branch import (
     _branches_with_oos_buses,
@@ -69,7 +70,7 @@ def connected_islands(n_bus: int, f_bus: np.ndarray, t_bus: np.ndarray) -> np.nd
 
 
 def pd2ppc_islanded(
-    net, droop_buses_pp: np.ndarray, virtual: VirtualImpedances | None = None
+    net: pandapowerNet, droop_buses_pp: np.ndarray, virtual: VirtualImpedances | None = None
 ) -> tuple[dict, dict, np.ndarray]:
     """Convert ``net`` to ppc and ppci, energising the islands that hold a droop unit.
 

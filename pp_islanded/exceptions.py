@@ -25,7 +25,9 @@ class DroopInputError(ValueError):
         self.column = column
 
 
-def input_error(table: str, row, column: str | None, problem: str) -> DroopInputError:
+def input_error(
+    table: str | None, row: object, column: str | None, problem: str
+) -> DroopInputError:
     """Build a :class:`DroopInputError` whose message names table, row and column."""
     if isinstance(row, np.generic):
         row = row.item()
@@ -119,7 +121,7 @@ def island_infeasible(
     *,
     algorithm: str,
     iterations: int,
-    f_hz=None,
+    f_hz: np.ndarray | None = None,
 ) -> IslandInfeasible:
     """Build an :class:`IslandInfeasible` whose message names the island and the shortfall."""
     shortfall = demand_mw - limit_mw

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
-from pandapower.auxiliary import _clean_up
+from pandapower.auxiliary import _clean_up, pandapowerNet
 from pandapower.pypower.idx_brch import PF, PT, QF, QT
 from pandapower.pypower.idx_bus import PD, QD, VA, VM
 from pandapower.pypower.idx_gen import GEN_BUS, PG, QG
@@ -69,7 +69,7 @@ def _empty(columns: dict) -> pd.DataFrame:
     )
 
 
-def clear_results(net) -> None:
+def clear_results(net: pandapowerNet) -> None:
     """Reset every result table a call writes (NaN rows, or empty) and set
     ``net.converged = False``.
 
@@ -83,7 +83,7 @@ def clear_results(net) -> None:
     net["res_droop_history"] = pd.DataFrame()
 
 
-def previous_state(net) -> dict | None:
+def previous_state(net: pandapowerNet) -> dict | None:
     """Bus voltages and island frequencies of the previous call, for ``init="results"``."""
     if not net.get("converged", False) or len(net.get("res_island", [])) == 0:
         return None
@@ -119,7 +119,7 @@ def start_from_previous(model: IslandModel, prev: dict | None) -> dict | None:
     return {"vm": vm, "va": va, "f_island": f}
 
 
-def write_results(net, model: IslandModel, sol: Solution) -> None:
+def write_results(net: pandapowerNet, model: IslandModel, sol: Solution) -> None:
     """Fill ``res_*`` of ``net`` from the converged solution ``sol``."""
     base = model.base_mva
     if model.secondary.any:  # the units' set-points as shifted by the solved signals
@@ -334,7 +334,14 @@ def _gen_results(
 
 
 def island_table(
-    net, model: IslandModel, sol: Solution, p_d, q_d, s_loss, shift, s_grid=None
+    net: pandapowerNet,
+    model: IslandModel,
+    sol: Solution,
+    p_d: np.ndarray,
+    q_d: np.ndarray,
+    s_loss: np.ndarray,
+    shift: np.ndarray,
+    s_grid: np.ndarray | None = None,
 ) -> pd.DataFrame:
     """One row per energised island: frequency, size, droop output, load, losses, the
     secondary control's target and shift (``shift`` [MW] per unit), and whether it is

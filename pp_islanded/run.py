@@ -9,6 +9,7 @@ import logging
 import warnings
 
 import numpy as np
+import pandas as pd
 from pandapower.auxiliary import _init_runpp_options, pandapowerNet
 
 from pp_islanded.conversion import pd2ppc_islanded
@@ -121,7 +122,9 @@ def build_model(net: pandapowerNet, **options) -> IslandModel:
     return build_island_model(net, droop, merged, **options)
 
 
-def build_island_model(net: pandapowerNet, droop, options: dict, **kwargs) -> IslandModel:
+def build_island_model(
+    net: pandapowerNet, droop: pd.DataFrame, options: dict, **kwargs
+) -> IslandModel:
     """Convert the validated ``net`` with pandapower's builders and build the model.
 
     Args:

@@ -53,7 +53,13 @@ def history_frame(rows: list[dict]) -> pd.DataFrame:
 
 
 def history_row(
-    iteration: int, f_island, p_mw, q_mvar, droop_index, max_mismatch_mva, **extra
+    iteration: int,
+    f_island: np.ndarray,
+    p_mw: np.ndarray,
+    q_mvar: np.ndarray,
+    droop_index: np.ndarray,
+    max_mismatch_mva: float,
+    **extra: object,
 ) -> dict:
     """One iteration record: island frequencies, each unit's P and Q, largest mismatch."""
     row = {"iteration": iteration}

@@ -1,48 +1,24 @@
 """Virtual impedance of droop units (``net.droop`` columns ``r_virtual_ohm``, ``x_virtual_ohm``).
 
-A droop unit d with a virtual impedance is a voltage source E_d (its *internal* voltage)
-behind
+A unit with a virtual impedance is a voltage source E (its *internal* voltage) behind
+Z_v(f) = r_v + j x_v f/f_nom [ohm at its bus's vn_kv; pu on ``net.sn_mva``]. Its droop laws
+and limits act on the power leaving E (P_int + j Q_int = E conj((E - V_t)/z_v), |E| in
+place of |V|); it injects S_t = S_int - |I|^2 z_v at its terminal bus t (``res_droop``).
 
-    Z_v(f) = r_v + j x_v f/f_nom            [ohm at the vn_kv of the unit's bus]
-
-(x_v given at f_nom = ``net.f_hz``), in pu on ``net.sn_mva``: z_v = Z_v / (vn_kv^2 / sn_mva).
-The droop laws act on the internal source:
-
-    P_int + j Q_int = E conj((E - V_t) / z_v)                       (power leaving E)
-    P_int = p_ref + (f_ref - f) / mp,       Q_int = q_ref + (vm_ref - |E|) / nq
-
-and the unit injects at its terminal bus t (``res_droop.p_mw``, ``q_mvar``)
-
-    S_t = V_t conj((E - V_t) / z_v) = S_int - |I|^2 z_v.
-
-Model: every in-service unit with a nonzero virtual impedance gets an extra *internal* bus
-(same base voltage as its terminal, no load) and a series branch internal -> terminal with
-r = r_v, x = x_v [pu], appended to pandapower's ppc after its conversion
-(:func:`append_internal_buses`, called by :func:`pp_islanded.conversion.pd2ppc_islanded`). The
-unit injects at the internal bus. The branch is an ordinary ppci branch of the
-frequency-aware model (:class:`pp_islanded.model.IslandModel`), so its reactance follows the
-model's frequency law (x >= 0: x k) and enters Y_bus(f) and dY_bus/df, and the Newton solver
-needs no special case. pandapower's result extraction reads only the net's own buses and
-branches through its lookups, so the internal buses never appear in ``res_bus`` and the
-branches in no ``res_*`` table. The nested method gives its private working copy the same
-internal bus and a pandapower ``impedance`` (whose reactance its frequency scaler rescales)
-and moves the unit there (:func:`add_to_working_net`).
-
-Decisions:
-
-* Limits (``p_min_mw`` ... ``sn_mva``) apply at the internal source, where the droop law acts:
-  they saturate the droop controller's power references P_int, Q_int, which is what an
-  inverter's power limiter does, and they keep one limit rule for both algorithms (a limit
-  on the terminal power would be a nonlinear constraint of the state, not an injection).
-  With a purely reactive Z_v, P_t = P_int; Q_t = Q_int - |I|^2 x_v.
-* ``nq_pu_per_mvar = 0`` units hold |E| = vm_ref; isochronous units are unchanged.
-* Zero or NaN r and x (both): no virtual impedance, no internal bus (old nets unchanged).
-* The island's angle reference stays at the terminal bus of its first unit.
+Model: each such unit gets an internal bus (its terminal's base voltage, no load) and a
+series branch internal -> terminal (r_v, x_v [pu]) appended to pandapower's ppc
+(:func:`append_internal_buses`); the branch is an ordinary branch of the model, so its
+reactance follows f in Y_bus(f) and dY/df and the Newton solver needs no special case.
+pandapower's result extraction never sees the internal buses. The nested method gives its
+working copy the same bus and a pandapower ``impedance`` (:func:`add_to_working_net`).
+``nq_pu_per_mvar = 0`` units hold |E| = vm_ref; zero or NaN r and x: no virtual impedance;
+the island's angle reference stays at the terminal bus of its first unit.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
@@ -59,6 +35,11 @@ from pandapower.pypower.idx_brch import (
 from pandapower.pypower.idx_bus import BASE_KV, BUS_I, BUS_TYPE, NONE, PQ, VA, VM
 
 from pp_islanded.create import VIRTUAL_IMPEDANCE_COLUMNS
+
+if TYPE_CHECKING:
+    from pandapower.auxiliary import pandapowerNet
+
+    from pp_islanded.model import IslandModel
 
 
 @dataclass
@@ -87,7 +68,7 @@ class VirtualImpedances:
         return len(self.unit)
 
 
-def virtual_impedances(net, droop: pd.DataFrame) -> VirtualImpedances | None:
+def virtual_impedances(net: pandapowerNet, droop: pd.DataFrame) -> VirtualImpedances | None:
     """The virtual impedances of the validated in-service droop rows ``droop``, or None.
 
     z [pu] = Z [ohm] * net.sn_mva / vn_kv^2 with vn_kv that of the unit's bus.
@@ -112,7 +93,7 @@ def virtual_impedances(net, droop: pd.DataFrame) -> VirtualImpedances | None:
     )
 
 
-def append_internal_buses(net, ppc: dict, vi: VirtualImpedances) -> None:
+def append_internal_buses(net: pandapowerNet, ppc: dict, vi: VirtualImpedances) -> None:
     """Append one internal bus and one series branch (internal -> terminal) per unit of
     ``vi`` to ``ppc`` (before pandapower's ``_ppc2ppci``; sets ``vi.ppc_bus``,
     ``vi.ppc_branch``). The bus copies its terminal's base voltage, limits and start
@@ -159,7 +140,7 @@ def locate_in_ppci(ppci: dict, vi: VirtualImpedances) -> None:
 
 
 def terminal_power(
-    model, V: np.ndarray, f_island: np.ndarray, p: np.ndarray, q: np.ndarray
+    model: IslandModel, V: np.ndarray, f_island: np.ndarray, p: np.ndarray, q: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """Injection (P, Q) [pu] of every droop unit at its terminal bus.
 
@@ -176,13 +157,13 @@ def terminal_power(
     return p, q
 
 
-def internal_bus_start(net) -> int:
+def internal_bus_start(net: pandapowerNet) -> int:
     """Index of the first internal bus in the nested method's working copy of ``net``
     (the internal buses follow the net's largest bus index, in unit order)."""
     return int(net.bus.index.max()) + 1
 
 
-def working_buses(net, model) -> np.ndarray:
+def working_buses(net: pandapowerNet, model: IslandModel) -> np.ndarray:
     """pandapower bus index in the working copy of every model ppci bus (the net's own
     buses: the first pandapower bus of the ppci bus; internal buses: theirs)."""
     out = model.ppci_to_pp_bus()
@@ -191,7 +172,7 @@ def working_buses(net, model) -> np.ndarray:
     return out
 
 
-def working_bus_to_ppci(net, model, buses: np.ndarray) -> np.ndarray:
+def working_bus_to_ppci(net: pandapowerNet, model: IslandModel, buses: np.ndarray) -> np.ndarray:
     """Model ppci bus of each working-copy bus index in ``buses``."""
     buses = np.asarray(buses, dtype=np.int64)
     start = internal_bus_start(net)
@@ -203,7 +184,7 @@ def working_bus_to_ppci(net, model, buses: np.ndarray) -> np.ndarray:
     return out
 
 
-def add_to_working_net(work, model, sn_mva: float) -> np.ndarray:
+def add_to_working_net(work: pandapowerNet, model: IslandModel, sn_mva: float) -> np.ndarray:
     """Give the nested method's working copy the internal buses and impedances.
 
     Per unit with a virtual impedance: a pandapower bus (vn_kv of the terminal, index after

@@ -9,12 +9,18 @@ sits at a Q limit.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
+from numpy.typing import ArrayLike
 
 from pp_islanded.exceptions import island_infeasible
 
+if TYPE_CHECKING:
+    from pp_islanded.model.island import IslandModel
 
-def check_lossless_balance(model, algorithm: str) -> None:
+
+def check_lossless_balance(model: IslandModel, algorithm: str) -> None:
     """Fail fast, before iterating, where an island's lossless demand (loads at 1 pu)
     lies outside [sum p_min, sum p_max] of its units.
 
@@ -41,7 +47,13 @@ def check_lossless_balance(model, algorithm: str) -> None:
 
 
 def check_saturation(
-    model, p_state: np.ndarray, p: np.ndarray, *, algorithm: str, iterations: int, f_hz
+    model: IslandModel,
+    p_state: np.ndarray,
+    p: np.ndarray,
+    *,
+    algorithm: str,
+    iterations: int,
+    f_hz: ArrayLike,
 ) -> None:
     """Raise where every unit of an island sits at a P limit (none sets f).
 
@@ -72,7 +84,7 @@ def check_saturation(
     )
 
 
-def q_saturation_note(model, q_state: np.ndarray, q: np.ndarray) -> str:
+def q_saturation_note(model: IslandModel, q_state: np.ndarray, q: np.ndarray) -> str:
     """A sentence for a failure message when every unit of an island sits at a Q limit
     (nobody sets the voltage; the reactive demand may exceed the limits), else ""."""
     ni = model.n_island

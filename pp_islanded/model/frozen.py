@@ -8,7 +8,7 @@ import numpy as np
 from scipy.sparse import spmatrix
 
 
-def freeze_array(value):
+def freeze_array(value: object) -> object:
     """Make ``value`` read-only in place where it is an array or a sparse matrix."""
     if isinstance(value, np.ndarray):
         value.flags.writeable = False

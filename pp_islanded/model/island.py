@@ -18,6 +18,8 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+from numpy.typing import ArrayLike
+from pandapower.auxiliary import pandapowerNet
 from scipy.sparse import csr_matrix
 
 from pp_islanded.model import feasibility
@@ -92,19 +94,19 @@ class IslandModel:
         return replace(self, units=replace(self.units, p_ref=p_ref))
 
     # -- network
-    def ybus(self, f_island) -> csr_matrix:
+    def ybus(self, f_island: ArrayLike) -> csr_matrix:
         """Y_bus at the island frequencies ``f_island`` [Hz] (csr, pu)."""
         return self.network.ybus(f_island)
 
-    def ybus_and_derivative(self, f_island) -> tuple[csr_matrix, csr_matrix]:
+    def ybus_and_derivative(self, f_island: ArrayLike) -> tuple[csr_matrix, csr_matrix]:
         """Y_bus(f) and dY_bus/df [pu/Hz] (island k's block with respect to f_k)."""
         return self.network.ybus_and_derivative(f_island)
 
-    def branch_admittances(self, f_island, derivative: bool = False):
+    def branch_admittances(self, f_island: ArrayLike, derivative: bool = False) -> tuple:
         """Branch admittance vectors (Yff, Yft, Ytf, Ytt) [pu] (and d/df [pu/Hz])."""
         return self.network.branch_admittances(f_island, derivative)
 
-    def branch_flows(self, V: np.ndarray, f_island) -> tuple[np.ndarray, np.ndarray]:
+    def branch_flows(self, V: np.ndarray, f_island: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Complex power [pu] entering each branch at its from and to end."""
         return self.network.branch_flows(V, f_island)
 
@@ -113,13 +115,19 @@ class IslandModel:
         return self.topology.ppci_to_pp_bus()
 
     # -- injections
-    def load_injection(self, vm: np.ndarray, f_island=None) -> np.ndarray:
+    def load_injection(self, vm: np.ndarray, f_island: ArrayLike | None = None) -> np.ndarray:
         """Injection of the loads per bus [pu, generator sign] at ``vm`` [pu], ``f_island``
         [Hz] (None: f_nom)."""
         return self.loads.injection(vm, f_island)
 
     def bus_residual(
-        self, V: np.ndarray, f_island, p_d: np.ndarray, q_d: np.ndarray, Ybus=None, s_other=None
+        self,
+        V: np.ndarray,
+        f_island: ArrayLike,
+        p_d: np.ndarray,
+        q_d: np.ndarray,
+        Ybus: csr_matrix | None = None,
+        s_other: np.ndarray | None = None,
     ) -> np.ndarray:
         """Bus mismatch [pu]: F = V conj(Y_bus(f) V) - (S_load(|V|, f) + C (p_d + j q_d) +
         s_other), with the droop units injecting ``p_d + j q_d`` [pu] and ``s_other`` [pu
@@ -133,17 +141,36 @@ class IslandModel:
         return V * np.conj(Ybus @ V) - s_spec
 
     # -- droop units
-    def droop_pq(self, vm: np.ndarray, f_island, p_fix=None, q_fix=None):
+    def droop_pq(
+        self,
+        vm: np.ndarray,
+        f_island: ArrayLike,
+        p_fix: np.ndarray | None = None,
+        q_fix: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
         """P and Q [pu] of each unit from its droop laws (:meth:`Units.droop_pq`)."""
         return self.units.droop_pq(vm, f_island, p_fix, q_fix)
 
     def limit_droop(
-        self, p_law: np.ndarray, q_law: np.ndarray, p_state=None, q_state=None, tol: float = 0.0
+        self,
+        p_law: np.ndarray,
+        q_law: np.ndarray,
+        p_state: np.ndarray | None = None,
+        q_state: np.ndarray | None = None,
+        tol: float = 0.0,
     ) -> DroopState:
         """The limit rule of the droop units (:meth:`Units.limit_droop`)."""
         return self.units.limit_droop(p_law, q_law, p_state, q_state, tol)
 
-    def droop_injection(self, vm, f_island, p_state=None, q_state=None, p_fix=None, q_fix=None):
+    def droop_injection(
+        self,
+        vm: np.ndarray,
+        f_island: ArrayLike,
+        p_state: np.ndarray | None = None,
+        q_state: np.ndarray | None = None,
+        p_fix: np.ndarray | None = None,
+        q_fix: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, ...]:
         """P, Q [pu] for a fixed active set and their derivatives
         (:meth:`Units.droop_injection`)."""
         return self.units.droop_injection(vm, f_island, p_state, q_state, p_fix, q_fix)
@@ -159,7 +186,7 @@ class IslandModel:
             demand -= np.bincount(top.pv_island, weights=top.pv_p, minlength=self.n_island)
         return demand
 
-    def balance_frequency(self, p_demand: np.ndarray, return_p_fix: bool = False):
+    def balance_frequency(self, p_demand: np.ndarray, return_p_fix: bool = False) -> tuple:
         """Island frequencies [Hz] at which the limited units supply ``p_demand`` [pu]:
         (f, shortfall [pu]) and with ``return_p_fix`` the isochronous units' P
         (:func:`pp_islanded.model.balance.balance_frequency`)."""
@@ -185,7 +212,15 @@ class IslandModel:
         """Raise ``IslandInfeasible`` where the lossless demand lies beyond the limits."""
         feasibility.check_lossless_balance(self, algorithm)
 
-    def check_saturation(self, p_state, p, *, algorithm: str, iterations: int, f_hz) -> None:
+    def check_saturation(
+        self,
+        p_state: np.ndarray,
+        p: np.ndarray,
+        *,
+        algorithm: str,
+        iterations: int,
+        f_hz: ArrayLike,
+    ) -> None:
         """Raise ``IslandInfeasible`` where every unit of an island sits at a P limit."""
         feasibility.check_saturation(
             self, p_state, p, algorithm=algorithm, iterations=iterations, f_hz=f_hz
@@ -197,7 +232,7 @@ class IslandModel:
 
 
 def build_from_ppc(
-    net,
+    net: pandapowerNet,
     ppc: dict,
     ppci: dict,
     droop: pd.DataFrame,

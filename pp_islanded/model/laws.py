@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 
-def frequency_factor(value, ratio):
+def frequency_factor(value: ArrayLike, ratio: ArrayLike) -> np.ndarray:
     """Scaling factor of a reactance or susceptance with the frequency.
 
     ``value * frequency_factor(value, f/f_nom)`` is the value at f when ``value`` is given
@@ -16,6 +17,6 @@ def frequency_factor(value, ratio):
     return np.where(np.asarray(value) >= 0, ratio, 1.0 / ratio)
 
 
-def frequency_factor_derivative(value, ratio, f_nom: float):
+def frequency_factor_derivative(value: ArrayLike, ratio: ArrayLike, f_nom: float) -> np.ndarray:
     """d frequency_factor / df  [1/Hz]."""
     return np.where(np.asarray(value) >= 0, 1.0 / f_nom, -1.0 / (ratio * ratio * f_nom))

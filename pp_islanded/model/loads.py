@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
+from numpy.typing import ArrayLike
+from pandapower.auxiliary import pandapowerNet
 from pandapower.pypower.idx_bus import PD, QD
 
 from pp_islanded.model.frozen import Part
@@ -64,7 +66,9 @@ class Loads(Part):
     rl_c0: np.ndarray = _no_complex()
     rl_ci: np.ndarray = _no_complex()
 
-    def dependent_loads(self, vm: np.ndarray, f_island=None, derivative: bool = False):
+    def dependent_loads(
+        self, vm: np.ndarray, f_island: ArrayLike | None = None, derivative: bool = False
+    ) -> np.ndarray | tuple:
         """Draw [pu, consumption sign] of each dependent load at bus voltages ``vm`` [pu]
         and island frequencies ``f_island`` [Hz] (None: f_nom):
 
@@ -104,7 +108,9 @@ class Loads(Part):
             bus, weights=values.imag, minlength=nb
         )
 
-    def series_rl_loads(self, vm: np.ndarray, f_island=None, derivative: bool = False):
+    def series_rl_loads(
+        self, vm: np.ndarray, f_island: ArrayLike | None = None, derivative: bool = False
+    ) -> np.ndarray | tuple:
         """Draw [pu, consumption sign] of the loads' constant-impedance shares modelled as
         a series R-L (``load_z_model="series_rl"``) at bus voltages ``vm`` [pu] and island
         frequencies ``f_island`` [Hz] (None: f_nom), one value per such load:
@@ -129,13 +135,13 @@ class Loads(Part):
         dz = 1j * x * frequency_factor_derivative(x, k, self.f_nom)
         return s, 2.0 * v * y, -v * v * np.conj(dz) * y * y
 
-    def load_draw(self, vm: np.ndarray, f_island=None) -> np.ndarray:
+    def load_draw(self, vm: np.ndarray, f_island: ArrayLike | None = None) -> np.ndarray:
         """Draw [pu, consumption sign] of each load with a series R-L impedance share
         (positions ``rl_load`` in ``net.load``): constant power + current + R-L parts."""
         v = vm[self.rl_bus]
         return self.rl_c0 + self.rl_ci * v + self.series_rl_loads(vm, f_island)
 
-    def dependent_injection(self, vm: np.ndarray, f_island=None):
+    def dependent_injection(self, vm: np.ndarray, f_island: ArrayLike | None = None) -> tuple:
         """Injection of the dependent loads and of the series R-L load shares per bus
         [pu, generator sign] and its derivatives: (S, dS/d|V_b| per bus (the Jacobian's
         diagonal), dS/df per bus (in the column of the bus's island))."""
@@ -151,7 +157,7 @@ class Loads(Part):
             df_bus = df_bus - self.per_bus(dfk, self.rl_bus)
         return s_bus, dv_bus, df_bus
 
-    def injection(self, vm: np.ndarray, f_island=None) -> np.ndarray:
+    def injection(self, vm: np.ndarray, f_island: ArrayLike | None = None) -> np.ndarray:
         """Injection of loads and other PQ elements per bus [pu, generator sign] at bus
         voltages ``vm`` [pu] and island frequencies ``f_island`` [Hz] (None: f_nom):
         s_const + s_i |V| + s_z |V|^2 minus the dependent loads' and the series R-L load
@@ -163,7 +169,9 @@ class Loads(Part):
             s = s - self.per_bus(self.series_rl_loads(vm, f_island), self.rl_bus)
         return s
 
-    def derivatives(self, vm: np.ndarray, f_island) -> tuple[np.ndarray, np.ndarray]:
+    def derivatives(
+        self, vm: np.ndarray, f_island: ArrayLike | None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """dS/d|V_b| per bus (the Jacobian's diagonal: s_i + 2 s_z |V| and the dependent and
         R-L loads' terms) and dS/df per bus (in the column of the bus's island) [pu]."""
         _, dv_bus, df_bus = self.dependent_injection(vm, f_island)
@@ -235,7 +243,7 @@ def _zip_loads(net, lookup, nb: int, base: float, skip: np.ndarray, z_model: str
     return out
 
 
-def build_loads(net, ppci: dict, bus_island: np.ndarray, load_z_model: str) -> Loads:
+def build_loads(net: pandapowerNet, ppci: dict, bus_island: np.ndarray, load_z_model: str) -> Loads:
     """The :class:`Loads` of a converted net (``load_z_model``: "admittance" or
     "series_rl")."""
     bus = ppci["bus"]

@@ -15,6 +15,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
+from pandapower.auxiliary import pandapowerNet
 from pandapower.pypower.idx_brch import (
     BR_B,
     BR_B_ASYM,
@@ -81,7 +83,7 @@ class Branches(Part):
     x_ratio: np.ndarray
 
 
-def build_branches(net, ppc, ppci, trafo_model: str) -> Branches:
+def build_branches(net: pandapowerNet, ppc: dict, ppci: dict, trafo_model: str) -> Branches:
     """The in-service ppci branches with what their frequency laws need."""
     branch = ppci["branch"]
     n_ppc = ppc["branch"].shape[0]
@@ -184,7 +186,7 @@ class Network(Part):
         k = np.asarray(f_island, dtype=float) / self.f_nom
         return k[self.branch_island], k[self.bus_island]
 
-    def branch_admittances(self, f_island, derivative: bool = False):
+    def branch_admittances(self, f_island: ArrayLike, derivative: bool = False) -> tuple:
         """Branch admittance vectors (Yff, Yft, Ytf, Ytt) at the island frequencies [pu].
 
         With ``derivative=True`` also returns their derivatives d/df [pu/Hz] as a second
@@ -246,7 +248,9 @@ class Network(Part):
         dY = ((dy_sf + dsh_f) / tap2, -dy_sf / np.conj(tap), -dy_st / tap, dy_st + dsh_t)
         return Y, dY
 
-    def bus_shunts(self, f_island, derivative: bool = False):
+    def bus_shunts(
+        self, f_island: ArrayLike, derivative: bool = False
+    ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
         """Bus shunt admittance [pu] at the island frequencies (and d/df [pu/Hz])."""
         _, k = self.ratios(f_island)
         y = self.gs + 1j * (self.bs_fixed + self.bs_cap * k + self.bs_ind / k)
@@ -261,18 +265,18 @@ class Network(Part):
         ) + 1j * np.bincount(self.y_inverse, weights=values.imag, minlength=self.y_nnz)
         return csr_matrix((data, self.y_indices, self.y_indptr), shape=(self.n_bus, self.n_bus))
 
-    def ybus(self, f_island) -> csr_matrix:
+    def ybus(self, f_island: ArrayLike) -> csr_matrix:
         """Y_bus at the island frequencies ``f_island`` [Hz] (csr, pu)."""
         return self._assemble(self.branch_admittances(f_island), self.bus_shunts(f_island))
 
-    def ybus_and_derivative(self, f_island) -> tuple[csr_matrix, csr_matrix]:
+    def ybus_and_derivative(self, f_island: ArrayLike) -> tuple[csr_matrix, csr_matrix]:
         """Y_bus(f) and dY_bus/df [pu/Hz]; the derivative of island k's block is taken with
         respect to f_k (islands are decoupled, so one matrix holds all of them)."""
         y_br, dy_br = self.branch_admittances(f_island, derivative=True)
         y_sh, dy_sh = self.bus_shunts(f_island, derivative=True)
         return self._assemble(y_br, y_sh), self._assemble(dy_br, dy_sh)
 
-    def branch_flows(self, V: np.ndarray, f_island) -> tuple[np.ndarray, np.ndarray]:
+    def branch_flows(self, V: np.ndarray, f_island: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Complex power [pu] entering each branch at its from and to end."""
         yff, yft, ytf, ytt = self.branch_admittances(f_island)
         br = self.branches
@@ -281,7 +285,12 @@ class Network(Part):
 
 
 def build_network(
-    net, ppc, ppci, trafo_model: str, bus_island: np.ndarray, br: Branches | None = None
+    net: pandapowerNet,
+    ppc: dict,
+    ppci: dict,
+    trafo_model: str,
+    bus_island: np.ndarray,
+    br: Branches | None = None,
 ) -> Network:
     """The :class:`Network` of a converted net (``bus_island`` from the topology; ``br``:
     the branches when already built)."""

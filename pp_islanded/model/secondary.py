@@ -13,6 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from pp_islanded.model.balance import Law, solve_clipped_sum
 from pp_islanded.model.frozen import Part
@@ -39,11 +40,11 @@ class Secondary(Part):
     p_ref0: np.ndarray
     any: bool
 
-    def signal(self, s_island) -> np.ndarray:
+    def signal(self, s_island: ArrayLike) -> np.ndarray:
         """The signals s_k [pu] that apply: 0 outside :attr:`island`."""
         return np.where(self.island, np.asarray(s_island, dtype=float), 0.0)
 
-    def shifted_p_ref(self, units: Units, s_island) -> np.ndarray:
+    def shifted_p_ref(self, units: Units, s_island: ArrayLike) -> np.ndarray:
         """p_ref0_d + alpha_d s_k [pu] of each unit for the signals ``s_island``."""
         s = self.signal(s_island)
         return self.p_ref0 + self.alpha * s[units.island] if len(s) else self.p_ref0
@@ -90,7 +91,11 @@ class Secondary(Part):
 
 
 def build_secondary(
-    units: Units, grid: np.ndarray, base_mva: float, f_target=None, participation=None
+    units: Units,
+    grid: np.ndarray,
+    base_mva: float,
+    f_target: ArrayLike | None = None,
+    participation: ArrayLike | None = None,
 ) -> Secondary:
     """The :class:`Secondary` configuration; ``f_target`` [Hz] per island (None or NaN:
     off), ``participation`` per unit (NaN: 1/mp_hz_per_mw). Checks the targets against the

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
+from pandapower.auxiliary import pandapowerNet
 from pandapower.pypower.idx_bus import BUS_TYPE, PV, REF, VA, VM
 from pandapower.pypower.idx_gen import GEN_BUS, GEN_STATUS, PG, QMAX, QMIN, VG
 
@@ -123,7 +124,9 @@ def _gens(ppci: dict, bus_island: np.ndarray, slack_bus: np.ndarray, base: float
     }
 
 
-def build_topology(net, ppci: dict, f_bus: np.ndarray, t_bus: np.ndarray, d_bus) -> Topology:
+def build_topology(
+    net: pandapowerNet, ppci: dict, f_bus: np.ndarray, t_bus: np.ndarray, d_bus: np.ndarray
+) -> Topology:
     """The :class:`Topology` of a converted net; ``d_bus``: the droop units' ppci buses."""
     bus = ppci["bus"]
     nb = bus.shape[0]

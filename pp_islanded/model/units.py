@@ -12,6 +12,11 @@ own bus), so |V_b| is the internal |E| (:mod:`pp_islanded.virtual_impedance`).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from pp_islanded.model.topology import Topology
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -129,7 +134,11 @@ class Units(Part):
     virtual: VirtualImpedances | None = None
 
     def droop_pq(
-        self, vm: np.ndarray, f_island: np.ndarray, p_fix=None, q_fix=None
+        self,
+        vm: np.ndarray,
+        f_island: np.ndarray,
+        p_fix: np.ndarray | None = None,
+        q_fix: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """P and Q [pu] of each droop unit from its droop laws.
 
@@ -182,7 +191,9 @@ class Units(Part):
             np.where(on_hi, dcap, 0.0),
         )
 
-    def apply_states(self, p_law, q_law, p_state, q_state):
+    def apply_states(
+        self, p_law: np.ndarray, q_law: np.ndarray, p_state: np.ndarray, q_state: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Injections for a given active set: P, Q at the limit the state names, else on
         the law; also d Q/d P of the units whose Q is held at the rating's circle."""
         lim = self.limits
@@ -197,7 +208,12 @@ class Units(Part):
         return p, q, dq_dp
 
     def limit_droop(
-        self, p_law: np.ndarray, q_law: np.ndarray, p_state=None, q_state=None, tol: float = 0.0
+        self,
+        p_law: np.ndarray,
+        q_law: np.ndarray,
+        p_state: np.ndarray | None = None,
+        q_state: np.ndarray | None = None,
+        tol: float = 0.0,
     ) -> DroopState:
         """The limit rule of the droop units, given their law values ``p_law``, ``q_law``
         [pu] (:meth:`droop_pq`); the one place both algorithms take it from.
@@ -241,11 +257,11 @@ class Units(Part):
         self,
         vm: np.ndarray,
         f_island: np.ndarray,
-        p_state=None,
-        q_state=None,
-        p_fix=None,
-        q_fix=None,
-    ):
+        p_state: np.ndarray | None = None,
+        q_state: np.ndarray | None = None,
+        p_fix: np.ndarray | None = None,
+        q_fix: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, ...]:
         """P, Q [pu] of each unit for a fixed active set and their derivatives.
 
         ``p_state``/``q_state`` None: the active set of :meth:`limit_droop` at (vm, f).
@@ -271,7 +287,7 @@ class Units(Part):
 def build_units(
     droop: pd.DataFrame,
     bus_lookup: np.ndarray,
-    topology,
+    topology: Topology,
     base_mva: float,
     virtual: VirtualImpedances | None,
 ) -> Units:

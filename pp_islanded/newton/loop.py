@@ -4,6 +4,7 @@ tolerance, the iteration limit is reached or the step fails (sparse LU, ``spsolv
 from __future__ import annotations
 
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -64,7 +65,7 @@ def newton_pass(
     *,
     tolerance_mva: float,
     max_iteration: int,
-    dsbus_dv,
+    dsbus_dv: Callable,
 ) -> tuple[bool, str]:
     """Newton iterations for the current active set; returns (converged, message)."""
     pr.passes += 1

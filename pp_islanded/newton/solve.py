@@ -27,7 +27,9 @@ def _dsbus_dv(use_numba: bool):
     return dSbus_dV
 
 
-def start_state(base: IslandModel, slots: Unknowns, init: str, start, tol: float) -> NewtonState:
+def start_state(
+    base: IslandModel, slots: Unknowns, init: str, start: dict | None, tol: float
+) -> NewtonState:
     """The first iterate and active set: the secondary signals of the lossless balance, the
     initial voltages and frequencies, the limit rule there (an island left without a unit
     on its P law starts with all its units on their laws) and the gens' P, Q residuals."""

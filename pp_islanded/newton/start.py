@@ -7,6 +7,7 @@ import warnings
 import numpy as np
 from pandapower.pypower.idx_brch import BR_X
 from pandapower.pypower.makeBdc import makeBdc
+from scipy.sparse import csr_matrix
 from scipy.sparse.linalg import MatrixRankWarning, spsolve
 
 from pp_islanded.model import IslandModel
@@ -19,13 +20,13 @@ def mismatch(
     model: IslandModel,
     V: np.ndarray,
     f_island: np.ndarray,
-    Ybus=None,
-    p_state=None,
-    q_state=None,
-    p_fix=None,
-    q_fix=None,
-    s_gen=None,
-):
+    Ybus: csr_matrix | None = None,
+    p_state: np.ndarray | None = None,
+    q_state: np.ndarray | None = None,
+    p_fix: np.ndarray | None = None,
+    q_fix: np.ndarray | None = None,
+    s_gen: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Complex bus mismatch F [pu] and the droop units' (P, Q) [pu] at (V, f).
 
     The units inject per the active set ``p_state``, ``q_state``; None: the limit rule at
@@ -37,7 +38,9 @@ def mismatch(
     return model.bus_residual(V, f_island, p_d, q_d, Ybus, s_gen), p_d, q_d
 
 
-def initial_state(model: IslandModel, init: str, start: dict | None = None):
+def initial_state(
+    model: IslandModel, init: str, start: dict | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(vm, va [rad], f_island [Hz], p_fix [pu]) to start from.
 
     ``p_fix``: the isochronous units' P of the lossless balance
@@ -79,7 +82,10 @@ def initial_state(model: IslandModel, init: str, start: dict | None = None):
 
 
 def dc_angles(
-    model: IslandModel, f_island: np.ndarray, with_load: bool = True, p_fix=None
+    model: IslandModel,
+    f_island: np.ndarray,
+    with_load: bool = True,
+    p_fix: np.ndarray | None = None,
 ) -> np.ndarray:
     """Voltage angles [rad] of a DC power flow at the droop units' lossless dispatch.
 

@@ -17,6 +17,7 @@ another unknown instead (the pattern of pandapipes' named slots):
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -131,7 +132,15 @@ class Unknowns:
         return out
 
     # ------------------------------------------------------------------ the Jacobian
-    def jacobian(self, st: NewtonState, V, Ybus, dY, inj, dsbus_dv) -> csr_matrix:
+    def jacobian(
+        self,
+        st: NewtonState,
+        V: np.ndarray,
+        Ybus: csr_matrix,
+        dY: csr_matrix,
+        inj: tuple,
+        dsbus_dv: Callable,
+    ) -> csr_matrix:
         """The Jacobian [d(P, Q) / d slots] at the state; ``inj``: the droop injection's
         (p, q, dP/df, dQ/d|V|, dQ/df, dQ/dP) (:meth:`IslandModel.droop_injection`)."""
         model = st.model

@@ -50,7 +50,11 @@ def check_voltage_holding(
 
 
 def check_secondary_targets(
-    index: np.ndarray, f_ref: np.ndarray, island_iso: np.ndarray, grid: np.ndarray, target
+    index: np.ndarray,
+    f_ref: np.ndarray,
+    island_iso: np.ndarray,
+    grid: np.ndarray,
+    target: np.ndarray,
 ) -> None:
     """A secondary target (``target`` [Hz] per island, NaN: off) in an island whose
     isochronous unit holds another frequency is refused (column ``f_ref_hz``)."""

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
+from pandapower.auxiliary import pandapowerNet
 
 from pp_islanded.create import (
     DROOP_COLUMNS,
@@ -38,7 +39,7 @@ _UNSUPPORTED = (
 )
 
 
-def validate_net(net) -> pd.DataFrame:
+def validate_net(net: pandapowerNet) -> pd.DataFrame:
     """Check the net for an islanded power flow.
 
     Returns:
