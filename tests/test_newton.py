@@ -166,3 +166,23 @@ def test_results_tables_mean_what_pandapower_means(meshed):
         abs=1e-12,
     )
     assert len(sgen_net.res_bus) == 0
+
+
+def test_the_slot_map_names_every_unknown():
+    """The isochronous unit's P takes its island's f slot, the nq = 0 unit's Q its bus's
+    |V| slot; one slot per angle (all but the reference), |V| and f."""
+    from pp_islanded.newton.solve import start_state
+    from pp_islanded.newton.unknowns import Unknowns
+
+    net = ppi.networks.cigre_lv_residential_island()
+    net.droop.loc[2, "mp_hz_per_mw"] = 0.0
+    net.droop.loc[4, "nq_pu_per_mvar"] = 0.0
+    model = ppi.build_model(net)
+    slots = Unknowns(model)
+    names = slots.names(start_state(model, slots, "auto", None, 1e-10))
+    nb = model.n_bus
+    assert len(names) == (nb - 1) + nb + 1
+    assert names[-1] == "P_droop[2]"
+    held = model.units.bus[4]
+    assert names[(nb - 1) + held] == "Q_droop[4]"
+    assert sum(n.startswith("va[") for n in names) == nb - 1

@@ -131,6 +131,36 @@ class Unknowns:
         out[top.slack_bus] += st.p_slack + 1j * st.q_gen[top.slack_bus]
         return out
 
+    def names(self, st: NewtonState) -> list[str]:
+        """What each slot of the step means at the state ``st`` (the Jacobian's column
+        order): ``va[bus b]``, ``vm[bus b]``, ``f[k]`` or the unknown that took the slot,
+        ``P_slack[bus b]``, ``Q_droop[row]``, ``Q_slack[bus b]``, ``Q_gen[bus b]``,
+        ``P_droop[row]``, ``s[k]`` (buses in ppci order, rows of ``net.droop``)."""
+        top, units = st.model.topology, st.model.units
+        extra = set(self.extra_col.tolist())
+        out = [
+            f"P_slack[bus {b}]" if j in extra else f"va[bus {b}]" for j, b in enumerate(self.pvpq)
+        ]
+        vfix = {int(units.bus[u]): units.index[u] for u in self.vfix_u if st.q_state[u] == 0}
+        slack = set(top.slack_bus.tolist())
+        for b in range(self.nb):
+            if not st.hold_bus[b]:
+                out.append(f"vm[bus {b}]")
+            elif b in vfix:
+                out.append(f"Q_droop[{vfix[b]}]")
+            else:
+                out.append(f"Q_slack[bus {b}]" if b in slack else f"Q_gen[bus {b}]")
+        for k in range(self.ni):
+            if not st.hold_isl[k]:
+                out.append(f"f[{k}]")
+            elif top.grid[k]:
+                out.append(f"P_slack[bus {top.ref_bus[k]}]")
+            elif st.sec_hold[k]:
+                out.append(f"s[{k}]")
+            else:
+                out.append(f"P_droop[{units.index[units.island_iso[k]]}]")
+        return out
+
     # ------------------------------------------------------------------ the Jacobian
     def jacobian(
         self,

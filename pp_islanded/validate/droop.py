@@ -275,7 +275,7 @@ def validate_participation(active: pd.DataFrame) -> np.ndarray:
 
     Missing column or NaN: the default weight 1/mp. Refused: non-numeric values, booleans,
     +-inf and negative values. (An island with secondary control in which no unit
-    participates is refused by :meth:`pp_islanded.model.IslandModel.configure_secondary`,
+    participates is refused by :func:`pp_islanded.validate.islands.check_participation`,
     which knows the islands.)
 
     Returns:
