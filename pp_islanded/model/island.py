@@ -14,7 +14,6 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -44,7 +43,7 @@ class IslandModel:
         topology, network, loads, units, secondary: the parts (see the module docstring).
     """
 
-    net: Any
+    net: pandapowerNet
     ppc: dict
     ppci: dict
     base_mva: float
