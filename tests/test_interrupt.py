@@ -14,7 +14,7 @@ from conftest import input_tables_json, meshed_mv_lv_net, two_island_net
 
 import pp_islanded as ppi
 import pp_islanded.nested
-import pp_islanded.newton
+import pp_islanded.newton.loop
 
 NETS = {"meshed": meshed_mv_lv_net, "two_islands": two_island_net}
 #: (net, algorithm) cases; nested on the meshed net takes ~8 s a call, so it runs only in
@@ -86,9 +86,10 @@ def test_keyboard_interrupt_in_nested_inner_power_flow(name, monkeypatch):
 
 @pytest.mark.parametrize("name", list(NETS))
 def test_keyboard_interrupt_in_newton_loop(name, monkeypatch):
-    # spsolve call 1: the DC start angles; call 2: the second Newton step's linear solve
+    # the Newton loop's spsolve (the DC start has its own, in newton.start): call 1 is the
+    # first Newton step's linear solve
     make = NETS[name]
-    check_interrupted(make(), make, "newton", monkeypatch, pp_islanded.newton, "spsolve", 2)
+    check_interrupted(make(), make, "newton", monkeypatch, pp_islanded.newton.loop, "spsolve", 1)
 
 
 @pytest.mark.parametrize(("name", "algorithm"), CASES)
