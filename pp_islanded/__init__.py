@@ -8,6 +8,9 @@ net.res_island.f_hz, net.res_droop, net.res_bus
 
 from importlib import metadata as _metadata
 
+import pandas as pd
+from pandapower.auxiliary import pandapowerNet
+
 from pp_islanded import networks, plotting
 from pp_islanded.batch import profiles_from_controllers, run_batch
 from pp_islanded.create import (
@@ -19,7 +22,7 @@ from pp_islanded.create import (
     droop_gains_from_limits,
 )
 from pp_islanded.exceptions import DroopInputError, IslandedNotConverged, IslandInfeasible
-from pp_islanded.run import default_options, runpp_droop
+from pp_islanded.run import build_model, default_options, runpp_droop
 
 try:
     __version__ = _metadata.version("pp_islanded")
@@ -27,7 +30,7 @@ except _metadata.PackageNotFoundError:  # pragma: no cover - run from a source t
     __version__ = "0+unknown"
 
 
-def convergence_history(net):
+def convergence_history(net: pandapowerNet) -> pd.DataFrame:
     """The iteration history of the last :func:`runpp_droop` call (``net.res_droop_history``).
 
     One row per Newton iteration (``newton``) or per inner power flow (``nested``); columns
@@ -42,6 +45,7 @@ __all__ = [
     "DroopInputError",
     "IslandInfeasible",
     "IslandedNotConverged",
+    "build_model",
     "convergence_history",
     "create_droop",
     "create_droop_from_limits",
