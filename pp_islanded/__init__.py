@@ -9,6 +9,7 @@ net.res_island.f_hz, net.res_droop, net.res_bus
 from importlib import metadata as _metadata
 
 from pp_islanded import networks, plotting
+from pp_islanded.convert import convert_to_droop
 from pp_islanded.create import (
     create_droop,
     create_droop_from_limits,
@@ -42,6 +43,7 @@ __all__ = [
     "IslandInfeasible",
     "IslandedNotConverged",
     "convergence_history",
+    "convert_to_droop",
     "create_droop",
     "create_droop_from_limits",
     "create_droops",

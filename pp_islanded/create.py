@@ -49,6 +49,8 @@ DROOP_COLUMNS: dict[str, str] = {
     "r_virtual_ohm": "float64",
     "x_virtual_ohm": "float64",
     "participation": "float64",
+    "element": "object",
+    "element_index": "Int64",
 }
 
 #: Optional limit columns of ``net.droop`` (NaN = no limit). Nets saved before they existed
@@ -64,6 +66,10 @@ VIRTUAL_IMPEDANCE_COLUMNS: tuple[str, ...] = ("r_virtual_ohm", "x_virtual_ohm")
 #: unit does not take part; see ``runpp_droop(secondary="frequency")``). Nets saved before
 #: it existed lack it; it is then read as NaN.
 SECONDARY_COLUMNS: tuple[str, ...] = ("participation",)
+#: Optional origin columns of ``net.droop``: the pandapower element a unit was converted
+#: from (``element``: "sgen", "gen", "storage" or "ext_grid"; ``element_index``: its row;
+#: None/<NA> for units created directly; see :func:`pp_islanded.convert_to_droop`).
+ORIGIN_COLUMNS: tuple[str, ...] = ("element", "element_index")
 
 
 def empty_droop_table() -> pd.DataFrame:
@@ -110,16 +116,11 @@ def create_droops(
     Returns:
         The indices of the new rows (numpy int64 array).
     """
+    from pp_islanded.validate import validate_droop_rows  # validate imports this module
+
     buses = np.atleast_1d(np.asarray(buses))
     n = len(buses)
-    table = ensure_droop_table(net)
-    if not np.issubdtype(buses.dtype, np.integer):
-        raise input_error("droop", None, "bus", f"bus references must be integers, got {buses!r}")
-    missing = ~np.isin(buses, net.bus.index.values)
-    if missing.any():
-        raise input_error(
-            "droop", None, "bus", f"bus {buses[missing].tolist()} does not exist in net.bus"
-        )
+    table = net["droop"] if isinstance(net.get("droop"), pd.DataFrame) else empty_droop_table()
     if index is None:
         start = int(table.index.max()) + 1 if len(table) else 0
         index = np.arange(start, start + n, dtype=np.int64)
@@ -166,6 +167,7 @@ def create_droops(
         if len(values) != n:
             raise ValueError(f"'{key}' has {len(values)} values for {n} droop units")
     new = pd.DataFrame(entries, index=pd.Index(index))
+    validate_droop_rows(net, new)  # the solve's rules, before anything is written
     dtypes = {c: d for c, d in DROOP_COLUMNS.items() if c in new.columns}
     new = new.astype(dtypes)
     combined = new if len(table) == 0 else pd.concat([table, new], sort=False)
@@ -382,25 +384,28 @@ def create_load_dependencies(
     Returns:
         The indices of the new rows.
     """
-    loads = np.atleast_1d(np.asarray(loads, dtype=np.int64))
+    from pp_islanded.validate import validate_load_dependency_table
+
+    loads = np.atleast_1d(np.asarray(loads))
     n = len(loads)
-    if "load_dependency" not in net or not isinstance(net["load_dependency"], pd.DataFrame):
-        net["load_dependency"] = empty_load_dependency_table()
-    table = net["load_dependency"]
+    table = net.get("load_dependency")
+    if not isinstance(table, pd.DataFrame):
+        table = empty_load_dependency_table()
     if index is None:
         start = int(table.index.max()) + 1 if len(table) else 0
         index = np.arange(start, start + n, dtype=np.int64)
     index = np.atleast_1d(np.asarray(index, dtype=np.int64))
     entries = {
-        "load": loads.astype("uint32"),
-        "vm_exponent_p": np.broadcast_to(np.asarray(vm_exponent_p, dtype=float), n),
-        "vm_exponent_q": np.broadcast_to(np.asarray(vm_exponent_q, dtype=float), n),
-        "kpf": np.broadcast_to(np.asarray(kpf, dtype=float), n),
-        "kqf": np.broadcast_to(np.asarray(kqf, dtype=float), n),
+        "load": loads,
+        "vm_exponent_p": np.broadcast_to(np.asarray(vm_exponent_p), n),
+        "vm_exponent_q": np.broadcast_to(np.asarray(vm_exponent_q), n),
+        "kpf": np.broadcast_to(np.asarray(kpf), n),
+        "kqf": np.broadcast_to(np.asarray(kqf), n),
         "in_service": np.broadcast_to(np.asarray(in_service, dtype=bool), n),
     }
     new = pd.DataFrame(entries, index=pd.Index(index))
     out = pd.concat([table, new]) if len(table) else new
+    validate_load_dependency_table(out, net.load.index)  # the solve's rules, before writing
     net["load_dependency"] = out.astype(LOAD_DEPENDENCY_COLUMNS)
     return index
 

@@ -2,8 +2,37 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 from pandapower.auxiliary import LoadflowNotConverged
+
+#: numpy >= 2 scalar reprs (``np.float64(-0.4)``, ``np.int64(22)``, ``np.True_``,
+#: ``np.str_('a')``) inside a message, and what they read as in plain Python.
+_NUMPY_REPR = re.compile(
+    r"np\.(?:float|int|uint|complex|bool|str|bytes)\w*\(((?:[^()]|\([^()]*\))*)\)"
+)
+_NUMPY_BOOL = re.compile(r"np\.(True|False)_")
+
+
+def plain(value):
+    """``value`` with numpy scalars, arrays and containers of them as plain Python (float,
+    int, bool, str, list), so that ``repr``/f-strings show ``-0.4`` and ``[22, 23]``."""
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (list, tuple)):
+        return type(value)(plain(v) for v in value)
+    if isinstance(value, dict):
+        return {plain(k): plain(v) for k, v in value.items()}
+    return value
+
+
+def plain_text(message: str) -> str:
+    """``message`` with numpy scalar reprs written as plain numbers: ``np.float64(-0.4)``
+    -> ``-0.4``, ``[np.int64(22), np.int64(23)]`` -> ``[22, 23]``, ``np.True_`` -> ``True``."""
+    return _NUMPY_BOOL.sub(r"\1", _NUMPY_REPR.sub(r"\1", message))
 
 
 class DroopInputError(ValueError):
@@ -19,18 +48,15 @@ class DroopInputError(ValueError):
     """
 
     def __init__(self, message: str, table: str | None = None, row=None, column: str | None = None):
-        super().__init__(message)
+        super().__init__(plain_text(str(message)))
         self.table = table
-        self.row = row
+        self.row = plain(row)
         self.column = column
 
 
 def input_error(table: str, row, column: str | None, problem: str) -> DroopInputError:
     """Build a :class:`DroopInputError` whose message names table, row and column."""
-    if isinstance(row, np.generic):
-        row = row.item()
-    elif isinstance(row, list):
-        row = [r.item() if isinstance(r, np.generic) else r for r in row]
+    row = plain(row)
     where = f"net.{table}"
     if row is not None:
         where += f" row {row!r}"
@@ -65,7 +91,7 @@ class IslandedNotConverged(LoadflowNotConverged):
         f_hz=None,
         hint: str = "",
     ):
-        full = message
+        full = plain_text(str(message))
         if hint:
             full += f" Hint: {hint}"
         super().__init__(full)

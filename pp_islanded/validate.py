@@ -14,6 +14,7 @@ import pandas as pd
 from pp_islanded.create import (
     DROOP_COLUMNS,
     LIMIT_COLUMNS,
+    ORIGIN_COLUMNS,
     SECONDARY_COLUMNS,
     VIRTUAL_IMPEDANCE_COLUMNS,
     empty_droop_table,
@@ -134,6 +135,7 @@ def validate_net(net) -> pd.DataFrame:
             and column not in LIMIT_COLUMNS
             and column not in VIRTUAL_IMPEDANCE_COLUMNS
             and column not in SECONDARY_COLUMNS
+            and column not in ORIGIN_COLUMNS
         ):
             raise input_error(
                 "droop",
@@ -152,31 +154,9 @@ def validate_net(net) -> pd.DataFrame:
         row = bus.index[bad_vn][0]
         raise input_error("bus", row, "vn_kv", f"must be > 0 kV, got {bus.vn_kv.at[row]!r}")
 
-    in_service = droop.in_service
-    flags = in_service.map(lambda v: isinstance(v, (bool, np.bool_))).values.astype(bool)
-    if not flags.all():
-        row = droop.index[~flags][0]
-        raise input_error(
-            "droop", row, "in_service", f"must be True or False, got {in_service.at[row]!r}"
-        )
-    active = droop[in_service.values.astype(bool)]
-
-    raw_bus = active.bus
-    bus_num = pd.to_numeric(raw_bus, errors="coerce").astype(float)
-    is_bool = raw_bus.map(lambda v: isinstance(v, (bool, np.bool_))).values.astype(bool)
-    bad = is_bool | ~np.isfinite(bus_num.values) | (bus_num.values % 1 != 0)
-    if bad.any():
-        row = active.index[bad][0]
-        raise input_error(
-            "droop", row, "bus", f"must be an integer bus index, got {raw_bus.at[row]!r}"
-        )
-    bus_int = bus_num.values.astype(np.int64)
-    exists = np.isin(bus_int, bus.index.values)
-    if not exists.all():
-        row = active.index[~exists][0]
-        raise input_error(
-            "droop", row, "bus", f"bus {bus_int[~exists][0]} does not exist in net.bus"
-        )
+    _validate_in_service(droop)
+    active = droop[droop.in_service.values.astype(bool)]
+    bus_int = _validate_droop_bus(active, bus)
     bus_on = bus.in_service.reindex(bus_int).values.astype(bool)
     if not bus_on.all():
         row = active.index[~bus_on][0]
@@ -186,58 +166,9 @@ def validate_net(net) -> pd.DataFrame:
             "bus",
             f"bus {bus_int[~bus_on][0]} is out of service (take the unit out of service too)",
         )
-
-    numeric = {}
-    for column in NUMERIC_DROOP_COLUMNS:
-        raw = active[column]
-        values = pd.to_numeric(raw, errors="coerce").astype(float).values
-        is_bool = (
-            raw.map(lambda v: isinstance(v, (bool, np.bool_))).values.astype(bool)
-            if raw.dtype == object
-            else np.zeros(len(raw), dtype=bool)
-        )
-        bad = is_bool | ~np.isfinite(values)
-        if bad.any():
-            row = active.index[bad][0]
-            raise input_error("droop", row, column, f"must be a finite number, got {raw.at[row]!r}")
-        numeric[column] = values
-    for column in ("mp_hz_per_mw", "nq_pu_per_mvar"):
-        bad = numeric[column] < 0
-        if bad.any():
-            row = active.index[bad][0]
-            raise input_error(
-                "droop",
-                row,
-                column,
-                f"droop gain must be >= 0 (0: the unit "
-                f"holds f_ref_hz / vm_ref_pu), got "
-                f"{numeric[column][bad][0]!r}",
-            )
+    numeric = _validate_droop_values(active, float(net.f_hz))
     virtual = _validate_virtual_impedance(active)
     _validate_voltage_holding(active, bus_int, numeric, virtual)
-    f_lo, f_hi = F_REF_BAND[0] * net.f_hz, F_REF_BAND[1] * net.f_hz
-    bad = (numeric["f_ref_hz"] < f_lo) | (numeric["f_ref_hz"] > f_hi)
-    if bad.any():
-        row = active.index[bad][0]
-        raise input_error(
-            "droop",
-            row,
-            "f_ref_hz",
-            f"{numeric['f_ref_hz'][bad][0]!r} Hz is outside the plausible band "
-            f"[{f_lo:g}, {f_hi:g}] Hz ({F_REF_BAND[0]:g}..{F_REF_BAND[1]:g} x "
-            "net.f_hz)",
-        )
-    vm = numeric["vm_ref_pu"]
-    bad = (vm < VM_REF_BAND[0]) | (vm > VM_REF_BAND[1])
-    if bad.any():
-        row = active.index[bad][0]
-        raise input_error(
-            "droop",
-            row,
-            "vm_ref_pu",
-            f"{vm[bad][0]!r} pu is outside the plausible band "
-            f"[{VM_REF_BAND[0]:g}, {VM_REF_BAND[1]:g}] pu (a value in kV?)",
-        )
 
     limits = _validate_limits(active)
     participation = _validate_participation(active)
@@ -273,6 +204,120 @@ def validate_net(net) -> pd.DataFrame:
         out[column] = values
     out["participation"] = participation
     return out
+
+
+def validate_droop_rows(net, rows: pd.DataFrame) -> None:
+    """Check droop rows before :func:`~pp_islanded.create.create_droops` adds them, with
+    the rules and messages of :func:`validate_net` (one row's values: ``in_service``, the
+    bus reference, the numeric columns, gains, set-point bands, virtual impedance, limits,
+    participation). Out-of-service rows are checked too: a mistake is refused where it is
+    made. Rules that need the whole net (a bus out of service, two voltage-holding units at
+    one bus, the islands) stay with the solve.
+
+    Raises:
+        DroopInputError: naming ``droop``, the row and the column.
+    """
+    _validate_in_service(rows)
+    _validate_droop_bus(rows, net.bus)
+    _validate_droop_values(rows, float(net.f_hz))
+    _validate_virtual_impedance(rows)
+    _validate_limits(rows)
+    _validate_participation(rows)
+
+
+def _validate_in_service(droop: pd.DataFrame) -> None:
+    """``in_service`` of every droop row is True or False."""
+    in_service = droop.in_service
+    flags = in_service.map(lambda v: isinstance(v, (bool, np.bool_))).values.astype(bool)
+    if not flags.all():
+        row = droop.index[~flags][0]
+        raise input_error(
+            "droop", row, "in_service", f"must be True or False, got {in_service.at[row]!r}"
+        )
+
+
+def _validate_droop_bus(active: pd.DataFrame, bus: pd.DataFrame) -> np.ndarray:
+    """The droop rows' ``bus``: integer indices of existing buses.
+
+    Returns:
+        The bus indices (int64).
+    """
+    raw_bus = active.bus
+    bus_num = pd.to_numeric(raw_bus, errors="coerce").astype(float)
+    is_bool = raw_bus.map(lambda v: isinstance(v, (bool, np.bool_))).values.astype(bool)
+    bad = is_bool | ~np.isfinite(bus_num.values) | (bus_num.values % 1 != 0)
+    if bad.any():
+        row = active.index[bad][0]
+        raise input_error(
+            "droop", row, "bus", f"must be an integer bus index, got {raw_bus.at[row]!r}"
+        )
+    bus_int = bus_num.values.astype(np.int64)
+    exists = np.isin(bus_int, bus.index.values)
+    if not exists.all():
+        row = active.index[~exists][0]
+        raise input_error(
+            "droop", row, "bus", f"bus {bus_int[~exists][0]} does not exist in net.bus"
+        )
+    return bus_int
+
+
+def _validate_droop_values(active: pd.DataFrame, f_hz: float) -> dict[str, np.ndarray]:
+    """The numeric droop columns: finite numbers, gains >= 0, ``f_ref_hz`` within
+    :data:`F_REF_BAND` times ``f_hz`` [Hz], ``vm_ref_pu`` within :data:`VM_REF_BAND`.
+
+    Returns:
+        {column: values as float} for :data:`NUMERIC_DROOP_COLUMNS`.
+    """
+    numeric = {}
+    for column in NUMERIC_DROOP_COLUMNS:
+        raw = active[column]
+        values = pd.to_numeric(raw, errors="coerce").astype(float).values
+        is_bool = (
+            raw.map(lambda v: isinstance(v, (bool, np.bool_))).values.astype(bool)
+            if raw.dtype == object
+            else np.zeros(len(raw), dtype=bool)
+        )
+        bad = is_bool | ~np.isfinite(values)
+        if bad.any():
+            row = active.index[bad][0]
+            raise input_error("droop", row, column, f"must be a finite number, got {raw.at[row]!r}")
+        numeric[column] = values
+    for column in ("mp_hz_per_mw", "nq_pu_per_mvar"):
+        bad = numeric[column] < 0
+        if bad.any():
+            row = active.index[bad][0]
+            raise input_error(
+                "droop",
+                row,
+                column,
+                f"droop gain must be >= 0 (0: the unit "
+                f"holds f_ref_hz / vm_ref_pu), got "
+                f"{numeric[column][bad][0]!r}",
+            )
+    f_lo, f_hi = F_REF_BAND[0] * f_hz, F_REF_BAND[1] * f_hz
+    bad = (numeric["f_ref_hz"] < f_lo) | (numeric["f_ref_hz"] > f_hi)
+    if bad.any():
+        row = active.index[bad][0]
+        raise input_error(
+            "droop",
+            row,
+            "f_ref_hz",
+            f"{numeric['f_ref_hz'][bad][0]!r} Hz is outside the plausible band "
+            f"[{f_lo:g}, {f_hi:g}] Hz ({F_REF_BAND[0]:g}..{F_REF_BAND[1]:g} x "
+            "net.f_hz)",
+        )
+    vm = numeric["vm_ref_pu"]
+    bad = (vm < VM_REF_BAND[0]) | (vm > VM_REF_BAND[1])
+    if bad.any():
+        row = active.index[bad][0]
+        raise input_error(
+            "droop",
+            row,
+            "vm_ref_pu",
+            f"{vm[bad][0]!r} pu is outside the plausible band "
+            f"[{VM_REF_BAND[0]:g}, {VM_REF_BAND[1]:g}] pu (a value in kV?)",
+        )
+    return numeric
 
 
 def _validate_voltage_holding(
@@ -556,6 +601,13 @@ def _validate_load_dependency(net) -> None:
     table = net.get("load_dependency")
     if not isinstance(table, pd.DataFrame) or not len(table):
         return
+    validate_load_dependency_table(table, net.load.index)
+
+
+def validate_load_dependency_table(table: pd.DataFrame, load_index: pd.Index) -> None:
+    """The rules of ``net.load_dependency`` on a table (the net's, or the table
+    :func:`~pp_islanded.create.create_load_dependencies` is about to write) whose loads
+    must lie in ``load_index``."""
     for column in ("load", "vm_exponent_p", "vm_exponent_q", "kpf", "kqf"):
         if column not in table:
             raise input_error("load_dependency", None, column, "required column is missing")
@@ -569,7 +621,7 @@ def _validate_load_dependency(net) -> None:
             "load_dependency", row, "load", f"must be an integer load index, got {raw.at[row]!r}"
         )
     loads = as_float.astype(np.int64)
-    missing = ~np.isin(loads, net.load.index.values)
+    missing = ~np.isin(loads, np.asarray(load_index))
     if missing.any():
         i = int(np.flatnonzero(missing)[0])
         raise input_error(

@@ -202,7 +202,8 @@ def test_duplicate_droop_index(cigre):
 
 def test_load_dependency_on_missing_load(cigre):
     ppi.create_load_dependency(cigre, cigre.load.index[0], vm_exponent_p=1.0)
-    ppi.create_load_dependency(cigre, 999, vm_exponent_p=1.0, index=7)
+    ppi.create_load_dependency(cigre, cigre.load.index[1], vm_exponent_p=1.0, index=7)
+    cigre.load_dependency.loc[7, "load"] = 999  # create_load_dependency refuses it itself
     check(
         cigre,
         r"net\.load_dependency row 7, column 'load': load 999 does not exist in "
@@ -212,7 +213,8 @@ def test_load_dependency_on_missing_load(cigre):
 
 def test_load_dependency_duplicate_load(cigre):
     load = int(cigre.load.index[0])
-    ppi.create_load_dependencies(cigre, [load, load], kpf=[1.0, 2.0], index=[3, 5])
+    ppi.create_load_dependencies(cigre, cigre.load.index[:2], kpf=[1.0, 2.0], index=[3, 5])
+    cigre.load_dependency.loc[5, "load"] = load  # create_load_dependencies refuses it itself
     check(
         cigre,
         rf"net\.load_dependency row 5, column 'load': load {load} already has a "

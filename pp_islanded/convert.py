@@ -1,0 +1,187 @@
+"""Turn the generators a pandapower net already has into droop units.
+
+:func:`convert_to_droop` replaces in-service ``sgen``, ``gen``, ``storage`` or ``ext_grid``
+rows by ``net.droop`` units with the usual governor and AVR droop in percent of each
+unit's rating, takes the elements out of service and records their origin in the droop
+columns ``element`` and ``element_index``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import pandas as pd
+from pandapower.auxiliary import pandapowerNet
+
+from pp_islanded.create import create_droops
+from pp_islanded.exceptions import DroopInputError, input_error
+
+#: Elements :func:`convert_to_droop` converts.
+CONVERTIBLE = ("sgen", "gen", "storage", "ext_grid")
+
+
+def _column(tab: pd.DataFrame, name: str, default: float = np.nan) -> np.ndarray:
+    """``tab[name]`` as float (``default`` where the column is missing)."""
+    if name not in tab:
+        return np.full(len(tab), default)
+    return pd.to_numeric(tab[name], errors="coerce").astype(float).values
+
+
+def _per_element(value, n: int, name: str) -> np.ndarray:
+    """A scalar or one value per element, as a float array of length ``n``."""
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        return np.full(n, float(arr))
+    if arr.shape != (n,):
+        raise DroopInputError(f"option '{name}': {arr.size} values for {n} elements", column=name)
+    return arr
+
+
+def _rows(net: pandapowerNet, element: str, index) -> pd.DataFrame:
+    """The element rows to convert (index None: all in service at in-service buses)."""
+    if element not in CONVERTIBLE:
+        raise DroopInputError(
+            f"option 'element': {element!r} cannot be converted; choose one of {CONVERTIBLE}",
+            column="element",
+        )
+    tab = net[element]
+    if index is None:
+        live = net.bus.index[net.bus.in_service.values.astype(bool)]
+        on = tab.in_service.values.astype(bool) & np.isin(tab.bus.values, live)
+        return tab[on]
+    index = pd.Index(np.atleast_1d(np.asarray(index)))
+    missing = ~index.isin(tab.index)
+    if missing.any():
+        raise input_error(element, index[missing].tolist(), None, "no such row")
+    if index.has_duplicates:
+        raise input_error(element, index[index.duplicated()].tolist(), None, "given twice")
+    return tab.loc[index]
+
+
+def _setpoints(net: pandapowerNet, element: str, rows: pd.DataFrame):
+    """(p_mw, q_mvar) [MW, MVAr] of the elements in generator sign (scaling applied)."""
+    n = len(rows)
+    scaling = np.nan_to_num(_column(rows, "scaling", 1.0), nan=1.0)
+    if element == "ext_grid":
+        res = net.get("res_ext_grid")
+        p = np.zeros(n)
+        if isinstance(res, pd.DataFrame) and "p_mw" in res and len(res):
+            p = res.p_mw.reindex(rows.index).astype(float).values
+            p = np.nan_to_num(p, nan=0.0)
+        return p, np.zeros(n)
+    p = _column(rows, "p_mw", 0.0) * scaling
+    q = np.zeros(n) if element == "gen" else _column(rows, "q_mvar", 0.0) * scaling
+    if element == "storage":  # pandapower's storage is in load sign (charging > 0)
+        p, q = -p, -q
+    return p, q
+
+
+def _limits(element: str, rows: pd.DataFrame) -> dict[str, np.ndarray]:
+    """The droop limits [MW, MVAr, MVA] from the elements' own limit columns."""
+    p_min, p_max = _column(rows, "min_p_mw"), _column(rows, "max_p_mw")
+    q_min, q_max = _column(rows, "min_q_mvar"), _column(rows, "max_q_mvar")
+    if element == "storage":  # load sign -> generator sign
+        p_min, p_max, q_min, q_max = -p_max, -p_min, -q_max, -q_min
+    return {
+        "p_min_mw": p_min,
+        "p_max_mw": p_max,
+        "q_min_mvar": q_min,
+        "q_max_mvar": q_max,
+        "sn_mva": _column(rows, "sn_mva"),
+    }
+
+
+def convert_to_droop(
+    net: pandapowerNet,
+    element: str,
+    index: Sequence[int] | int | None = None,
+    p_droop_percent: float = 4.0,
+    q_droop_percent: float = 4.0,
+    sn_mva: float | Sequence[float] | None = None,
+    f_ref_hz: float | Sequence[float] | None = None,
+    vm_ref_pu: float | Sequence[float] | None = None,
+    limits: bool = True,
+) -> pd.Index:
+    """Replace generators of a pandapower net by droop units (``net.droop``).
+
+    Each converted element becomes one droop unit at its bus with the droop in percent of
+    its rating S [MVA]: ``mp_hz_per_mw = p_droop_percent / 100 * net.f_hz / S`` and
+    ``nq_pu_per_mvar = q_droop_percent / 100 / S`` (a 4 % droop: the unit's full rating
+    moves f by 4 % of f_nom, its voltage by 0.04 pu). The rating S is ``sn_mva`` if given,
+    else the element's ``sn_mva``, else its ``max_p_mw``, else ``|p_mw|``.
+
+    Set-points (generator sign): ``p_ref_mw`` = the element's ``p_mw * scaling`` (a storage's
+    load-sign values are negated; an ext_grid: its ``res_ext_grid.p_mw`` from a previous
+    ``pandapower.runpp``, else 0), ``q_ref_mvar`` = ``q_mvar * scaling`` (gen, ext_grid: 0),
+    ``f_ref_hz`` = ``net.f_hz`` and ``vm_ref_pu`` = the element's ``vm_pu`` (gen, ext_grid)
+    or 1.0, unless given. ``limits=True`` copies ``max_p_mw``/``min_p_mw``,
+    ``max_q_mvar``/``min_q_mvar`` (a storage's mirrored to generator sign) and the element's
+    own ``sn_mva`` into the unit's limits (NaN: none). The elements are taken out of
+    service; the droop rows name them in ``element`` and ``element_index``.
+
+    Args:
+        net: the pandapower net (changed in place).
+        element: ``"sgen"``, ``"gen"``, ``"storage"`` or ``"ext_grid"``.
+        index: the rows to convert; None: every in-service row at an in-service bus.
+        p_droop_percent: P-f droop [% of f_nom at the full rating], >= 0.
+        q_droop_percent: Q-V droop [% of 1 pu at the full rating], >= 0.
+        sn_mva: rating [MVA] for all (scalar) or each element; None: the rule above.
+        f_ref_hz: frequency [Hz] at p_ref_mw (scalar or per element); None: ``net.f_hz``.
+        vm_ref_pu: voltage [pu] at q_ref_mvar (scalar or per element); None: see above.
+        limits: copy the elements' limits into the droop units.
+
+    Returns:
+        The indices of the new ``net.droop`` rows (one per element, in the given order).
+
+    Raises:
+        DroopInputError: unknown element or row, or an element without a rating > 0 (names
+            the table, the row and ``sn_mva``); the net is then unchanged.
+    """
+    rows = _rows(net, element, index)
+    n = len(rows)
+    if n == 0:
+        return pd.Index([], dtype=np.int64)
+    p, q = _setpoints(net, element, rows)
+    if sn_mva is not None:
+        rating = _per_element(sn_mva, n, "sn_mva")
+    else:
+        rating = _column(rows, "sn_mva")
+        for fallback in (np.abs(_column(rows, "max_p_mw")), np.abs(p)):
+            usable = np.isfinite(rating) & (rating > 0)
+            rating = np.where(usable, rating, fallback)
+    bad = ~(np.isfinite(rating) & (rating > 0))
+    if bad.any():
+        row = rows.index[bad][0]
+        raise input_error(
+            element,
+            row,
+            "sn_mva",
+            f"no rating > 0 to derive the droop gains from (sn_mva, max_p_mw and |p_mw| "
+            f"give {rating[bad][0]!r}); pass sn_mva=... to convert_to_droop",
+        )
+    for name, value in (("p_droop_percent", p_droop_percent), ("q_droop_percent", q_droop_percent)):
+        if not (np.isfinite(value) and value >= 0):
+            raise DroopInputError(f"option '{name}': must be >= 0 %, got {value!r}", column=name)
+    f_nom = float(net.f_hz)
+    if vm_ref_pu is None:
+        vm = _column(rows, "vm_pu", 1.0) if element in ("gen", "ext_grid") else np.ones(n)
+    else:
+        vm = _per_element(vm_ref_pu, n, "vm_ref_pu")
+    extra = _limits(element, rows) if limits else {}
+    new = create_droops(
+        net,
+        rows.bus.values.astype(np.int64),
+        p_droop_percent / 100.0 * f_nom / rating,
+        q_droop_percent / 100.0 / rating,
+        p_ref_mw=p,
+        q_ref_mvar=q,
+        f_ref_hz=f_nom if f_ref_hz is None else _per_element(f_ref_hz, n, "f_ref_hz"),
+        vm_ref_pu=vm,
+        name=rows.name.values if "name" in rows else None,
+        element=np.full(n, element, dtype=object),
+        element_index=rows.index.values.astype(np.int64),
+        **extra,
+    )
+    net[element].loc[rows.index, "in_service"] = False
+    return pd.Index(new)
