@@ -138,6 +138,9 @@ def convert_to_droop(
         DroopInputError: unknown element or row, or an element without a rating > 0 (names
             the table, the row and ``sn_mva``); the net is then unchanged.
     """
+    for name, value in (("p_droop_percent", p_droop_percent), ("q_droop_percent", q_droop_percent)):
+        if not (np.isfinite(value) and value >= 0):
+            raise DroopInputError(f"option '{name}': must be >= 0 %, got {value!r}", column=name)
     rows = _rows(net, element, index)
     n = len(rows)
     if n == 0:
@@ -160,9 +163,6 @@ def convert_to_droop(
             f"no rating > 0 to derive the droop gains from (sn_mva, max_p_mw and |p_mw| "
             f"give {rating[bad][0]!r}); pass sn_mva=... to convert_to_droop",
         )
-    for name, value in (("p_droop_percent", p_droop_percent), ("q_droop_percent", q_droop_percent)):
-        if not (np.isfinite(value) and value >= 0):
-            raise DroopInputError(f"option '{name}': must be >= 0 %, got {value!r}", column=name)
     f_nom = float(net.f_hz)
     if vm_ref_pu is None:
         vm = _column(rows, "vm_pu", 1.0) if element in ("gen", "ext_grid") else np.ones(n)
