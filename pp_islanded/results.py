@@ -19,7 +19,9 @@ from pandapower.pypower.pfsoln import _update_p, _update_q
 from pandapower.results import _copy_results_ppci_to_ppc, _extract_results, init_results
 
 from pp_islanded.model import IslandModel, frequency_factor
+from pp_islanded.output_writer import island_element_table, nan_unsolved_steps
 from pp_islanded.solution import Solution
+from pp_islanded.totals import CONSUMERS, GENERATORS, island_totals
 from pp_islanded.virtual_impedance import terminal_power
 
 RES_DROOP_COLUMNS = {
@@ -47,6 +49,8 @@ RES_ISLAND_COLUMNS = {
     "q_droop_mvar": "float64",
     "p_load_mw": "float64",
     "q_load_mvar": "float64",
+    "p_sgen_mw": "float64",
+    "q_sgen_mvar": "float64",
     "p_loss_mw": "float64",
     "q_loss_mvar": "float64",
     "f_target_hz": "float64",
@@ -77,6 +81,7 @@ def clear_results(net) -> None:
     one behind.
     """
     net["converged"] = False
+    nan_unsolved_steps(net)  # a time series step that fails logs NaN, not 0
     init_results(net, "pf")
     net["res_droop"] = _empty(RES_DROOP_COLUMNS)
     net["res_island"] = _empty(RES_ISLAND_COLUMNS)
@@ -237,6 +242,7 @@ def write_results(net, model: IslandModel, sol: Solution) -> None:
         s_loss = s_loss.copy()
         s_loss[model.virtual.branch] = 0.0
     net["res_island"] = island_table(net, model, sol, p_d, q_d, s_loss, shift, p_grid)
+    net["island"] = island_element_table(net.res_island)  # OutputWriter's index source
     net["res_droop_history"] = sol.history
     net["converged"] = True
 
@@ -324,14 +330,8 @@ def island_table(
     ni = model.n_island
     base = model.base_mva
     ref_pp = model.ppci_to_pp_bus()[model.ref_bus]
-    load_isl = np.zeros(ni, dtype=complex)
-    if len(net.load):
-        lb = model.bus_lookup[net.load.bus.values.astype(np.int64)]
-        live = lb < model.n_bus
-        s = (net.res_load.p_mw.values + 1j * net.res_load.q_mvar.values)[live]
-        load_isl = np.bincount(
-            model.bus_island[lb[live]], weights=s.real, minlength=ni
-        ) + 1j * np.bincount(model.bus_island[lb[live]], weights=s.imag, minlength=ni)
+    load_isl = island_totals(net, model, CONSUMERS)
+    sgen_isl = island_totals(net, model, GENERATORS)
     pp_lookup = model.bus_lookup[net.bus.index.values]
     n_bus = np.bincount(model.bus_island[pp_lookup[pp_lookup < model.n_bus]], minlength=ni)
     table = pd.DataFrame(
@@ -344,6 +344,8 @@ def island_table(
             "q_droop_mvar": np.bincount(model.d_island, weights=q_d, minlength=ni),
             "p_load_mw": load_isl.real,
             "q_load_mvar": load_isl.imag,
+            "p_sgen_mw": sgen_isl.real,
+            "q_sgen_mvar": sgen_isl.imag,
             "p_loss_mw": np.bincount(model.branch_island, weights=s_loss.real, minlength=ni) * base,
             "q_loss_mvar": np.bincount(model.branch_island, weights=s_loss.imag, minlength=ni)
             * base,

@@ -1,0 +1,66 @@
+"""pandapower's run_timeseries + OutputWriter log res_island without index=, NaN when a
+step fails."""
+
+import numpy as np
+import pandas as pd
+import pytest
+from pandapower.control import ConstControl
+from pandapower.timeseries import DFData, OutputWriter, run_timeseries
+
+import pp_islanded as ppi
+
+PROFILE = np.array([1.0, 1.1, 40.0, 0.9])  # step 2: far beyond the units' ratings
+
+
+def _run(net, continue_on_divergence=True):
+    p = pd.DataFrame(np.outer(PROFILE, net.load.p_mw.values), columns=net.load.index)
+    ConstControl(
+        net,
+        "load",
+        "p_mw",
+        element_index=net.load.index,
+        data_source=DFData(p),
+        profile_name=list(net.load.index),
+    )
+    ow = OutputWriter(net, time_steps=range(len(PROFILE)), log_variables=[])
+    ow.log_variable("res_island", "f_hz")  # no index=
+    ow.log_variable("res_island", "p_load_mw")
+    ow.log_variable("res_droop", "p_mw")
+    run_timeseries(
+        net,
+        time_steps=range(len(PROFILE)),
+        run=ppi.runpp_droop,
+        verbose=False,
+        continue_on_divergence=continue_on_divergence,
+    )
+    return ow
+
+
+@pytest.fixture(scope="module")
+def logged():
+    net = ppi.networks.cigre_lv_residential_island()
+    loads = net.load.p_mw.values.copy()
+    ppi.runpp_droop(net)  # solved once: net.island exists
+    assert list(net.island.index) == [0]
+    return _run(net), loads
+
+
+def test_res_island_logged_without_index(logged):
+    ow, loads = logged
+    f = ow.output["res_island.f_hz"]
+    assert list(f.columns) == [0]
+    ok = [0, 1, 3]
+    # each logged step on DG1's law f = 51 - 50 P (the CIGRE case's published gains)
+    np.testing.assert_allclose(
+        f[0].values[ok], 51.0 - 50.0 * ow.output["res_droop.p_mw"][0].values[ok], atol=1e-9
+    )
+    np.testing.assert_allclose(
+        ow.output["res_island.p_load_mw"][0].values[ok], loads.sum() * PROFILE[ok], rtol=1e-12
+    )
+
+
+def test_a_failed_step_is_nan_not_zero(logged):
+    ow, _ = logged
+    assert np.isnan(ow.output["res_island.f_hz"][0].values[2])
+    assert ow.output["res_droop.p_mw"].iloc[2].isna().all()
+    assert np.isfinite(ow.output["res_island.f_hz"][0].values[[0, 1, 3]]).all()
