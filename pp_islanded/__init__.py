@@ -18,6 +18,7 @@ from pp_islanded.create import (
     create_load_dependency,
     droop_gains_from_limits,
 )
+from pp_islanded.diagnostic import diagnostic
 from pp_islanded.exceptions import DroopInputError, IslandedNotConverged, IslandInfeasible
 from pp_islanded.run import default_options, runpp_droop
 
@@ -50,6 +51,7 @@ __all__ = [
     "create_load_dependencies",
     "create_load_dependency",
     "default_options",
+    "diagnostic",
     "droop_gains_from_limits",
     "networks",
     "plotting",

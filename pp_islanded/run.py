@@ -15,6 +15,7 @@ from pp_islanded.conversion import pd2ppc_islanded
 from pp_islanded.exceptions import IslandedNotConverged
 from pp_islanded.model import IslandModel
 from pp_islanded.newton import solve_newton
+from pp_islanded.plausibility import warn_implausible
 from pp_islanded.results import (
     clear_results,
     previous_state,
@@ -52,6 +53,8 @@ default_options: dict = {
     # secondary frequency control
     "secondary": None,
     "secondary_f_hz": None,
+    # one UserWarning after a converged solve at an implausible f or voltage (plausibility.py)
+    "check_plausibility": True,
 }
 
 #: pandapower runpp keywords this function sets itself (ignored when passed through
@@ -205,7 +208,10 @@ def runpp_droop(
             see below) and ``secondary_f_hz`` (None: ``net.f_hz`` in every island; a number
             [Hz] for all islands; a sequence with one target per island or a mapping
             ``{island: Hz}``, islands not named: ``net.f_hz``; NaN leaves an island on
-            primary droop only). Other pandapower ``runpp`` keywords are accepted and
+            primary droop only); ``check_plausibility`` (default True: one ``UserWarning``
+            after a converged solve whose island frequency lies more than 5 % from
+            net.f_hz or whose bus voltages leave [0.85, 1.15] pu, naming the likely cause;
+            False: no check). Other pandapower ``runpp`` keywords are accepted and
             ignored where they do not apply, so ``run=runpp_droop`` works in
             ``pandapower.timeseries.run_timeseries``.
 
@@ -298,6 +304,7 @@ def runpp_droop(
             hint=_hint(options["algorithm"]),
         )
     write_results(net, model, sol)
+    warn_implausible(net, options)
     if options["secondary"] is not None:
         _warn_not_restored(net)
 

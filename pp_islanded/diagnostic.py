@@ -1,0 +1,221 @@
+"""``diagnostic(net)``: what an islanded net holds and what would go wrong, before a solve.
+
+Like ``pandapower.diagnostic`` (whose checks all fail on an islanded net for want of a
+reference bus): per island (pandapower's topology, switches respected) its droop units,
+their droop in percent of their rating, the demand against the units' limits and the
+lossless frequency (the frequency at which the units' P-f laws add up to the island's
+demand at 1 pu, losses and limits ignored), the de-energised buses, and whatever
+validation refuses (the :class:`~pp_islanded.exceptions.DroopInputError` message).
+The report is printed and returned as a dict.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandapower.topology as top
+import pandas as pd
+
+from pp_islanded.exceptions import DroopInputError
+from pp_islanded.plausibility import F_BAND_PERCENT
+
+#: Droop in percent of the rating outside which a unit is reported as unusual [%].
+DROOP_PERCENT_BAND = (0.5, 20.0)
+
+
+def _num(tab: pd.DataFrame, column: str, default: float = np.nan) -> np.ndarray:
+    if column not in tab:
+        return np.full(len(tab), default)
+    return pd.to_numeric(tab[column], errors="coerce").astype(float).values
+
+
+def _on(net, table: str) -> pd.DataFrame:
+    tab = net.get(table)
+    if not isinstance(tab, pd.DataFrame) or not len(tab):
+        return pd.DataFrame(columns=["bus"])
+    on = tab.in_service.values.astype(bool) if "in_service" in tab else np.ones(len(tab), bool)
+    return tab[on]
+
+
+def _bus_demand(net) -> pd.Series:
+    """Active power demand [MW] at 1 pu per bus: consumers minus fixed injections."""
+    parts = []
+
+    def add(table, p, sign=1.0):
+        tab = _on(net, table)
+        if len(tab):
+            parts.append(pd.Series(sign * p(tab), index=tab.bus.values))
+
+    def scaled(col):
+        return lambda t: (
+            np.nan_to_num(_num(t, col, 0.0)) * np.nan_to_num(_num(t, "scaling", 1.0), nan=1.0)
+        )
+
+    def phases(t):
+        total = sum(np.nan_to_num(_num(t, f"p_{x}_mw", 0.0)) for x in "abc")
+        return total * np.nan_to_num(_num(t, "scaling", 1.0), nan=1.0)
+
+    def motor(t):
+        eff = np.nan_to_num(_num(t, "efficiency_percent", 100.0), nan=100.0) / 100
+        load = np.nan_to_num(_num(t, "loading_percent", 100.0), nan=100.0) / 100
+        return (
+            _num(t, "pn_mech_mw", 0.0)
+            / eff
+            * load
+            * np.nan_to_num(_num(t, "scaling", 1.0), nan=1.0)
+        )
+
+    add("load", scaled("p_mw"))
+    add("storage", scaled("p_mw"))
+    add("asymmetric_load", phases)
+    add("ward", lambda t: np.nan_to_num(_num(t, "ps_mw", 0.0)) + _num(t, "pz_mw", 0.0))
+    add("motor", motor)
+    add("sgen", scaled("p_mw"), -1.0)
+    add("asymmetric_sgen", phases, -1.0)
+    gen = _on(net, "gen")
+    if len(gen):
+        gen = gen[~gen.slack.fillna(False).astype(bool)] if "slack" in gen else gen
+        parts.append(pd.Series(-scaled("p_mw")(gen), index=gen.bus.values))
+    if not parts:
+        return pd.Series(dtype=float)
+    all_parts = pd.concat(parts)
+    return all_parts.groupby(level=0).sum()
+
+
+def _components(net) -> list[set]:
+    graph = top.create_nxgraph(net, respect_switches=True, include_out_of_service=False)
+    live = set(net.bus.index[net.bus.in_service.values.astype(bool)])
+    return [set(c) & live for c in top.connected_components(graph) if set(c) & live]
+
+
+def _unit_rows(droop: pd.DataFrame, f_nom: float) -> list[dict]:
+    mp, nq = _num(droop, "mp_hz_per_mw"), _num(droop, "nq_pu_per_mvar")
+    rating = _num(droop, "sn_mva")
+    rating = np.where(np.isfinite(rating) & (rating > 0), rating, _num(droop, "p_max_mw"))
+    rows = []
+    for i, d in enumerate(droop.index):
+        s = rating[i] if np.isfinite(rating[i]) and rating[i] > 0 else np.nan
+        rows.append(
+            {
+                "droop": int(d),
+                "bus": int(droop.bus.iat[i]),
+                "mp_hz_per_mw": float(mp[i]),
+                "nq_pu_per_mvar": float(nq[i]),
+                "rating_mva": float(s),
+                "p_droop_percent": float(mp[i] * s / f_nom * 100.0),
+                "q_droop_percent": float(nq[i] * s * 100.0),
+            }
+        )
+    return rows
+
+
+def lossless_frequency(droop: pd.DataFrame, demand_mw: float) -> float:
+    """The frequency [Hz] at which the units' laws sum to ``demand_mw``, without losses and
+    limits: sum_d (p_ref_d + (f_ref_d - f) / mp_d) = demand; an isochronous unit (mp = 0)
+    holds its f_ref_hz."""
+    mp = _num(droop, "mp_hz_per_mw")
+    f_ref, p_ref = _num(droop, "f_ref_hz"), _num(droop, "p_ref_mw")
+    iso = mp == 0
+    if iso.any():
+        return float(f_ref[iso][0])
+    if not len(mp) or not np.isfinite(mp).all():
+        return float("nan")
+    inv = 1.0 / mp
+    return float((np.sum(p_ref + f_ref * inv) - demand_mw) / np.sum(inv))
+
+
+def _island(net, buses: set, droop: pd.DataFrame, demand: pd.Series, f_nom: float) -> dict:
+    units = droop[droop.bus.isin(buses)]
+    slack = [int(i) for i in _on(net, "ext_grid").index[_on(net, "ext_grid").bus.isin(buses)]]
+    p_demand = float(demand.reindex(sorted(buses)).fillna(0.0).sum())
+    p_min = np.nan_to_num(_num(units, "p_min_mw"), nan=-np.inf).sum()
+    p_max = np.nan_to_num(_num(units, "p_max_mw"), nan=np.inf).sum()
+    f0 = f_nom if slack else lossless_frequency(units, p_demand)
+    problems = []
+    if not slack and not (np.isfinite(f0) and f0 > 0):
+        problems.append(f"lossless frequency {f0:.6g} Hz <= 0: mp_hz_per_mw too large")
+    elif abs(f0 - f_nom) > F_BAND_PERCENT / 100 * f_nom:
+        problems.append(f"lossless frequency {f0:.6g} Hz more than {F_BAND_PERCENT:g} % off")
+    if p_demand > p_max:
+        problems.append(f"demand {p_demand:.6g} MW above the units' sum of p_max_mw {p_max:.6g}")
+    if p_demand < p_min:
+        problems.append(f"demand {p_demand:.6g} MW below the units' sum of p_min_mw {p_min:.6g}")
+    unit_rows = _unit_rows(units, f_nom)
+    lo, hi = DROOP_PERCENT_BAND
+    for u in unit_rows:
+        pct = u["p_droop_percent"]
+        if np.isfinite(pct) and pct > 0 and not lo <= pct <= hi:
+            problems.append(f"droop {u['droop']}: P-f droop {pct:.3g} % of its rating")
+    return {
+        "buses": sorted(int(b) for b in buses),
+        "droop_units": unit_rows,
+        "ext_grids": slack,
+        "demand_mw": p_demand,
+        "p_min_sum_mw": float(p_min),
+        "p_max_sum_mw": float(p_max),
+        "lossless_f_hz": float(f0),
+        "problems": problems,
+    }
+
+
+def diagnostic(net, report: bool = True) -> dict:
+    """Check an islanded net and report per island (like ``pandapower.diagnostic``).
+
+    Args:
+        net: the pandapower net with its ``droop`` table (not changed).
+        report: print the report.
+
+    Returns:
+        ``{"validation": message or None, "islands": [per island: buses, droop_units
+        (index, bus, gains, rating_mva, p_droop_percent, q_droop_percent), ext_grids,
+        demand_mw (at 1 pu, sgens and gens subtracted), p_min_sum_mw, p_max_sum_mw,
+        lossless_f_hz, problems], "deenergised_buses": [...]}``.
+    """
+    from pp_islanded.validate import validate_net
+
+    try:
+        validate_net(net)
+        refused = None
+    except DroopInputError as err:
+        refused = str(err)
+    droop = _on(net, "droop") if "droop" in net else pd.DataFrame(columns=["bus"])
+    f_nom = float(net.f_hz)
+    demand = _bus_demand(net)
+    islands, dead = [], []
+    slack_bus = set(_on(net, "ext_grid").bus)
+    for buses in _components(net):
+        if droop.bus.isin(buses).any() or buses & slack_bus:
+            islands.append(_island(net, buses, droop, demand, f_nom))
+        else:
+            dead.extend(sorted(int(b) for b in buses))
+    out = {"validation": refused, "islands": islands, "deenergised_buses": sorted(dead)}
+    if report:
+        print(format_report(out))
+    return out
+
+
+def format_report(result: dict) -> str:
+    """The text of a :func:`diagnostic` result."""
+    lines = ["pp_islanded diagnostic"]
+    lines.append(f"validation: {result['validation'] or 'passes'}")
+    for k, isl in enumerate(result["islands"]):
+        lines.append(
+            f"island {k}: {len(isl['buses'])} buses, {len(isl['droop_units'])} droop units, "
+            f"{len(isl['ext_grids'])} ext_grids; demand {isl['demand_mw']:.6g} MW (units' "
+            f"limits [{isl['p_min_sum_mw']:.6g}, {isl['p_max_sum_mw']:.6g}] MW); lossless "
+            f"f = {isl['lossless_f_hz']:.6g} Hz"
+        )
+        for u in isl["droop_units"]:
+            rated = (
+                f"rating {u['rating_mva']:.4g} MVA, droop {u['p_droop_percent']:.3g} % (P-f) / "
+                f"{u['q_droop_percent']:.3g} % (Q-V)"
+                if np.isfinite(u["rating_mva"])
+                else "no rating (sn_mva, p_max_mw)"
+            )
+            lines.append(
+                f"  droop {u['droop']} at bus {u['bus']}: mp {u['mp_hz_per_mw']:.4g} Hz/MW, "
+                f"nq {u['nq_pu_per_mvar']:.4g} pu/MVAr, {rated}"
+            )
+        lines.extend(f"  problem: {p}" for p in isl["problems"])
+    dead = result["deenergised_buses"]
+    lines.append(f"de-energised buses: {dead if dead else 'none'}")
+    return "\n".join(lines)
