@@ -124,7 +124,13 @@ def input_tables_json(net) -> str:
     """The net without results and private keys, as pandapower JSON (for 'unchanged')."""
     clean = pp.create_empty_network()
     for key in net.keys():
-        if key.startswith("res_") or key.startswith("_") or key in ("converged", "OPF_converged"):
+        # net.island: written by every converged solve (the rows pandapower's OutputWriter
+        # logs res_island by), a result like res_island
+        if (
+            key.startswith("res_")
+            or key.startswith("_")
+            or key in ("converged", "OPF_converged", "island")
+        ):
             continue
         clean[key] = net[key]
     return json.dumps(json.loads(pp.to_json(clean)), sort_keys=True)
