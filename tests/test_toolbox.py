@@ -60,7 +60,7 @@ def assert_stale_bus_error(net, row):
 
 def assert_droop_dtypes(net):
     for column, dtype in DROOP_COLUMNS.items():
-        assert net.droop[column].dtype == np.dtype(dtype), column
+        assert net.droop[column].dtype == pd.api.types.pandas_dtype(dtype), column
 
 
 # ---------------------------------------------------------------------- reindex_buses
