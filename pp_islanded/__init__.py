@@ -13,6 +13,7 @@ from pandapower.auxiliary import pandapowerNet
 
 from pp_islanded import networks, plotting
 from pp_islanded.batch import profiles_from_controllers, run_batch
+from pp_islanded.convert import convert_to_droop
 from pp_islanded.create import (
     create_droop,
     create_droop_from_limits,
@@ -21,6 +22,7 @@ from pp_islanded.create import (
     create_load_dependency,
     droop_gains_from_limits,
 )
+from pp_islanded.diagnostic import diagnostic
 from pp_islanded.exceptions import DroopInputError, IslandedNotConverged, IslandInfeasible
 from pp_islanded.run import build_model, default_options, runpp_droop
 
@@ -47,12 +49,14 @@ __all__ = [
     "IslandedNotConverged",
     "build_model",
     "convergence_history",
+    "convert_to_droop",
     "create_droop",
     "create_droop_from_limits",
     "create_droops",
     "create_load_dependencies",
     "create_load_dependency",
     "default_options",
+    "diagnostic",
     "droop_gains_from_limits",
     "networks",
     "plotting",

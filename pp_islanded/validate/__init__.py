@@ -14,7 +14,11 @@ from pp_islanded.validate.islands import (
     check_secondary_targets,
     check_voltage_holding,
 )
-from pp_islanded.validate.net import validate_net
+from pp_islanded.validate.net import (
+    validate_droop_rows,
+    validate_load_dependency_table,
+    validate_net,
+)
 from pp_islanded.validate.options import (
     ALGORITHMS,
     INITS,
@@ -40,6 +44,8 @@ __all__ = [
     "check_secondary_targets",
     "check_voltage_holding",
     "secondary_targets",
+    "validate_droop_rows",
+    "validate_load_dependency_table",
     "validate_net",
     "validate_options",
 ]

@@ -10,6 +10,7 @@ from pandapower.auxiliary import pandapowerNet
 from pp_islanded.create import (
     DROOP_COLUMNS,
     LIMIT_COLUMNS,
+    ORIGIN_COLUMNS,
     SECONDARY_COLUMNS,
     VIRTUAL_IMPEDANCE_COLUMNS,
     empty_droop_table,
@@ -96,7 +97,7 @@ def _droop_table(net, slack: bool) -> pd.DataFrame:
             )
         return empty_droop_table()
     droop = net["droop"]
-    optional = (*LIMIT_COLUMNS, *VIRTUAL_IMPEDANCE_COLUMNS, *SECONDARY_COLUMNS)
+    optional = (*LIMIT_COLUMNS, *VIRTUAL_IMPEDANCE_COLUMNS, *SECONDARY_COLUMNS, *ORIGIN_COLUMNS)
     for column in DROOP_COLUMNS:
         if column not in droop.columns and column not in optional:
             raise input_error(
@@ -130,8 +131,27 @@ def _in_service_rows(droop: pd.DataFrame) -> pd.DataFrame:
     return droop[in_service.values.astype(bool)]
 
 
-def _droop_buses(active: pd.DataFrame, bus: pd.DataFrame) -> np.ndarray:
-    """The units' buses as integers: existing, in-service buses."""
+def validate_droop_rows(net: pandapowerNet, rows: pd.DataFrame) -> None:
+    """Check droop rows before :func:`~pp_islanded.create.create_droops` adds them, with
+    the rules and messages of :func:`validate_net` (``in_service``, the bus reference, the
+    numeric columns, gains, set-point bands, virtual impedance, limits, participation).
+    Out-of-service rows are checked too: a mistake is refused where it is made. Rules that
+    need the whole net (a bus out of service, two voltage-holding units at one bus, the
+    islands) stay with the solve.
+
+    Raises:
+        DroopInputError: naming ``droop``, the row and the column.
+    """
+    _in_service_rows(rows)
+    _existing_buses(rows, net.bus)
+    check_set_point_bands(rows, numeric_droop_columns(rows), float(net.f_hz))
+    validate_virtual_impedance(rows)
+    validate_limits(rows)
+    validate_participation(rows)
+
+
+def _existing_buses(active: pd.DataFrame, bus: pd.DataFrame) -> np.ndarray:
+    """The units' buses as integers of existing buses."""
     raw_bus = active.bus
     bus_num = pd.to_numeric(raw_bus, errors="coerce").astype(float)
     is_bool = raw_bus.map(lambda v: isinstance(v, (bool, np.bool_))).values.astype(bool)
@@ -148,6 +168,12 @@ def _droop_buses(active: pd.DataFrame, bus: pd.DataFrame) -> np.ndarray:
         raise input_error(
             "droop", row, "bus", f"bus {bus_int[~exists][0]} does not exist in net.bus"
         )
+    return bus_int
+
+
+def _droop_buses(active: pd.DataFrame, bus: pd.DataFrame) -> np.ndarray:
+    """The units' buses as integers: existing, in-service buses."""
+    bus_int = _existing_buses(active, bus)
     bus_on = bus.in_service.reindex(bus_int).values.astype(bool)
     if not bus_on.all():
         row = active.index[~bus_on][0]
@@ -179,6 +205,17 @@ def _validate_load_dependency(net) -> None:
     table = net.get("load_dependency")
     if not isinstance(table, pd.DataFrame) or not len(table):
         return
+    validate_load_dependency_table(table, net.load.index)
+
+
+def validate_load_dependency_table(table: pd.DataFrame, load_index: pd.Index) -> None:
+    """The rules of ``net.load_dependency`` on a table (the net's, or the rows
+    :func:`~pp_islanded.create.create_load_dependencies` is about to write) whose loads
+    must lie in ``load_index``.
+
+    Raises:
+        DroopInputError: naming ``load_dependency``, the row and the column.
+    """
     for column in ("load", "vm_exponent_p", "vm_exponent_q", "kpf", "kqf"):
         if column not in table:
             raise input_error("load_dependency", None, column, "required column is missing")
@@ -192,7 +229,7 @@ def _validate_load_dependency(net) -> None:
             "load_dependency", row, "load", f"must be an integer load index, got {raw.at[row]!r}"
         )
     loads = as_float.astype(np.int64)
-    missing = ~np.isin(loads, net.load.index.values)
+    missing = ~np.isin(loads, np.asarray(load_index))
     if missing.any():
         i = int(np.flatnonzero(missing)[0])
         raise input_error(
