@@ -140,9 +140,10 @@ def write_results(net, model: IslandModel, sol: Solution) -> None:
     nd = len(model.d_bus)
     p_state = sol.p_state if sol.p_state is not None else np.zeros(nd, dtype=np.int8)
     q_state = sol.q_state if sol.q_state is not None else np.zeros(nd, dtype=np.int8)
-    p_d, q_d = model.droop_injection(
-        np.abs(V), f, p_state, q_state, sol.extra.get("p_fix"), sol.extra.get("q_fix")
-    )[:2]
+    fixed = sol if hasattr(sol, "p_fix") else None  # nested: typed fields; newton: extra
+    p_fix = fixed.p_fix if fixed else sol.extra.get("p_fix")
+    q_fix = fixed.q_fix if fixed else sol.extra.get("q_fix")
+    p_d, q_d = model.droop_injection(np.abs(V), f, p_state, q_state, p_fix, q_fix)[:2]
     p_grid = _gen_results(model, V, Ybus, f, p_d, q_d)
     ppc = _copy_results_ppci_to_ppc(ppci, model.ppc, "pf")
     for element in ("ext_grid", "gen"):  # only elements at out-of-service buses: no lookup

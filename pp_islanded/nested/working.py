@@ -1,0 +1,322 @@
+"""The private working copy of the net that the nested method's inner power flows run on."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pandapower as pp
+from pandapower.auxiliary import pandapowerNet
+from pandapower.pypower.idx_brch import F_BUS, T_BUS
+from pandapower.pypower.idx_bus import VA, VM
+
+from pp_islanded.model import IslandModel
+from pp_islanded.nested.scaling import FrequencyScaler, set_column
+from pp_islanded.nested.zipload import DEP_MAX_PASSES, DEP_VM_TOL, ZipRewrite
+from pp_islanded.virtual_impedance import (
+    add_to_working_net,
+    internal_bus_start,
+    working_bus_to_ppci,
+)
+
+#: pandapower ``_options`` passed through to every inner power flow.
+_PASS_THROUGH = {
+    "trafo3w_losses": "trafo3w_losses",
+    "switch_rx_ratio": "switch_rx_ratio",
+    "neglect_open_switch_branches": "neglect_open_switch_branches",
+    "delta": "delta_q",
+    "use_umfpack": "use_umfpack",
+    "permc_spec": "permc_spec",
+}
+
+
+def element_islands(
+    net: pandapowerNet, model: IslandModel, scaler: FrequencyScaler
+) -> dict[str, np.ndarray]:
+    """Island of each element the scaler rescales (-1: not energised).
+
+    Branch elements take the island of their in-service ppci branch in the model (row i of a
+    table is ppc branch ``start + i``; for trafo3w the hv-side branch); shunts and xwards
+    that of their bus.
+    """
+    ranges = net["_pd2ppc_lookups"]["branch"]
+    br_is = np.asarray(model.ppci["internal"]["branch_is"], dtype=bool)
+    ppci_row = np.cumsum(br_is) - 1
+    lk = np.asarray(model.bus_lookup)[net.bus.index.values.astype(np.int64)]
+    live = (lk >= 0) & (lk < model.n_bus)
+    island_of_bus_row = np.where(live, model.bus_island[np.where(live, lk, 0)], -1)
+    out = {}
+    for table in scaler.nominal:
+        pos = scaler.element_bus[table]
+        isl = np.where(pos >= 0, island_of_bus_row[np.clip(pos, 0, None)], -1)
+        if table in ranges and table not in ("shunt", "xward"):
+            rows = ranges[table][0] + np.arange(len(net[table]))
+            on = br_is[rows]
+            # (the working copy's extra rows, virtual impedances, take their bus's island)
+            isl[np.flatnonzero(on)] = model.branch_island[ppci_row[rows[on]]]
+        out[table] = isl
+    return out
+
+
+def bus_rows(model: IslandModel, work: pandapowerNet) -> np.ndarray:
+    """Row of the working copy's (reordered) ppc bus table for each model ppci bus.
+
+    Through the bus lookups of the net's own buses (the same indices in both nets), of the
+    auxiliary trafo3w / xward buses (element by element), of the internal buses behind
+    virtual impedances (:func:`pp_islanded.virtual_impedance.add_to_working_net`) and
+    through the end buses of the ppc branches of each element (the same rows of each
+    element's range in both nets; the working copy may hold more impedances), which also
+    covers the auxiliary buses of open line switches.
+    """
+    n = model.n_bus
+    net = model.net
+    rows = np.full(n, -1, dtype=np.int64)
+    lk_m = np.asarray(model.bus_lookup, dtype=np.int64)
+    lk_w = np.asarray(work["_pd2ppc_lookups"]["bus"], dtype=np.int64)
+
+    def take(idx_m: np.ndarray, idx_w: np.ndarray) -> None:
+        m_i = lk_m[idx_m]
+        ok = (m_i >= 0) & (m_i < n)
+        rows[m_i[ok]] = lk_w[idx_w[ok]]
+
+    pp_bus = net.bus.index.values.astype(np.int64)
+    take(pp_bus, pp_bus)
+    aux_w = work["_pd2ppc_lookups"].get("aux", {})
+    for element, idx_m in net["_pd2ppc_lookups"].get("aux", {}).items():
+        idx_w = aux_w.get(element)
+        if idx_w is not None and len(idx_w) == len(idx_m):
+            take(np.asarray(idx_m, dtype=np.int64), np.asarray(idx_w, dtype=np.int64))
+    vi = model.virtual
+    if vi is not None:
+        rows[vi.bus] = lk_w[internal_bus_start(net) + np.arange(len(vi))]
+    br_m = model.ppc["branch"]
+    br_w = work["_ppc"]["branch"]
+    ranges_w = work["_pd2ppc_lookups"]["branch"]
+    for element, (f_m, t_m) in net["_pd2ppc_lookups"]["branch"].items():
+        if element not in ranges_w:
+            continue
+        f_w, t_w = ranges_w[element]
+        count = min(t_m - f_m, t_w - f_w)
+        for col in (F_BUS, T_BUS):
+            bm = br_m[f_m : f_m + count, col].real.astype(np.int64)
+            bw = br_w[f_w : f_w + count, col].real.astype(np.int64)
+            ok = (bm >= 0) & (bm < n)
+            rows[bm[ok]] = bw[ok]
+    if np.any(rows < 0):
+        raise RuntimeError("internal error: a model bus has no counterpart in the working net")
+    return rows
+
+
+class WorkingNet:
+    """The private copy of the net that the inner power flows run on."""
+
+    def __init__(
+        self,
+        net: pandapowerNet,
+        model: IslandModel,
+        options: dict,
+        slack_pp: np.ndarray,
+        gvfix_u: np.ndarray | None = None,
+    ):
+        self.model = model
+        work = copy.deepcopy(net)
+        work.pop("user_pf_options", None)  # would overrule the options passed below
+        # internal buses and impedances of virtual impedances, before the scaler captures
+        # the nominal reactances (it rescales the impedances' xft_pu, xtf_pu with f)
+        work_bus = add_to_working_net(work, model, float(net.sn_mva))
+        self.scaler = FrequencyScaler(work, model.f_nom)
+        self.rl_shunt_bus = np.unique(model.rl_bus)  # model buses of the R-L shunts
+        self.rl_shunts = self._series_rl_shunts(work, model, self.rl_shunt_bus)
+        self.zip = ZipRewrite(work, model)
+        # dependent loads (net.load_dependency): each carries its draw at the last voltages
+        # and f as constant power (scaling 1, no ZIP fractions of its own; see run)
+        self.dep_rows = model.dep_load.copy()
+        if len(self.dep_rows):
+            for column in (
+                "const_i_p_percent",
+                "const_z_p_percent",
+                "const_i_q_percent",
+                "const_z_q_percent",
+            ):
+                if column in work.load:
+                    set_column(work.load, column, self.dep_rows, np.zeros(len(self.dep_rows)))
+            set_column(work.load, "scaling", self.dep_rows, np.ones(len(self.dep_rows)))
+        self.vm_last = np.ones(model.n_bus)
+        d_bus_pp = model.droop_bus_pp.copy()
+        if model.virtual is not None:  # units with a virtual impedance: at the internal bus
+            d_bus_pp[model.virtual.unit] = work_bus[model.virtual.bus]
+        nd = len(d_bus_pp)
+        self.sgens = pp.create_sgens(
+            work,
+            d_bus_pp,
+            p_mw=np.zeros(nd),
+            q_mvar=np.zeros(nd),
+            name=[f"droop {d}" for d in model.droop_index],
+        )
+        # a temporary slack in every island without its own (a grid-connected island keeps
+        # its ext_grids / slack gens)
+        self.temp = np.flatnonzero(~model.grid)
+        self.ext_grids = np.array(
+            [
+                pp.create_ext_grid(
+                    work,
+                    int(slack_pp[i]),
+                    vm_pu=1.0,
+                    va_degree=0.0,
+                    name=f"nested slack island {i}",
+                )
+                for i in self.temp
+            ],
+            dtype=np.int64,
+        )
+        # nq = 0 units in grid-connected islands: a gen at vm_ref at their bus gives them Q
+        self.gvfix_u = np.zeros(0, dtype=np.int64) if gvfix_u is None else gvfix_u
+        self.q_gvfix = np.zeros(len(self.gvfix_u))  # [pu], that gen's Q in the last flow
+        self.gvfix_gens = (
+            pp.create_gens(
+                work,
+                d_bus_pp[self.gvfix_u],
+                p_mw=np.zeros(len(self.gvfix_u)),
+                vm_pu=model.vm_ref[self.gvfix_u],
+                name=[f"nested voltage of droop {model.droop_index[u]}" for u in self.gvfix_u],
+            )
+            if len(self.gvfix_u)
+            else np.zeros(0, dtype=np.int64)
+        )
+        self.work = work
+        self.sgen_pos = work.sgen.index.get_indexer(self.sgens)
+        self.eg_pos = work.ext_grid.index.get_indexer(self.ext_grids)
+        # island of every scaled element (from the model's branches, so that e.g. a line
+        # whose from end is cut by an open switch follows the island it still belongs to)
+        self.element_island = element_islands(net, model, self.scaler)
+        self.bus_rows = None  # model ppci bus -> row of the working copy's ppc bus table
+        self.slack_ppci = working_bus_to_ppci(net, model, slack_pp)
+        #: fixed P [MW] of a PV gen at an island's temporary slack bus (not the slack's)
+        self.p_gen_slack = np.zeros(model.n_island)
+        self.f_applied = None
+        base_opts = net["_options"]
+        self.pf_kwargs = dict(
+            algorithm="nr",
+            calculate_voltage_angles=True,
+            max_iteration=options["max_iteration"],
+            tolerance_mva=options["tolerance_mva"],
+            trafo_model=options["trafo_model"],
+            trafo_loading=options["trafo_loading"],
+            enforce_p_lims=False,
+            enforce_q_lims=bool(options["enforce_q_lims"]),
+            check_connectivity=True,
+            voltage_depend_loads=bool(base_opts["voltage_depend_loads"]),
+            consider_line_temperature=options["consider_line_temperature"],
+            distributed_slack=False,
+            tdpf=False,
+            run_control=False,
+            numba=bool(base_opts.get("numba", options["numba"])),
+            lightsim2grid=False,
+        )
+        for key, kw in _PASS_THROUGH.items():
+            if key in base_opts and base_opts[key] is not None:
+                self.pf_kwargs[kw] = base_opts[key]
+        self.n_pf = 0
+        # pandapower's DC start divides by every branch's x: a branch without reactance
+        # (e.g. a purely resistive virtual impedance) needs a flat first power flow
+        self.first_init = "flat" if np.any(model.branches.x == 0) else "auto"
+
+    @staticmethod
+    def _series_rl_shunts(work: pandapowerNet, model: IslandModel, buses: np.ndarray) -> np.ndarray:
+        """``load_z_model="series_rl"``: take the constant-impedance share out of those
+        loads of the working copy (p_mw (1 - cz), the current share kept as a fraction of
+        the rest) and give each of their model ``buses`` a shunt that :meth:`run` sets to the R-L
+        admittance at the island frequency (created after the scaler, so never rescaled by
+        it). Returns the shunts' positions in ``work.shunt``."""
+        rows = model.rl_load
+        if not len(rows):
+            return np.zeros(0, dtype=np.int64)
+        load = work.load
+        for part in ("p", "q"):
+            cz = load[f"const_z_{part}_percent"].values[rows].astype(float) / 100.0
+            ci = load[f"const_i_{part}_percent"].values[rows].astype(float) / 100.0
+            rest = 1.0 - cz
+            value = "p_mw" if part == "p" else "q_mvar"
+            set_column(load, value, rows, load[value].values[rows].astype(float) * rest)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                share = np.where(rest > 0, 100.0 * ci / rest, 0.0)
+            set_column(load, f"const_i_{part}_percent", rows, share)
+            set_column(load, f"const_z_{part}_percent", rows, np.zeros(len(rows)))
+        pp_bus = model.ppci_to_pp_bus()[buses]
+        n = len(pp_bus)
+        idx = pp.create_shunts(
+            work,
+            pp_bus,
+            q_mvar=np.zeros(n),
+            p_mw=np.zeros(n),
+            vn_kv=work.bus.vn_kv.loc[pp_bus].values,
+            name=[f"nested series R-L loads {b}" for b in pp_bus],
+        )
+        return work.shunt.index.get_indexer(idx)
+
+    def run(
+        self, f: np.ndarray, p_pu: np.ndarray, q_pu: np.ndarray, vm_sb: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One pandapower power flow at island frequencies ``f`` [Hz], droop injections
+        ``p_pu``, ``q_pu`` and slack voltages ``vm_sb`` [pu].
+
+        Returns (V [pu, model ppci order, angle 0 at each island's reference bus],
+        P_sb [MW], Q_sb [MVAr]) per island.
+        """
+        model, work = self.model, self.work
+        if self.f_applied is None or np.any(f != self.f_applied):
+            k = f / model.f_nom
+            self.scaler.apply_elements(
+                {
+                    t: np.where(isl >= 0, k[np.clip(isl, 0, None)], 1.0)
+                    for t, isl in self.element_island.items()
+                }
+            )
+            if len(self.rl_shunts):  # S at 1 pu of each bus's series R-L load shares
+                y = (
+                    model._per_bus(model.series_rl_loads(np.ones(model.n_bus), f), model.rl_bus)[
+                        self.rl_shunt_bus
+                    ]
+                    * model.base_mva
+                )
+                set_column(work.shunt, "p_mw", self.rl_shunts, y.real)
+                set_column(work.shunt, "q_mvar", self.rl_shunts, y.imag)
+            self.f_applied = f.copy()
+        base = model.base_mva
+        p_mw, q_mvar = p_pu * base, q_pu * base
+        set_column(work.sgen, "p_mw", self.sgen_pos, p_mw)
+        set_column(work.sgen, "q_mvar", self.sgen_pos, q_mvar)
+        set_column(work.ext_grid, "vm_pu", self.eg_pos, vm_sb[self.temp])
+        # dependent loads: constant power at the last voltages and f, repeated until the
+        # voltages stop moving, so that each flow is the model's fixed point at (f, P, Q)
+        for _ in range(DEP_MAX_PASSES if len(self.dep_rows) else 1):
+            s_dep = None
+            if len(self.dep_rows):
+                draw = model.dependent_loads(self.vm_last, f) * base
+                set_column(work.load, "p_mw", self.dep_rows, draw.real)
+                set_column(work.load, "q_mvar", self.dep_rows, draw.imag)
+                s_dep = np.bincount(
+                    model.dep_bus, weights=draw.real, minlength=model.n_bus
+                ) + 1j * np.bincount(model.dep_bus, weights=draw.imag, minlength=model.n_bus)
+            self.zip.update(p_mw, q_mvar, s_dep)
+            init = "results" if self.n_pf else self.first_init
+            self.n_pf += 1
+            pp.runpp(work, init=init, **self.pf_kwargs)
+            if self.bus_rows is None:
+                self.bus_rows = bus_rows(model, work)
+            row = self.bus_rows
+            ppc_bus = work["_ppc"]["bus"]
+            vm = ppc_bus[row, VM].real
+            moved = np.max(np.abs(vm - self.vm_last)) if len(vm) else 0.0
+            self.vm_last = vm.copy()
+            if moved < DEP_VM_TOL:
+                break
+        if len(self.gvfix_u):
+            self.q_gvfix = work.res_gen.q_mvar.loc[self.gvfix_gens].values / base
+        V = ppc_bus[row, VM].real * np.exp(1j * np.deg2rad(ppc_bus[row, VA].real))
+        V *= np.exp(1j * (model.ref_va - np.angle(V[model.ref_bus])))[model.bus_island]
+        # the slack's injection, from the model at the solved voltages (pandapower's
+        # res_ext_grid counts the loads at the slack bus at their 1 pu power, ignoring their
+        # voltage dependence, which would bias both loops when a ZIP load sits there)
+        s_sb = model.bus_residual(V, f, p_pu, q_pu)[self.slack_ppci] * base
+        return V, s_sb.real - self.p_gen_slack, s_sb.imag
