@@ -41,7 +41,7 @@ default_options: dict = {
     # gens (PV buses): keep their Q within min_q_mvar / max_q_mvar, as pandapower's option
     "enforce_q_lims": False,
     # nested algorithm
-    "k": 1.0,
+    "k": "auto",
     "slack_bus": None,
     "tol_p_mw": 1e-7,
     "tol_q_mvar": 1e-7,
@@ -84,9 +84,9 @@ _FIXED_PP_KEYWORDS = {
 def _hint(algorithm: str) -> str:
     if algorithm == "nested":
         return (
-            "if the loops ran out of iterations, raise the damping factor k (e.g. k=2 or "
-            "10) or max_outer_iteration; check the load against the droop units' ratings; "
-            "compare with algorithm='newton'"
+            "the message says which loop stopped and what was tried; k='auto' adapts the "
+            "damping, vm_min_pu / vm_max_pu widen the slack-voltage search; "
+            "algorithm='newton' solves the same model"
         )
     return (
         "check the island load against the droop units' ratings and the droop gains; "

@@ -94,8 +94,8 @@ def validate_options(options: dict) -> None:
             f"unknown load_z_model {options['load_z_model']!r}; choose one of {LOAD_Z_MODELS}",
         )
     k = options["k"]
-    if not isinstance(k, numbers.Real) or not np.isfinite(k) or k < 1:
-        raise bad("k", f"the damping factor must be a finite number >= 1, got {k!r}")
+    if k != "auto" and (not isinstance(k, numbers.Real) or not np.isfinite(k) or k < 1):
+        raise bad("k", f"the damping factor must be 'auto' or a finite number >= 1, got {k!r}")
     secondary = options.get("secondary")
     if not (secondary is None or (isinstance(secondary, str) and secondary in SECONDARY_MODES)):
         raise bad(

@@ -13,9 +13,15 @@ from pandapower.auxiliary import LoadflowNotConverged
 from pp_islanded.exceptions import IslandInfeasible, island_infeasible
 from pp_islanded.model import IslandModel
 from pp_islanded.nested._compat import shifted_model
+from pp_islanded.nested.bracket import retreat, voltage_step
 from pp_islanded.nested.state import NestedRun, NestedState
 from pp_islanded.newton import mismatch
 from pp_islanded.solution import history_row
+
+#: The Q loop accepts a stall (STALL_FLOWS flows without a new best) within STALL_FACTOR
+#: times its tolerance: the inner flows' own accuracy then limits what it can reach.
+STALL_FLOWS = 6
+STALL_FACTOR = 100.0
 
 
 def island_max(values: np.ndarray, island: np.ndarray, n: int) -> np.ndarray:
@@ -51,7 +57,7 @@ def power_flow(run: NestedRun, st: NestedState, loop: str) -> None:
     as the state's last flow (``V``, ``f_pf``, ``p_sb``, ``q_sb``)."""
     model = st.model
     base, ni = model.base_mva, model.n_island
-    V, p_sb, q_sb = run.wn.run(st.f, st.p_d, st.q_d, st.vsb)
+    V, p_sb, q_sb = run.wn.run(st.f, st.p_d, st.q_d, st.vsb, settle=loop == "p")
     q_fix = vfix_q(run, model, st.q_d, q_sb)
     F = with_gens(model, mismatch(model, V, st.f, p_fix=st.p_fix, q_fix=q_fix)[0])
     mis = float(np.max(np.maximum(np.abs(F.real), np.abs(F.imag)))) * base
@@ -117,14 +123,50 @@ def _droop_q(run: NestedRun, st: NestedState, vm: np.ndarray) -> np.ndarray:
     return model.limit_droop(*model.droop_pq(vm, st.f, st.p_fix, q_fix)).q
 
 
+def _observe_modes(st: NestedState, r: np.ndarray, r_old: np.ndarray) -> float | None:
+    """Learn the Q loop's modes from one damped step; the damping they call for.
+
+    With r, r' the Q-V law residuals [pu V] before and after a damped step, a linear loop
+    contracts each mode by 1 - a / k, and rho = <r', r> / <r, r> gives a = k (1 - rho) of
+    the dominant one: rho < 0 (oscillation) shows a mode with a > k, 0 < rho < 1 one with
+    a < k (kept in ``st.a_seen`` for the whole solve). The damping that contracts all modes
+    between the smallest and largest a seen fastest is k = (a_min + a_max) / 2; with one
+    side seen only, k = that a; without contraction (rho >= 1) 2 k. Clipped to [1, 1000].
+    Returns None where the step tells nothing (zero residual).
+    """
+    rr = float(r_old @ r_old)
+    if rr <= 0:
+        return None
+    rho = float(r @ r_old) / rr
+    a = st.k * (1.0 - rho)
+    if not np.isfinite(a) or rho >= 1.0:
+        return min(2.0 * st.k, 1000.0)
+    lo, hi = st.a_seen
+    if rho < 0:
+        hi = a if not np.isfinite(hi) else max(hi, a)
+    else:
+        lo = a if not np.isfinite(lo) else min(lo, a)
+    st.a_seen = (lo, hi)
+    k = 0.5 * (lo + hi) if np.isfinite(lo) and np.isfinite(hi) else (hi if np.isfinite(hi) else lo)
+    return float(min(max(k, 1.0), 1000.0))
+
+
 def q_loop(run: NestedRun, st: NestedState) -> bool:
     """Damped Q-V updates until the voltages settle (False: the limit was hit)."""
     model = st.model
     ni = model.n_island
     vm_prev = np.abs(st.V)
     q_dg = _droop_q(run, st, vm_prev)
+    r_old = None
+    best, stalled = np.inf, 0
     for _ in range(run.max_q_it):
-        st.q_d = st.q_d + (q_dg - st.q_d) / run.k
+        r = (q_dg - st.q_d) * model.nq
+        if r_old is not None and np.max(np.abs(r_old)) > 10.0 * np.min(run.tol_v):
+            k_new = _observe_modes(st, r, r_old)  # (below: rounding noise, nothing to learn)
+            if run.k_auto and k_new is not None:
+                st.k = k_new
+        r_old = r
+        st.q_d = st.q_d + (q_dg - st.q_d) / st.k
         power_flow(run, st, "q")
         vm = np.abs(st.V)
         q_dg = _droop_q(run, st, vm)
@@ -136,9 +178,15 @@ def q_loop(run: NestedRun, st: NestedState) -> bool:
         q_open[model.d_island[gv]] = True
         if np.all(np.maximum(dv, law) < run.tol_v) and not q_open.any():
             return True
+        # stalled at what the inner flows resolve: no progress for STALL_FLOWS flows while
+        # within STALL_FACTOR of the tolerance (accepted; the outer tolerances still apply)
+        err = float(np.max(np.maximum(dv, law) / run.tol_v))
+        best, stalled = (err, 0) if err < best else (best, stalled + 1)
+        if stalled >= STALL_FLOWS and best < STALL_FACTOR and not q_open.any():
+            return True
     st.message = (
         f"Q loop: bus voltages still change by >= tol_vm_pu after "
-        f"{run.max_q_it} power flows (damping k={run.k:g})"
+        f"{run.max_q_it} power flows (damping k={st.k:g}{', adapted' if run.k_auto else ''})"
     )
     return False
 
@@ -161,62 +209,79 @@ def _infeasible(run: NestedRun, st: NestedState, open_q: np.ndarray) -> None:
         )
 
 
-def bisection_step(run: NestedRun, st: NestedState) -> str:
-    """The outer check and one bisection step of V_sb.
+def outer_check(run: NestedRun, st: NestedState) -> str:
+    """After a pass: converged, or the slack-voltage search's next step.
 
     Returns:
         ``"converged"``, ``"continue"`` (another pass) or ``"stop"`` (message set).
     """
     grid = st.model.grid
     open_q = (np.abs(st.q_sb) >= run.tol_q) & ~grid & ~run.has_pv  # a gen takes Q_sb there
-    if not open_q.any() and np.all(np.abs(st.p_sb[~grid]) < run.tol_p):
+    p_done = np.all(np.abs(st.p_sb[~grid]) < run.tol_p)
+    if not (open_q & ~st.accepted).any() and p_done:
         return "converged"
     _infeasible(run, st, open_q)
-    open_q &= ~run.has_vfix  # V_sb = vm_ref of the nq = 0 unit: no bisection there
+    open_q &= ~run.has_vfix & ~st.accepted  # V_sb = vm_ref of an nq = 0 unit: no search
     if not open_q.any():
         return "continue"  # only the P loop or an nq = 0 island's Q loop is still open
-    q_sb, vsb = st.q_sb, st.vsb
-    stuck = open_q & (q_sb < 0) & (vsb >= run.hi_start)
-    if stuck.any():
-        st.message = (
-            f"Q_slack < 0 at the top of the slack-voltage search interval "
-            f"({run.hi_start[stuck][0]:.4g} pu) in island "
-            f"{int(np.flatnonzero(stuck)[0])}: raise vm_max_pu"
+    status = voltage_step(run, st, open_q)
+    if status == "continue" and not (open_q & ~st.accepted).any() and p_done:
+        return "converged"  # every searched island accepted its bracket
+    return status
+
+
+def _q_loop_retrying(run: NestedRun, st: NestedState) -> str:
+    """The Q loop; with ``k="auto"`` a diverging loop is undone and rerun with 4 k (at most
+    3 times). Returns ``"ok"`` or the reason it failed."""
+    keep = ("q_d", "V", "f_pf", "p_sb", "q_sb")
+    for _ in range(4 if run.k_auto else 1):
+        snap = {name: np.copy(getattr(st, name)) for name in keep}
+        try:
+            if q_loop(run, st):
+                return "ok"
+            reason = st.message
+        except LoadflowNotConverged as err:
+            reason = f"an inner pandapower power flow did not converge in the Q loop ({err})"
+        if not run.k_auto:
+            return reason
+        for name, value in snap.items():
+            setattr(st, name, value)
+        k_old, st.k = (
+            st.k,
+            min(4.0 * max(st.k, st.a_seen[1] if np.isfinite(st.a_seen[1]) else 1.0), 1000.0),
         )
-        return "stop"
-    st.hi = np.where(open_q & (q_sb > 0), vsb, st.hi)
-    st.lo = np.where(open_q & (q_sb < 0), vsb, st.lo)
-    collapsed = open_q & (st.hi - st.lo <= 1e-13 * np.maximum(st.hi, 1.0))
-    if collapsed.any():
-        st.message = (
-            f"the slack-voltage bisection interval collapsed at "
-            f"{vsb[collapsed][0]:.6g} pu with Q_slack = "
-            f"{q_sb[collapsed][0]:.3g} MVAr: the solution lies outside "
-            f"[vm_min_pu, vm_max_pu] or tol_q_mvar is below the inner power "
-            f"flows' accuracy"
-        )
-        return "stop"
-    st.vsb = np.where(open_q, 0.5 * (st.lo + st.hi), vsb)
-    return "continue"
+        st.tried.append(f"Q loop at k={k_old:.3g}: {reason}; rerun with k={st.k:.3g}")
+    return reason
+
+
+def _one_pass(run: NestedRun, st: NestedState) -> str:
+    """P loop and Q loop: ``"ok"``, or the reason they failed."""
+    try:
+        if not p_loop(run, st):
+            return st.message
+    except IslandInfeasible:
+        raise
+    except LoadflowNotConverged as err:
+        return f"an inner pandapower power flow did not converge in the P loop ({err})"
+    return _q_loop_retrying(run, st)
 
 
 def run_loops(run: NestedRun, st: NestedState) -> None:
-    """Outer passes (P loop, Q loop, bisection) until converged or stopped."""
+    """Outer passes (P loop, Q loop, slack-voltage search) until converged or stopped; a
+    failed pass is undone and retried with half the slack-voltage step."""
     while st.outer < run.max_outer:
         st.outer += 1
-        try:
-            if not p_loop(run, st) or not q_loop(run, st):
+        reason = _one_pass(run, st)
+        if reason != "ok":
+            st.message = ""
+            if not retreat(run, st, reason):
                 return
-        except IslandInfeasible:
-            raise
-        except LoadflowNotConverged as err:
-            st.message = f"an inner pandapower power flow did not converge ({err})"
-            return
-        status = bisection_step(run, st)
+            continue
+        status = outer_check(run, st)
         if status != "continue":
             st.converged = status == "converged"
             return
     st.message = (
         f"no convergence after {run.max_outer} outer iterations "
-        f"(max_outer_iteration; bisection of the slack voltage)"
+        f"(max_outer_iteration; slack-voltage search)"
     )

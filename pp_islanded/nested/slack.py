@@ -22,6 +22,9 @@ from pp_islanded.validate_nested import (
 #: search interval (the study's [0.8, 1.2] pu for vm_ref = 1).
 VM_SEARCH_MARGIN_PU = 0.2
 
+#: Largest first step of V_sb [pu]; later steps may grow to twice the previous one.
+FIRST_STEP_PU = 0.05
+
 
 def voltage_holding_units(model: IslandModel) -> tuple[np.ndarray, np.ndarray]:
     """The voltage-holding units (nq = 0) and their islands, for the nested method.
@@ -140,3 +143,16 @@ def search_interval(model: IslandModel, options: dict) -> tuple[np.ndarray, np.n
             arr[:] = float(value)
     check_search_interval(lo, hi)
     return lo, hi
+
+
+def start_voltage(model: IslandModel, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """V_sb [pu] per island at which the units' Q-V laws cover the loads' reactive demand
+    at 1 pu, every bus at one voltage (clipped to the search interval [lo, hi])."""
+    ni = model.n_island
+    s = model.load_injection(np.ones(model.n_bus))
+    q_dem = -np.bincount(model.bus_island, weights=s.imag, minlength=ni)
+    a = np.bincount(model.d_island, weights=model.inv_nq, minlength=ni)
+    b = np.bincount(model.d_island, weights=model.q_ref + model.vm_ref * model.inv_nq, minlength=ni)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        v = np.where(a > 0, (b - q_dem) / a, 0.5 * (lo + hi))
+    return np.clip(v, lo, hi)

@@ -118,6 +118,28 @@ def _disagreement(run: NestedRun, st: NestedState, F: np.ndarray, limit: float) 
     )
 
 
+def _failure_note(run: NestedRun, st: NestedState) -> str:
+    """What the search reached and tried, and a hint that fits what was observed."""
+    fmt = ", ".join
+    note = (
+        f"; after {st.outer} outer pass(es) and {run.wn.n_pf} inner power flows: V_sb = "
+        f"[{fmt(f'{v:.6g}' for v in st.vsb)}] pu, slack-voltage bracket "
+        f"[{fmt(f'({a:.6g}, {b:.6g})' for a, b in zip(st.lo, st.hi, strict=True))}] pu "
+        f"(nan: end not reached), Q_slack = [{fmt(f'{q:.3g}' for q in st.q_sb)}] MVAr"
+    )
+    if st.tried:
+        note += "; tried: " + "; ".join(st.tried[-4:])
+    a_lo, a_hi = st.a_seen
+    if np.isfinite(a_hi) and not run.k_auto and run.k < 0.5 * a_hi:
+        note += (
+            f"; the Q loop oscillates with a mode that needs k > {0.5 * a_hi:.3g} "
+            f"(damping k={run.k:g}): use k='auto', which adapts it"
+        )
+    elif not run.k_auto:
+        note += "; k='auto' adapts the damping to the Q loop's observed contraction"
+    return note + "; algorithm='newton' solves the same model"
+
+
 def _finish(run: NestedRun, st: NestedState, tolerance_mva: float, t0: float) -> NestedSolution:
     """The solution at the last power flow's state, checked against the model."""
     model = st.model
@@ -134,7 +156,7 @@ def _finish(run: NestedRun, st: NestedState, tolerance_mva: float, t0: float) ->
         message = _disagreement(run, st, F, CONSISTENCY_FACTOR * tolerance_mva / base)
         converged = not message
     if not converged:
-        message += model.q_saturation_note(final.q_state, final.q)
+        message += model.q_saturation_note(final.q_state, final.q) + _failure_note(run, st)
     return NestedSolution(
         V=V,
         f_island=np.asarray(f, dtype=float),
@@ -156,7 +178,11 @@ def _finish(run: NestedRun, st: NestedState, tolerance_mva: float, t0: float) ->
         search_interval_pu=(st.lo, st.hi),
         p_slack_mw=st.p_sb,
         q_slack_mvar=st.q_sb,
-        k=run.k,
+        k=run.k if not run.k_auto else float("nan"),
         secondary_signal=st.s_sec.copy(),
         pv_slack=run.pv_first,
+        accepted=st.accepted.copy(),
+        retreats=st.retreats,
+        tried=list(st.tried),
+        k_final=st.k,
     )

@@ -18,12 +18,14 @@ from pandapower.auxiliary import pandapowerNet
 from pp_islanded.model import IslandModel
 from pp_islanded.nested._compat import shifted_model
 from pp_islanded.nested.slack import (
+    FIRST_STEP_PU,
     pv_slack,
     search_interval,
     slack_buses,
+    start_voltage,
     voltage_holding_units,
 )
-from pp_islanded.nested.working import WorkingNet
+from pp_islanded.nested.working import WorkingNet, inner_tolerance
 from pp_islanded.solution import Solution
 from pp_islanded.virtual_impedance import working_buses
 
@@ -42,7 +44,12 @@ class NestedRun:
         vfix_u, has_vfix: nq = 0 units of islands without a grid; islands holding one.
         gvfix_u: nq = 0 units of grid-connected islands (a gen on the working copy).
         pv_first, has_pv: per island the PV gen at the temporary slack (-1: none).
-        hi_start: the top of each island's slack-voltage search interval [pu].
+        hi_start, lo_start: each island's slack-voltage search interval [pu].
+        tol_vm: ``tol_vm_pu`` [pu] (an accepted bracket is narrower).
+        slope0: first estimate of dQ_sb/dV_sb per island [MVAr/pu], sum_d 1/nq_d.
+        k_auto: whether the damping adapts (``k="auto"``).
+        q_accept: |Q_sb| [MVAr] accepted with a bracket narrower than tol_vm: tol_q plus
+            what the inner flows' tolerance leaves on the slack (10 n_bus tolerance).
         slack_pp: the pandapower bus of each island's slack.
         sec: whether any island runs secondary frequency control.
     """
@@ -63,6 +70,11 @@ class NestedRun:
     hi_start: np.ndarray
     slack_pp: np.ndarray
     sec: bool
+    lo_start: np.ndarray
+    tol_vm: float
+    slope0: np.ndarray
+    k_auto: bool
+    q_accept: float
 
 
 @dataclass
@@ -71,7 +83,12 @@ class NestedState:
 
     ``V``, ``f_pf``, ``p_sb``, ``q_sb`` are those of the last inner power flow; ``f`` is the
     current frequency (after the P loop's update), ``p_d``, ``q_d`` the units' injections
-    of the next flow.
+    of the next flow. The slack-voltage search: ``lo``/``hi`` the bracket ends evaluated so
+    far (NaN: none yet) with their Q_sb ``q_lo``/``q_hi`` [MVAr], ``side`` the end replaced
+    last, ``v_prev``/``q_prev`` the previous pass, ``max_step`` the step cap [pu],
+    ``accepted`` the islands closed by a bracket narrower than tol_vm_pu, ``saved`` the last
+    converged pass, ``tried`` what the search did on failures, ``k`` the damping now,
+    ``a_seen`` the smallest and largest Q-loop mode seen (``k="auto"``).
     """
 
     model: IslandModel
@@ -89,6 +106,18 @@ class NestedState:
     p_sb: np.ndarray
     q_sb: np.ndarray
     saturated: np.ndarray
+    q_lo: np.ndarray
+    q_hi: np.ndarray
+    side: np.ndarray
+    v_prev: np.ndarray
+    q_prev: np.ndarray
+    max_step: np.ndarray
+    accepted: np.ndarray
+    k: float
+    a_seen: tuple = (float("nan"), float("nan"))
+    saved: dict | None = None
+    retreats: int = 0
+    tried: list = field(default_factory=list)
     history: list = field(default_factory=list)
     outer: int = 0
     converged: bool = False
@@ -105,11 +134,18 @@ class NestedSolution(Solution):
         outer_iterations: passes through the P loop, Q loop and bisection.
         slack_bus: pandapower bus of each island's temporary slack.
         vm_slack_pu: each island's final slack voltage [pu].
-        search_interval_pu: the final bisection bracket (lower, upper) [pu] per island.
+        search_interval_pu: the final bracket (lower, upper) [pu] per island (NaN: that end
+            was never evaluated, e.g. |Q_sb| < tol_q_mvar before a sign change).
         p_slack_mw, q_slack_mvar: the slack's injection in the last power flow per island.
         k: the damping factor used.
         secondary_signal: each island's secondary signal s_k [pu].
         pv_slack: per island the PV gen (position in ``model.pv_bus``) at the slack, -1: none.
+        accepted: per island, closed by a bracket narrower than tol_vm_pu while |Q_sb| was
+            still >= tol_q_mvar (what the inner tolerance delivers; ``q_slack_mvar`` says how
+            much), not by |Q_sb| < tol_q_mvar.
+        retreats: failed passes undone by halving the slack-voltage step.
+        tried: one line per such retreat.
+        k_final: the damping factor at the end (``k="auto"``: the adapted one).
     """
 
     p_fix: np.ndarray | None = None
@@ -123,6 +159,10 @@ class NestedSolution(Solution):
     k: float = 1.0
     secondary_signal: np.ndarray | None = None
     pv_slack: np.ndarray | None = None
+    accepted: np.ndarray | None = None
+    retreats: int = 0
+    tried: list = field(default_factory=list)
+    k_final: float = 1.0
 
 
 def _warn_moved(option_given: bool, isl: np.ndarray, moved: np.ndarray, where: str, bus) -> None:
@@ -169,7 +209,8 @@ def start(
     :mod:`pp_islanded.nested`: f from the lossless balance, V_sb at the top of the search
     interval, the units on their laws at |V| = V_sb)."""
     ni, base = model.n_island, model.base_mva
-    k = float(options["k"])
+    k_auto = options["k"] == "auto"
+    k = 1.0 if k_auto else float(options["k"])
     tol_q = float(options["tol_q_mvar"])
     max_it = int(options["max_iteration"])
     slack_pp, vfix_u, vfix_isl, has_vfix, pv_first, pv_isl, has_pv = _place_slacks(
@@ -191,7 +232,7 @@ def start(
         tol_q=tol_q,
         tol_v=tol_v_eff,
         max_it=max_it,
-        max_q_it=10 * max_it * math.ceil(k),
+        max_q_it=10 * max_it * (10 if k_auto else math.ceil(k)),
         max_outer=int(options.get("max_outer_iteration", 200)),
         vfix_u=vfix_u,
         has_vfix=has_vfix,
@@ -201,6 +242,11 @@ def start(
         hi_start=hi.copy(),
         slack_pp=slack_pp,
         sec=model.secondary_any,
+        lo_start=lo.copy(),
+        tol_vm=float(options["tol_vm_pu"]),
+        slope0=s_mvar_per_pu,
+        k_auto=k_auto,
+        q_accept=tol_q + 10.0 * model.n_bus * inner_tolerance(options, model.n_bus),
     )
     return run, _initial_state(model, options, run, lo, hi)
 
@@ -220,7 +266,7 @@ def _initial_state(
     f = np.where(restorable, model.f_target, f)
     # grid-connected islands: f = net.f_hz, their ext_grid is the slack (no P loop sharing,
     # no bisection); only the Q loop runs there (the units' Q-V laws, a fixed point on |V|)
-    vsb = hi.copy()
+    vsb = start_voltage(model, lo, hi)
     vsb[model.d_island[run.vfix_u]] = model.vm_ref[run.vfix_u]
     sl_ref = ~model.slack_extra
     vsb[model.slack_island[sl_ref]] = model.slack_vm[sl_ref]
@@ -235,8 +281,16 @@ def _initial_state(
         p_d=begin.p,
         q_d=begin.q,
         vsb=vsb,
-        lo=lo,
-        hi=hi,
+        lo=np.full(ni, np.nan),
+        hi=np.full(ni, np.nan),
+        q_lo=np.full(ni, np.nan),
+        q_hi=np.full(ni, np.nan),
+        side=np.zeros(ni, dtype=np.int8),
+        v_prev=np.full(ni, np.nan),
+        q_prev=np.full(ni, np.nan),
+        max_step=np.full(ni, FIRST_STEP_PU),
+        accepted=np.zeros(ni, dtype=bool),
+        k=run.k,
         s_sec=s_sec,
         restorable=restorable,
         V=vsb[model.bus_island].astype(complex),

@@ -6,7 +6,7 @@ import copy
 
 import numpy as np
 import pandapower as pp
-from pandapower.auxiliary import pandapowerNet
+from pandapower.auxiliary import LoadflowNotConverged, pandapowerNet
 from pandapower.pypower.idx_brch import F_BUS, T_BUS
 from pandapower.pypower.idx_bus import VA, VM
 
@@ -107,6 +107,23 @@ def bus_rows(model: IslandModel, work: pandapowerNet) -> np.ndarray:
     return rows
 
 
+def inner_tolerance(options: dict, n_bus: int) -> float:
+    """pandapower's ``tolerance_mva`` for the inner flows [MVA]: the user's, tightened so
+    that the slack's P and Q (which carry the flow's mismatch summed over an island's
+    buses) are accurate to 1 % of ``tol_p_mw`` / ``tol_q_mvar``; at least 1e-11."""
+    tol = 0.01 * min(float(options["tol_p_mw"]), float(options["tol_q_mvar"])) / max(n_bus, 1)
+    return max(min(float(options["tolerance_mva"]), tol), 1e-11)
+
+
+def _has_fractions(load) -> bool:
+    """Whether an in-service load of the table carries ZIP fractions."""
+    cols = [c for c in load.columns if c.startswith(("const_z_", "const_i_"))]
+    if not len(load) or not cols:
+        return False
+    on = load.in_service.values.astype(bool)
+    return bool(np.any(load[cols].values.astype(float)[on] != 0))
+
+
 class WorkingNet:
     """The private copy of the net that the inner power flows run on."""
 
@@ -199,7 +216,7 @@ class WorkingNet:
             algorithm="nr",
             calculate_voltage_angles=True,
             max_iteration=options["max_iteration"],
-            tolerance_mva=options["tolerance_mva"],
+            tolerance_mva=inner_tolerance(options, model.n_bus),
             trafo_model=options["trafo_model"],
             trafo_loading=options["trafo_loading"],
             enforce_p_lims=False,
@@ -216,7 +233,22 @@ class WorkingNet:
         for key, kw in _PASS_THROUGH.items():
             if key in base_opts and base_opts[key] is not None:
                 self.pf_kwargs[kw] = base_opts[key]
+        # no load with ZIP fractions left on the copy: pandapower's voltage-dependent load
+        # path (a Python loop over buses in every flow) is not needed
+        if not self.zip.active and not _has_fractions(work.load):
+            self.pf_kwargs["voltage_depend_loads"] = False
+        # pandapower's recycle (Y_bus and the ppc kept, only P, Q and the slack voltages
+        # updated) where Y is unchanged; not with enforce_q_lims on gens (their bus types
+        # change inside pandapower's loop) nor with gens whose Q the loops read
+        self.pf_kwargs["only_v_results"] = not len(self.gvfix_u)
+        has_gens = bool(work.gen.in_service.astype(bool).any()) if len(work.gen) else False
+        self.can_recycle = not (has_gens and options["enforce_q_lims"]) and not len(self.gvfix_u)
+        self.y_valid = False  # the last flow succeeded and Y_bus has not changed since
+        self.res_stale = False  # res_bus older than the last (recycled) flow
+        self.vm_sb_applied: np.ndarray | None = None
         self.n_pf = 0
+        self.n_ok = 0  # converged inner flows
+        self.n_recycled = 0
         # pandapower's DC start divides by every branch's x: a branch without reactance
         # (e.g. a purely resistive virtual impedance) needs a flat first power flow
         self.first_init = "flat" if np.any(model.branches.x == 0) else "auto"
@@ -254,42 +286,103 @@ class WorkingNet:
         )
         return work.shunt.index.get_indexer(idx)
 
+    def _apply_frequency(self, f: np.ndarray) -> None:
+        """Rescale the copy's X and B (and the series R-L shunts) to the frequencies f."""
+        model, work = self.model, self.work
+        k = f / model.f_nom
+        self.scaler.apply_elements(
+            {
+                t: np.where(isl >= 0, k[np.clip(isl, 0, None)], 1.0)
+                for t, isl in self.element_island.items()
+            }
+        )
+        if len(self.rl_shunts):  # S at 1 pu of each bus's series R-L load shares
+            y = (
+                model._per_bus(model.series_rl_loads(np.ones(model.n_bus), f), model.rl_bus)[
+                    self.rl_shunt_bus
+                ]
+                * model.base_mva
+            )
+            set_column(work.shunt, "p_mw", self.rl_shunts, y.real)
+            set_column(work.shunt, "q_mvar", self.rl_shunts, y.imag)
+        self.f_applied = f.copy()
+        self.y_valid = False
+
+    def _flow(self, gen_changed: bool) -> None:
+        """One pandapower power flow: recycled (Y_bus kept, warm start from the last
+        solution) where allowed, else a full ``runpp`` from the last converged results."""
+        work = self.work
+        self.n_pf += 1
+        if self.can_recycle and self.y_valid:
+            self.n_recycled += 1
+            self.y_valid = False
+            pp.runpp(
+                work, recycle={"bus_pq": True, "gen": gen_changed, "trafo": False}, **self.pf_kwargs
+            )
+            if not work["_ppc"]["success"]:
+                raise LoadflowNotConverged(
+                    f"Power Flow nr did not converge after {self.pf_kwargs['max_iteration']} "
+                    f"iterations! (recycled)"
+                )
+            self.res_stale = True
+        else:
+            if self.res_stale:
+                self._write_res_bus()
+            init = "results" if self.n_ok else self.first_init
+            self.y_valid = False
+            try:
+                pp.runpp(work, init=init, **self.pf_kwargs)
+            except LoadflowNotConverged:
+                if init == "flat":
+                    raise
+                self.n_pf += 1  # a second try from a flat start
+                pp.runpp(work, init="flat", **self.pf_kwargs)
+        self.n_ok += 1
+        self.y_valid = True
+
+    def _write_res_bus(self) -> None:
+        """res_bus vm/va of the copy from its last (recycled) solution, the next start."""
+        work = self.work
+        lk = work["_pd2ppc_lookups"]["bus"][work.bus.index.values.astype(np.int64)]
+        ppc_bus = work["_ppc"]["bus"]
+        ok = (lk >= 0) & (lk < len(ppc_bus))
+        vm = np.where(ok, ppc_bus[np.clip(lk, 0, None), VM].real, np.nan)
+        va = np.where(ok, ppc_bus[np.clip(lk, 0, None), VA].real, np.nan)
+        work.res_bus["vm_pu"] = np.where(np.isfinite(vm), vm, work.res_bus.vm_pu.values)
+        work.res_bus["va_degree"] = np.where(np.isfinite(va), va, work.res_bus.va_degree.values)
+        self.res_stale = False
+
     def run(
-        self, f: np.ndarray, p_pu: np.ndarray, q_pu: np.ndarray, vm_sb: np.ndarray
+        self,
+        f: np.ndarray,
+        p_pu: np.ndarray,
+        q_pu: np.ndarray,
+        vm_sb: np.ndarray,
+        settle: bool = True,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One pandapower power flow at island frequencies ``f`` [Hz], droop injections
-        ``p_pu``, ``q_pu`` and slack voltages ``vm_sb`` [pu].
+        ``p_pu``, ``q_pu`` and slack voltages ``vm_sb`` [pu]; ``settle``: repeat it until
+        the dependent loads' draw matches the voltages (else one flow, the draw at the last
+        flow's voltages).
 
         Returns (V [pu, model ppci order, angle 0 at each island's reference bus],
         P_sb [MW], Q_sb [MVAr]) per island.
         """
         model, work = self.model, self.work
         if self.f_applied is None or np.any(f != self.f_applied):
-            k = f / model.f_nom
-            self.scaler.apply_elements(
-                {
-                    t: np.where(isl >= 0, k[np.clip(isl, 0, None)], 1.0)
-                    for t, isl in self.element_island.items()
-                }
-            )
-            if len(self.rl_shunts):  # S at 1 pu of each bus's series R-L load shares
-                y = (
-                    model._per_bus(model.series_rl_loads(np.ones(model.n_bus), f), model.rl_bus)[
-                        self.rl_shunt_bus
-                    ]
-                    * model.base_mva
-                )
-                set_column(work.shunt, "p_mw", self.rl_shunts, y.real)
-                set_column(work.shunt, "q_mvar", self.rl_shunts, y.imag)
-            self.f_applied = f.copy()
+            self._apply_frequency(f)
         base = model.base_mva
         p_mw, q_mvar = p_pu * base, q_pu * base
         set_column(work.sgen, "p_mw", self.sgen_pos, p_mw)
         set_column(work.sgen, "q_mvar", self.sgen_pos, q_mvar)
-        set_column(work.ext_grid, "vm_pu", self.eg_pos, vm_sb[self.temp])
+        vm_new = vm_sb[self.temp]
+        gen_changed = self.vm_sb_applied is None or bool(np.any(vm_new != self.vm_sb_applied))
+        if gen_changed:
+            set_column(work.ext_grid, "vm_pu", self.eg_pos, vm_new)
+            self.vm_sb_applied = vm_new.copy()
         # dependent loads: constant power at the last voltages and f, repeated until the
         # voltages stop moving, so that each flow is the model's fixed point at (f, P, Q)
-        for _ in range(DEP_MAX_PASSES if len(self.dep_rows) else 1):
+        for _ in range(DEP_MAX_PASSES if len(self.dep_rows) and settle else 1):
             s_dep = None
             if len(self.dep_rows):
                 draw = model.dependent_loads(self.vm_last, f) * base
@@ -298,10 +391,10 @@ class WorkingNet:
                 s_dep = np.bincount(
                     model.dep_bus, weights=draw.real, minlength=model.n_bus
                 ) + 1j * np.bincount(model.dep_bus, weights=draw.imag, minlength=model.n_bus)
-            self.zip.update(p_mw, q_mvar, s_dep)
-            init = "results" if self.n_pf else self.first_init
-            self.n_pf += 1
-            pp.runpp(work, init=init, **self.pf_kwargs)
+            if self.zip.update(p_mw, q_mvar, s_dep):
+                self.y_valid = False
+            self._flow(gen_changed)
+            gen_changed = False
             if self.bus_rows is None:
                 self.bus_rows = bus_rows(model, work)
             row = self.bus_rows

@@ -9,10 +9,13 @@ from pandapower.auxiliary import pandapowerNet
 from pp_islanded.model import IslandModel
 from pp_islanded.nested.scaling import set_column
 
-#: Dependent loads (net.load_dependency) in the nested method: at most this many power
-#: flows per call of WorkingNet.run, until |V| moves less than DEP_VM_TOL [pu].
+#: Dependent loads (net.load_dependency) in the nested method: in the P loop at most this
+#: many power flows per call of WorkingNet.run, until |V| moves less than DEP_VM_TOL [pu];
+#: in the Q loop one (the loads' fixed point is iterated together with the Q loop's, whose
+#: settled voltages end every pass, so the final flow carries the loads' draw at its own
+#: voltages).
 DEP_MAX_PASSES = 50
-DEP_VM_TOL = 1e-12
+DEP_VM_TOL = 1e-10
 
 
 class ZipRewrite:
@@ -36,6 +39,7 @@ class ZipRewrite:
     """
 
     def __init__(self, work: pandapowerNet, model: IslandModel):
+        self.last_shunts: np.ndarray | None = None
         self.active = bool(model.net["_options"]["voltage_depend_loads"]) and len(work.load) > 0
         zip_bus = np.flatnonzero((model.s_i != 0) | (model.s_z != 0))
         self.active &= len(zip_bus) > 0
@@ -98,15 +102,16 @@ class ZipRewrite:
 
     def update(
         self, p_droop_mw: np.ndarray, q_droop_mvar: np.ndarray, s_dep_mva: np.ndarray | None = None
-    ) -> None:
+    ) -> bool:
         """Set dummies, fractions and shunts for the droop injections of the next flow.
 
         ``s_dep_mva`` [MVA, consumption, per model ppci bus]: the dependent loads' draw
         (``net.load_dependency``) that the working copy carries as their constant p/q; it
-        is part of the constant-power share A of the bus.
+        is part of the constant-power share A of the bus. Returns whether the shunts (in
+        Y_bus) changed since the last call.
         """
         if not self.active:
-            return
+            return False
         s_total = self.s_user.copy()  # bus total without dummy, droop units included
         if s_dep_mva is not None:
             s_total += s_dep_mva[self.zip_bus]
@@ -131,3 +136,7 @@ class ZipRewrite:
         set_column(load, "q_mvar", self.dummy_rows, t_q - s_total.imag)
         set_column(self.work.shunt, "p_mw", self.shunt_rows, sh_p)
         set_column(self.work.shunt, "q_mvar", self.shunt_rows, sh_q)
+        shunts = np.concatenate([sh_p, sh_q])
+        changed = self.last_shunts is None or bool(np.any(shunts != self.last_shunts))
+        self.last_shunts = shunts
+        return changed
