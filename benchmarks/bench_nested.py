@@ -1,84 +1,144 @@
-"""Cost of the study's nested loops against the coupled Newton method, side by side.
+"""Cost of the study's nested loops in plain ``pandapower.runpp`` calls, side by side.
 
-On the CIGRE island: the median time of ``runpp_droop(algorithm="nested")`` for k = 1 and
-k = 10 (default tolerances), their number of inner ``pandapower.runpp`` calls, and the ratio
-nested / newton, all measured in one process after a warm-up, the algorithms interleaved so
-that machine load affects them alike. Run: ``python benchmarks/bench_nested.py
-[--repeat N] [--k 1 10] [--study-tolerances]``.
+For each case: the median time of ``runpp_droop(algorithm="nested")`` for each k, its number
+of inner power flows (``res_droop_history`` rows; recycled ones in brackets) and the ratio
+to one plain ``pandapower.runpp`` of the same net (its own ext_grid back in service, else a
+temporary one at its first droop bus), measured in one process after a warm-up,
+interleaved so that machine load affects them alike. Targets (issue 10): CIGRE k = 1 <= 40,
+k = 10 <= 300. Run:
+``python benchmarks/bench_nested.py [--repeat N] [--k 1 2 10 auto] [--cases cigre case33bw]
+[--random N]`` (``--random N``: N seeded random islands of tests/solvers, totals only).
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import statistics
+import sys
 import time
+import warnings
+from pathlib import Path
 
-import numpy as np
+import pandapower as pp
 
 import pp_islanded as ppi
+import pp_islanded.nested.working as working
 
-#: The study's tolerances: 0.01 kW, 0.01 kVAr on the slack, 1e-4 pu between two passes.
-STUDY_TOL = {"tol_p_mw": 1e-5, "tol_q_mvar": 1e-5, "tol_vm_pu": 1e-4}
+sys.path.insert(0, str(Path(__file__).parents[1] / "tests" / "solvers"))
+from nested_cases import case33bw_island, random_island_net  # noqa: E402
+
+CASES = {"cigre": ppi.networks.cigre_lv_residential_island, "case33bw": case33bw_island}
 
 
-def one_time(func) -> float:
+def _plain(net: pp.pandapowerNet) -> pp.pandapowerNet:
+    slack = copy.deepcopy(net)
+    if len(slack.ext_grid):  # a net cut from its grid: its own ext_grid back in service
+        slack.ext_grid["in_service"] = False
+        slack.ext_grid.loc[slack.ext_grid.index[0], "in_service"] = True
+    else:
+        pp.create_ext_grid(slack, int(net.droop.bus.iloc[0]))
+    del slack["droop"]
+    return slack
+
+
+def _timed(func) -> float:
     t0 = time.perf_counter()
     func()
     return time.perf_counter() - t0
 
 
+def _counting():
+    """Count recycled inner flows (patches WorkingNet._flow for the benchmark only)."""
+    counts = {"recycled": 0}
+    orig = working.WorkingNet._flow
+
+    def flow(self, gen_changed):
+        before = self.n_recycled
+        orig(self, gen_changed)
+        counts["recycled"] += self.n_recycled - before
+
+    working.WorkingNet._flow = flow
+    return counts
+
+
+def bench_case(name: str, ks: list, repeat: int, counts: dict) -> None:
+    make = CASES[name]
+    plain = _plain(make())
+    runs = {"plain runpp": lambda: pp.runpp(plain)}
+    nets = {}
+    for k in ks:
+        nets[k] = make()
+        runs[f"nested k={k}"] = lambda n=nets[k], k=k: ppi.runpp_droop(n, algorithm="nested", k=k)
+    for func in runs.values():  # warm-up
+        func()
+    times: dict[str, list[float]] = {label: [] for label in runs}
+    for _ in range(repeat):
+        for label, func in runs.items():
+            times[label].extend(_timed(func) for _ in range(5 if label == "plain runpp" else 1))
+    med = {label: statistics.median(t) for label, t in times.items()}
+    print(f"{name}: plain pandapower.runpp {med['plain runpp'] * 1e3:.1f} ms")
+    for k in ks:
+        label = f"nested k={k}"
+        counts["recycled"] = 0
+        ppi.runpp_droop(nets[k], algorithm="nested", k=k)
+        rows = len(nets[k].res_droop_history)
+        print(
+            f"  {label:<16} {med[label] * 1e3:9.1f} ms  {rows:5d} inner flows "
+            f"({counts['recycled']} recycled)  ratio {med[label] / med['plain runpp']:7.1f}"
+        )
+
+
+def bench_random(n: int, k, counts: dict) -> None:
+    total = {"cases": 0, "newton_fail": 0, "nested_fail": 0, "rows": 0, "t": 0.0, "plain": 0.0}
+    for seed in range(n):
+        net = random_island_net(seed)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            try:
+                ppi.runpp_droop(copy.deepcopy(net))
+            except ppi.IslandedNotConverged:
+                total["newton_fail"] += 1
+                continue
+            total["cases"] += 1
+            nested = copy.deepcopy(net)
+            try:
+                total["t"] += _timed(lambda n=nested: ppi.runpp_droop(n, algorithm="nested", k=k))
+            except ppi.IslandedNotConverged:
+                total["nested_fail"] += 1
+                continue
+        total["rows"] += len(nested.res_droop_history)
+        plain = _plain(net)
+        try:
+            total["plain"] += statistics.median(
+                _timed(lambda n=plain: pp.runpp(n)) for _ in range(3)
+            )
+        except pp.LoadflowNotConverged:
+            total["plain"] += float("nan")
+    print(
+        f"random islands (seeds 0..{n - 1}), k={k}: {total['cases']} solved by newton "
+        f"({total['newton_fail']} not), nested failed on {total['nested_fail']}; "
+        f"{total['rows']} inner flows, {total['t']:.1f} s, "
+        f"ratio to plain runpp {total['t'] / total['plain']:.1f}"
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
-    parser.add_argument("--repeat", type=int, default=5, help="timed runs per algorithm")
-    parser.add_argument("--k", type=float, nargs="+", default=[1.0, 10.0])
-    parser.add_argument(
-        "--study-tolerances",
-        action="store_true",
-        help="tol_p_mw = tol_q_mvar = 1e-5, tol_vm_pu = 1e-4 (the study's)",
-    )
+    parser.add_argument("--repeat", type=int, default=3, help="timed runs per variant")
+    parser.add_argument("--k", nargs="+", default=["1", "2", "10", "auto"])
+    parser.add_argument("--cases", nargs="+", default=["cigre", "case33bw"])
+    parser.add_argument("--random", type=int, default=0)
     args = parser.parse_args()
-    extra = STUDY_TOL if args.study_tolerances else {}
-
-    nets = {"newton": ppi.networks.cigre_lv_residential_island()}
-    runs = {"newton": lambda: ppi.runpp_droop(nets["newton"])}
-    for k in args.k:
-        name = f"nested k={k:g}"
-        nets[name] = ppi.networks.cigre_lv_residential_island()
-        runs[name] = lambda n=nets[name], k=k: ppi.runpp_droop(n, algorithm="nested", k=k, **extra)
-    for func in runs.values():  # warm-up: imports, numba compilation, caches
-        func()
-    times: dict[str, list[float]] = {name: [] for name in runs}
-    newton_reps = max(1, 20 // max(1, args.repeat))
-    for _ in range(args.repeat):  # interleaved; Newton is short, so time it more often
-        for name, func in runs.items():
-            reps = newton_reps if name == "newton" else 1
-            times[name].extend(one_time(func) for _ in range(reps))
-    med = {name: statistics.median(t) for name, t in times.items()}
-
-    ref = nets["newton"]
-    print(
-        f"CIGRE LV residential island ({len(ref.bus)} buses, {len(ref.droop)} droop units); "
-        f"median of {args.repeat} runs ({args.repeat * newton_reps} for newton) after a "
-        f"warm-up"
-        f"{'; study tolerances' if extra else '; default tolerances'}"
-    )
-    print(
-        f"{'algorithm':<14} {'time [ms]':>10} {'iterations':>11} {'ratio':>8} "
-        f"{'|df| [Hz]':>10} {'max|dV| [pu]':>12}"
-    )
-    for name in runs:
-        n = nets[name]
-        df = abs(n.res_island.f_hz.iloc[0] - ref.res_island.f_hz.iloc[0])
-        dv = float(np.max(np.abs(n.res_bus.vm_pu.values - ref.res_bus.vm_pu.values)))
-        iterations = len(n.res_droop_history) - (1 if name == "newton" else 0)
-        print(
-            f"{name:<14} {med[name] * 1e3:10.1f} {iterations:11d} "
-            f"{med[name] / med['newton']:8.1f} {df:10.2e} {dv:12.2e}"
-        )
-    print(
-        "iterations: Newton steps (newton) or inner pandapower.runpp calls (nested); "
-        "ratio = time / newton time"
-    )
+    ks = [k if k == "auto" else float(k) for k in args.k]
+    counts = _counting()
+    for name in args.cases:
+        try:
+            bench_case(name, ks if name == "cigre" else ["auto", 10.0], args.repeat, counts)
+        except ppi.IslandedNotConverged as err:
+            print(f"{name}: {str(err)[:200]}")
+    if args.random:
+        bench_random(args.random, "auto", counts)
 
 
 if __name__ == "__main__":

@@ -199,8 +199,9 @@ def runpp_droop(
             is a series R-L, R + jX = 1/conj(S_z) at f_nom, whose X scales with f, so it
             draws |V|^2 / conj(R + jX f/f_nom)), ``enforce_q_lims`` (keep the gens' Q within
             min_q_mvar / max_q_mvar; default False like ``pandapower.runpp``); for
-            ``nested``: ``k`` (damping >= 1), ``slack_bus``, ``tol_p_mw``, ``tol_q_mvar``,
-            ``tol_vm_pu``, ``max_outer_iteration``; secondary control: ``secondary`` (None:
+            ``nested``: ``k`` (damping >= 1 or ``"auto"``, default), ``slack_bus``,
+            ``tol_p_mw``, ``tol_q_mvar``, ``tol_vm_pu``, ``max_outer_iteration``; secondary
+            control: ``secondary`` (None:
             primary droop only, default; ``"frequency"``: restore each island's frequency,
             see below) and ``secondary_f_hz`` (None: ``net.f_hz`` in every island; a number
             [Hz] for all islands; a sequence with one target per island or a mapping

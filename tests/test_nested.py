@@ -255,7 +255,8 @@ def test_psim_reference(k):
     history = net.res_droop_history
     assert set(history.loop) == {"p", "q"}
     if k > 1:  # damping: more inner power flows than the undamped loop
-        assert len(history) > 100
+        undamped = solved(ppi.networks.cigre_lv_residential_island, "nested", k=1, **STUDY_TOL)
+        assert len(history) > len(undamped.res_droop_history)
 
 
 # ---------------------------------------------------------------- agreement with Newton

@@ -57,7 +57,7 @@ def power_flow(run: NestedRun, st: NestedState, loop: str) -> None:
     as the state's last flow (``V``, ``f_pf``, ``p_sb``, ``q_sb``)."""
     model = st.model
     base, ni = model.base_mva, model.n_island
-    V, p_sb, q_sb = run.wn.run(st.f, st.p_d, st.q_d, st.vsb, settle=loop == "p")
+    V, p_sb, q_sb = run.wn.run(st.f, st.p_d, st.q_d, st.vsb)
     q_fix = vfix_q(run, model, st.q_d, q_sb)
     F = with_gens(model, mismatch(model, V, st.f, p_fix=st.p_fix, q_fix=q_fix)[0])
     mis = float(np.max(np.maximum(np.abs(F.real), np.abs(F.imag)))) * base
@@ -131,7 +131,8 @@ def _observe_modes(st: NestedState, r: np.ndarray, r_old: np.ndarray) -> float |
     the dominant one: rho < 0 (oscillation) shows a mode with a > k, 0 < rho < 1 one with
     a < k (kept in ``st.a_seen`` for the whole solve). The damping that contracts all modes
     between the smallest and largest a seen fastest is k = (a_min + a_max) / 2; with one
-    side seen only, k = that a; without contraction (rho >= 1) 2 k. Clipped to [1, 1000].
+    side seen only, k = that a; nothing learnt without contraction (rho >= 1). Clipped to
+    [1, 1000].
     Returns None where the step tells nothing (zero residual).
     """
     rr = float(r_old @ r_old)
@@ -140,7 +141,7 @@ def _observe_modes(st: NestedState, r: np.ndarray, r_old: np.ndarray) -> float |
     rho = float(r @ r_old) / rr
     a = st.k * (1.0 - rho)
     if not np.isfinite(a) or rho >= 1.0:
-        return min(2.0 * st.k, 1000.0)
+        return None  # no contraction at all: more damping would not help (the retry does)
     lo, hi = st.a_seen
     if rho < 0:
         hi = a if not np.isfinite(hi) else max(hi, a)

@@ -33,7 +33,7 @@ def solve_nested(net: pandapowerNet, model: IslandModel, options: dict) -> Neste
     Args:
         net: the user's net (read only; all power flows run on a private deep copy).
         model: the island model of ``net`` (the same as the Newton solver's).
-        options: the merged ``runpp_droop`` options; used here: ``k`` (damping >= 1),
+        options: the merged ``runpp_droop`` options; used here: ``k`` (damping >= 1 or ``"auto"``),
             ``slack_bus``, ``tol_p_mw`` [MW], ``tol_q_mvar`` [MVAr], ``tol_vm_pu`` [pu],
             ``vm_min_pu``/``vm_max_pu`` [pu] (V_sb search interval, None = default),
             ``max_iteration``, ``max_outer_iteration``, ``tolerance_mva``, ``init`` and the

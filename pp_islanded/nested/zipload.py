@@ -9,11 +9,9 @@ from pandapower.auxiliary import pandapowerNet
 from pp_islanded.model import IslandModel
 from pp_islanded.nested.scaling import set_column
 
-#: Dependent loads (net.load_dependency) in the nested method: in the P loop at most this
-#: many power flows per call of WorkingNet.run, until |V| moves less than DEP_VM_TOL [pu];
-#: in the Q loop one (the loads' fixed point is iterated together with the Q loop's, whose
-#: settled voltages end every pass, so the final flow carries the loads' draw at its own
-#: voltages).
+#: Dependent loads (net.load_dependency) in the nested method: at most this many power
+#: flows per call of WorkingNet.run, until |V| moves less than DEP_VM_TOL [pu] (iterated
+#: jointly with the Q loop instead, the loads' lag makes it oscillate).
 DEP_MAX_PASSES = 50
 DEP_VM_TOL = 1e-10
 

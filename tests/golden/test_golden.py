@@ -1,6 +1,15 @@
 """The gate of the architecture change: every golden case re-solved from its stored input
-gives the stored results (all ``res_*`` tables and the iteration history, so the iteration
-counts too) to the stored tolerance, under both algorithms."""
+gives the stored results.
+
+Newton: all ``res_*`` tables and the iteration history (so the iteration counts too) to the
+stored tolerance (1e-12). Nested: its algorithm changed after the reshaping (issue 10: a
+bracketing slack-voltage search instead of the bisection, ``k="auto"``, recycled and tighter
+inner flows), so its iterates, ``res_droop_history`` and iteration counts legitimately
+differ; its solution moves within what the nested tolerances deliver (tol_p_mw = tol_q_mvar
+= 1e-7, tol_vm_pu = 1e-8 give results within about 1e-7 of the exact solution, so two
+nested solutions differ by less than :data:`NESTED_TOL`, 1e-6 in each table's own units)
+and every other table is compared at that tolerance.
+"""
 
 from __future__ import annotations
 
@@ -11,6 +20,9 @@ import pandapower as pp
 import pytest
 
 from tests.golden.cases import ALGORITHMS, CASES, DATA, result_tables, solve
+
+#: Tolerance of the nested results against the stored ones (see the module docstring).
+NESTED_TOL = 1e-6
 
 
 def _expected(name: str, algorithm: str) -> dict:
@@ -30,6 +42,9 @@ def test_golden(name, algorithm):
     want = _expected(name, algorithm)
     assert sorted(got) == sorted(want)
     tol = params["tolerance"]
+    if algorithm == "nested":  # a changed algorithm: other iterates, the same solution
+        tol = NESTED_TOL
+        want.pop("res_droop_history")
     for table, data in want.items():
         df = got[table]
         assert [int(i) for i in df.index] == data["index"], table

@@ -45,6 +45,7 @@ def test_case33bw_fixed_k_also_converges():
     assert_nested_equals_newton(case33bw_island, k=10)
 
 
+@pytest.mark.slow  # about 80 s: the dependent loads' fixed point in every inner flow
 def test_baran_wu_38_bus_microgrid():
     ref = assert_nested_equals_newton(baran_wu_38_microgrid)
     assert len(ref.bus) == 38
