@@ -368,9 +368,11 @@ def test_iterations_count_real_pandapower_calls(monkeypatch):
     ):
         assert col in h.columns
     assert h.loop.iloc[0] == "p" and h.loop.iloc[-1] == "q"
-    # the first pass runs at the top of the default search interval [0.8, 1.2] pu
-    assert h.vm_slack_pu.iloc[0] == pytest.approx(1.2)
-    # the bisection stays inside it
+    # the first pass runs where the units' Q-V laws (vm_ref 1 pu, q_ref 0) cover the loads'
+    # reactive demand with every bus at one voltage: V = 1 - Q_load / sum(1/nq)
+    inv_nq = (1.0 / net.droop.nq_pu_per_mvar).sum()
+    assert h.vm_slack_pu.iloc[0] == pytest.approx(1.0 - net.load.q_mvar.sum() / inv_nq)
+    # the search stays inside the default search interval [0.8, 1.2] pu
     assert h.vm_slack_pu.between(0.8, 1.2).all()
 
 
@@ -380,7 +382,7 @@ def test_not_converged_raises():
     with pytest.raises(ppi.IslandedNotConverged, match="outer iterations") as err:
         ppi.runpp_droop(net, algorithm="nested", max_outer_iteration=1)
     assert err.value.algorithm == "nested"
-    assert "raise the damping factor k" in str(err.value)
+    assert "k='auto'" in str(err.value) and "algorithm='newton'" in str(err.value)
     assert not net.converged
     assert len(net.res_droop_history) == err.value.iterations > 0
     with pytest.raises(ppi.IslandedNotConverged, match="search interval"):
