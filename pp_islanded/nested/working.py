@@ -240,8 +240,9 @@ class WorkingNet:
         # pandapower's recycle (Y_bus and the ppc kept, only P, Q and the slack voltages
         # updated) where Y is unchanged; not with enforce_q_lims on gens (their bus types
         # change inside pandapower's loop) nor with gens whose Q the loops read
-        self.pf_kwargs["only_v_results"] = not len(self.gvfix_u)
         has_gens = bool(work.gen.in_service.astype(bool).any()) if len(work.gen) else False
+        # (pandapower's enforce_q_lims reads the gens' Q, which only_v_results skips)
+        self.pf_kwargs["only_v_results"] = not len(self.gvfix_u) and not has_gens
         self.can_recycle = not (has_gens and options["enforce_q_lims"]) and not len(self.gvfix_u)
         self.y_valid = False  # the last flow succeeded and Y_bus has not changed since
         self.res_stale = False  # res_bus older than the last (recycled) flow
