@@ -244,7 +244,8 @@ def test_mixed_net_one_grid_island_one_droop_island(algorithm):
     np.testing.assert_allclose(res.f_hz.iloc[0], alone.res_island.f_hz.iloc[0], atol=1e-9)
     if algorithm == "nested":
         b = solve(net, "newton")
-        np.testing.assert_allclose(a.res_bus.vm_pu, b.res_bus.vm_pu, atol=1e-8)
+        # (the nested tolerances deliver |V| to about 1e-7 pu; issue 10: agree to 1e-6)
+        np.testing.assert_allclose(a.res_bus.vm_pu, b.res_bus.vm_pu, atol=1e-6)
         np.testing.assert_allclose(a.res_droop.p_mw, b.res_droop.p_mw, atol=1e-7)  # tol_p_mw
         np.testing.assert_allclose(a.res_island.f_hz, b.res_island.f_hz, atol=1e-6)
 
