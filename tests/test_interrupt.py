@@ -78,8 +78,9 @@ def check_interrupted(net, make, algorithm, monkeypatch, target, name, n):
 
 @pytest.mark.parametrize("name", list(NETS))
 def test_keyboard_interrupt_in_nested_inner_power_flow(name, monkeypatch):
-    # nested.py calls pandapower.runpp as ``pp.runpp`` (``import pandapower as pp``)
-    assert pp_islanded.nested.pp is pp
+    # the nested working copy calls pandapower.runpp as ``pp.runpp`` (``import pandapower
+    # as pp`` in pp_islanded/nested/working.py)
+    assert pp_islanded.nested.working.pp is pp
     make = NETS[name]
     check_interrupted(make(), make, "nested", monkeypatch, pp, "runpp", 3)
 

@@ -174,7 +174,9 @@ def test_unit_starting_at_its_limits_leaves_them_again(unlimited):
     for algorithm in ALGORITHMS:
         net = solve(cigre(p_min_mw=0.035, q_min_mvar=0.005), algorithm, init="flat")
         first = net.res_droop_history.iloc[0]
-        assert first.p_mw_3 == pytest.approx(0.035) and first.q_mvar_3 == pytest.approx(0.005)
+        assert first.p_mw_3 == pytest.approx(0.035)
+        if algorithm == "newton":  # nested starts Q at its slack-voltage search's start
+            assert first.q_mvar_3 == pytest.approx(0.005)
         assert not net.res_droop[["at_p_min", "at_p_max", "at_q_min", "at_q_max"]].any().any()
         assert_consistent(net)
         ref = unlimited[algorithm]

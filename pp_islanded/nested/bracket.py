@@ -85,7 +85,8 @@ def _next_voltage(run: NestedRun, st: NestedState, search: np.ndarray) -> np.nda
         fp = np.where(inside, fp, 0.5 * (st.lo + st.hi))
         slope = (q - st.q_prev) / (v - st.v_prev)
     slope = np.where(np.isfinite(slope) & (slope > 0), slope, run.slope0)
-    dv = -q / slope
+    with np.errstate(divide="ignore", invalid="ignore"):  # (islands not searched)
+        dv = np.where(search, -q / slope, 0.0)
     cap = st.max_step
     dv = np.clip(dv, -cap, cap)
     st.max_step = np.where(search & ~both, np.maximum(2.0 * np.abs(dv), 1e-6), st.max_step)
