@@ -128,7 +128,7 @@ def write_results(net: pandapowerNet, model: IslandModel, sol: Solution) -> None
     """Fill ``res_*`` of ``net`` from the converged solution ``sol``."""
     base = model.base_mva
     if model.secondary.any:  # the units' set-points as shifted by the solved signals
-        model = model.with_secondary_signal(sol.extra["secondary_signal"])
+        model = model.with_secondary_signal(sol.secondary_signal)
     ppci = _result_copy(model.ppci)  # the model is never written
     V = sol.V
     f = sol.f_island
@@ -147,9 +147,7 @@ def write_results(net: pandapowerNet, model: IslandModel, sol: Solution) -> None
     nd = len(model.units.bus)
     p_state = sol.p_state if sol.p_state is not None else np.zeros(nd, dtype=np.int8)
     q_state = sol.q_state if sol.q_state is not None else np.zeros(nd, dtype=np.int8)
-    p_d, q_d = model.droop_injection(
-        np.abs(V), f, p_state, q_state, sol.extra.get("p_fix"), sol.extra.get("q_fix")
-    )[:2]
+    p_d, q_d = model.droop_injection(np.abs(V), f, p_state, q_state, sol.p_fix, sol.q_fix)[:2]
     p_grid = _gen_results(model, ppci, V, Ybus, f, p_d, q_d)
     ppc = _copy_results_ppci_to_ppc(ppci, _result_copy(model.ppc), "pf")
     for element in ("ext_grid", "gen"):  # only elements at out-of-service buses: no lookup

@@ -43,7 +43,7 @@ default_options: dict = {
     # gens (PV buses): keep their Q within min_q_mvar / max_q_mvar, as pandapower's option
     "enforce_q_lims": False,
     # nested algorithm
-    "k": 1.0,
+    "k": "auto",
     "slack_bus": None,
     "tol_p_mw": 1e-7,
     "tol_q_mvar": 1e-7,
@@ -88,9 +88,9 @@ _FIXED_PP_KEYWORDS = {
 def _hint(algorithm: str) -> str:
     if algorithm == "nested":
         return (
-            "if the loops ran out of iterations, raise the damping factor k (e.g. k=2 or "
-            "10) or max_outer_iteration; check the load against the droop units' ratings; "
-            "compare with algorithm='newton'"
+            "the message says which loop stopped and what was tried; k='auto' adapts the "
+            "damping, vm_min_pu / vm_max_pu widen the slack-voltage search; "
+            "algorithm='newton' solves the same model"
         )
     return (
         "check the island load against the droop units' ratings and the droop gains; "
@@ -240,8 +240,9 @@ def runpp_droop(
             is a series R-L, R + jX = 1/conj(S_z) at f_nom, whose X scales with f, so it
             draws |V|^2 / conj(R + jX f/f_nom)), ``enforce_q_lims`` (keep the gens' Q within
             min_q_mvar / max_q_mvar; default False like ``pandapower.runpp``); for
-            ``nested``: ``k`` (damping >= 1), ``slack_bus``, ``tol_p_mw``, ``tol_q_mvar``,
-            ``tol_vm_pu``, ``max_outer_iteration``; secondary control: ``secondary`` (None:
+            ``nested``: ``k`` (damping >= 1 or ``"auto"``, default), ``slack_bus``,
+            ``tol_p_mw``, ``tol_q_mvar``, ``tol_vm_pu``, ``max_outer_iteration``; secondary
+            control: ``secondary`` (None:
             primary droop only, default; ``"frequency"``: restore each island's frequency,
             see below) and ``secondary_f_hz`` (None: ``net.f_hz`` in every island; a number
             [Hz] for all islands; a sequence with one target per island or a mapping

@@ -26,6 +26,10 @@ class Solution:
         p_state, q_state: the droop units' active set at the solution (int8 per unit: -1 at
             the lower limit, 0 on the droop law, +1 at the upper limit); None: all on their
             laws.
+        p_fix: P [pu] of the isochronous units holding f (NaN for the others).
+        q_fix: Q [pu] of the voltage-holding units holding |V| (NaN for the others).
+        secondary_signal: each island's secondary signal s_k [pu] (0 outside secondary
+            control); the shifted set-points are ``model.with_secondary_signal(...)``.
         extra: algorithm-specific details.
     """
 
@@ -42,6 +46,9 @@ class Solution:
     extra: dict = field(default_factory=dict)
     p_state: np.ndarray | None = None
     q_state: np.ndarray | None = None
+    p_fix: np.ndarray | None = None
+    q_fix: np.ndarray | None = None
+    secondary_signal: np.ndarray | None = None
 
 
 def history_frame(rows: list[dict]) -> pd.DataFrame:
