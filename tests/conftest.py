@@ -148,3 +148,9 @@ def meshed():
 @pytest.fixture
 def two_islands():
     return two_island_net()
+
+
+@pytest.fixture(params=["newton", "nested"])
+def algorithm(request) -> str:
+    """The one algorithm fixture: every test taking it runs under both algorithms."""
+    return request.param

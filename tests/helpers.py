@@ -48,7 +48,7 @@ class FrozenTol:
 #: and 40 property draws: see the README's test section; each tolerance ~10-100x.
 FROZEN_TOL = {
     "newton": FrozenTol(vm_pu=1e-10, va_deg=1e-8, pq_mva=1e-9, law_mva=1e-9, law_f_hz=1e-9),
-    "nested": FrozenTol(vm_pu=1e-7, va_deg=1e-5, pq_mva=1e-5, law_mva=1e-5, law_f_hz=1e-7),
+    "nested": FrozenTol(vm_pu=1e-7, va_deg=1e-5, pq_mva=3e-6, law_mva=3e-6, law_f_hz=1e-9),
 }
 #: newton vs nested (nested's own tolerances dominate): |V| [pu], angle [degree], f [Hz],
 #: unit / gen / ext_grid P and Q [MW, MVAr]
@@ -122,12 +122,25 @@ def load_draw(net, load_z_model: str = "admittance"):
     return np.where(on, p, 0.0), np.where(on, q, 0.0)
 
 
+def _branch_ratio(net, et: str, a, b, ratio: dict) -> np.ndarray:
+    """f/f_nom of each branch's island: that of bus ``a`` unless an open switch separates
+    the branch from ``a`` (then it hangs at, and is charged from, bus ``b``)."""
+    sw = net.switch[(net.switch.et == et) & ~net.switch.closed.astype(bool)]
+    cut = set(zip(sw.element, sw.bus, strict=True))
+    return np.array(
+        [
+            ratio.get(tb if (i, fb) in cut else fb, 1.0)
+            for i, fb, tb in zip(a.index, a.values, b.values, strict=True)
+        ]
+    )
+
+
 def _scale_network(work, ratio: dict) -> None:
     """Reactances and susceptances of ``work`` scaled to each element's island frequency."""
     for table in ("trafo3w", "xward", "ward", "dcline"):
         assert len(work[table]) == 0, f"frozen_resolve: {table} not supported"
     ln = work.line
-    k = np.array([ratio.get(b, 1.0) for b in ln.from_bus])
+    k = _branch_ratio(work, "l", ln.from_bus, ln.to_bus, ratio)
     ln["x_ohm_per_km"] = ln.x_ohm_per_km * _kfac(ln.x_ohm_per_km, k)
     ln["c_nf_per_km"] = ln.c_nf_per_km * k
     im = work.impedance
@@ -136,7 +149,7 @@ def _scale_network(work, ratio: dict) -> None:
         if col in im:
             im[col] = im[col] * _kfac(im[col], k)
     t = work.trafo
-    k = np.array([ratio.get(b, 1.0) for b in t.hv_bus])
+    k = _branch_ratio(work, "t", t.hv_bus, t.lv_bus, ratio)
     x = np.sqrt(t.vk_percent**2 - t.vkr_percent**2) * k
     t["vk_percent"] = np.sqrt(t.vkr_percent**2 + x**2)
     pfe = t.pfe_kw / 1e3
