@@ -29,7 +29,7 @@ import pp_islanded as ppi
 
 # --- tolerances, one per comparison kind --------------------------------------------------
 #: runpp_droop tolerance of the reference and property tests [MVA] (nested: its defaults)
-SOLVE_TOL_MVA = 1e-10
+SOLVE_TOL_MVA = 1e-11
 
 
 @dataclass(frozen=True)
@@ -171,7 +171,9 @@ def frozen_resolve(net, load_z_model: str = "admittance", trafo_model: str = "t"
     work = copy.deepcopy(net)
     _scale_network(work, ratio)
     p, q = load_draw(net, load_z_model)
-    work.load["p_mw"], work.load["q_mvar"], work.load["scaling"] = p, q, 1.0
+    # loads of de-energised buses (NaN voltage) draw nothing
+    work.load["p_mw"], work.load["q_mvar"] = np.nan_to_num(p), np.nan_to_num(q)
+    work.load["scaling"] = 1.0
     for col in ("const_z_p_percent", "const_i_p_percent", "const_z_q_percent"):
         work.load[col] = 0.0
     work.load["const_i_q_percent"] = 0.0
@@ -207,14 +209,19 @@ def frozen_resolve(net, load_z_model: str = "admittance", trafo_model: str = "t"
         pp.create_sgen(
             work, b, p_mw=net.res_droop.p_mw.at[d], q_mvar=net.res_droop.q_mvar.at[d], name="unit"
         )
+    # start from the droop solution: a heavily loaded net has a second, low-voltage power
+    # flow solution, and the check is that the droop solution is one of the frozen net
+    work.res_bus = net.res_bus.fillna({"vm_pu": 1.0, "va_degree": 0.0})
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         pp.runpp(
             work,
+            init="results",
             tolerance_mva=1e-12,
             max_iteration=30,
             trafo_model=trafo_model,
             calculate_voltage_angles=True,
+            numba=False,  # no JIT compilation per test process
         )
     return work, anchors
 
@@ -267,7 +274,8 @@ def assert_frozen_resolve(net, tol: FrozenTol, load_z_model: str = "admittance",
         work.res_bus.va_degree, net.res_bus.va_degree, rtol=0, atol=tol.va_deg
     )
     p, q = load_draw(net, load_z_model)
-    on = ~np.isnan(net.res_load.p_mw.values)
+    on = ~np.isnan(p)  # energised loads; the others draw nothing
+    assert (net.res_load.p_mw.values[~on] == 0).all()
     np.testing.assert_allclose(net.res_load.p_mw.values[on], p[on], atol=tol.pq_mva)
     np.testing.assert_allclose(net.res_load.q_mvar.values[on], q[on], atol=tol.pq_mva)
     inj = bus_injection(work)
