@@ -5,7 +5,8 @@ The frozen re-solve (:func:`frozen_resolve`) is written here from the equations,
 from pp_islanded: every island's reactances and susceptances are scaled to its solved
 frequency (k = f / f_nom; series X * k, or X / k if X < 0; shunt B * k, or B / k if B < 0;
 transformer leakage X * k and magnetising B / k), every load becomes the constant power its
-own law draws at the solved V and f, every droop unit and gen an sgen at its solved P/Q, and
+own law draws at the solved V and f, every droop unit an sgen at its solved P/Q, a PV gen a
+gen at its solved |V| (a slack gen an ext_grid), and
 each island without a slack gets an ext_grid at one unit's bus at its solved |V| and angle.
 ``pp.runpp`` must then give the same voltages, the ext_grid the unit's P/Q. The unit
 injections recovered from pandapower's branch flows (bus balance from element data) are
@@ -184,14 +185,14 @@ def frozen_resolve(net, load_z_model: str = "admittance", trafo_model: str = "t"
     held = {int(b) for b in work.ext_grid.bus[work.ext_grid.in_service.astype(bool)]}
     for g in net.gen.index[net.gen.in_service.astype(bool)]:
         b = int(net.gen.bus.at[g])
-        if bool(net.gen.slack.at[g]) and b not in held:
-            e = pp.create_ext_grid(
-                work, b, vm_pu=net.res_bus.vm_pu.at[b], va_degree=net.res_bus.va_degree.at[b]
-            )
-            anchors[int(e)], _ = ("gen", int(g)), held.add(b)
-        else:
-            pp.create_sgen(work, b, p_mw=net.res_gen.p_mw.at[g], q_mvar=net.res_gen.q_mvar.at[g])
-    work.gen = work.gen.iloc[0:0]
+        if bool(net.gen.slack.at[g]):
+            if b not in held:
+                vm, va = net.res_bus.vm_pu.at[b], net.res_bus.va_degree.at[b]
+                anchors[int(pp.create_ext_grid(work, b, vm_pu=vm, va_degree=va))] = ("gen", g)
+                held.add(b)
+            work.gen = work.gen.drop(g)
+        else:  # a PV bus at its solved voltage (at a Q limit or not) and its given P
+            work.gen.loc[g, "vm_pu"] = net.res_bus.vm_pu.at[b]
     graph = top.create_nxgraph(work, respect_switches=True, include_out_of_service=False)
     held_comps = [c for c in top.connected_components(graph) if c & held]
     units = net.droop[net.droop.in_service.astype(bool)]
@@ -291,13 +292,16 @@ def assert_frozen_resolve(net, tol: FrozenTol, load_z_model: str = "admittance",
         want = table.p_mw.at[idx] + 1j * table.q_mvar.at[idx]
         if kind != "droop":  # the ext_grid is no unit: out of the units' bus balance
             inj[pos([work.ext_grid.bus.at[e]])[0]] -= got
-        assert abs(got - want) < tol.pq_mva, f"ext_grid {e} ({kind} {idx}): {got} vs {want}"
+        # pandapower's res_gen carries float32 precision (pp.runpp itself): rel 1e-6 there
+        limit = tol.pq_mva + (1e-6 * abs(want) if kind == "gen" else 0.0)
+        assert abs(got - want) < limit, f"ext_grid {e} ({kind} {idx}): {got} vs {want}"
     per_bus = s_unit.groupby(units.bus).sum()
     expected = np.zeros(len(work.bus), complex)
     expected[pos(per_bus.index)] = per_bus.values
     # buses fused by closed bus-bus switches balance together
     group = pos([_fused_group(work)[b] for b in work.bus.index])
     live = ~np.isnan(vm)
+    live[pos(work.gen.bus[work.gen.in_service.astype(bool)])] = False  # PV buses: Q free
     got_g, want_g = np.zeros(len(vm), complex), np.zeros(len(vm), complex)
     np.add.at(got_g, group[live], inj[live])
     np.add.at(want_g, group[live], expected[live])

@@ -1,5 +1,7 @@
-"""Property-based tests over random grid-connected feeders (hypothesis; the ``ci`` /
-``thorough`` profiles of tests/conftest.py apply via HYPOTHESIS_PROFILE)."""
+"""Property-based tests over random grid-connected feeders (hypothesis; ``max_examples``
+from the ``ci`` / ``thorough`` profiles of tests/conftest.py via HYPOTHESIS_PROFILE).
+Strict: a failed solve fails the test; the reference is the frozen pandapower re-solve of
+tests/helpers.py."""
 
 from __future__ import annotations
 
@@ -7,8 +9,11 @@ import copy
 
 import numpy as np
 import pandapower as pp
-from hypothesis import given, settings
+import pytest
+from helpers import assert_algorithms_agree, assert_reference, solve
+from hypothesis import given
 from hypothesis import strategies as st
+from strategies import empty_network
 
 import pp_islanded as ppi
 
@@ -21,7 +26,7 @@ def grid_feeders(draw):
     vm_pu within 2e-3 pu of the bus voltage without them)."""
     n = draw(st.integers(4, 30))
     rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
-    net = pp.create_empty_network(sn_mva=1.0, f_hz=50.0)
+    net = empty_network(50.0)
     buses = [pp.create_bus(net, 0.4) for _ in range(n)]
     for i in range(1, n):
         pp.create_line_from_parameters(
@@ -74,34 +79,20 @@ def grid_feeders(draw):
 
 
 @given(grid_feeders())
-def test_grid_connected_solution_is_pandapowers_with_frozen_units(net):
-    """f = net.f_hz, every unit on its (limited) P-f law at 50 Hz and its Q-V law, and the
-    units frozen as sgens give pandapower's own power flow of the feeder."""
-    ppi.runpp_droop(net, tolerance_mva=1e-11)
+def test_grid_connected_solution_equals_frozen_pandapower_and_laws(net):
+    """f = net.f_hz, every unit on its (limited) P-f law at 50 Hz and its Q-V law on the
+    injections the frozen pandapower re-solve recovers, the same voltages and ext_grid P/Q."""
+    solve(net)
     assert net.res_island.grid_connected.all() and (net.res_island.f_hz == 50.0).all()
-    d, r = net.droop, net.res_droop
-    p_law = d.p_ref_mw + (d.f_ref_hz - 50.0) / d.mp_hz_per_mw
-    np.testing.assert_allclose(r.p_mw, np.fmin(p_law, d.p_max_mw.fillna(np.inf)), atol=1e-12)
-    np.testing.assert_allclose(
-        r.q_mvar, d.q_ref_mvar + (d.vm_ref_pu - r.vm_pu) / d.nq_pu_per_mvar, atol=1e-8
-    )
-    frozen = copy.deepcopy(net)
-    pp.create_sgens(frozen, d.bus.values, p_mw=r.p_mw.values, q_mvar=r.q_mvar.values)
-    del frozen["droop"]
-    pp.runpp(frozen, tolerance_mva=1e-11)
-    np.testing.assert_allclose(frozen.res_bus.vm_pu, net.res_bus.vm_pu, atol=1e-9)
-    np.testing.assert_allclose(frozen.res_bus.va_degree, net.res_bus.va_degree, atol=1e-7)
-    np.testing.assert_allclose(frozen.res_ext_grid.p_mw, net.res_ext_grid.p_mw, atol=1e-8)
-    if len(net.gen):
-        np.testing.assert_allclose(frozen.res_gen.q_mvar, net.res_gen.q_mvar, atol=1e-8)
+    assert_reference(net, "newton")
+    if len(net.gen):  # PV gens hold their set-point (no Q limits drawn)
+        vm = net.res_bus.vm_pu.loc[net.gen.bus].values
+        np.testing.assert_allclose(vm, net.gen.vm_pu.values, rtol=0, atol=1e-12)
 
 
-@settings(max_examples=4)
+@pytest.mark.slow
 @given(grid_feeders())
 def test_grid_connected_newton_and_nested_agree(net):
-    a, b = copy.deepcopy(net), copy.deepcopy(net)
-    ppi.runpp_droop(a)
-    ppi.runpp_droop(b, algorithm="nested")
-    np.testing.assert_allclose(a.res_bus.vm_pu, b.res_bus.vm_pu, atol=1e-7)
-    np.testing.assert_allclose(a.res_droop.q_mvar, b.res_droop.q_mvar, atol=1e-6)
-    np.testing.assert_allclose(a.res_ext_grid.p_mw, b.res_ext_grid.p_mw, atol=1e-7)
+    newton = solve(copy.deepcopy(net))
+    nested = solve(copy.deepcopy(net), algorithm="nested")
+    assert_algorithms_agree(newton, nested)
