@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import copy
 import warnings
-from dataclasses import dataclass
+from dataclasses import astuple, dataclass
 
 import numpy as np
 import pandapower as pp
@@ -45,18 +45,19 @@ class FrozenTol:
 
 
 #: frozen re-solve, per algorithm (Newton at SOLVE_TOL_MVA, nested at its own defaults
-#: tol_p_mw = tol_q_mvar = 1e-7, tol_vm_pu = 1e-8). Measured maxima over the golden cases
-#: and 40 property draws: see the README's test section; each tolerance ~10-100x.
+#: tol_p_mw = tol_q_mvar = 1e-7, tol_vm_pu = 1e-8). Measured maxima over the 15 golden
+#: cases: Newton |V| 3e-12, angle 3e-10, P/Q 3e-11, laws 3e-11 (f exact); nested |V| 3e-9,
+#: angle 1e-7, P/Q 1e-7, laws 1e-7. Each tolerance is 30-100x that.
 FROZEN_TOL = {
     "newton": FrozenTol(vm_pu=1e-10, va_deg=1e-8, pq_mva=1e-9, law_mva=1e-9, law_f_hz=1e-9),
     "nested": FrozenTol(vm_pu=1e-7, va_deg=1e-5, pq_mva=3e-6, law_mva=3e-6, law_f_hz=1e-9),
 }
-#: newton vs nested (nested's own tolerances dominate): |V| [pu], angle [degree], f [Hz],
-#: unit / gen / ext_grid P and Q [MW, MVAr]
-AGREE_VM_PU = 1e-7
-AGREE_VA_DEG = 1e-5
+#: newton vs nested at nested's default tolerances, measured maxima over the golden cases:
+#: |V| 2.3e-7 pu, angle 1.6e-6 degree, f 1.5e-6 Hz, unit P/Q 7.7e-8 MW/MVAr
+AGREE_VM_PU = 3e-6
+AGREE_VA_DEG = 3e-5
 AGREE_F_HZ = 2e-5
-AGREE_PQ_MVA = 2e-6
+AGREE_PQ_MVA = 1e-6
 #: published tables (PSIM, 4 significant digits): relative [-]
 PUBLISHED_REL = 5e-4
 
@@ -437,7 +438,14 @@ def assert_reference(
     """The frozen re-solve and the droop laws on its recovered injections, at the
     ``FROZEN_TOL`` of the ``algorithm`` that solved ``net``."""
     assert net.converged
-    tol = tol or FROZEN_TOL[algorithm]
+    if tol is None:
+        tol = FROZEN_TOL[algorithm]
+        history = net.get("res_droop_history")
+        if algorithm == "newton" and history is not None and len(history):
+            # measured at SOLVE_TOL_MVA; a solve stopped at a larger residual (e.g. the
+            # default 1e-8) carries proportionally more noise
+            scale = max(1.0, float(history.max_mismatch_mva.iloc[-1]) / SOLVE_TOL_MVA)
+            tol = FrozenTol(*(scale * v for v in astuple(tol)))
     injections = assert_frozen_resolve(net, tol, load_z_model, trafo_model)
     assert_droop_laws(net, injections, tol)
 

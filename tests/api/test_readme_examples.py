@@ -20,4 +20,8 @@ def test_readme_has_examples():
 
 @pytest.mark.parametrize("code", BLOCKS, ids=[f"block{i}" for i in range(len(BLOCKS))])
 def test_readme_example_runs(code, capsys):
-    exec(compile(code, str(README), "exec"), {"__name__": "readme_example"})
+    namespace = {"__name__": "readme_example"}
+    exec(compile(code, str(README), "exec"), namespace)
+    net = namespace["net"]  # every example solves a net
+    assert net.converged
+    assert net.res_island.f_hz.notna().all() and len(net.res_droop) == len(net.droop)

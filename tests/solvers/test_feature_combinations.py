@@ -11,6 +11,7 @@ import warnings
 import numpy as np
 import pandapower as pp
 import pytest
+from helpers import assert_reference
 
 import pp_islanded as ppi
 
@@ -84,13 +85,8 @@ def test_each_feature_holds(solved, algorithm):
         np.testing.assert_allclose(share, share.iloc[0], rtol=1e-6)
     # virtual impedance: the droop laws hold at the internal source, the terminal gets
     # S_int - |I|^2 Z_v (reactive: Q_t < Q_int)
-    d, r = net.droop, net.res_droop
-    np.testing.assert_allclose(
-        r.vm_internal_pu,
-        d.vm_ref_pu - d.nq_pu_per_mvar * (r.q_internal_mvar - d.q_ref_mvar),
-        rtol=0,
-        atol=1e-7,
-    )
+    r = net.res_droop
+    assert_reference(net, algorithm, load_z_model="series_rl")
     assert np.all(r.q_mvar < r.q_internal_mvar)
     # series R-L loads below/at f_nom: at 50 Hz they draw exactly the |V|^2 law
     vm = net.res_bus.vm_pu.loc[net.load.bus].values

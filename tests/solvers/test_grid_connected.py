@@ -18,6 +18,7 @@ import pandapower.networks as pn
 import pandas as pd
 import pytest
 from conftest import input_tables_json, two_island_net
+from helpers import assert_reference
 
 import pp_islanded as ppi
 
@@ -161,16 +162,14 @@ def test_units_follow_their_laws_at_grid_frequency(grid_cigre, algorithm):
     net = solve(grid_cigre, algorithm)
     isl = net.res_island.iloc[0]
     assert isl.grid_connected and isl.f_hz == grid_cigre.f_hz
-    d, r = grid_cigre.droop, net.res_droop
-    np.testing.assert_allclose(
-        r.p_mw, d.p_ref_mw + (d.f_ref_hz - 50.0) / d.mp_hz_per_mw, rtol=1e-12
-    )
-    np.testing.assert_allclose(
-        r.q_mvar, d.q_ref_mvar + (d.vm_ref_pu - r.vm_pu) / d.nq_pu_per_mvar, atol=1e-8
-    )
+    # the laws at 50 Hz on the injections the frozen pandapower re-solve recovers
+    assert_reference(net, algorithm)
     # the ext_grid supplies the rest: load + losses - units
+    # the ext_grid supplies the rest, from the element tables: load + line losses - units
     p_eg = net.res_ext_grid.p_mw.iloc[0]
-    np.testing.assert_allclose(p_eg, isl.p_load_mw + isl.p_loss_mw - r.p_mw.sum(), atol=1e-8)
+    loss = net.res_line.pl_mw.sum() + net.res_trafo.pl_mw.sum()
+    p_units = net.res_droop.p_mw.sum()
+    np.testing.assert_allclose(p_eg, net.res_load.p_mw.sum() + loss - p_units, atol=1e-8)
     np.testing.assert_allclose(isl.p_grid_mw, p_eg, atol=1e-12)
     assert p_eg > 0.05  # the units give (51 - 50)/mp each, less than the load
 

@@ -11,6 +11,7 @@ import numpy as np
 import pandapower as pp
 import pytest
 from conftest import meshed_mv_lv_net, two_island_net
+from helpers import assert_algorithms_agree, assert_reference
 
 import pp_islanded as ppi
 from pp_islanded.run import build_island_model, default_options
@@ -38,11 +39,9 @@ def solve_both(make) -> dict[str, pp.pandapowerNet]:
         ppi.runpp_droop(net, algorithm=algorithm)
         assert net.converged
         nets[algorithm] = net
-    a, b = nets["newton"], nets["nested"]
-    assert np.abs(a.res_bus.vm_pu - b.res_bus.vm_pu).max() < 1e-6
-    assert np.abs(a.res_island.f_hz - b.res_island.f_hz).max() < 1e-5
-    assert np.abs(a.res_droop.p_mw - b.res_droop.p_mw).max() < 1e-5
-    assert np.abs(a.res_droop.q_mvar - b.res_droop.q_mvar).max() < 1e-5
+    assert_algorithms_agree(nets["newton"], nets["nested"])
+    for algorithm, net in nets.items():  # the laws on the recovered injections
+        assert_reference(net, algorithm)
     return nets
 
 

@@ -9,6 +9,7 @@ import pandapower as pp
 import pandas as pd
 import pytest
 from conftest import input_tables_json, meshed_mv_lv_net, two_island_net
+from helpers import assert_reference
 
 import pp_islanded as ppi
 from pp_islanded.exceptions import DroopInputError
@@ -276,14 +277,8 @@ def test_agrees_with_newton_and_leaves_net_unchanged(make):
 
 def test_honours_f_ref_p_ref_q_ref_vm_ref():
     net, _ = shared(feature_net, "nested")
-    d, r = net.droop, net.res_droop
-    f = net.res_island.f_hz.iloc[0]
-    np.testing.assert_allclose(
-        f, d.f_ref_hz - d.mp_hz_per_mw * (r.p_mw - d.p_ref_mw), rtol=0, atol=1e-6
-    )
-    np.testing.assert_allclose(
-        r.vm_pu, d.vm_ref_pu - d.nq_pu_per_mvar * (r.q_mvar - d.q_ref_mvar), rtol=0, atol=1e-7
-    )
+    # the laws on the injections the frozen pandapower re-solve recovers
+    assert_reference(net, "nested")
 
 
 # ---------------------------------------------------------------- slack bus

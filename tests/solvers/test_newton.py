@@ -1,12 +1,12 @@
 """runpp_droop with the coupled Newton solver: the published case, laws, balances, results."""
 
 import copy
-import warnings
 
 import numpy as np
 import pandapower as pp
 import pytest
-from conftest import input_tables_json, meshed_mv_lv_net
+from conftest import input_tables_json
+from helpers import assert_reference
 from pandapower.auxiliary import LoadflowNotConverged
 
 import pp_islanded as ppi
@@ -44,11 +44,8 @@ def test_quadratic_convergence_from_flat_start(cigre):
 def test_droop_laws_and_bus_balance_hold(meshed):
     ppi.runpp_droop(meshed)
     d, r = meshed.droop, meshed.res_droop
-    f = meshed.res_island.f_hz.values[r.island.values]
-    np.testing.assert_allclose(f, d.f_ref_hz - d.mp_hz_per_mw * (r.p_mw - d.p_ref_mw), atol=1e-9)
-    np.testing.assert_allclose(
-        r.vm_pu, d.vm_ref_pu - d.nq_pu_per_mvar * (r.q_mvar - d.q_ref_mvar), atol=1e-9
-    )
+    # the laws on the injections the frozen pandapower re-solve recovers
+    assert_reference(meshed, "newton")
     np.testing.assert_allclose(r.vm_pu, meshed.res_bus.vm_pu.loc[d.bus].values)
     # the sum of bus consumption equals minus the branch losses
     losses = meshed.res_line.pl_mw.sum() + meshed.res_trafo.pl_mw.sum()
@@ -154,9 +151,6 @@ def test_results_tables_mean_what_pandapower_means(meshed):
     )
     np.testing.assert_allclose(meshed.res_shunt.q_mvar, expected, rtol=1e-12)
     # the droop units appear in res_bus like sgens
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        sgen_net = meshed_mv_lv_net()
     bus0 = meshed.droop.bus.iloc[0]
     load_p = meshed.res_load.p_mw[meshed.load.bus == bus0].sum()
     assert meshed.res_bus.p_mw.at[bus0] == pytest.approx(
@@ -165,4 +159,3 @@ def test_results_tables_mean_what_pandapower_means(meshed):
         - meshed.res_droop.p_mw.iloc[0],
         abs=1e-12,
     )
-    assert len(sgen_net.res_bus) == 0

@@ -16,6 +16,7 @@ import pandapower as pp
 import pandas as pd
 import pytest
 from conftest import input_tables_json, two_island_net
+from helpers import assert_reference
 
 import pp_islanded as ppi
 
@@ -96,13 +97,8 @@ def test_frequency_restored_exactly_to_nominal(algorithm):
     assert isl.p_shift_mw == pytest.approx(net.res_droop.p_shift_mw.sum(), abs=1e-12)
     assert isl.p_shift_mw > 0.07
     assert balance_error_mw(net) < (1e-8 if algorithm == "newton" else 2e-7)
-    # the units are on their shifted laws: P = p_ref + shift + (f_ref - f)/mp
-    d = net.droop
-    np.testing.assert_allclose(
-        net.res_droop.p_mw,
-        d.p_ref_mw + net.res_droop.p_shift_mw + (d.f_ref_hz - 50.0) / d.mp_hz_per_mw,
-        atol=1e-12,
-    )
+    # the units share one signal by participation, on the recovered injections
+    assert_reference(net, algorithm)
 
 
 def test_newton_keeps_quadratic_convergence():
@@ -571,13 +567,8 @@ def test_random_participation_and_limits_newton_and_nested_agree(seed):
     weights[rng.integers(6)] = 1.0  # at least one participant
     p_max = np.where(rng.random(6) < 0.5, rng.uniform(0.03, 0.06, 6), np.nan)
     nets = solve_both(lambda: cigre(participation=weights, p_max_mw=p_max))
-    for net in nets.values():
+    for algorithm, net in nets.items():
         r = net.res_droop
-        on_law = (weights != 0) & ~r.at_p_max.values
-        x = (
-            r.p_shift_mw.values[on_law]
-            / np.where(np.isnan(weights), 1.0 / net.droop.mp_hz_per_mw, weights)[on_law]
-        )
-        if net.res_island.restored.iloc[0]:  # participants on their laws: shift = alpha * s
-            np.testing.assert_allclose(x, x[0], rtol=1e-9)
+        # participants on their laws share one signal by weight, on recovered injections
+        assert_reference(net, algorithm)
         assert (r.p_shift_mw.values[weights == 0] == 0).all()

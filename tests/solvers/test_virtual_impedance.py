@@ -15,6 +15,7 @@ import pandapower.topology as top
 import pandas as pd
 import pytest
 from conftest import input_tables_json, meshed_mv_lv_net, two_island_net
+from helpers import assert_reference
 
 import pp_islanded as ppi
 from pp_islanded.create import DROOP_COLUMNS
@@ -153,6 +154,8 @@ def test_matches_explicit_model(cigre, case, algorithm):
     # internal bus of an island's first unit), so both follow the same loops
     ppi.runpp_droop(ex, algorithm=algorithm, slack_bus=[int(b) for b in net.res_island.ref_bus])
     assert_matches_explicit(net, ex, where)
+    # the independent reference: the test's own z_v(f) on the frozen pandapower re-solve
+    assert_reference(net, algorithm)
     # the internal buses stay out of res_bus; the terminal P/Q differ from the internal
     pd.testing.assert_index_equal(net.res_bus.index, net.bus.index)
     assert net.res_island.n_bus.sum() == len(net.bus)
