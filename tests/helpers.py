@@ -137,9 +137,20 @@ def _branch_ratio(net, et: str, a, b, ratio: dict) -> np.ndarray:
     )
 
 
+def _scale_trafo(t, k, pairs, sn_mva) -> None:
+    """Leakage reactance (each short-circuit voltage's reactive part) * k, magnetising
+    susceptance (the reactive part of i0 beyond pfe) / k."""
+    for vk, vkr in pairs:
+        x = np.sqrt(t[vk] ** 2 - t[vkr] ** 2) * k
+        t[vk] = np.sqrt(t[vkr] ** 2 + x**2)
+    pfe = t.pfe_kw / 1e3
+    b = np.sqrt(np.maximum((t.i0_percent / 100 * sn_mva) ** 2 - pfe**2, 0)) / k
+    t["i0_percent"] = 100 * np.sqrt(b**2 + pfe**2) / sn_mva
+
+
 def _scale_network(work, ratio: dict) -> None:
     """Reactances and susceptances of ``work`` scaled to each element's island frequency."""
-    for table in ("trafo3w", "xward", "ward", "dcline"):
+    for table in ("xward", "ward", "dcline"):
         assert len(work[table]) == 0, f"frozen_resolve: {table} not supported"
     ln = work.line
     k = _branch_ratio(work, "l", ln.from_bus, ln.to_bus, ratio)
@@ -152,11 +163,11 @@ def _scale_network(work, ratio: dict) -> None:
             im[col] = im[col] * _kfac(im[col], k)
     t = work.trafo
     k = _branch_ratio(work, "t", t.hv_bus, t.lv_bus, ratio)
-    x = np.sqrt(t.vk_percent**2 - t.vkr_percent**2) * k
-    t["vk_percent"] = np.sqrt(t.vkr_percent**2 + x**2)
-    pfe = t.pfe_kw / 1e3
-    b = np.sqrt(np.maximum((t.i0_percent / 100 * t.sn_mva) ** 2 - pfe**2, 0)) / k
-    t["i0_percent"] = 100 * np.sqrt(b**2 + pfe**2) / t.sn_mva
+    _scale_trafo(t, k, [("vk_percent", "vkr_percent")], t.sn_mva)
+    t3 = work.trafo3w
+    k = np.array([ratio.get(b, 1.0) for b in t3.hv_bus])
+    pairs = [(f"vk_{w}_percent", f"vkr_{w}_percent") for w in ("hv", "mv", "lv")]
+    _scale_trafo(t3, k, pairs, t3.sn_hv_mva)
     sh = work.shunt
     k = np.array([ratio.get(b, 1.0) for b in sh.bus])
     # q_mvar < 0 is a capacitor (B > 0): Q * k; a reactor (q > 0, B < 0): Q / k
@@ -241,6 +252,9 @@ def bus_injection(work):
     add(work.line.to_bus, work.res_line.p_to_mw, work.res_line.q_to_mvar, 1)
     add(work.trafo.hv_bus, work.res_trafo.p_hv_mw, work.res_trafo.q_hv_mvar, 1)
     add(work.trafo.lv_bus, work.res_trafo.p_lv_mw, work.res_trafo.q_lv_mvar, 1)
+    for w in ("hv", "mv", "lv"):
+        t3, r3 = work.trafo3w, work.res_trafo3w
+        add(t3[f"{w}_bus"], r3[f"p_{w}_mw"], r3[f"q_{w}_mvar"], 1)
     add(work.impedance.from_bus, work.res_impedance.p_from_mw, work.res_impedance.q_from_mvar, 1)
     add(work.impedance.to_bus, work.res_impedance.p_to_mw, work.res_impedance.q_to_mvar, 1)
     add(work.load.bus, work.res_load.p_mw, work.res_load.q_mvar, 1)
