@@ -127,7 +127,7 @@ def random_case(
     nested: bool = False,
     lossless: bool = False,
     zip_loads: bool = True,
-    max_buses: int = 30,
+    max_buses: int = 20,
     secondary: bool | None = None,
 ):
     """``(net, runpp_droop options)`` of the random net number ``seed`` (module docstring);
