@@ -9,10 +9,9 @@ shares replaced by hand-computed shunts reproduces the voltages.
 import copy
 
 import numpy as np
-import pandapower as pp
 import pytest
 from conftest import input_tables_json, meshed_mv_lv_net, solve_each_algorithm
-from test_selfconsistency import frozen_pandapower_net
+from helpers import SOLVE_TOL_MVA, assert_reference
 
 import pp_islanded as ppi
 
@@ -126,47 +125,13 @@ def test_equals_admittance_law_at_nominal_frequency(_cigre_base):
     np.testing.assert_allclose(out[1].res_load.q_mvar, out[0].res_load.q_mvar, atol=1e-10)
 
 
-def test_frozen_pandapower_net_with_hand_shunts_reproduces_voltages():
-    """Mixed ZIP loads at MV and LV buses, a trafo, line charging: freeze the solution,
-    replace each R-L share by a shunt computed by hand at the solved f, re-solve with
-    pandapower."""
+def test_frozen_pandapower_net_reproduces_the_series_rl_solution():
+    """Mixed ZIP loads at MV and LV buses, a trafo, line charging: the solution frozen
+    (tests/helpers.py: each R-L share at the test's own S(V, f)) and re-solved by
+    pandapower gives the same state, the droop laws hold on the recovered injections."""
     net = meshed_mv_lv_net()
-    # plain pandapower averages fractions per bus and applies them to sgens: keep ZIP
-    # loads alone at their buses (see test_selfconsistency)
-    net.load = net.load.drop(
-        net.load.index[(net.load.bus == 3) & (net.load.const_z_p_percent == 0)]
-    )
-    net.droop.loc[net.droop.bus == 8, "bus"] = 7
-    ppi.runpp_droop(net, load_z_model="series_rl", tolerance_mva=1e-11)
-    work = frozen_pandapower_net(net)
-    k = net.res_island.f_hz.iloc[0] / net.f_hz
-    for idx in net.load.index:
-        ld = net.load.loc[idx]
-        s_z = (
-            (ld.p_mw * ld.const_z_p_percent + 1j * ld.q_mvar * ld.const_z_q_percent)
-            / 100
-            * ld.scaling
-        )
-        if s_z == 0:
-            continue
-        z = 1 / np.conj(s_z)
-        y = 1 / np.conj(z.real + 1j * z.imag * (k if z.imag >= 0 else 1 / k))
-        vn = net.bus.vn_kv.at[ld.bus]
-        pp.create_shunt(work, ld.bus, p_mw=y.real, q_mvar=y.imag, vn_kv=vn)
-        rest = 1 - ld.const_z_p_percent / 100, 1 - ld.const_z_q_percent / 100
-        work.load.loc[idx, "p_mw"] = ld.p_mw * rest[0]
-        work.load.loc[idx, "q_mvar"] = ld.q_mvar * rest[1]
-        work.load.loc[idx, "const_i_p_percent"] = (
-            ld.const_i_p_percent / rest[0] if rest[0] > 0 else 0.0
-        )
-        work.load.loc[idx, "const_i_q_percent"] = (
-            ld.const_i_q_percent / rest[1] if rest[1] > 0 else 0.0
-        )
-        work.load.loc[idx, ["const_z_p_percent", "const_z_q_percent"]] = 0.0
-    pp.runpp(work, tolerance_mva=1e-11, max_iteration=30)
-    np.testing.assert_allclose(work.res_bus.vm_pu, net.res_bus.vm_pu, rtol=0, atol=1e-8)
-    assert abs(work.res_ext_grid.p_mw.iloc[0]) < 1e-8
-    assert abs(work.res_ext_grid.q_mvar.iloc[0]) < 1e-8
+    ppi.runpp_droop(net, load_z_model="series_rl", tolerance_mva=SOLVE_TOL_MVA)
+    assert_reference(net, "newton", load_z_model="series_rl")
 
 
 def test_unknown_option_and_net_unchanged(_cigre_base):
