@@ -49,13 +49,25 @@ EXTRA = {
 }
 ALL = {**CASES, **EXTRA}
 #: nested solves that take more than ~3 s (the rest run in the fast subset)
-SLOW_NESTED = {"meshed", "meshed_pi", "meshed_60hz", "series_rl", "load_dependency"}
+SLOW_NESTED = {
+    "meshed", "meshed_pi", "meshed_60hz", "series_rl", "load_dependency", "sixty_hz_two_islands"
+}  # fmt: skip
 
 
-@pytest.mark.parametrize("name", sorted(ALL))
-def test_solution_equals_its_frozen_pandapower_resolve(name, algorithm, request):
-    if algorithm == "nested" and name in SLOW_NESTED:
-        request.applymarker(pytest.mark.slow)
+CASES_BY_ALGORITHM = [
+    pytest.param(
+        name,
+        algorithm,
+        marks=[pytest.mark.slow] if algorithm == "nested" and name in SLOW_NESTED else [],
+        id=f"{algorithm}-{name}",
+    )
+    for name in sorted(ALL)
+    for algorithm in ("newton", "nested")
+]
+
+
+@pytest.mark.parametrize(("name", "algorithm"), CASES_BY_ALGORITHM)
+def test_solution_equals_its_frozen_pandapower_resolve(name, algorithm):
     make, options = ALL[name]
     net = solve(make(), algorithm=algorithm, **options)
     assert_reference(

@@ -134,6 +134,7 @@ def test_constant_power_dependency_equals_plain_load(cigre):
     assert abs(ref.res_island.f_hz.iloc[0] - cigre.res_island.f_hz.iloc[0]) < 1e-5
 
 
+@pytest.mark.slow
 def test_dependent_load_at_zip_bus_nested(meshed):
     # MV3 mixes a ZIP load with a plain load: make the plain one dependent
     ppi.create_load_dependency(meshed, 2, vm_exponent_p=1.2, vm_exponent_q=3.0, kpf=0.8, kqf=1.5)

@@ -228,6 +228,7 @@ def test_frequency_dependent_loads_at_an_off_nominal_target():
         assert balance_error_mw(net) < 2e-7
 
 
+@pytest.mark.slow
 def test_meshed_net_with_zip_loads_and_trafo():
     from conftest import meshed_mv_lv_net
 
