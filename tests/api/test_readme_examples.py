@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+README = Path(__file__).resolve().parents[2] / "README.md"
 BLOCKS = [
     b
     for b in re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
@@ -21,4 +21,8 @@ def test_readme_has_examples():
 @pytest.mark.parametrize("code", BLOCKS, ids=[f"block{i}" for i in range(len(BLOCKS))])
 def test_readme_example_runs(code, capsys):
     assert re.search(r"^assert ", code, flags=re.M), "an example must check its result"
-    exec(compile(code, str(README), "exec"), {"__name__": "readme_example"})
+    namespace = {"__name__": "readme_example"}
+    exec(compile(code, str(README), "exec"), namespace)
+    net = namespace["net"]  # every example solves a net
+    assert net.converged
+    assert net.res_island.f_hz.notna().all() and len(net.res_droop) == len(net.droop)
