@@ -12,6 +12,8 @@ import numpy as np
 import pandas as pd
 from pandapower.auxiliary import _init_runpp_options, pandapowerNet
 
+from pp_islanded import recycle as recycle_mod
+from pp_islanded.batch.fingerprint import fingerprint
 from pp_islanded.conversion import pd2ppc_islanded
 from pp_islanded.exceptions import IslandedNotConverged
 from pp_islanded.model import IslandModel, build_from_ppc
@@ -26,6 +28,10 @@ from pp_islanded.validate import secondary_targets, validate_net, validate_optio
 from pp_islanded.virtual_impedance import virtual_impedances
 
 logger = logging.getLogger(__name__)
+
+#: A warm-started (recycled) solve iterates to ``tolerance_mva`` times this, or to 10x the
+#: mismatch its cold solve reached where that is larger: the accuracy of a cold solve.
+WARM_TOLERANCE_FACTOR = 1e-3
 
 #: Default options of :func:`runpp_droop` (one dict, like pandapower's ``_options``).
 default_options: dict = {
@@ -76,7 +82,6 @@ _FIXED_PP_KEYWORDS = {
     "init_vm_pu",
     "init_va_degree",
     "run_control",
-    "recycle",
     "only_v_results",
     "lightsim2grid",
 }
@@ -288,23 +293,22 @@ def runpp_droop(
     )
     prev = previous_state(net) if init == "results" else None
     clear_results(net)
-    model = build_model(net, **{**kwargs, **options})
-
-    if options["algorithm"] == "newton":
-        sol = solve_newton(
-            model,
-            tolerance_mva=tolerance_mva,
-            max_iteration=max_iteration,
-            init=init,
-            start=start_from_previous(model, prev),
-            numba=net._options["numba"],
-            enforce_q_lims=bool(options["enforce_q_lims"]),
-        )
+    recycle = kwargs.pop("recycle", None)
+    cache = recycle_mod.cache_of(net)
+    cache.last_hit = False
+    if options["algorithm"] == "newton" and not recycle_mod.wants_rebuild(recycle):
+        sol, model = _solve_recycled(net, cache, options, kwargs, prev)
     else:
-        from pp_islanded.nested import solve_nested
+        cache.entry = None
+        model = build_model(net, **{**kwargs, **options})
+        if options["algorithm"] == "newton":
+            sol = _solve(model, options, init, start_from_previous(model, prev), net)
+        else:
+            from pp_islanded.nested import solve_nested
 
-        sol = solve_nested(net, model, options)
+            sol = solve_nested(net, model, options)
     if not sol.converged:
+        cache.entry = None
         net["res_droop_history"] = sol.history
         worst = int(model.ppci_to_pp_bus()[sol.worst_bus]) if model.n_bus else None
         where = (
@@ -331,6 +335,61 @@ def runpp_droop(
     write_results(net, model, sol)
     if options["secondary"] is not None:
         _warn_not_restored(net)
+
+
+def _solve(model: IslandModel, options: dict, init: str, start: dict | None, net, tol=None):
+    """``solve_newton`` of ``model`` with the options of :func:`runpp_droop`."""
+    return solve_newton(
+        model,
+        tolerance_mva=options["tolerance_mva"] if tol is None else tol,
+        max_iteration=options["max_iteration"],
+        init=init,
+        start=start,
+        numba=net._options["numba"],
+        enforce_q_lims=bool(options["enforce_q_lims"]),
+    )
+
+
+def _solve_recycled(net, cache, options: dict, kwargs: dict, prev: dict | None) -> tuple:
+    """Newton on the cached model where only injections changed (warm-started from the
+    cached solution unless ``init="flat"``, iterated below the tolerance by
+    :data:`WARM_TOLERANCE_FACTOR`, retried cold where that fails), else on a new model."""
+    init = options["init"]
+    key = recycle_mod.option_key(options, kwargs)
+    fp = fingerprint(net)
+    try:
+        model = recycle_mod.reuse(cache, key, fp, net)
+    except Exception:
+        cache.entry = None
+        raise
+    if model is None:
+        cache.entry = None
+        model = build_model(net, **{**kwargs, **options})
+        sol = _solve(model, options, init, start_from_previous(model, prev), net)
+        if sol.converged:
+            recycle_mod.store(cache, key, fp, net, model, options["load_z_model"])
+            cache.entry.floor = 10.0 * sol.max_mismatch_mva
+            cache.entry.start = _state(sol)
+        return sol, model
+    cache.hits += 1
+    cache.last_hit = True
+    entry = cache.entry
+    tol = options["tolerance_mva"]
+    if init != "flat" and entry.start is not None:
+        warm_tol = min(tol, max(tol * WARM_TOLERANCE_FACTOR, entry.floor))
+        sol = _solve(model, options, "results", entry.start, net, tol=warm_tol)
+        if sol.converged:
+            entry.start = _state(sol)
+            return sol, model
+    sol = _solve(model, options, init, start_from_previous(model, prev), net)
+    if sol.converged:
+        entry.start = _state(sol)
+    return sol, model
+
+
+def _state(sol) -> dict:
+    """The warm start of the next call: the solution's vm, va [rad], f [Hz] (ppci)."""
+    return {"vm": np.abs(sol.V), "va": np.angle(sol.V), "f_island": np.array(sol.f_island)}
 
 
 def _warn_not_restored(net: pandapowerNet) -> None:

@@ -34,6 +34,9 @@ DEFAULT_OUTPUT: tuple[str, ...] = (
     "res_line.loading_percent",
 )
 
+#: Profile tables the fast path updates (others, e.g. ext_grid.vm_pu: runpp_droop per step).
+FAST_TABLES = ("load", "sgen", "storage", "droop")
+
 #: warm-started steps iterate to ``tolerance_mva`` times this (see :meth:`StepSolver.solve`).
 WARM_TOLERANCE_FACTOR = 1e-3
 
@@ -124,6 +127,7 @@ class StepSolver:
             if (t.table, t.column) not in self._base:
                 self._base[t.table, t.column] = net[t.table][t.column].to_numpy(np.float64).copy()
         self._warm = False
+        self._fast = None  # the FastPath after the first cold step (False: not usable)
         self._floor = 0.0  # the mismatch [MVA] a cold solve reached, x10
 
     def _warm_tolerance(self, tol: float) -> float:
@@ -182,7 +186,11 @@ class StepSolver:
 
         self._write(step_values)
         tol = self.options.get("tolerance_mva", 1e-8)
-        if self._warm:
+        if self._warm and self._fast:
+            out = self._fast.solve(self._warm_tolerance(tol))
+            if out is not None:
+                return out
+        elif self._warm:
             try:
                 runpp_droop(
                     self.net,
@@ -202,4 +210,31 @@ class StepSolver:
         if self._floor == 0.0 and history is not None and "max_mismatch_mva" in history:
             self._floor = 10.0 * float(history["max_mismatch_mva"].iloc[-1])
         self._warm = True
-        return self._read()
+        out = self._read()
+        if self._fast is None and self.algorithm == "newton":
+            self._fast = self._try_fast(out)
+        return out
+
+    def _try_fast(self, written: list[np.ndarray]):
+        """The :class:`~pp_islanded.batch.fast.FastPath` where it reproduces the columns
+        ``runpp_droop`` just wrote (to 1e-10, NaNs alike), else False (never again)."""
+        from pp_islanded.batch.fast import FastPath
+        from pp_islanded.recycle import cache_of
+
+        entry = cache_of(self.net).entry
+        if (
+            entry is None
+            or not FastPath.supports(self.outputs, entry.model)
+            or any(t.table not in FAST_TABLES for t in self.targets)
+        ):
+            return False
+        fast = FastPath(self.net, self.outputs, self.columns, self.options)
+        model = entry.model
+        sol = fast.solve_model(model, self._warm_tolerance(self.options.get("tolerance_mva", 1e-8)))
+        if sol is None:
+            return False
+        got = fast.extract(model, sol)
+        for a, b in zip(got, written, strict=True):
+            if a.shape != b.shape or not np.allclose(a, b, rtol=0, atol=1e-10, equal_nan=True):
+                return False
+        return fast

@@ -19,6 +19,7 @@ import numpy as np
 import pandas as pd
 from numpy.typing import ArrayLike
 from pandapower.auxiliary import pandapowerNet
+from pandapower.pypower.idx_bus import PD, QD
 from scipy.sparse import csr_matrix
 
 from pp_islanded.model import feasibility
@@ -85,6 +86,49 @@ class IslandModel:
         if "p_ref" in values:
             secondary = replace(secondary, p_ref0=np.array(values["p_ref"]))
         return replace(self, units=replace(self.units, **values), secondary=secondary)
+
+    def with_injections(
+        self,
+        delta_mva: np.ndarray | None = None,
+        *,
+        net: pandapowerNet | None = None,
+        load_z_model: str = "admittance",
+        **set_points: np.ndarray,
+    ) -> IslandModel:
+        """A new model with other load/sgen/storage injections and droop set-points,
+        sharing topology and network with this one (:mod:`pp_islanded.recycle`).
+
+        Args:
+            delta_mva: change of the consumption per ppc bus [MW + j Mvar, load sign]
+                (pandapower's PD + j QD) since this model was built (None: no change).
+            net: the net whose ``load`` table (p_mw, q_mvar, scaling) the ZIP and dependent
+                load shares are rebuilt from (with ``delta_mva``; same topology).
+            load_z_model: "admittance" or "series_rl", as in the build.
+            **set_points: as :meth:`with_set_points`.
+
+        Returns:
+            The new :class:`IslandModel` (this one is unchanged).
+
+        Raises:
+            DroopInputError: the set-points leave no lossless frequency (as the build).
+        """
+        model = self.with_set_points(**set_points) if set_points else self
+        if delta_mva is not None and net is not None:
+            ppc, ppci = dict(self.ppc), dict(self.ppci)
+            ppc["bus"] = self.ppc["bus"].copy()
+            ppc["bus"][:, PD] += delta_mva.real
+            ppc["bus"][:, QD] += delta_mva.imag
+            nb = self.ppci["bus"].shape[0]
+            ppci["bus"] = self.ppci["bus"].copy()
+            ppci["bus"][:, PD] += delta_mva.real[:nb]
+            ppci["bus"][:, QD] += delta_mva.imag[:nb]
+            loads = build_loads(net, ppci, self.topology.bus_island, load_z_model)
+            model = replace(model, ppc=ppc, ppci=ppci, loads=loads)
+        if set_points or delta_mva is not None:
+            f_lossless, _ = model.balance_frequency(model.lossless_demand())
+            units = model.units
+            check_lossless_frequency(units.index, units.island, f_lossless, ~model.secondary.island)
+        return model
 
     def with_secondary_signal(self, s_island: np.ndarray) -> IslandModel:
         """A new model whose units' p_ref is shifted by the secondary signals ``s_island``

@@ -54,12 +54,18 @@ def initial_state(
     nb = model.n_bus
     vm = np.ones(nb)
     f_lossless, _, p_fix = model.balance_frequency(model.lossless_demand(), return_p_fix=True)
+    full = (
+        init == "results"
+        and start is not None
+        and bool(np.all(np.isfinite(start["vm"]) & np.isfinite(start["va"])))
+    )
     if init == "flat":
         f = np.full(model.n_island, model.f_nom)
         va = dc_angles(model, f, with_load=False)
     else:
         f = f_lossless
-        va = dc_angles(model, f, p_fix=p_fix)
+        # a complete previous state replaces every angle: no DC power flow
+        va = np.zeros(nb) if full else dc_angles(model, f, p_fix=p_fix)
     if init == "results" and start is not None:
         ok = np.isfinite(start["vm"]) & np.isfinite(start["va"])
         vm[ok] = start["vm"][ok]

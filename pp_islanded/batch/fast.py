@@ -1,0 +1,195 @@
+"""The batch fast path: one model, per step only the injections and set-points replaced.
+
+:class:`FastPath` takes over from the first cold step of a :class:`StepSolver`: it keeps
+the model that :func:`~pp_islanded.runpp_droop` cached on the working copy
+(:mod:`pp_islanded.recycle`), builds each step's model with
+:meth:`~pp_islanded.model.IslandModel.with_injections` (no validation, conversion or
+build: the profiles were validated up front), solves with Newton warm-started from the
+previous step and computes the logged columns straight from the solution, as pandapower's
+result extraction does, without writing any ``res_*`` table. It is only used where its
+columns equal what ``runpp_droop`` wrote for the first step (:meth:`FastPath.matches`);
+otherwise (an unsupported column, virtual impedances) the solver keeps calling
+``runpp_droop``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+from pandapower.pypower.idx_brch import F_BUS, T_BUS
+from pandapower.pypower.idx_bus import BASE_KV, VM
+
+from pp_islanded import recycle
+from pp_islanded.newton import solve_newton
+from pp_islanded.solution import Solution
+
+#: The columns the fast path computes itself.
+SUPPORTED = {
+    "res_island.f_hz",
+    "res_bus.vm_pu",
+    "res_bus.va_degree",
+    "res_droop.p_mw",
+    "res_droop.q_mvar",
+    "res_line.loading_percent",
+}
+
+
+def _positions(index: pd.Index, of: np.ndarray) -> np.ndarray:
+    """Positions of ``of`` in ``index`` (-1 where missing)."""
+    return pd.Index(of).get_indexer(index)
+
+
+class FastPath:
+    """Per-step solves on the model cached on ``net`` (see the module docstring).
+
+    Args:
+        net: the solver's working copy, just solved cold by ``runpp_droop``.
+        specs: the logged columns (:class:`~pp_islanded.batch.solver.OutputSpec`).
+        columns: their element index per key.
+        options: the keywords of ``runpp_droop`` (tolerance, max_iteration, numba, ...).
+    """
+
+    def __init__(self, net, specs, columns: dict, options: dict):
+        self.net = net
+        self.specs = list(specs)
+        self.cache = recycle.cache_of(net)
+        entry = self.cache.entry
+        if entry is None:
+            raise ValueError("no cached model")
+        model = entry.model
+        self.options = options
+        lookups = entry.private["_pd2ppc_lookups"]
+        self.lookup = np.asarray(lookups["bus"])
+        self.n_ppc = model.ppc["bus"].shape[0]
+        self.line = lookups["branch"].get("line") if "branch" in lookups else None
+        self.where = {}
+        for spec in self.specs:
+            index = columns[spec.key]
+            if spec.table == "res_bus":
+                self.where[spec.key] = self.lookup[index.to_numpy(np.int64)]
+            elif spec.table == "res_droop":
+                self.where[spec.key] = _positions(index, model.units.index)
+            elif spec.table == "res_line":
+                self.where[spec.key] = net.line.index.get_indexer(index)
+            else:
+                self.where[spec.key] = index.to_numpy(np.int64)
+        self.droop_pos = net.droop.index.get_indexer(model.units.index)
+        line = net.line
+        self.i_max = (
+            line.max_i_ka.to_numpy(float) * line.df.to_numpy(float) * line.parallel.to_numpy(float)
+        )
+
+    @staticmethod
+    def supports(specs, model) -> bool:
+        """True where every column is computed here and the model has no virtual impedance."""
+        return model.units.virtual is None and all(s.key in SUPPORTED for s in specs)
+
+    def _model(self):
+        entry = self.cache.entry
+        model = entry.model
+        droop = self.net.droop
+        base = model.base_mva
+        pos = self.droop_pos
+        sp = {
+            "p_ref": droop.p_ref_mw.to_numpy(float)[pos] / base,
+            "q_ref": droop.q_ref_mvar.to_numpy(float)[pos] / base,
+            "f_ref": droop.f_ref_hz.to_numpy(float)[pos],
+            "vm_ref": droop.vm_ref_pu.to_numpy(float)[pos],
+        }
+        s_new = recycle._pq_mw(self.net, entry.private["_is_elements"], self.lookup, self.n_ppc)
+        new = model.with_injections(
+            s_new - entry.pq["s"], net=self.net, load_z_model=entry.z_model, **sp
+        )
+        return new, s_new
+
+    def solve_model(self, model, tolerance_mva: float) -> Solution | None:
+        """Newton on ``model`` from the cached previous state (None: it failed)."""
+        entry = self.cache.entry
+        if entry is None or entry.start is None:
+            return None
+        o = self.options
+        sol = solve_newton(
+            model,
+            tolerance_mva=tolerance_mva,
+            max_iteration=o.get("max_iteration", 30),
+            init="results",
+            start=entry.start,
+            numba=o.get("numba", True),
+            enforce_q_lims=bool(o.get("enforce_q_lims", False)),
+        )
+        return sol if sol.converged else None
+
+    def solve(self, tolerance_mva: float) -> list[np.ndarray] | None:
+        """Solve the step written into the net; None where the warm solve failed (the
+        caller then solves it through ``runpp_droop``)."""
+        entry = self.cache.entry
+        if entry is None:
+            return None
+        model, s_new = self._model()
+        sol = self.solve_model(model, tolerance_mva)
+        if sol is None:
+            return None
+        # the cached model is now this step's: its injection digest no longer matches
+        entry.model, entry.pq = model, {"s": s_new}
+        entry.fp = recycle.Fingerprint(entry.fp.topology, "")
+        entry.start = {"vm": np.abs(sol.V), "va": np.angle(sol.V), "f_island": sol.f_island}
+        return self.extract(model, sol)
+
+    def extract(self, model, sol: Solution) -> list[np.ndarray]:
+        """The logged columns of ``sol``, as ``runpp_droop`` writes them."""
+        base = model.base_mva
+        nb = model.n_bus
+        vm = np.full(self.n_ppc, np.nan)
+        va = np.full(self.n_ppc, np.nan)
+        vm[:nb] = np.abs(sol.V)
+        va[:nb] = np.rad2deg(np.angle(sol.V))
+        cache = {}
+        out = []
+        for spec in self.specs:
+            where = self.where[spec.key]
+            if spec.key == "res_island.f_hz":
+                out.append(np.asarray(sol.f_island, float)[where])
+            elif spec.table == "res_bus":
+                values = vm if spec.column == "vm_pu" else va
+                out.append(np.where(where < nb, values[np.minimum(where, self.n_ppc - 1)], np.nan))
+            elif spec.table == "res_droop":
+                if "pq" not in cache:
+                    cache["pq"] = self._droop_pq(model, sol)
+                values = cache["pq"][0 if spec.column == "p_mw" else 1] * base
+                out.append(np.where(where >= 0, values[where], np.nan))
+            else:
+                if "loading" not in cache:
+                    cache["loading"] = self._loading(model, sol, vm)
+                out.append(cache["loading"][where])
+        return out
+
+    @staticmethod
+    def _droop_pq(model, sol: Solution) -> tuple:
+        if model.secondary.any:
+            model = model.with_secondary_signal(sol.extra["secondary_signal"])
+        vm = np.abs(sol.V)
+        ex = sol.extra
+        return model.droop_injection(
+            vm, sol.f_island, sol.p_state, sol.q_state, ex.get("p_fix"), ex.get("q_fix")
+        )[:2]
+
+    def _loading(self, model, sol: Solution, vm: np.ndarray) -> np.ndarray:
+        """loading_percent of every line (pandapower's ``_get_line_results``)."""
+        s_from, s_to = model.branch_flows(sol.V, sol.f_island)
+        ppc_branch = model.ppc["branch"]
+        n = ppc_branch.shape[0]
+        s = np.zeros((n, 2))
+        inside = model.ppci["internal"]["branch_is"]
+        s[inside, 0] = np.abs(s_from) * model.base_mva
+        s[inside, 1] = np.abs(s_to) * model.base_mva
+        idx = ppc_branch[:, (F_BUS, T_BUS)].real.astype(np.int64)
+        vm = vm.copy()  # buses outside ppci: pandapower keeps the ppc's VM
+        vm[model.n_bus :] = model.ppc["bus"][model.n_bus :, VM].real
+        kv = model.ppc["bus"][:, BASE_KV].real
+        with np.errstate(invalid="ignore", divide="ignore"):
+            i_ft = s / (vm[idx] * kv[idx]) / np.sqrt(3)
+            f, t = self.line
+            i_ka = np.max(i_ft[f:t], axis=1)
+        loading = np.full_like(i_ka, np.inf)
+        np.divide(i_ka, self.i_max, where=self.i_max != 0, out=loading)
+        return loading * 100
