@@ -23,7 +23,7 @@ import numpy as np
 import pandas as pd
 from pandapower.auxiliary import pandapowerNet
 
-from pp_islanded.batch.fingerprint import Fingerprint, fingerprint
+from pp_islanded.batch.fingerprint import Fingerprint
 from pp_islanded.exceptions import input_error
 
 #: The private key of the cache on the net.
@@ -90,8 +90,8 @@ def cache_of(net: pandapowerNet) -> RecycleCache:
 def option_key(options: dict, kwargs: dict) -> tuple:
     """A hashable summary of every option that enters the model build."""
     items = {**kwargs, **options}
-    items.pop("init", None)
-    items.pop("recycle", None)
+    for solve_only in ("init", "recycle", "tolerance_mva", "max_iteration"):
+        items.pop(solve_only, None)
     return tuple(sorted((k, repr(v)) for k, v in items.items()))
 
 
@@ -192,18 +192,20 @@ def reuse(cache: RecycleCache, key: tuple, fp: Fingerprint, net):
 
     check_injections(net)
     model = entry.model
-    rows = net.droop.loc[model.units.index]
-    numeric = numeric_droop_columns(rows)
-    check_set_point_bands(rows, numeric, net.f_hz)
+    base = model.base_mva
+    set_points = {}
+    if len(model.units.index):
+        rows = net.droop.loc[model.units.index]
+        numeric = numeric_droop_columns(rows)
+        check_set_point_bands(rows, numeric, net.f_hz)
+        set_points = {
+            "p_ref": numeric["p_ref_mw"] / base,
+            "q_ref": numeric["q_ref_mvar"] / base,
+            "f_ref": numeric["f_ref_hz"],
+            "vm_ref": numeric["vm_ref_pu"],
+        }
     lookup = np.asarray(net["_pd2ppc_lookups"]["bus"])
     s_new = _pq_mw(net, net["_is_elements"], lookup, model.ppc["bus"].shape[0])
-    base = model.base_mva
-    set_points = {
-        "p_ref": numeric["p_ref_mw"] / base,
-        "q_ref": numeric["q_ref_mvar"] / base,
-        "f_ref": numeric["f_ref_hz"],
-        "vm_ref": numeric["vm_ref_pu"],
-    }
     new = model.with_injections(
         s_new - entry.pq["s"], net=net, load_z_model=entry.z_model, **set_points
     )

@@ -73,7 +73,12 @@ class FastPath:
                 self.where[spec.key] = net.line.index.get_indexer(index)
             else:
                 self.where[spec.key] = index.to_numpy(np.int64)
-        self.droop_pos = net.droop.index.get_indexer(model.units.index)
+        droop = net.get("droop")
+        self.droop_pos = (
+            droop.index.get_indexer(model.units.index)
+            if droop is not None and len(model.units.index)
+            else np.zeros(0, dtype=np.int64)
+        )
         line = net.line
         self.i_max = (
             line.max_i_ka.to_numpy(float) * line.df.to_numpy(float) * line.parallel.to_numpy(float)
@@ -87,15 +92,17 @@ class FastPath:
     def _model(self):
         entry = self.cache.entry
         model = entry.model
-        droop = self.net.droop
+        droop = self.net.get("droop")
         base = model.base_mva
         pos = self.droop_pos
-        sp = {
-            "p_ref": droop.p_ref_mw.to_numpy(float)[pos] / base,
-            "q_ref": droop.q_ref_mvar.to_numpy(float)[pos] / base,
-            "f_ref": droop.f_ref_hz.to_numpy(float)[pos],
-            "vm_ref": droop.vm_ref_pu.to_numpy(float)[pos],
-        }
+        sp = {}
+        if len(pos):
+            sp = {
+                "p_ref": droop.p_ref_mw.to_numpy(float)[pos] / base,
+                "q_ref": droop.q_ref_mvar.to_numpy(float)[pos] / base,
+                "f_ref": droop.f_ref_hz.to_numpy(float)[pos],
+                "vm_ref": droop.vm_ref_pu.to_numpy(float)[pos],
+            }
         s_new = recycle._pq_mw(self.net, entry.private["_is_elements"], self.lookup, self.n_ppc)
         new = model.with_injections(
             s_new - entry.pq["s"], net=self.net, load_z_model=entry.z_model, **sp
