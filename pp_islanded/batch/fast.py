@@ -123,6 +123,7 @@ class FastPath:
             start=entry.start,
             numba=o.get("numba", True),
             enforce_q_lims=bool(o.get("enforce_q_lims", False)),
+            history=False,
         )
         return sol if sol.converged else None
 

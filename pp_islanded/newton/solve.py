@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import pandas as pd
 
 from pp_islanded.model import IslandModel
 from pp_islanded.newton.active_set import ActiveSetLoop, next_active_set
@@ -93,6 +94,7 @@ def solve_newton(
     start: dict | None = None,
     numba: bool = True,
     enforce_q_lims: bool = False,
+    history: bool = True,
 ) -> Solution:
     """Solve the islanded power flow by the coupled Newton method (f in the unknowns).
 
@@ -113,6 +115,8 @@ def solve_newton(
         numba: use pandapower's numba derivatives where available.
         enforce_q_lims: keep the PV gens' Q within their limits (an active set like the
             droop limits').
+        history: build the iteration history DataFrame (False: an empty one, e.g. for
+            the batch fast path, which does not log it).
 
     Returns:
         The :class:`~pp_islanded.solution.Solution`.
@@ -155,7 +159,7 @@ def solve_newton(
         iterations=pr.it,
         max_mismatch_mva=pr.mis,
         worst_bus=pr.worst,
-        history=history_frame(pr.history),
+        history=history_frame(pr.history) if history else pd.DataFrame(),
         elapsed_s=time.perf_counter() - t0,
         algorithm="newton",
         message=message,

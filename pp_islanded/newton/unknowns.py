@@ -21,7 +21,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.sparse import bmat, csr_matrix
+from scipy.sparse import csc_matrix, csr_matrix
 
 from pp_islanded.model import IslandModel
 
@@ -187,10 +187,7 @@ class Unknowns:
         if len(self.extra_bus):  # further slacks: their P takes the angle slot
             dF_dVa = dF_dVa @ self.keep_va + self.col_p_extra
         dF_df = self._frequency_columns(st, V, dY, dp_df, dq_df, dq_dp, load_df)
-        return bmat(
-            [[dF_dVa.real, dF_dVm.real, dF_df.real], [dF_dVa.imag, dF_dVm.imag, dF_df.imag]],
-            format="csc",
-        )
+        return _stack_real_imag((dF_dVa, dF_dVm, dF_df), nb)
 
     def _f_slot_units(self, st: NewtonState) -> tuple[np.ndarray, np.ndarray | float]:
         """Units whose P (isochronous) or shift (secondary participants) fills an f slot,
@@ -238,3 +235,22 @@ class Unknowns:
             st.q_gen[st.gen_bus_held] += d_vm[st.gen_bus_held]
             st.p_slack[sl_ref] += d_f[top.slack_island[sl_ref]]
             st.p_slack[top.slack_extra] += d_va[self.extra_col]
+
+
+def _stack_real_imag(blocks: tuple, nb: int) -> csc_matrix:
+    """``[[B.real ...], [B.imag ...]]`` of complex column blocks with ``nb`` rows each, as
+    one csc matrix (what ``bmat`` gives, built from one COO conversion per block)."""
+    rows, cols, vals = [], [], []
+    offset = 0
+    for block in blocks:
+        coo = block.tocoo()
+        r = coo.row.astype(np.int64)
+        c = coo.col.astype(np.int64) + offset
+        rows += [r, r + nb]
+        cols += [c, c]
+        vals += [coo.data.real, coo.data.imag]
+        offset += block.shape[1]
+    return csc_matrix(
+        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+        shape=(2 * nb, offset),
+    )
