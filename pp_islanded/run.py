@@ -297,7 +297,11 @@ def runpp_droop(
     cache = recycle_mod.cache_of(net)
     cache.last_hit = False
     if options["algorithm"] == "newton" and not recycle_mod.wants_rebuild(recycle):
-        sol, model = _solve_recycled(net, cache, options, kwargs, prev)
+        try:
+            sol, model = _solve_recycled(net, cache, options, kwargs, prev)
+        except BaseException:  # e.g. an interrupt: nothing half-updated is kept
+            cache.entry = None
+            raise
     else:
         cache.entry = None
         model = build_model(net, **{**kwargs, **options})
@@ -357,6 +361,7 @@ def _solve_recycled(net, cache, options: dict, kwargs: dict, prev: dict | None) 
     init = options["init"]
     key = recycle_mod.option_key(options, kwargs)
     fp = fingerprint(net)
+    unchanged = cache.entry is not None and cache.entry.fp == fp
     try:
         model = recycle_mod.reuse(cache, key, fp, net)
     except Exception:
@@ -375,7 +380,8 @@ def _solve_recycled(net, cache, options: dict, kwargs: dict, prev: dict | None) 
     cache.last_hit = True
     entry = cache.entry
     tol = options["tolerance_mva"]
-    if init != "flat" and entry.start is not None:
+    # nothing changed: the same solve as the first call (bit-identical results)
+    if init != "flat" and entry.start is not None and not unchanged:
         warm_tol = min(tol, max(tol * WARM_TOLERANCE_FACTOR, entry.floor))
         sol = _solve(model, options, "results", entry.start, net, tol=warm_tol)
         if sol.converged:
