@@ -2,14 +2,16 @@
 
 ``StepSolver(net, targets, outputs, ...)`` owns a private working copy of the net;
 ``solve(step_values)`` writes one step's injections and set-points into it, solves and
-returns the requested result columns as float arrays. Today it calls
-:func:`~pp_islanded.runpp_droop` on the working copy, warm-started from the previous
-converged step (``init="results"``, iterated to the accuracy of a cold solve, see
-:meth:`StepSolver._warm_tolerance`); after a failed step the next one starts cold again,
-so a fault never leaks into the steps after it. A later solver that keeps the built model
-between steps (updating only the injections) replaces this class and nothing else: the
-batch loop, the Dask chunks and the result assembly only call ``solve``, ``reset`` and
-read ``columns``.
+returns the requested result columns as float arrays. The first step (and any step after
+a failure) goes through :func:`~pp_islanded.runpp_droop`, which caches its model on the
+working copy (:mod:`pp_islanded.recycle`); the later steps take the
+:class:`~pp_islanded.batch.fast.FastPath` where it supports the outputs and profiles (it
+replaces only the injections and set-points in the cached model, warm-starts Newton from
+the previous step and computes the logged columns without writing ``res_*``), else
+``runpp_droop`` with ``init="results"``. Warm-started steps iterate to the accuracy of a
+cold solve (:meth:`StepSolver._warm_tolerance`); a failed warm step is retried cold, so a
+fault never leaks into the steps after it. The batch loop, the Dask chunks and the result
+assembly only call ``solve``, ``reset`` and read ``columns``.
 """
 
 from __future__ import annotations

@@ -203,3 +203,35 @@ def test_const_control_on_droop_keeps_fast_path(meshed):
     vm = ow.output["res_bus.vm_pu"]
     assert vm.shape[0] == 5
     np.testing.assert_allclose(vm.iloc[-1].values, meshed.res_bus.vm_pu.values, atol=1e-12)
+
+
+def test_batch_fast_path_equals_runpp_droop(cigre):
+    """The StepSolver's fast path (no res_* writes) is taken and logs what runpp_droop
+    writes for each step, solved cold on a fresh copy."""
+    from pp_islanded.batch import StepSolver
+    from pp_islanded.batch.profiles import validate_profiles
+    from pp_islanded.batch.solver import parse_output, working_copy
+
+    rng = np.random.default_rng(3)
+    steps = pd.RangeIndex(4)
+    scale = 0.7 + 0.6 * rng.random((4, len(cigre.load)))
+    profiles = {
+        "load.p_mw": pd.DataFrame(scale * cigre.load.p_mw.values, steps, cigre.load.index),
+        "droop.p_ref_mw": pd.DataFrame(0.01 * rng.random((4, 2)), steps, cigre.droop.index[:2]),
+    }
+    index, targets = validate_profiles(cigre, profiles)
+    outputs = parse_output(None)
+    solver = StepSolver(working_copy(cigre), targets, outputs)
+    for i, step in enumerate(index):
+        got = solver.solve([t.values[i] for t in targets])
+        if i > 0:
+            assert solver._fast, "the fast path was not taken"
+        cold = copy.deepcopy(cigre)
+        for key, df in profiles.items():
+            table, column = key.split(".")
+            cold[table].loc[df.columns, column] = df.loc[step].values
+        ppi.runpp_droop(cold)
+        for spec, values in zip(outputs, got, strict=True):
+            want = cold[spec.table][spec.column].reindex(solver.columns[spec.key])
+            atol = 1e-7 if spec.column == "loading_percent" else 1e-9
+            np.testing.assert_allclose(values, want.values, atol=atol, err_msg=spec.key)
