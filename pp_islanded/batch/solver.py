@@ -2,14 +2,16 @@
 
 ``StepSolver(net, targets, outputs, ...)`` owns a private working copy of the net;
 ``solve(step_values)`` writes one step's injections and set-points into it, solves and
-returns the requested result columns as float arrays. Today it calls
-:func:`~pp_islanded.runpp_droop` on the working copy, warm-started from the previous
-converged step (``init="results"``, iterated to the accuracy of a cold solve, see
-:meth:`StepSolver._warm_tolerance`); after a failed step the next one starts cold again,
-so a fault never leaks into the steps after it. A later solver that keeps the built model
-between steps (updating only the injections) replaces this class and nothing else: the
-batch loop, the Dask chunks and the result assembly only call ``solve``, ``reset`` and
-read ``columns``.
+returns the requested result columns as float arrays. The first step (and any step after
+a failure) goes through :func:`~pp_islanded.runpp_droop`, which caches its model on the
+working copy (:mod:`pp_islanded.recycle`); the later steps take the
+:class:`~pp_islanded.batch.fast.FastPath` where it supports the outputs and profiles (it
+replaces only the injections and set-points in the cached model, warm-starts Newton from
+the previous step and computes the logged columns without writing ``res_*``), else
+``runpp_droop`` with ``init="results"``. Warm-started steps iterate to the accuracy of a
+cold solve (:meth:`StepSolver._warm_tolerance`); a failed warm step is retried cold, so a
+fault never leaks into the steps after it. The batch loop, the Dask chunks and the result
+assembly only call ``solve``, ``reset`` and read ``columns``.
 """
 
 from __future__ import annotations
@@ -33,6 +35,9 @@ DEFAULT_OUTPUT: tuple[str, ...] = (
     "res_droop.q_mvar",
     "res_line.loading_percent",
 )
+
+#: Profile tables the fast path updates (others, e.g. ext_grid.vm_pu: runpp_droop per step).
+FAST_TABLES = ("load", "sgen", "storage", "droop")
 
 #: warm-started steps iterate to ``tolerance_mva`` times this (see :meth:`StepSolver.solve`).
 WARM_TOLERANCE_FACTOR = 1e-3
@@ -124,6 +129,7 @@ class StepSolver:
             if (t.table, t.column) not in self._base:
                 self._base[t.table, t.column] = net[t.table][t.column].to_numpy(np.float64).copy()
         self._warm = False
+        self._fast = None  # the FastPath after the first cold step (False: not usable)
         self._floor = 0.0  # the mismatch [MVA] a cold solve reached, x10
 
     def _warm_tolerance(self, tol: float) -> float:
@@ -182,7 +188,11 @@ class StepSolver:
 
         self._write(step_values)
         tol = self.options.get("tolerance_mva", 1e-8)
-        if self._warm:
+        if self._warm and self._fast:
+            out = self._fast.solve(self._warm_tolerance(tol))
+            if out is not None:
+                return out
+        elif self._warm:
             try:
                 runpp_droop(
                     self.net,
@@ -202,4 +212,31 @@ class StepSolver:
         if self._floor == 0.0 and history is not None and "max_mismatch_mva" in history:
             self._floor = 10.0 * float(history["max_mismatch_mva"].iloc[-1])
         self._warm = True
-        return self._read()
+        out = self._read()
+        if self._fast is None and self.algorithm == "newton":
+            self._fast = self._try_fast(out)
+        return out
+
+    def _try_fast(self, written: list[np.ndarray]):
+        """The :class:`~pp_islanded.batch.fast.FastPath` where it reproduces the columns
+        ``runpp_droop`` just wrote (to 1e-10, NaNs alike), else False (never again)."""
+        from pp_islanded.batch.fast import FastPath
+        from pp_islanded.recycle import cache_of
+
+        entry = cache_of(self.net).entry
+        if (
+            entry is None
+            or not FastPath.supports(self.outputs, entry.model)
+            or any(t.table not in FAST_TABLES for t in self.targets)
+        ):
+            return False
+        fast = FastPath(self.net, self.outputs, self.columns, self.options)
+        model = entry.model
+        sol = fast.solve_model(model, self._warm_tolerance(self.options.get("tolerance_mva", 1e-8)))
+        if sol is None:
+            return False
+        got = fast.extract(model, sol)
+        for a, b in zip(got, written, strict=True):
+            if a.shape != b.shape or not np.allclose(a, b, rtol=0, atol=1e-10, equal_nan=True):
+                return False
+        return fast
