@@ -23,7 +23,12 @@ from pp_islanded.create import (
     droop_gains_from_limits,
 )
 from pp_islanded.diagnostic import diagnostic
-from pp_islanded.exceptions import DroopInputError, IslandedNotConverged, IslandInfeasible
+from pp_islanded.exceptions import (
+    DroopInputError,
+    ImpossibleFrequencyError,
+    IslandedNotConverged,
+    IslandInfeasible,
+)
 from pp_islanded.run import build_model, default_options, runpp_droop
 
 try:
@@ -45,6 +50,7 @@ def convergence_history(net: pandapowerNet) -> pd.DataFrame:
 
 __all__ = [
     "DroopInputError",
+    "ImpossibleFrequencyError",
     "IslandInfeasible",
     "IslandedNotConverged",
     "build_model",

@@ -29,6 +29,7 @@ import pandas as pd
 from pandapower.auxiliary import pandapowerNet
 
 from pp_islanded.exceptions import input_error
+from pp_islanded.output_writer import island_table_from_topology
 
 #: Columns of ``net.droop`` and their dtypes (the order is the table's column order).
 DROOP_COLUMNS: dict[str, str] = {
@@ -174,6 +175,7 @@ def create_droops(
     extra = [c for c in combined.columns if c not in DROOP_COLUMNS]
     combined = combined.reindex(columns=list(DROOP_COLUMNS) + extra)
     net["droop"] = combined.astype({c: d for c, d in DROOP_COLUMNS.items()})
+    net["island"] = island_table_from_topology(net)  # OutputWriter's index before a solve
     return index
 
 

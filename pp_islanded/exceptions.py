@@ -177,3 +177,28 @@ def island_infeasible(
         f_hz=f_hz,
         hint=hint,
     )
+
+
+class ImpossibleFrequencyError(DroopInputError, IslandedNotConverged):
+    """Droop gains that put an island's lossless frequency at or below 0 Hz (refused before
+    iterating).
+
+    Both a :class:`DroopInputError` (the gains are wrong: it names table ``droop``, a row of
+    the island and column ``mp_hz_per_mw``) and an :class:`IslandedNotConverged` (so that
+    pandapower's ``run_timeseries(..., continue_on_divergence=True)`` records a step whose
+    load makes it impossible as a failed step instead of stopping).
+
+    Attributes (besides :class:`DroopInputError`'s):
+        island: the island number.
+        f_hz: the lossless frequency of each island [Hz] (list).
+    """
+
+    def __init__(self, message: str, *, table: str, row, column: str, island: int, f_hz):
+        DroopInputError.__init__(self, message, table=table, row=row, column=column)
+        self.island = island
+        self.algorithm = None
+        self.iterations = 0
+        self.max_mismatch_mva = float("nan")
+        self.worst_bus = None
+        self.f_hz = [float(x) for x in f_hz]
+        self.hint = "reduce mp_hz_per_mw or raise the units' p_ref_mw / f_ref_hz"

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pp_islanded.exceptions import input_error
+from pp_islanded.exceptions import ImpossibleFrequencyError, input_error
 
 
 def check_isochronous_units(index: np.ndarray, iso: np.ndarray, island: np.ndarray) -> None:
@@ -106,12 +106,15 @@ def check_lossless_frequency(
     k = int(bad[0])
     rows = np.flatnonzero(island == k)
     row = index[rows[0]] if len(rows) else None
-    raise input_error(
-        "droop",
-        row,
-        "mp_hz_per_mw",
-        f"the droop gains put island {k}'s lossless frequency at {f[k]:.6g} Hz (the "
-        f"frequency at which its units' droop laws supply its load at 1 pu without "
-        f"losses): no power flow exists at f <= 0; reduce mp_hz_per_mw or raise the "
-        f"units' p_ref_mw / f_ref_hz",
+    where = input_error("droop", row, "mp_hz_per_mw", "")
+    raise ImpossibleFrequencyError(
+        f"{str(where)[:-2]}: the droop gains put island {k}'s lossless frequency at "
+        f"{f[k]:.6g} Hz (the frequency at which its units' droop laws supply its load at "
+        f"1 pu without losses): no power flow exists at f <= 0; reduce mp_hz_per_mw or "
+        f"raise the units' p_ref_mw / f_ref_hz",
+        table="droop",
+        row=where.row,
+        column="mp_hz_per_mw",
+        island=k,
+        f_hz=f,
     )

@@ -4,6 +4,7 @@ step fails."""
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import two_island_net
 from pandapower.control import ConstControl
 from pandapower.timeseries import DFData, OutputWriter, run_timeseries
 
@@ -64,3 +65,30 @@ def test_a_failed_step_is_nan_not_zero(logged):
     assert np.isnan(ow.output["res_island.f_hz"][0].values[2])
     assert ow.output["res_droop.p_mw"].iloc[2].isna().all()
     assert np.isfinite(ow.output["res_island.f_hz"][0].values[[0, 1, 3]]).all()
+
+
+def test_logged_without_index_before_any_solve(two_islands):
+    """A net that was never solved: net.island comes from create_droop, so the
+    OutputWriter finds both islands; each step equals a separate solve of that step."""
+    net = two_islands
+    assert list(net.island.index) == [0, 1]
+    scale = np.array([1.0, 1.2])
+    p = pd.DataFrame(np.outer(scale, net.load.p_mw.values), columns=net.load.index)
+    ConstControl(
+        net,
+        "load",
+        "p_mw",
+        element_index=net.load.index,
+        data_source=DFData(p),
+        profile_name=list(net.load.index),
+    )
+    ow = OutputWriter(net, time_steps=range(len(scale)), log_variables=[])
+    ow.log_variable("res_island", "f_hz")  # no index=, no solve before
+    run_timeseries(net, time_steps=range(len(scale)), run=ppi.runpp_droop, verbose=False)
+    f = ow.output["res_island.f_hz"]
+    assert list(f.columns) == [0, 1]
+    for step, k in enumerate(scale):
+        alone = two_island_net()
+        alone.load["p_mw"] = alone.load.p_mw * k
+        ppi.runpp_droop(alone)
+        np.testing.assert_allclose(f.iloc[step].values, alone.res_island.f_hz.values, atol=1e-9)
