@@ -26,6 +26,7 @@ from collections.abc import Sequence
 
 import numpy as np
 import pandas as pd
+from numpy.typing import ArrayLike
 from pandapower.auxiliary import pandapowerNet
 
 from pp_islanded.exceptions import input_error
@@ -268,7 +269,14 @@ def create_droop(
     return int(idx[0])
 
 
-def droop_gains_from_limits(p_max_mw, q_max_mvar, f_max_hz, f_min_hz, vm_max_pu, vm_min_pu):
+def droop_gains_from_limits(
+    p_max_mw: ArrayLike,
+    q_max_mvar: ArrayLike,
+    f_max_hz: ArrayLike,
+    f_min_hz: ArrayLike,
+    vm_max_pu: ArrayLike,
+    vm_min_pu: ArrayLike,
+) -> tuple[np.ndarray, np.ndarray]:
     """Droop gains from unit limits as defined in the study (reference page, section 1).
 
     mp = (f_max - f_min) / P_max      [Hz/MW]

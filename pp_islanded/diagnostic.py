@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 import pandapower.topology as top
 import pandas as pd
+from pandapower.auxiliary import pandapowerNet
 
 from pp_islanded.exceptions import DroopInputError
 from pp_islanded.plausibility import F_BAND_PERCENT
@@ -157,7 +158,7 @@ def _island(net, buses: set, droop: pd.DataFrame, demand: pd.Series, f_nom: floa
     }
 
 
-def diagnostic(net, report: bool = True) -> dict:
+def diagnostic(net: pandapowerNet, report: bool = True) -> dict:
     """Check an islanded net and report per island (like ``pandapower.diagnostic``).
 
     Args:

@@ -12,9 +12,11 @@ from __future__ import annotations
 import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pandas as pd
+from pandapower.auxiliary import pandapowerNet
 
 from pp_islanded.batch.profiles import ProfileTarget, step_label, validate_profiles
 from pp_islanded.batch.solver import OutputSpec, StepSolver, parse_output, working_copy
@@ -144,13 +146,13 @@ def _warn_failed(steps: pd.Index, chunks: Sequence[ChunkResult]) -> None:
 
 
 def run_batch(
-    net,
+    net: pandapowerNet,
     profiles: Mapping[str, pd.DataFrame],
     time_steps: Sequence | None = None,
     output: Sequence | None = None,
     algorithm: str = "newton",
     progress: bool = True,
-    client=None,
+    client: Any = None,
     raise_on_divergence: bool = False,
     **kwargs,
 ) -> dict[str, pd.DataFrame]:

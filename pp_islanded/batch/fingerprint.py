@@ -25,6 +25,7 @@ from typing import NamedTuple
 
 import numpy as np
 import pandas as pd
+from pandapower.auxiliary import pandapowerNet
 
 #: Columns that only change injections or set-points: {table: columns}. The batch API's
 #: profile keys ("table.column") are exactly these.
@@ -90,7 +91,7 @@ def _columns(df: pd.DataFrame) -> list:
         return [(c, df[c].values) for c in df.columns]
 
 
-def fingerprint(net) -> Fingerprint:
+def fingerprint(net: pandapowerNet) -> Fingerprint:
     """The :class:`Fingerprint` of ``net``'s input tables.
 
     Args:

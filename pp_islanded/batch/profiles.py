@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
+from pandapower.auxiliary import pandapowerNet
 
 from pp_islanded.batch.fingerprint import INJECTION_COLUMNS
 from pp_islanded.exceptions import DroopInputError, input_error
@@ -119,7 +120,7 @@ def _check_values(key: str, table: str, column: str, df: pd.DataFrame) -> np.nda
 
 
 def validate_profiles(
-    net, profiles: Mapping, time_steps: Sequence | None = None
+    net: pandapowerNet, profiles: Mapping, time_steps: Sequence | None = None
 ) -> tuple[pd.Index, list[ProfileTarget]]:
     """Check ``profiles`` against ``net`` and select ``time_steps``.
 
@@ -185,7 +186,7 @@ def _common_steps(checked: list, time_steps) -> pd.Index:
     return steps
 
 
-def profiles_from_controllers(net) -> dict[str, pd.DataFrame]:
+def profiles_from_controllers(net: pandapowerNet) -> dict[str, pd.DataFrame]:
     """Read a net's pandapower ``ConstControl`` controllers (``DFData`` sources) as profiles.
 
     Each in-service ConstControl with a data source gives the columns ``profile_name`` of
