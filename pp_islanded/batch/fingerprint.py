@@ -42,7 +42,7 @@ INJECTION_COLUMNS: dict[str, tuple[str, ...]] = {
 SCALARS = ("f_hz", "sn_mva")
 
 #: Tables and columns that never enter a power flow.
-_SKIP_TABLES = {"controller", "bus_geodata", "line_geodata", "std_types"}
+_SKIP_TABLES = {"controller", "bus_geodata", "line_geodata", "std_types", "island"}
 _SKIP_COLUMNS = {"name", "geo"}
 
 
