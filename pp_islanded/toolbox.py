@@ -13,14 +13,8 @@ still make sense) correct::
     sub = ptb.select_subnet(net, [0, 1, 2, 3])
     merged = ptb.merge_nets(net_a, net_b)
 
-Why wrappers and not pandapower's element registry: pandapower has no registry to extend.
-``element_bus_tuples()`` (``pandapower.toolbox.element_selection``) builds a hard-coded list
-on every call and is imported by name into ``data_modification``, ``grid_modification``,
-``groups`` and ``grid_equivalents``. Adding ``("droop", "bus")`` would mean monkeypatching
-that function in every one of those modules, globally for all pandapower users of the
-process, and would then break these operations on every net without a ``droop`` table
-(they index ``net[element]`` unconditionally); ``select_subnet`` and ``merge_nets`` would
-also not keep the droop table's dtypes. The wrappers below leave pandapower untouched.
+Why wrappers and not pandapower's element registry: see the documentation (Getting
+started, Toolbox).
 
 Every function first checks that each droop unit refers to an existing bus and raises
 :class:`~pp_islanded.exceptions.DroopInputError` (table ``droop``, the row, column ``bus``)
