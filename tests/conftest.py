@@ -14,8 +14,14 @@ import pp_islanded as ppi
 
 # hypothesis profiles of the property tests: "ci" (default) keeps the run short,
 # HYPOTHESIS_PROFILE=thorough draws many more cases for local use
+# "ci" is derandomized: every CI run draws the same cases, so a red run is reproducible
+# and a green one cannot turn red by chance; "thorough" draws new ones each run
 settings.register_profile(
-    "ci", max_examples=10, deadline=None, suppress_health_check=[HealthCheck.too_slow]
+    "ci",
+    max_examples=10,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.too_slow],
 )
 settings.register_profile(
     "thorough", max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow]

@@ -5,7 +5,8 @@ line charging, sometimes behind a 20/0.4 kV transformer and with a capacitor ban
 60 Hz, with droop units that may carry P/Q/S limits, be isochronous or voltage-holding,
 sit behind a virtual impedance, ZIP and voltage/frequency-dependent loads (negative
 exponents too), the series R-L load model and secondary control. Every island keeps one
-unlimited drooping unit, so every draw has a solution (a failed solve is a test failure).
+unlimited drooping unit and the load stays far below the feeder's loadability, so every draw
+has a solution (a failed solve is a test failure).
 ``nested=True`` keeps to what the nested algorithm accepts (at most one voltage-holding unit
 per island, no Q limits on it).
 """
@@ -59,6 +60,21 @@ def _feeder(net, rng, n: int, lossless: bool, with_trafo: bool) -> list[int]:
         max_i_ka=np.full(m, 0.3),
     )  # fmt: skip
     return buses
+
+
+def _loadability_mw(net, buses) -> float:
+    """A load [MW] every bus of the feeder can carry with a wide margin: a fifth of
+    V^2 / Z, with Z the sum of the |z| of the feeder's lines and the largest virtual
+    reactance (an upper bound of any path's impedance; V = 0.4 kV). The nose of a radial
+    feeder lies at V^2 / (2 |Z_path|), so the draws stay well inside the region where a
+    power flow solution exists (seed 12498 drew 150 kW on a 0.4 kV feeder of 1.4 ohm, past
+    its nose: no solver can converge there)."""
+    line = net.line[net.line.from_bus.isin(buses)]
+    z = float((line.length_km * np.hypot(line.r_ohm_per_km, line.x_ohm_per_km)).sum())
+    droop = net.droop[net.droop.bus.isin(buses)]
+    if "x_virtual_ohm" in droop:
+        z += float(np.nan_to_num(droop.x_virtual_ohm.values.astype(float)).max(initial=0.0))
+    return 0.2 * 0.4**2 / max(z, 1e-6)
 
 
 def _units(net, rng, buses, f_nom, features: bool, nested: bool, lossless: bool):
@@ -143,7 +159,8 @@ def random_case(
         with_trafo = not lossless and k == 0 and rng.random() < 0.5
         buses = _feeder(net, rng, n, lossless, with_trafo)
         inv_mp = _units(net, rng, buses, f_nom, features, nested, lossless)
-        _loads(net, rng, buses, drop * inv_mp, features, zip_loads)
+        _loads(net, rng, buses, min(drop * inv_mp, _loadability_mw(net, buses)), features,
+               zip_loads)  # fmt: skip
         if features and not lossless and rng.random() < 0.3:
             pp.create_shunt(net, int(rng.choice(buses[1:])), q_mvar=-float(rng.uniform(1e-3, 0.02)))
         islands.append(buses)
