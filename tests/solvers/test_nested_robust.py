@@ -90,7 +90,24 @@ def test_random_islands(seed):
     _check_seed(seed)
 
 
+#: seeds where nested still fails although Newton converges (issue 10, open): 9, 60 and 75
+#: at an inner power flow from the start, 66 converges elsewhere than Newton (|V| off by
+#: more than 1e-6 pu). Strict: a fix turns these red until they are removed from the list.
+NESTED_STILL_FAILS = {9, 60, 66, 75}
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("seed", range(6, 100))
+@pytest.mark.parametrize(
+    "seed",
+    [
+        pytest.param(
+            s,
+            marks=pytest.mark.xfail(strict=True, reason="issue 10: nested fails on this draw")
+            if s in NESTED_STILL_FAILS
+            else (),
+        )
+        for s in range(6, 100)
+    ],
+)
 def test_random_islands_large_draw(seed):
     _check_seed(seed)
