@@ -295,6 +295,14 @@ def test_merge_nets_validate_runs_the_islanded_power_flow():
         warnings.simplefilter("error")  # no pandapower FutureWarning, no de-energised island
         merged = ptb.merge_nets(meshed_mv_lv_net(), two_island_net(), validate=True)
     assert len(merged.droop) == 6
+    # the merged net's islands are the two nets' islands, each solved alone
+    ppi.runpp_droop(merged)
+    alone = [meshed_mv_lv_net(), two_island_net()]
+    for net in alone:
+        ppi.runpp_droop(net)
+    expected = np.concatenate([net.res_island.f_hz.values for net in alone])
+    np.testing.assert_allclose(np.sort(merged.res_island.f_hz.values), np.sort(expected),
+                               rtol=0, atol=1e-9)  # fmt: skip
 
 
 def test_plain_merge_nets_puts_net2_units_on_net1_buses():

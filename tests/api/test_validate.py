@@ -1,5 +1,7 @@
 """Every bad input gets a DroopInputError naming the table, row and column."""
 
+import copy
+
 import numpy as np
 import pandapower as pp
 import pandas as pd
@@ -190,9 +192,18 @@ def test_rating_leaving_no_active_power_is_refused(cigre):
 
 
 def test_out_of_service_rows_limits_are_not_checked(cigre):
+    """An out-of-service unit with contradictory limits is ignored: the result is the one
+    of the same net without that row."""
+    without = copy.deepcopy(cigre)
+    without.droop = without.droop.drop(index=5)
+    ppi.runpp_droop(without)
     cigre.droop.loc[5, ["p_min_mw", "p_max_mw", "in_service"]] = 1.0, 0.0, False
     ppi.runpp_droop(cigre)
     assert cigre.converged
+    assert cigre.res_island.f_hz.iloc[0] == pytest.approx(
+        without.res_island.f_hz.iloc[0], abs=1e-12
+    )
+    np.testing.assert_allclose(cigre.res_bus.vm_pu, without.res_bus.vm_pu, rtol=0, atol=1e-12)
 
 
 def test_duplicate_droop_index(cigre):

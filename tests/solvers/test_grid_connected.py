@@ -379,11 +379,19 @@ def test_voltage_holding_unit_at_the_ext_grid_bus_is_refused(grid_cigre):
 
 
 def test_elements_at_out_of_service_buses_are_ignored_like_pandapower(cigre):
+    plain = copy.deepcopy(cigre)
+    ppi.runpp_droop(plain)
     dead = pp.create_bus(cigre, 0.4, in_service=False)
     pp.create_ext_grid(cigre, dead, vm_pu=np.nan)
     pp.create_gen(cigre, dead, p_mw=np.nan, vm_pu=1.0)
     ppi.runpp_droop(cigre)
     assert cigre.converged and not cigre.res_island.grid_connected.any()
+    # the island is the one without those elements; their results are NaN, as pandapower's
+    assert cigre.res_island.f_hz.iloc[0] == pytest.approx(plain.res_island.f_hz.iloc[0], abs=1e-12)
+    np.testing.assert_allclose(
+        cigre.res_bus.vm_pu.loc[plain.bus.index], plain.res_bus.vm_pu, rtol=0, atol=1e-12
+    )
+    assert np.isnan(cigre.res_bus.vm_pu.at[dead])
 
 
 @pytest.mark.parametrize("algorithm", ALGORITHMS)

@@ -14,6 +14,7 @@ import numpy as np
 import pandapower as pp
 import pytest
 from conftest import meshed_mv_lv_net, two_island_net
+from helpers import assert_reference
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -35,8 +36,12 @@ def cigre(**limits) -> pp.pandapowerNet:
 
 
 def solve(net, algorithm, **kwargs):
+    """Solve and check the solution against its frozen pandapower re-solve, with the droop
+    laws and limits on the injections pandapower recovers (tests/helpers.py), so that the
+    res_droop checks below (the active set) do not rest on res_droop alone."""
     ppi.runpp_droop(net, algorithm=algorithm, **kwargs)
     assert net.converged
+    assert_reference(net, algorithm, load_z_model=kwargs.get("load_z_model", "admittance"))
     return net
 
 

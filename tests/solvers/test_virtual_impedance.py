@@ -407,10 +407,17 @@ def test_bad_values_are_refused(cigre, column, value):
 
 
 def test_out_of_service_unit_with_bad_value_is_ignored(cigre):
+    """The unit out of service, its bad value is not read: the result is the one of the
+    same net without that row."""
+    without = copy.deepcopy(cigre)
+    without.droop = without.droop.drop(index=2)
+    ppi.runpp_droop(without)
     cigre.droop.loc[2, "x_virtual_ohm"] = -1.0
     cigre.droop.loc[2, "in_service"] = False
     ppi.runpp_droop(cigre)
     assert cigre.converged
+    np.testing.assert_allclose(cigre.res_bus.vm_pu, without.res_bus.vm_pu, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(cigre.res_island.f_hz, without.res_island.f_hz, rtol=0, atol=1e-12)
 
 
 def test_model_branch_follows_the_frequency_law():
