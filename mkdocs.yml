@@ -84,5 +84,7 @@ nav:
       - Virtual impedance: examples/virtual_impedance.ipynb
       - Grid-connected and islanded: examples/grid_connected.ipynb
       - Secondary frequency control: examples/secondary_control.ipynb
+      - Converting existing nets: examples/convert_existing_nets.ipynb
+      - Batch time series: examples/batch_timeseries.ipynb
   - API reference: api.md
   - Development: development.md
