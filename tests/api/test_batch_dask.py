@@ -53,6 +53,7 @@ def test_chunk_bounds_cover_the_steps_in_order():
     assert chunk_bounds(0, 4) == []
 
 
+@pytest.mark.slow  # a LocalCluster
 def test_dask_equals_serial(cigre, profiles, client):
     serial = ppi.run_batch(cigre, profiles, progress=False, numba=False)
     assert serial["converged"].all()
@@ -60,6 +61,7 @@ def test_dask_equals_serial(cigre, profiles, client):
     assert_equal(parallel, serial)
 
 
+@pytest.mark.slow  # a LocalCluster
 def test_dask_failed_steps_as_serial(cigre, profiles, client):
     from test_batch import faulty
 

@@ -51,6 +51,7 @@ def cigre_json(tmp_path_factory) -> Path:
     return path
 
 
+@pytest.mark.slow  # a subprocess with a fresh interpreter (~3-8 s)
 def test_help_explains_demo_and_solve():
     proc = _run("--help")
     assert proc.returncode == 0
@@ -69,6 +70,7 @@ def test_demo_reports_compilation_apart_and_psim_frequency():
     assert f"PSIM {PSIM['f_hz']:.6f} Hz" in proc.stdout
 
 
+@pytest.mark.slow  # a subprocess with a fresh interpreter (~3-8 s)
 def test_solve_writes_solved_net(cigre_json, tmp_path):
     out = tmp_path / "solved.json"
     proc = _run("solve", str(cigre_json), "--out", str(out))
@@ -98,6 +100,7 @@ def test_missing_file(tmp_path):
     assert "nothing.json" in line and "no such file" in line
 
 
+@pytest.mark.slow  # a subprocess with a fresh interpreter (~3-8 s)
 def test_not_json(tmp_path):
     bad = tmp_path / "bad.json"
     bad.write_text("this is { not json")
@@ -105,12 +108,14 @@ def test_not_json(tmp_path):
     assert "bad.json" in line and "not a JSON file" in line
 
 
+@pytest.mark.slow  # a subprocess with a fresh interpreter (~3-8 s)
 def test_json_but_not_a_net(tmp_path):
     path = tmp_path / "list.json"
     path.write_text("[1, 2, 3]")
     assert "not a pandapower net" in _one_line_error(_run("solve", str(path)))
 
 
+@pytest.mark.slow  # a subprocess with a fresh interpreter (~3-8 s)
 def test_bad_out_suffix(cigre_json, tmp_path):
     line = _one_line_error(_run("solve", str(cigre_json), "--out", str(tmp_path / "r.csv")))
     assert ".xlsx" in line and ".json" in line
@@ -127,6 +132,7 @@ def test_validation_refusal_names_the_column(tmp_path):
     assert "net.droop" in line and "mp_hz_per_mw" in line
 
 
+@pytest.mark.slow  # a subprocess with a fresh interpreter (~3-8 s)
 def test_no_convergence_is_one_line(tmp_path):
     net = ppi.networks.cigre_lv_residential_island()
     net.droop["p_max_mw"] = 0.001  # 6 kW of units for 194 kW of load: infeasible
@@ -167,6 +173,7 @@ def test_planted_module_never_runs(cigre_json, tmp_path):
     assert not marker.exists()
 
 
+@pytest.mark.slow  # a subprocess with a fresh interpreter (~3-8 s)
 def test_planted_module_would_run_through_pandapower(cigre_json, tmp_path):
     """The threat the check exists for: pandapower imports the module, then refuses."""
     plant, marker, path = _planted(tmp_path, cigre_json)

@@ -3,7 +3,10 @@
 import subprocess
 import sys
 
+import pytest
 
+
+@pytest.mark.slow  # a subprocess with a fresh interpreter
 def test_main_job_prints_frequency_and_units():
     out = subprocess.run(
         [sys.executable, "-m", "pp_islanded"],

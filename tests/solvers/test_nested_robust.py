@@ -41,6 +41,7 @@ def test_case33bw_islanded():
     assert 59.0 < ref.res_island.f_hz.iloc[0] < 60.0  # cut from its grid: f drops
 
 
+@pytest.mark.slow  # 974 inner power flows
 def test_case33bw_fixed_k_also_converges():
     assert_nested_equals_newton(case33bw_island, k=10)
 
@@ -85,7 +86,10 @@ def _check_seed(seed: int) -> None:
     assert_nested_equals_newton(lambda: copy.deepcopy(net))
 
 
-@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize(
+    "seed",
+    [0, 1, pytest.param(2, marks=pytest.mark.slow), 3, 4, pytest.param(5, marks=pytest.mark.slow)],
+)
 def test_random_islands(seed):
     _check_seed(seed)
 
