@@ -94,7 +94,13 @@ def test_frequency_restored_exactly_to_nominal(algorithm):
     isl = net.res_island.iloc[0]
     assert isl.f_hz == 50.0  # exactly net.f_hz
     assert isl.f_target_hz == 50.0 and isl.restored
-    assert isl.p_shift_mw == pytest.approx(net.res_droop.p_shift_mw.sum(), abs=1e-12)
+    # the island's shift from element data: what the units give (the loads' draw and the
+    # lines' losses, pandapower's res_load / res_line) minus their primary laws at f
+    d = net.droop
+    primary = (d.p_ref_mw + (d.f_ref_hz - isl.f_hz) / d.mp_hz_per_mw).sum()
+    supplied = net.res_load.p_mw.sum() + net.res_line.pl_mw.sum()
+    tol = 1e-9 if algorithm == "newton" else 1e-6
+    assert isl.p_shift_mw == pytest.approx(supplied - primary, abs=tol)
     assert isl.p_shift_mw > 0.07
     assert balance_error_mw(net) < (1e-8 if algorithm == "newton" else 2e-7)
     # the units share one signal by participation, on the recovered injections
@@ -349,11 +355,22 @@ def test_per_island_targets_sequence():
         r = net.res_droop
         # island 0: units 0 and 1 share by 1/mp (20 and 40 Hz/MW), island 1: unit 2 alone
         assert r.p_shift_mw.at[0] == pytest.approx(2 * r.p_shift_mw.at[1], rel=1e-12)
-        np.testing.assert_allclose(
-            net.res_island.p_shift_mw,
-            [r.p_shift_mw.at[0] + r.p_shift_mw.at[1], r.p_shift_mw.at[2]],
-            atol=1e-15,
-        )
+        # each island's shift from element data: its loads' draw and line losses minus
+        # its units' primary laws at its f (pandapower's res_load / res_line)
+        isl_of_bus = {b: k for k, buses in enumerate(([0, 1, 2, 3], [4, 5, 6, 7])) for b in buses}
+        d = net.droop
+        f_unit = net.res_island.f_hz.values[[isl_of_bus[b] for b in d.bus]]
+        primary = d.p_ref_mw + (d.f_ref_hz - f_unit) / d.mp_hz_per_mw
+        load_isl = net.load.bus.map(isl_of_bus)
+        line_isl = net.line.from_bus.map(isl_of_bus)
+        for k in (0, 1):
+            supplied = (
+                net.res_load.p_mw[load_isl == k].sum() + net.res_line.pl_mw[line_isl == k].sum()
+            )
+            unit_k = np.array([isl_of_bus[b] == k for b in d.bus])
+            assert net.res_island.p_shift_mw.at[k] == pytest.approx(
+                supplied - primary[unit_k].sum(), abs=1e-6
+            )
 
 
 def test_per_island_targets_mapping_and_opt_out():

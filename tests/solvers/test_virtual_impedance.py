@@ -331,7 +331,9 @@ def test_results_balance_at_the_terminals(cigre):
     net = cigre_vi(cigre)
     ppi.runpp_droop(net)
     isl = net.res_island.loc[0]
-    assert isl.p_droop_mw == pytest.approx(net.res_droop.p_mw.sum(), abs=1e-12)
+    # the units' total from pandapower's element results: loads' draw plus line losses
+    supplied = net.res_load.p_mw.sum() + net.res_line.pl_mw.sum()
+    assert isl.p_droop_mw == pytest.approx(supplied, abs=1e-9)
     assert isl.p_droop_mw == pytest.approx(isl.p_load_mw + isl.p_loss_mw, abs=1e-9)
     assert isl.q_droop_mvar == pytest.approx(isl.q_load_mvar + isl.q_loss_mvar, abs=1e-9)
     p_line_loss = net.res_line.pl_mw.sum()
