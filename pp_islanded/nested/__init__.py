@@ -12,8 +12,9 @@ are repeated while outer loops move the droop set-points until the slack carries
 Modules: :mod:`~pp_islanded.nested.scaling` (X and B at f), :mod:`~.zipload` (ZIP and
 dependent loads on the copy), :mod:`~.working` (the copy and its inner power flow),
 :mod:`~.slack` (slack placement, search interval), :mod:`~.state` (the explicit state and
-the typed result), :mod:`~.loops` (the three loops), :mod:`~.solve` (:func:`solve_nested`),
-:mod:`~._compat` (the one place that shifts the model's set-points). Input checks live in
+the typed result), :mod:`~.loops` (the three loops), :mod:`~.solve` (:func:`solve_nested`)
+and :mod:`~.bracket` (the slack-voltage search); secondary control shifts the set-points
+through :meth:`~pp_islanded.model.IslandModel.with_secondary_signal`. Input checks live in
 :mod:`pp_islanded.validate.nested`. The theory is in the documentation pages.
 """
 

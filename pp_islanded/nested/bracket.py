@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from pp_islanded.nested._compat import shifted_model
 from pp_islanded.nested.state import NestedRun, NestedState
 
 #: The state fields a retreat restores (the last converged pass).
@@ -45,7 +44,7 @@ def retreat(run: NestedRun, st: NestedState, reason: str) -> bool:
     for name in _SAVED:
         setattr(st, name, np.copy(st.saved[name]))
     if run.sec:
-        st.model = shifted_model(st.model, st.s_sec)
+        st.model = st.model.with_secondary_signal(st.s_sec)
     st.vsb = np.where(moved, base + 0.5 * step, base)
     st.max_step = np.where(moved, 0.5 * np.abs(step), st.max_step)
     st.retreats += 1

@@ -12,7 +12,6 @@ from pandapower.auxiliary import LoadflowNotConverged
 
 from pp_islanded.exceptions import IslandInfeasible, island_infeasible
 from pp_islanded.model import IslandModel
-from pp_islanded.nested._compat import shifted_model
 from pp_islanded.nested.bracket import retreat, voltage_step
 from pp_islanded.nested.state import NestedRun, NestedState
 from pp_islanded.newton import mismatch
@@ -91,7 +90,7 @@ def _share_p(run: NestedRun, st: NestedState, open_p: np.ndarray) -> None:
     if run.sec:  # share P_sb among the participants by alpha at f = f_t
         s_k, st.restorable = model.secondary_balance(demand)
         st.s_sec = np.where(open_p, s_k, st.s_sec)
-        model = st.model = shifted_model(model, st.s_sec)
+        model = st.model = model.with_secondary_signal(st.s_sec)
     f_new, shortfall, p_fix_new = model.balance_frequency(demand, return_p_fix=True)
     f_new = np.where(st.restorable, model.secondary.f_target, f_new)
     st.f = np.where(open_p, f_new, st.f)

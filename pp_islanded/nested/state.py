@@ -16,7 +16,6 @@ import numpy as np
 from pandapower.auxiliary import pandapowerNet
 
 from pp_islanded.model import IslandModel
-from pp_islanded.nested._compat import shifted_model
 from pp_islanded.nested.slack import (
     FIRST_STEP_PU,
     pv_slack,
@@ -257,7 +256,7 @@ def _initial_state(
     s_sec = np.zeros(ni)
     if run.sec:  # secondary control: s_k of the lossless balance at the target f_t
         s_sec, restorable = model.secondary_balance(model.lossless_demand())
-        model = shifted_model(model, s_sec)
+        model = model.with_secondary_signal(s_sec)
     f, _, p_fix = model.balance_frequency(model.lossless_demand(), return_p_fix=True)
     if options.get("init") == "flat":
         f = np.where(model.units.island_iso >= 0, f, model.f_nom)

@@ -17,6 +17,7 @@ from pp_islanded.create import (
 )
 from pp_islanded.exceptions import input_error
 from pp_islanded.validate.droop import (
+    _as_float,
     check_set_point_bands,
     numeric_droop_columns,
     validate_limits,
@@ -265,14 +266,8 @@ def _numeric(
     """``tab[column]`` as floats; refuses non-numeric, booleans, +-inf, NaN (unless
     ``allow_nan``) and, with ``positive``, values <= 0, naming table, row and column."""
     raw = tab[column]
-    values = pd.to_numeric(raw, errors="coerce").astype(float).values
-    is_bool = (
-        raw.map(lambda v: isinstance(v, (bool, np.bool_))).values.astype(bool)
-        if raw.dtype == object
-        else np.zeros(len(raw), dtype=bool)
-    )
-    given = raw.notna().values
-    bad = is_bool | (given & ~np.isfinite(values)) | (~given & (not allow_nan))
+    values, given, bad = _as_float(raw)
+    bad = bad | (~given & (not allow_nan))
     if positive:
         bad |= np.isfinite(values) & (values <= 0)
     if bad.any():

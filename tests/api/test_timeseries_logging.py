@@ -13,8 +13,8 @@ import pp_islanded as ppi
 PROFILE = np.array([1.0, 1.1, 40.0, 0.9])  # step 2: far beyond the units' ratings
 
 
-def _run(net, continue_on_divergence=True):
-    p = pd.DataFrame(np.outer(PROFILE, net.load.p_mw.values), columns=net.load.index)
+def _run(net, continue_on_divergence=True, profile=PROFILE):
+    p = pd.DataFrame(np.outer(profile, net.load.p_mw.values), columns=net.load.index)
     ConstControl(
         net,
         "load",
@@ -23,13 +23,13 @@ def _run(net, continue_on_divergence=True):
         data_source=DFData(p),
         profile_name=list(net.load.index),
     )
-    ow = OutputWriter(net, time_steps=range(len(PROFILE)), log_variables=[])
+    ow = OutputWriter(net, time_steps=range(len(profile)), log_variables=[])
     ow.log_variable("res_island", "f_hz")  # no index=
     ow.log_variable("res_island", "p_load_mw")
     ow.log_variable("res_droop", "p_mw")
     run_timeseries(
         net,
-        time_steps=range(len(PROFILE)),
+        time_steps=range(len(profile)),
         run=ppi.runpp_droop,
         verbose=False,
         continue_on_divergence=continue_on_divergence,
@@ -73,18 +73,7 @@ def test_logged_without_index_before_any_solve(two_islands):
     net = two_islands
     assert list(net.island.index) == [0, 1]
     scale = np.array([1.0, 1.2])
-    p = pd.DataFrame(np.outer(scale, net.load.p_mw.values), columns=net.load.index)
-    ConstControl(
-        net,
-        "load",
-        "p_mw",
-        element_index=net.load.index,
-        data_source=DFData(p),
-        profile_name=list(net.load.index),
-    )
-    ow = OutputWriter(net, time_steps=range(len(scale)), log_variables=[])
-    ow.log_variable("res_island", "f_hz")  # no index=, no solve before
-    run_timeseries(net, time_steps=range(len(scale)), run=ppi.runpp_droop, verbose=False)
+    ow = _run(net, profile=scale)  # no solve before
     f = ow.output["res_island.f_hz"]
     assert list(f.columns) == [0, 1]
     for step, k in enumerate(scale):
