@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -31,6 +31,7 @@ class ChunkResult:
     columns: list[pd.Index | None]
     converged: np.ndarray
     errors: dict[int, str]
+    paths: dict[str, int] = field(default_factory=dict)
 
 
 def run_steps(
@@ -40,38 +41,61 @@ def run_steps(
     raise_on_divergence: bool = False,
     advance: Callable[[int], None] | None = None,
     warmup: int = 0,
+    block: bool = True,
 ) -> ChunkResult:
-    """Solve ``steps`` (positions 0..n-1 of every target's values) one after the other.
+    """Solve ``steps`` (positions 0..n-1 of every target's values) in step order.
+
+    The first step goes through ``solver`` (:class:`StepSolver`); from then on, where the
+    model allows it, chunks of steps go through the block path
+    (:class:`~pp_islanded.batch.block.BlockSolver`), and the steps it leaves unsolved go
+    through ``solver`` one at a time.
 
     Args:
         solver: the step solver (owns the working net).
         targets: the profiles, ``values`` aligned with ``steps``.
         steps: the step labels (for messages).
         raise_on_divergence: raise at the first failed step instead of going on.
-        advance: called with 1 after every step (progress bar).
+        advance: called with the number of steps done (progress bar; per step or chunk).
         warmup: the first ``warmup`` steps only warm the solver up (a Dask chunk starts at
             the step before its first, as the serial run would reach it): solved, not
             returned.
+        block: allow the block path (False: every step through ``solver``).
 
     Returns:
         A :class:`ChunkResult`; rows of failed steps (and all rows before the first
         converged step allocated them) are NaN.
     """
+    from pp_islanded.batch.block import BlockSolver
+
+    last = None  # (values, columns) of the last step solved through ``solver``
     for i in range(warmup):
+        vals = [t.values[i] for t in targets]
         try:
-            solver.solve([t.values[i] for t in targets])
+            last = (vals, solver.solve(vals))
         except IslandedNotConverged:
             solver.reset()
+            last = None
     n = len(steps) - warmup
     n_out = len(solver.outputs)
     values: list[np.ndarray | None] = [None] * n_out
     converged = np.zeros(n, dtype=bool)
     errors: dict[int, str] = {}
-    for i in range(n):
+    paths = {"block": 0, "single": 0}
+
+    def store(rows, res) -> None:
+        for k, arr in enumerate(res):
+            if values[k] is None:
+                values[k] = np.full((n, arr.shape[-1]), np.nan)
+            values[k][rows] = arr
+
+    def single(i: int) -> None:
+        nonlocal last
+        vals = [t.values[warmup + i] for t in targets]
         try:
-            res = solver.solve([t.values[warmup + i] for t in targets])
+            res = solver.solve(vals)
         except IslandedNotConverged as err:
             solver.reset()
+            last = None
             if raise_on_divergence:
                 label = step_label(steps[warmup + i])
                 err.args = (f"run_batch, time step {label!r}: {err.args[0]}", *err.args[1:])
@@ -79,17 +103,37 @@ def run_steps(
                 raise
             errors[i] = str(err)  # position within the returned steps
         else:
+            last = (vals, res)
             converged[i] = True
-            for k, arr in enumerate(res):
-                if values[k] is None:
-                    values[k] = np.full((n, len(arr)), np.nan)
-                values[k][i] = arr
+            paths["single"] += 1
+            store(i, res)
+
+    blk = None if block else False
+    i = 0
+    while i < n:
+        if blk is None and last is not None and solver._fast:
+            blk = BlockSolver.create(solver, *last) or False
+        if not blk:
+            single(i)
+            i += 1
+            if advance is not None:
+                advance(1)
+            continue
+        j = min(n, i + blk.chunk)
+        got, ok = blk.solve_chunk([t.values[warmup + i : warmup + j] for t in targets])
+        rows = np.flatnonzero(ok)
+        store(i + rows, [g[rows] for g in got])
+        converged[i + rows] = True
+        paths["block"] += len(rows)
+        for m in np.flatnonzero(~ok):
+            single(i + int(m))
         if advance is not None:
-            advance(1)
+            advance(j - i)
+        i = j
     columns = [None] * n_out
     if solver.columns is not None:
         columns = [solver.columns[s.key] for s in solver.outputs]
-    return ChunkResult(values, columns, converged, errors)
+    return ChunkResult(values, columns, converged, errors, paths)
 
 
 def _progress_bar(total: int, enabled: bool):
@@ -124,6 +168,11 @@ def _assemble(
         out[spec.key] = pd.DataFrame(data, index=steps.copy(), columns=columns.copy())
     conv = np.concatenate([c.converged for c in chunks]) if chunks else np.zeros(0, bool)
     out["converged"] = pd.Series(conv, index=steps.copy(), name="converged")
+    paths: dict[str, int] = {}
+    for c in chunks:
+        for key, count in c.paths.items():
+            paths[key] = paths.get(key, 0) + int(count)
+    out["converged"].attrs["paths"] = paths
     return out
 
 

@@ -1,0 +1,245 @@
+"""The block path of ``run_batch``: many steps solved together by a chord Newton method.
+
+After the first step of a batch (or of a Dask chunk) is solved through the
+:class:`~pp_islanded.batch.solver.StepSolver` (``runpp_droop``, which caches the model, and
+the :class:`~pp_islanded.batch.fast.FastPath` confirmed on it), :meth:`BlockSolver.create`
+takes over where the model is a pure droop model (:func:`block_model.unsupported`) and the
+block reproduces that step's logged columns. A chunk of S steps is then one set of arrays
+with a trailing step axis (:class:`~pp_islanded.batch.block_model.BlockModel`); the Newton
+Jacobian of the slot map (:meth:`pp_islanded.newton.unknowns.Unknowns.jacobian`) is taken
+once at a solved state and factorised once (dense LU for small nets, SuperLU else), and
+``x <- x - J0^-1 F(x)`` runs for all steps together, one triangular solve with S right-hand
+sides per iteration; J0 is refreshed at a representative state when the contraction is
+slow. Every step iterates to the mismatch a warm-started single solve reaches
+(:meth:`StepSolver._warm_tolerance`), so it equals a separate ``runpp_droop`` of it. Steps
+that do not converge within the budget, are infeasible (an island with every unit at a P
+limit, lossless demand beyond the limits), leave the modelled range (f <= 0.2 f_nom, NaN)
+go back to the per-step path unchanged (:func:`~pp_islanded.batch.core.run_steps`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+from scipy.sparse.linalg import splu
+
+from pp_islanded.batch.block_model import BlockModel, Chunk, unsupported
+
+#: Dense LU below this many unknowns, SuperLU above.
+DENSE_MAX = 400
+#: Chord iterations per chunk and Jacobian refreshes within them.
+MAX_ITERATION = 40
+MAX_REFRESH = 4
+#: A chord iteration that shrinks the largest mismatch by less than this refreshes J0.
+SLOW_RATE = 0.25
+#: Complex (bus + branch) x step entries per chunk (memory: about 0.5 kB each).
+CHUNK_BUDGET = 400_000
+#: Where the block path and the per-step path must agree on the first step.
+VERIFY_ATOL = 1e-9
+
+
+def chunk_steps(n_bus: int, n_branch: int) -> int:
+    """Steps per block chunk for a net of this size (64 ... 4096)."""
+    return int(np.clip(CHUNK_BUDGET // max(n_bus + n_branch, 1), 64, 4096))
+
+
+def _dsbus_dv(numba: bool):
+    from pp_islanded.newton.solve import _dsbus_dv as pick
+
+    return pick(numba)
+
+
+class BlockSolver:
+    """Solves chunks of steps of a :class:`~pp_islanded.batch.solver.StepSolver`'s net.
+
+    Use :meth:`create`; ``counts`` holds the steps solved by the block (``"block"``) and
+    the chord iterations / Jacobian factorisations it took.
+    """
+
+    def __init__(self, bm: BlockModel, start: dict, target_mva: float, tol_mva: float, numba):
+        self.bm = bm
+        self.model = bm.model
+        self.vm0 = np.asarray(start["vm"], float)
+        self.va0 = np.asarray(start["va"], float)
+        self.f0 = np.asarray(start["f_island"], float)
+        self.target = target_mva / bm.base
+        self.accept = tol_mva / bm.base
+        self.numba = numba
+        self.chunk = chunk_steps(bm.nb, bm.nbr)
+        from pp_islanded.newton.unknowns import Unknowns
+
+        self.slots = Unknowns(self.model)
+        self.pvpq = self.slots.pvpq
+        self.counts = {"block": 0, "iterations": 0, "factorisations": 0}
+        self._lu = None
+        self._factorise(self.vm0, self.va0, self.f0, _reference(bm))
+
+    # ------------------------------------------------------------------ creation
+    @classmethod
+    def create(cls, solver, values: list[np.ndarray], written: list[np.ndarray]):
+        """The block solver of ``solver`` right after it solved the step ``values`` (one
+        array per target) with the columns ``written``; None where the block path does not
+        apply (``solver.block_reason`` says why)."""
+        from pp_islanded.recycle import cache_of
+
+        fast = solver._fast
+        if not fast or solver.algorithm != "newton":
+            solver.block_reason = "no fast path"
+            return None
+        entry = cache_of(solver.net).entry
+        if entry is None or entry.start is None:
+            solver.block_reason = "no cached model"
+            return None
+        reason = unsupported(entry.model, solver.options)
+        if reason:
+            solver.block_reason = reason
+            return None
+        numba = fast.options.get("numba", True)
+        bm = BlockModel(entry.model, solver.net, entry.private, solver.targets, fast, numba)
+        tol = solver.options.get("tolerance_mva", 1e-8)
+        try:
+            block = cls(bm, entry.start, solver._warm_tolerance(tol), tol, numba)
+        except (RuntimeError, ValueError, np.linalg.LinAlgError) as err:
+            solver.block_reason = f"no Jacobian ({err})"
+            return None
+        got, ok = block.solve_chunk([np.asarray(v, float)[None, :] for v in values])
+        same = bool(ok[0]) and all(
+            a[0].shape == b.shape and np.allclose(a[0], b, rtol=0, atol=VERIFY_ATOL, equal_nan=True)
+            for a, b in zip(got, written, strict=True)
+        )
+        block.counts["block"] = 0
+        if not same:
+            solver.block_reason = "the block residual does not reproduce the first step"
+            return None
+        solver.block_reason = None
+        return block
+
+    # ------------------------------------------------------------------ the Jacobian
+    def _factorise(self, vm, va, f, ref: Chunk) -> None:
+        """Take the Newton Jacobian at the state (one step) and factorise it."""
+        from pp_islanded.newton.unknowns import NewtonState
+
+        model = self.model.with_set_points(
+            p_ref=ref.p_ref[:, 0],
+            q_ref=ref.q_ref[:, 0],
+            f_ref=ref.f_ref[:, 0],
+            vm_ref=ref.vm_ref[:, 0],
+        )
+        nb, ni, nd = model.n_bus, model.n_island, len(model.units.bus)
+        st = model.limit_droop(*model.droop_pq(vm, f))
+        state = NewtonState(
+            model=model,
+            vm=vm.copy(),
+            va=va.copy(),
+            f=f.copy(),
+            p_fix=np.full(nd, np.nan),
+            q_fix=np.full(nd, np.nan),
+            p_state=st.p_state,
+            q_state=st.q_state,
+            pv_state=np.zeros(0, dtype=np.int8),
+            q_gen=np.zeros(nb),
+            p_slack=np.zeros(0),
+            sig=np.zeros(ni),
+            hold_isl=np.zeros(ni, dtype=bool),
+            hold_bus=np.zeros(nb, dtype=bool),
+            sec_hold=np.zeros(ni, dtype=bool),
+            gen_bus_held=np.zeros(nb, dtype=bool),
+        )
+        V = vm * np.exp(1j * va)
+        Ybus, dY = model.ybus_and_derivative(f)
+        inj = model.droop_injection(vm, f, st.p_state, st.q_state, state.p_fix, state.q_fix)
+        J = self.slots.jacobian(state, V, Ybus, dY, inj, _dsbus_dv(self.numba))
+        if J.shape[0] <= DENSE_MAX:  # small: the explicit inverse, one matrix product
+            self._lu = ("dense", scipy.linalg.inv(J.toarray(), check_finite=True))
+        else:
+            self._lu = ("sparse", splu(J.tocsc()))
+        self.counts["factorisations"] += 1
+
+    def _step(self, rhs: np.ndarray) -> np.ndarray:
+        kind, lu = self._lu
+        if kind == "dense":
+            return lu @ rhs
+        return lu.solve(np.asfortranarray(rhs))
+
+    # ------------------------------------------------------------------ a chunk
+    def solve_chunk(self, values: list[np.ndarray]) -> tuple[list[np.ndarray], np.ndarray]:
+        """Solve S steps (``values``: one (S x elements) array per target).
+
+        Returns:
+            (columns, ok): the logged columns (S x columns each; rows of steps not ok are
+            NaN) and which steps the block solved (the others go to the per-step path).
+        """
+        bm = self.bm
+        ch = bm.chunk(values)
+        S = ch.s_const.shape[1]
+        vm, va, f, ok = self._iterate(ch, S)
+        ok &= ~bm.lossless_infeasible(ch)
+        ok &= np.all(f > 0.2 * bm.f_nom, axis=0) & np.all(vm > 0, axis=0)
+        if bm.limited and ok.any():
+            _, _, at_p = bm.droop(vm[:, ok], f[:, ok], ch.take(ok))
+            sat = bm.saturated(at_p)
+            ok[np.flatnonzero(ok)[sat]] = False
+        cols = np.flatnonzero(ok)
+        got = bm.results(vm[:, cols], va[:, cols], f[:, cols], ch.take(cols))
+        out = []
+        for g in got:
+            full = np.full((S, g.shape[1]), np.nan)
+            full[cols] = g
+            out.append(full)
+        self.counts["block"] += len(cols)
+        return out, ok
+
+    def _iterate(self, ch: Chunk, S: int) -> tuple:
+        """Chord Newton on all steps of the chunk; (vm, va, f, converged)."""
+        bm = self.bm
+        n, nb = len(self.pvpq), bm.nb
+        VM = np.repeat(self.vm0[:, None], S, axis=1)
+        VA = np.repeat(self.va0[:, None], S, axis=1)
+        FF = np.repeat(self.f0[:, None], S, axis=1)
+        ok = np.zeros(S, dtype=bool)
+        act = np.arange(S)
+        vm, va, f, cha = VM.copy(), VA.copy(), FF.copy(), ch
+        prev = None
+        refresh = 0
+        for it in range(MAX_ITERATION + 1):
+            F = bm.residual(vm, va, f, cha)[0]
+            mis = np.maximum(np.abs(F.real), np.abs(F.imag)).max(axis=0)
+            finite = np.isfinite(mis)
+            conv = finite & (mis < self.target)
+            if it == MAX_ITERATION:
+                conv |= finite & (mis < self.accept)
+            stop = conv | ~finite | (it == MAX_ITERATION)
+            if stop.any():
+                cols = act[stop]
+                VM[:, cols], VA[:, cols], FF[:, cols] = vm[:, stop], va[:, stop], f[:, stop]
+                ok[cols] = conv[stop]
+                keep = ~stop
+                act = act[keep]
+                vm, va, f, F, mis = vm[:, keep], va[:, keep], f[:, keep], F[:, keep], mis[keep]
+                cha = cha.take(keep)
+                prev = None if prev is None else prev[keep]
+            if not len(act):
+                break
+            if prev is not None and refresh < MAX_REFRESH:
+                big = mis > 100 * self.target
+                if big.any() and np.max(mis[big] / prev[big]) > SLOW_RATE:
+                    k = int(np.argsort(mis)[len(mis) // 2])
+                    self._factorise(vm[:, k], va[:, k], f[:, k], cha.take(np.array([k])))
+                    refresh += 1
+            dx = self._step(-np.concatenate([F.real, F.imag]))
+            va[self.pvpq] += dx[:n]
+            vm += dx[n : n + nb]
+            f += dx[n + nb :]
+            bad = (vm <= 0).any(axis=0) | (f <= 0).any(axis=0)
+            if bad.any():
+                vm[:, bad] = np.nan
+            prev = mis
+            self.counts["iterations"] += 1
+        return VM, VA, FF, ok
+
+
+def _reference(bm: BlockModel) -> Chunk:
+    """The set-points of the reference model as a one-step chunk."""
+    u = bm.u
+    col = [a[:, None] for a in (u.p_ref, u.q_ref, u.f_ref, u.vm_ref)]
+    return Chunk(bm.s0[0], None, None, *col)

@@ -1,0 +1,454 @@
+"""The vectorised residual of the block path: many steps of one island model at once.
+
+Arrays carry a trailing step axis: |V| and angle (n_bus x S), f (n_island x S). For a
+chunk of S steps :class:`BlockModel` gives the injections of every step (loads' ZIP shares
+from the profiles' p, q and scaling, the droop set-points), the bus mismatch of all steps
+(branch admittances at each step's island frequency by the laws of
+:meth:`pp_islanded.model.Network.branch_admittances`, bus currents through the branch
+incidence, bus shunts, ZIP loads, the droop laws with the limit rule of
+:meth:`pp_islanded.model.Units.limit_droop` at ``tol = 0``) and the logged result columns
+as :class:`~pp_islanded.batch.fast.FastPath` computes them. Only a pure droop model is
+covered (:func:`unsupported` says why not).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from pandapower.pypower.idx_brch import F_BUS, T_BUS
+from pandapower.pypower.idx_bus import BASE_KV, VM
+from scipy.sparse import csr_matrix
+
+from pp_islanded.model.laws import frequency_factor
+
+#: Injection tables and their sign on pandapower's PD/QD (consumption positive).
+PQ_SIGN = {"load": 1.0, "sgen": -1.0, "storage": 1.0}
+
+
+def unsupported(model, options: dict) -> str | None:
+    """Why the block residual does not model ``model`` (None: it does).
+
+    Not covered: virtual impedances, secondary control, isochronous (mp = 0) and
+    voltage-holding (nq = 0) units, ext_grids and gens (slack, PV), dependent loads
+    (``net.load_dependency``), series R-L loads, an island without a droop unit.
+    """
+    units, top, loads = model.units, model.topology, model.loads
+    checks = {
+        "virtual impedances": units.virtual is not None,
+        "secondary control": model.secondary.any,
+        "isochronous or base-load units (mp = 0)": bool(units.iso.any() or units.base_load.any()),
+        "voltage-holding units (nq = 0)": bool(units.vfix.any()),
+        "ext_grids or gens": bool(len(top.slack_bus) or len(top.pv_bus) or top.grid.any()),
+        "dependent loads": bool(len(loads.dep_bus)),
+        "series R-L loads": bool(len(loads.rl_bus)),
+        "no droop unit": len(units.bus) == 0,
+        "an island without a droop unit": bool(
+            np.bincount(units.island, minlength=model.n_island).min(initial=1) == 0
+        ),
+        "enforce_q_lims": bool(options.get("enforce_q_lims", False)),
+    }
+    reasons = [k for k, v in checks.items() if v]
+    return ", ".join(reasons) or None
+
+
+@dataclass
+class Chunk:
+    """Injections of S steps: ZIP loads per bus [pu, generator sign] and set-points."""
+
+    s_const: np.ndarray
+    s_i: np.ndarray | None
+    s_z: np.ndarray | None
+    p_ref: np.ndarray
+    q_ref: np.ndarray
+    f_ref: np.ndarray
+    vm_ref: np.ndarray
+
+    def take(self, cols: np.ndarray) -> Chunk:
+        """The steps ``cols`` (positions) of this chunk."""
+
+        def t(a):
+            return None if a is None else a[:, cols]
+
+        return Chunk(*(t(a) for a in self.__dict__.values()))
+
+
+class BlockModel:
+    """The residual of many steps of ``model`` (the cached model of the working net).
+
+    Args:
+        model: the :class:`~pp_islanded.model.IslandModel` of the reference step.
+        net: the working net, holding the reference step's injections and set-points.
+        private: the net's private build keys (``_is_elements``, ``_pd2ppc_lookups``).
+        targets: the profiles (:class:`~pp_islanded.batch.profiles.ProfileTarget`).
+        fast: the step solver's :class:`~pp_islanded.batch.fast.FastPath` (column maps).
+    """
+
+    def __init__(self, model, net, private, targets, fast, numba: bool = True):
+        self.model = model
+        self.fast = fast
+        self.targets = list(targets)
+        self.base = model.base_mva
+        self.nb, self.ni = model.n_bus, model.n_island
+        self._network(model)
+        self._units(model, net)
+        self._injections(model, net, private)
+        self._loading_setup(model)
+        from pp_islanded.batch import block_kernel
+
+        self.kernel = bool(numba) and block_kernel.AVAILABLE and not len(self.tm)
+        if self.kernel:
+            self.law = np.stack(
+                [self.x_pos[:, 0], self.xt_pos[:, 0], self.bf_pos[:, 0], self.bt_pos[:, 0]], axis=1
+            ).astype(np.int8)
+
+    # ------------------------------------------------------------------ setup
+    def _network(self, model) -> None:
+        net_, br = model.network, model.network.branches
+        nb, nbr = self.nb, len(br.f_bus)
+        self.f_nom = net_.f_nom
+        self.br = br
+        self.nbr = nbr
+        self.br_island = net_.branch_island
+        self.x_pos = (br.is_trafo | (br.x >= 0))[:, None]
+        self.xt_pos = (br.is_trafo | (br.x_t >= 0))[:, None]
+        self.bf_pos = (~br.is_trafo & (br.b_f >= 0))[:, None]
+        self.bt_pos = (~br.is_trafo & (br.b_t >= 0))[:, None]
+        self.tm = np.flatnonzero(br.t_model)
+        tap = br.tap
+        self.tap2 = ((tap * np.conj(tap)).real)[:, None]
+        self.ctap = np.conj(tap)[:, None]
+        self.tap = tap[:, None]
+        self.same_t = bool(np.array_equal(br.r, br.r_t) and np.array_equal(br.x, br.x_t))
+        cols = np.arange(nbr)
+        self.Af = csr_matrix((np.ones(nbr), (br.f_bus, cols)), shape=(nb, nbr))
+        self.At = csr_matrix((np.ones(nbr), (br.t_bus, cols)), shape=(nb, nbr))
+        self.gs = net_.gs[:, None]
+        self.bs_fixed, self.bs_cap, self.bs_ind = (
+            net_.bs_fixed[:, None],
+            net_.bs_cap[:, None],
+            net_.bs_ind[:, None],
+        )
+        self.bus_island = net_.bus_island
+        self.shunt_f = bool(np.any(net_.bs_cap) or np.any(net_.bs_ind))
+
+    def _units(self, model, net) -> None:
+        u = model.units
+        self.u = u
+        lim = u.limits
+        self.limited = bool(lim.any)
+        self.p_lo, self.p_hi = lim.p_lo[:, None], lim.p_hi[:, None]
+        self.q_min, self.q_max, self.sn2 = (
+            lim.q_min[:, None],
+            lim.q_max[:, None],
+            (lim.sn * lim.sn)[:, None],
+        )
+        self.rated = bool(np.isfinite(lim.sn).any())
+        self.inv_mp, self.inv_nq = u.inv_mp[:, None], u.inv_nq[:, None]
+        self.C = u.C.tocsr()
+        # per droop row position: the unit it is (-1: out of service)
+        n_rows = len(net.droop) if "droop" in net else 0
+        self.unit_of_row = np.full(n_rows, -1, dtype=np.int64)
+        self.unit_of_row[self.fast.droop_pos] = np.arange(len(u.bus))
+        self.n_unit_island = np.bincount(u.island, minlength=self.ni)
+
+    def _injections(self, model, net, private) -> None:
+        """Linear maps from the profiled p, q and scaling to the loads' ZIP shares."""
+        loads = model.loads
+        self.s0 = (loads.s_const[:, None], loads.s_i[:, None], loads.s_z[:, None])
+        self.zip = bool(np.any(loads.s_i) or np.any(loads.s_z))
+        lookup = np.asarray(private["_pd2ppc_lookups"]["bus"])
+        vdl = bool(net["_options"]["voltage_depend_loads"])
+        self.inj = {}
+        for table in {t.table for t in self.targets if t.table in PQ_SIGN}:
+            df = net[table]
+            active = np.asarray(private["_is_elements"][table], dtype=bool)
+            bus = lookup[df.bus.to_numpy(np.int64)]
+            ok = active & (bus < self.nb)
+            pos = np.flatnonzero(ok)
+            b = bus[ok]
+            n = len(df)
+
+            def inc(values, b=b, pos=pos, n=n):
+                return csr_matrix((values, (b, pos)), shape=(self.nb, n))
+
+            sign = PQ_SIGN[table]
+            maps = {"const": [-sign * np.ones(len(pos)), -sign * np.ones(len(pos))]}
+            if table == "load" and vdl:
+                share = {}
+                for c in (
+                    "const_i_p_percent",
+                    "const_z_p_percent",
+                    "const_i_q_percent",
+                    "const_z_q_percent",
+                ):
+                    share[c] = df[c].to_numpy(np.float64)[ok] / 100.0
+                ci_p, cz_p = share["const_i_p_percent"], share["const_z_p_percent"]
+                ci_q, cz_q = share["const_i_q_percent"], share["const_z_q_percent"]
+                maps["const"][0] = maps["const"][0] + ci_p + cz_p
+                maps["const"][1] = maps["const"][1] + ci_q + cz_q
+                maps["i"] = [-ci_p, -ci_q]
+                maps["z"] = [-cz_p, -cz_q]
+                if np.any(ci_p) or np.any(cz_p) or np.any(ci_q) or np.any(cz_q):
+                    self.zip = True
+            base = {c: df[c].to_numpy(np.float64).copy() for c in ("p_mw", "q_mvar", "scaling")}
+            self.inj[table] = {
+                "base": base,
+                "maps": {
+                    k: (inc(v[0]) / self.base, inc(v[1]) / self.base) for k, v in maps.items()
+                },
+            }
+        self.set_base = {
+            "p_ref_mw": (self.u.p_ref, self.base),
+            "q_ref_mvar": (self.u.q_ref, self.base),
+            "f_ref_hz": (self.u.f_ref, 1.0),
+            "vm_ref_pu": (self.u.vm_ref, 1.0),
+        }
+
+    def _loading_setup(self, model) -> None:
+        fast = self.fast
+        ppc_branch = model.ppc["branch"]
+        self.n_ppc_branch = ppc_branch.shape[0]
+        branch_is = np.asarray(model.ppci["internal"]["branch_is"])
+        if branch_is.dtype == bool:
+            branch_is = np.flatnonzero(branch_is)
+        self.branch_is = branch_is
+        self.br_idx = ppc_branch[:, (F_BUS, T_BUS)].real.astype(np.int64)
+        self.kv = model.ppc["bus"][:, BASE_KV].real
+        self.vm_out = model.ppc["bus"][self.nb :, VM].real
+        self.i_max = fast.i_max
+
+    # ------------------------------------------------------------------ injections
+    def chunk(self, values: list[np.ndarray]) -> Chunk:
+        """The injections of S steps; ``values``: one (S x elements) array per target."""
+        S = values[0].shape[0] if values else 0
+        cols: dict[tuple, np.ndarray] = {}
+        for t, v in zip(self.targets, values, strict=True):
+            cols[t.table, t.column] = (t, v)
+        s = [a.copy() if a is not None else None for a in self.s0]
+        s = [np.repeat(a, S, axis=1) for a in s]
+        for table, spec in self.inj.items():
+            base = spec["base"]
+            new = {}
+            for c in ("p_mw", "q_mvar", "scaling"):
+                arr = np.repeat(base[c][:, None], S, axis=1)
+                if (table, c) in cols:
+                    t, v = cols[table, c]
+                    arr[t.rows] = v.T
+                new[c] = arr
+            du = new["p_mw"] * new["scaling"] - (base["p_mw"] * base["scaling"])[:, None]
+            dw = new["q_mvar"] * new["scaling"] - (base["q_mvar"] * base["scaling"])[:, None]
+            for k, (mp_, mq_) in spec["maps"].items():
+                j = {"const": 0, "i": 1, "z": 2}[k]
+                s[j] = s[j] + (mp_ @ du) + 1j * (mq_ @ dw)
+        sp = []
+        for c, (ref, scale) in self.set_base.items():
+            arr = np.repeat(ref[:, None], S, axis=1)
+            if ("droop", c) in cols:
+                t, v = cols["droop", c]
+                unit = self.unit_of_row[t.rows]
+                on = unit >= 0
+                arr[unit[on]] = v.T[on] / scale
+            sp.append(arr)
+        return Chunk(s[0], s[1] if self.zip else None, s[2] if self.zip else None, *sp)
+
+    def lossless_infeasible(self, ch: Chunk) -> np.ndarray:
+        """Steps whose lossless demand (loads at 1 pu) lies outside an island's
+        [sum p_lo, sum p_hi] (``runpp_droop`` refuses them before iterating)."""
+        S = ch.s_const.shape[1]
+        if not self.limited:
+            return np.zeros(S, dtype=bool)
+        s1 = ch.s_const if ch.s_i is None else ch.s_const + ch.s_i + ch.s_z
+        demand = -_island_sum(s1.real, self.bus_island, self.ni)
+        hi = np.bincount(self.u.island, weights=self.u.limits.p_hi, minlength=self.ni)
+        lo = np.bincount(self.u.island, weights=self.u.limits.p_lo, minlength=self.ni)
+        tol = 1e-12 * np.maximum(np.abs(demand), 1.0)
+        bad = (demand - hi[:, None] > tol) | (demand - lo[:, None] < -tol)
+        return bad.any(axis=0)
+
+    # ------------------------------------------------------------------ residual
+    def admittances(self, f: np.ndarray) -> tuple:
+        """Branch admittances (Yff, Yft, Ytf, Ytt) [pu], (n_branch x S), at ``f`` [Hz]."""
+        br = self.br
+        k = (f / self.f_nom)[self.br_island]
+        ik = 1.0 / k
+        r, x = br.r[:, None], br.x[:, None]
+        y_sf = 1.0 / (r + 1j * x * np.where(self.x_pos, k, ik))
+        if self.same_t:
+            y_st = y_sf
+        else:
+            kx_t = np.where(self.xt_pos, k, ik)
+            y_st = 1.0 / (br.r_t[:, None] + 1j * br.x_t[:, None] * kx_t)
+        sh_f = (br.g_f[:, None] + 1j * br.b_f[:, None] * np.where(self.bf_pos, k, ik)) / 2
+        sh_t = (br.g_t[:, None] + 1j * br.b_t[:, None] * np.where(self.bt_pos, k, ik)) / 2
+        if len(self.tm):
+            tm = self.tm
+            y_sf = y_sf.copy()
+            y_st = y_st.copy()
+            kt = k[tm]
+            rr, xr = br.r_ratio[tm, None], br.x_ratio[tm, None]
+            rt, xt = br.r[tm, None], br.x[tm, None]
+            za = rt * rr + 1j * xt * xr * kt
+            zb = rt * (1 - rr) + 1j * xt * (1 - xr) * kt
+            ym = br.g_f[tm, None] + 1j * br.b_f[tm, None] / kt
+            ya, yb = 1.0 / za, 1.0 / zb
+            s = ya + yb + ym
+            ys = ya * yb / s
+            y_sf[tm] = ys
+            y_st[tm] = ys
+            sh_f[tm] = ya * ym / s
+            sh_t[tm] = yb * ym / s
+        return (
+            (y_sf + sh_f) / self.tap2,
+            -y_sf / self.ctap,
+            -y_st / self.tap,
+            y_st + sh_t,
+        )
+
+    def droop(self, vm: np.ndarray, f: np.ndarray, ch: Chunk) -> tuple:
+        """P, Q [pu] (units x S) of the droop laws within the limits and the P-limit state
+        (the rule of :meth:`~pp_islanded.model.Units.limit_droop` with ``tol = 0``)."""
+        u = self.u
+        p = ch.p_ref + (ch.f_ref - f[u.island]) * self.inv_mp
+        q = ch.q_ref + (ch.vm_ref - vm[u.bus]) * self.inv_nq
+        if not self.limited:
+            return p, q, None
+        at_p = np.where(p > self.p_hi, 1, np.where(p < self.p_lo, -1, 0))
+        p = np.clip(p, self.p_lo, self.p_hi)
+        q_lo, q_hi = self.q_min, self.q_max
+        if self.rated:
+            cap = np.sqrt(np.maximum(self.sn2 - p * p, 0.0))
+            q_hi = np.minimum(cap, self.q_max)
+            q_lo = np.maximum(-cap, self.q_min)
+        q = np.minimum(np.maximum(q, q_lo), q_hi)
+        return p, q, at_p
+
+    def residual(self, vm, va, f, ch: Chunk, flows: bool = False) -> tuple:
+        """Bus mismatch F [pu] (n_bus x S, complex) of the steps, P and Q of the units;
+        with ``flows`` also the branch flows S_from, S_to [pu]."""
+        if self.kernel:
+            s_bus, *branch = self._kernel(vm, va, f, flows)
+        else:
+            V = vm * np.exp(1j * va)
+            yff, yft, ytf, ytt = self.admittances(f)
+            br = self.br
+            vf, vt = V[br.f_bus], V[br.t_bus]
+            i_f = yff * vf + yft * vt
+            i_t = ytf * vf + ytt * vt
+            s_bus = V * np.conj(self.Af @ i_f + self.At @ i_t + self._shunt(f) * V)
+            branch = (vf * np.conj(i_f), vt * np.conj(i_t))
+        s_load = ch.s_const
+        if ch.s_i is not None:
+            s_load = s_load + ch.s_i * vm + ch.s_z * vm * vm
+        p, q, at_p = self.droop(vm, f, ch)
+        F = s_bus - s_load - self.C @ (p + 1j * q)
+        if flows:
+            return F, p, q, at_p, tuple(branch)
+        return F, p, q, at_p
+
+    def _kernel(self, vm, va, f, flows: bool) -> tuple:
+        from pp_islanded.batch.block_kernel import bus_powers
+
+        br, n = self.br, self.model.network
+        return bus_powers(
+            np.ascontiguousarray(vm),
+            np.ascontiguousarray(va),
+            np.ascontiguousarray(f / self.f_nom),
+            br.f_bus,
+            br.t_bus,
+            self.br_island,
+            br.r,
+            br.x,
+            br.r_t,
+            br.x_t,
+            br.g_f,
+            br.b_f,
+            br.g_t,
+            br.b_t,
+            self.law,
+            br.tap.astype(np.complex128),
+            n.gs,
+            n.bs_fixed,
+            n.bs_cap,
+            n.bs_ind,
+            self.bus_island,
+            flows,
+        )
+
+    def _shunt(self, f: np.ndarray) -> np.ndarray:
+        if not self.shunt_f:
+            return self.gs + 1j * (self.bs_fixed + self.bs_cap + self.bs_ind)
+        k = (f / self.f_nom)[self.bus_island]
+        return self.gs + 1j * (self.bs_fixed + self.bs_cap * k + self.bs_ind / k)
+
+    def saturated(self, at_p: np.ndarray | None) -> np.ndarray:
+        """Steps where every unit of an island sits at a P limit (infeasible)."""
+        if at_p is None:
+            return np.zeros(0, dtype=bool)
+        free = _island_sum((at_p == 0).astype(float), self.u.island, self.ni)
+        return (free == 0).any(axis=0)
+
+    # ------------------------------------------------------------------ results
+    def results(self, vm, va, f, ch: Chunk) -> list[np.ndarray]:
+        """The logged columns (steps x columns, as ``FastPath.extract``) of solved steps."""
+        fast = self.fast
+        nb, base = self.nb, self.base
+        S = vm.shape[1]
+        cache: dict = {}
+        out = []
+        for spec in fast.specs:
+            where = fast.where[spec.key]
+            if spec.key == "res_island.f_hz":
+                out.append(f[where].T)
+            elif spec.table == "res_bus":
+                inside = where < nb
+                values = np.full((len(where), S), np.nan)
+                src = vm if spec.column == "vm_pu" else np.rad2deg(va)
+                values[inside] = src[where[inside]]
+                out.append(values.T)
+            elif spec.table == "res_droop":
+                if "pq" not in cache:
+                    _, p, q, _, flows = self.residual(vm, va, f, ch, flows=True)
+                    cache["pq"], cache["flows"] = (p, q), flows
+                values = np.full((len(where), S), np.nan)
+                ok = where >= 0
+                values[ok] = cache["pq"][0 if spec.column == "p_mw" else 1][where[ok]] * base
+                out.append(values.T)
+            else:
+                if "loading" not in cache:
+                    if "flows" not in cache:
+                        cache["flows"] = self.residual(vm, va, f, ch, flows=True)[4]
+                    cache["loading"] = self._loading(vm, cache["flows"])
+                out.append(cache["loading"][where].T)
+        return out
+
+    def _loading(self, vm: np.ndarray, flows: tuple) -> np.ndarray:
+        """loading_percent of every line (lines x S), as ``FastPath._loading``."""
+        S = vm.shape[1]
+        f0, t0 = self.fast.line
+        rows = np.arange(f0, t0)
+        pos = np.full(self.n_ppc_branch, -1, dtype=np.int64)
+        pos[self.branch_is] = np.arange(len(self.branch_is))
+        p = pos[rows]
+        inside = p >= 0
+        s_f = np.zeros((len(rows), S))
+        s_t = np.zeros((len(rows), S))
+        s_f[inside] = np.abs(flows[0][p[inside]]) * self.base
+        s_t[inside] = np.abs(flows[1][p[inside]]) * self.base
+        vm_all = np.empty((len(self.kv), S))
+        vm_all[: self.nb] = vm
+        vm_all[self.nb :] = self.vm_out[:, None]
+        fb, tb = self.br_idx[rows, 0], self.br_idx[rows, 1]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            i_f = s_f / (vm_all[fb] * self.kv[fb, None]) / np.sqrt(3)
+            i_t = s_t / (vm_all[tb] * self.kv[tb, None]) / np.sqrt(3)
+            i_ka = np.maximum(i_f, i_t)
+        loading = np.full_like(i_ka, np.inf)
+        np.divide(i_ka, self.i_max[:, None], where=self.i_max[:, None] != 0, out=loading)
+        return loading * 100
+
+
+def _island_sum(values: np.ndarray, group: np.ndarray, n: int) -> np.ndarray:
+    """Sum of the rows of ``values`` (rows x S) per group (n x S)."""
+    m = csr_matrix((np.ones(len(group)), (group, np.arange(len(group)))), shape=(n, len(group)))
+    return np.asarray(m @ values)
