@@ -34,6 +34,10 @@ MAX_REFRESH = 4
 SLOW_RATE = 0.25
 #: Complex (bus + branch) x step entries per chunk (memory: about 0.5 kB each).
 CHUNK_BUDGET = 400_000
+#: The block iterates to this fraction of a warm single solve's tolerance (or until the
+#: mismatch, already below ``tolerance_mva``, stops falling): chunks of other composition
+#: (Dask) then agree with the serial run to rounding.
+TIGHTER = 1e-2
 #: Where the block path and the per-step path must agree on the first step.
 VERIFY_ATOL = 1e-9
 
@@ -62,7 +66,7 @@ class BlockSolver:
         self.vm0 = np.asarray(start["vm"], float)
         self.va0 = np.asarray(start["va"], float)
         self.f0 = np.asarray(start["f_island"], float)
-        self.target = target_mva / bm.base
+        self.target = TIGHTER * target_mva / bm.base
         self.accept = tol_mva / bm.base
         self.numba = numba
         self.chunk = chunk_steps(bm.nb, bm.nbr)
@@ -206,6 +210,8 @@ class BlockSolver:
             mis = np.maximum(np.abs(F.real), np.abs(F.imag)).max(axis=0)
             finite = np.isfinite(mis)
             conv = finite & (mis < self.target)
+            if prev is not None:  # stalled at the rounding floor, below the tolerance
+                conv |= finite & (mis < self.accept) & (mis > 0.9 * prev)
             if it == MAX_ITERATION:
                 conv |= finite & (mis < self.accept)
             stop = conv | ~finite | (it == MAX_ITERATION)
@@ -223,7 +229,8 @@ class BlockSolver:
             if prev is not None and refresh < MAX_REFRESH:
                 big = mis > 100 * self.target
                 if big.any() and np.max(mis[big] / prev[big]) > SLOW_RATE:
-                    k = int(np.argsort(mis)[len(mis) // 2])
+                    cand = np.flatnonzero(big)  # the median of the steps far from done
+                    k = int(cand[np.argsort(mis[cand])[len(cand) // 2]])
                     self._factorise(vm[:, k], va[:, k], f[:, k], cha.take(np.array([k])))
                     refresh += 1
             dx = self._step(-np.concatenate([F.real, F.imag]))

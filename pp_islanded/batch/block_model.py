@@ -110,10 +110,17 @@ class BlockModel:
         self.br = br
         self.nbr = nbr
         self.br_island = net_.branch_island
-        self.x_pos = (br.is_trafo | (br.x >= 0))[:, None]
-        self.xt_pos = (br.is_trafo | (br.x_t >= 0))[:, None]
-        self.bf_pos = (~br.is_trafo & (br.b_f >= 0))[:, None]
-        self.bt_pos = (~br.is_trafo & (br.b_t >= 0))[:, None]
+
+        # per branch: does the law scale with f (else 1/f)? the rule of frequency_factor;
+        # trafo leakage always with f, trafo magnetising always with 1/f
+        def grows(value):
+            return frequency_factor(value, 2.0) > 1.0
+
+        tr = br.is_trafo
+        self.x_pos = (tr | grows(br.x))[:, None]
+        self.xt_pos = (tr | grows(br.x_t))[:, None]
+        self.bf_pos = (~tr & grows(br.b_f))[:, None]
+        self.bt_pos = (~tr & grows(br.b_t))[:, None]
         self.tm = np.flatnonzero(br.t_model)
         tap = br.tap
         self.tap2 = ((tap * np.conj(tap)).real)[:, None]

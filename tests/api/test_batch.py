@@ -274,19 +274,24 @@ def test_raise_on_divergence_names_the_step(cigre, profiles):
 
 
 def test_interrupt_leaves_the_net_as_it_was(cigre, profiles, monkeypatch):
+    from pp_islanded.batch.block import BlockSolver
+
     ppi.runpp_droop(cigre)
     before = input_tables_json(cigre)
     res_bus = cigre.res_bus.copy()
-    solve = StepSolver.solve
     calls = []
 
-    def interrupted(self, values):
-        calls.append(1)
-        if len(calls) == 3:
-            raise KeyboardInterrupt
-        return solve(self, values)
+    def interrupting(method):
+        def wrapped(self, values):
+            calls.append(1)
+            if len(calls) == 3:  # the per-step solve, the block's check, the first chunk
+                raise KeyboardInterrupt
+            return method(self, values)
 
-    monkeypatch.setattr(StepSolver, "solve", interrupted)
+        return wrapped
+
+    monkeypatch.setattr(StepSolver, "solve", interrupting(StepSolver.solve))
+    monkeypatch.setattr(BlockSolver, "solve_chunk", interrupting(BlockSolver.solve_chunk))
     with pytest.raises(KeyboardInterrupt):
         ppi.run_batch(cigre, profiles, progress=False)
     assert len(calls) == 3

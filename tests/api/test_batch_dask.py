@@ -83,7 +83,7 @@ def test_dask_failed_steps_as_serial(cigre, profiles, client):
 def test_a_lost_worker_is_recomputed(cigre, profiles, client):
     from test_batch import make_profiles
 
-    long = make_profiles(cigre, 8 * STEPS, seed=4)
+    long = make_profiles(cigre, 2000, seed=4)  # the block path: ~0.1 s a chunk
     serial = ppi.run_batch(cigre, long, progress=False, numba=False)
     pids = client.run(os.getpid)
     killed = {}
@@ -93,7 +93,7 @@ def test_a_lost_worker_is_recomputed(cigre, profiles, client):
         while time.monotonic() < deadline:
             busy = [a for a, keys in client.processing().items() if keys and a in pids]
             if busy:
-                time.sleep(0.5)  # mid-chunk
+                time.sleep(0.02)  # mid-chunk
                 os.kill(pids[busy[0]], signal.SIGKILL)
                 killed["at"] = time.monotonic()
                 return
