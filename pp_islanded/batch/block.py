@@ -38,8 +38,11 @@ CHUNK_BUDGET = 400_000
 #: mismatch, already below ``tolerance_mva``, stops falling): chunks of other composition
 #: (Dask) then agree with the serial run to rounding.
 TIGHTER = 1e-2
-#: Where the block path and the per-step path must agree on the first step.
-VERIFY_ATOL = 1e-9
+#: Where the block path and the per-step path must agree on the first step (relative and
+#: absolute: pu, degree, Hz, MW, MVAr, percent). The per-step solve stops at its first
+#: iterate below ``tolerance_mva`` (1e-8 MVA), the block far below it; an unmodelled
+#: feature differs by orders of magnitude more.
+VERIFY_ATOL = 1e-7
 
 
 def chunk_steps(n_bus: int, n_branch: int) -> int:
@@ -108,7 +111,8 @@ class BlockSolver:
             return None
         got, ok = block.solve_chunk([np.asarray(v, float)[None, :] for v in values])
         same = bool(ok[0]) and all(
-            a[0].shape == b.shape and np.allclose(a[0], b, rtol=0, atol=VERIFY_ATOL, equal_nan=True)
+            a[0].shape == b.shape
+            and np.allclose(a[0], b, rtol=VERIFY_ATOL, atol=VERIFY_ATOL, equal_nan=True)
             for a, b in zip(got, written, strict=True)
         )
         block.counts["block"] = 0

@@ -1,0 +1,227 @@
+"""The block path of run_batch: every step equals a separate cold runpp_droop of it (set up
+here on a deepcopy of the net), on droop and apparent-power limits, with faulty steps
+inside a block, and for models the block does not cover (the per-step path)."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pandapower as pp
+import pandas as pd
+import pytest
+from conftest import meshed_mv_lv_net, two_island_net
+
+import pp_islanded as ppi
+from pp_islanded.batch import DEFAULT_OUTPUT
+
+STEPS = 12
+#: the solves' tolerance [MVA]: a cold solve stops at its first iterate below it, so its
+#: own error must lie well below the 1e-9 compared (the block iterates far below it)
+TOL = {"tolerance_mva": 1e-10}
+#: absolute tolerance per logged column (pu, degree, Hz, MW, MVAr; percent for loading)
+ATOL = {"res_line.loading_percent": 1e-7}
+
+
+def load_profiles(net, steps: int = STEPS, seed: int = 1, spread=(0.5, 1.3)) -> dict:
+    """Load p and q scaled per step and load by a factor in ``spread`` (labels 10, 11...)."""
+    rng = np.random.default_rng(seed)
+    index = pd.RangeIndex(10, 10 + steps)
+    lo, hi = spread
+    scale = lo + (hi - lo) * rng.random((steps, len(net.load)))
+    return {
+        "load.p_mw": pd.DataFrame(scale * net.load.p_mw.values, index, net.load.index),
+        "load.q_mvar": pd.DataFrame(scale * net.load.q_mvar.values, index, net.load.index),
+    }
+
+
+def solve_step(net, profiles: dict, step, **kwargs):
+    """An independent cold runpp_droop of one step on a deepcopy of ``net``."""
+    one = copy.deepcopy(net)
+    for key, df in profiles.items():
+        table, column = key.split(".")
+        one[table].loc[df.columns, column] = df.loc[step].values
+    ppi.runpp_droop(one, **kwargs)
+    return one
+
+
+def assert_steps_equal(net, profiles, res, steps=None, atol=1e-9, **kwargs) -> list:
+    """Every step of ``res`` equals a separate solve (``atol``; loading 100x that);
+    returns those solved nets."""
+    steps = res["converged"].index if steps is None else steps
+    solved = []
+    for step in steps:
+        one = solve_step(net, profiles, step, **kwargs)
+        for key in DEFAULT_OUTPUT:
+            table, column = key.split(".")
+            want = one[table][column]
+            got = res[key].loc[step, want.index]
+            np.testing.assert_allclose(
+                got.values, want.values, atol=ATOL.get(key, atol), err_msg=f"{key} {step}"
+            )
+        solved.append(one)
+    return solved
+
+
+def small_radial() -> pp.pandapowerNet:
+    """Four 10 kV feeders of five nodes, ZIP loads, three droop units with limits."""
+    net = pp.create_empty_network(sn_mva=1.0)
+    root = pp.create_bus(net, 10.0)
+    ends = []
+    for feeder in range(4):
+        prev = root
+        for node in range(5):
+            b = pp.create_bus(net, 10.0)
+            pp.create_line_from_parameters(net, prev, b, 0.5, 0.2, 0.1, 250.0, 0.3)
+            zip_ = {"const_z_p_percent": 30.0, "const_i_q_percent": 20.0} if node % 2 else {}
+            pp.create_load(net, b, p_mw=0.05, q_mvar=0.015, **zip_)
+            prev = b
+        ends.append(prev)
+    ppi.create_droops(
+        net,
+        [root, ends[1], ends[3]],
+        mp_hz_per_mw=[0.2, 1.0, 1.0],
+        nq_pu_per_mvar=[0.02, 0.1, 0.1],
+        sn_mva=[2.0, 0.3, 0.3],
+    )
+    return net
+
+
+def paths(res) -> dict:
+    return res["converged"].attrs["paths"]
+
+
+@pytest.mark.parametrize("name", ["cigre", "radial", "meshed", "two_islands"])
+def test_block_steps_equal_separate_solves(cigre, name):
+    net = {
+        "cigre": cigre,
+        "radial": small_radial(),
+        "meshed": meshed_mv_lv_net(),  # a trafo (T circuit), shunts, ZIP loads, an sgen
+        "two_islands": two_island_net(),
+    }[name]
+    profiles = load_profiles(net)
+    rng = np.random.default_rng(5)
+    units = net.droop.index[:2]
+    profiles["droop.p_ref_mw"] = pd.DataFrame(
+        0.02 * rng.random((STEPS, 2)), profiles["load.p_mw"].index, units
+    )
+    profiles["droop.vm_ref_pu"] = pd.DataFrame(
+        1.0 + 0.01 * rng.random((STEPS, 1)), profiles["load.p_mw"].index, units[1:]
+    )
+    if len(net.sgen):
+        profiles["sgen.p_mw"] = pd.DataFrame(
+            0.1 * rng.random((STEPS, len(net.sgen))), profiles["load.p_mw"].index, net.sgen.index
+        )
+    res = ppi.run_batch(net, profiles, progress=False, **TOL)
+    assert res["converged"].all()
+    assert paths(res) == {"block": STEPS - 1, "single": 1}
+    assert_steps_equal(net, profiles, res, **TOL)
+
+
+def test_block_steps_on_p_q_and_rating_limits(cigre):
+    """Loads from 40 % to 170 %: DG1 reaches its P limit, DG2 its Q limit and DG3 its
+    rating (Q within the circle at its P) in some steps and not in others."""
+    cigre.droop.loc[0, "p_max_mw"] = 0.035
+    cigre.droop.loc[1, "q_max_mvar"] = 0.008
+    cigre.droop.loc[2, "sn_mva"] = 0.036
+    profiles = load_profiles(cigre, 16, seed=2, spread=(0.4, 1.7))
+    res = ppi.run_batch(cigre, profiles, progress=False, **TOL)
+    assert res["converged"].all()
+    assert paths(res)["block"] == 15
+    solved = assert_steps_equal(cigre, profiles, res, **TOL)
+    p0 = np.array([one.res_droop.p_mw[0] for one in solved])
+    q1 = np.array([one.res_droop.q_mvar[1] for one in solved])
+    s2 = np.array([np.hypot(one.res_droop.p_mw[2], one.res_droop.q_mvar[2]) for one in solved])
+    for values, limit in ((p0, 0.035), (q1, 0.008), (s2, 0.036)):
+        at = np.isclose(values, limit, rtol=0, atol=1e-9)
+        assert at.any() and (values < limit - 1e-6).any()
+
+
+def test_a_failed_step_inside_a_block(cigre):
+    """An infeasible step (limits) and a divergent one (a load far beyond the net) fall
+    back to the per-step path, fail there and leave the block's other steps unchanged."""
+    cigre.droop["p_max_mw"] = 0.05
+    profiles = load_profiles(cigre, STEPS, seed=3, spread=(0.5, 1.0))
+    infeasible, divergent = 13, 17
+    profiles["load.p_mw"].loc[infeasible] *= 2.5  # beyond the units' 300 kW
+    profiles["load.p_mw"].loc[divergent, cigre.load.index[0]] = 50.0
+    with pytest.warns(UserWarning, match=r"2 of 12 time steps did not converge.*: 13, 17\. "):
+        res = ppi.run_batch(cigre, profiles, progress=False)
+    assert res["converged"][[infeasible, divergent]].tolist() == [False, False]
+    assert paths(res) == {"block": STEPS - 3, "single": 1}
+    for key in DEFAULT_OUTPUT:
+        assert res[key].loc[[infeasible, divergent]].isna().all().all(), key
+    others = [s for s in res["converged"].index if s not in (infeasible, divergent)]
+    clean = ppi.run_batch(cigre, profiles, time_steps=others, progress=False)
+    for key in DEFAULT_OUTPUT:
+        np.testing.assert_allclose(
+            res[key].loc[others].values, clean[key].values, atol=ATOL.get(key, 1e-9), err_msg=key
+        )
+    assert_steps_equal(cigre, profiles, res, steps=[12, 14, 16, 18])
+    with pytest.raises(ppi.IslandedNotConverged, match="time step 13") as info:
+        ppi.run_batch(cigre, profiles, raise_on_divergence=True, progress=False)
+    assert info.value.time_step == infeasible
+
+
+def test_a_model_the_block_does_not_cover_takes_the_per_step_path(cigre):
+    cigre.droop.loc[2, ["r_virtual_ohm", "x_virtual_ohm"]] = [0.01, 0.05]
+    profiles = load_profiles(cigre, 4)
+    res = ppi.run_batch(cigre, profiles, progress=False)
+    assert res["converged"].all()
+    assert paths(res) == {"block": 0, "single": 4}
+    assert_steps_equal(cigre, profiles, res)
+
+
+def test_block_reason_names_what_is_not_covered(cigre):
+    from pp_islanded.batch.block_model import unsupported
+    from pp_islanded.recycle import cache_of
+
+    cigre.droop.loc[1, "nq_pu_per_mvar"] = 0.0
+    cigre.droop.loc[2, "mp_hz_per_mw"] = 0.0
+    ppi.runpp_droop(cigre)
+    model = cache_of(cigre).entry.model
+    assert unsupported(model, {}) == (
+        "isochronous or base-load units (mp = 0), voltage-holding units (nq = 0)"
+    )
+    assert "enforce_q_lims" in unsupported(model, {"enforce_q_lims": True})
+
+
+@pytest.mark.parametrize(("numba", "trafo"), [(True, False), (False, True)])
+def test_block_residual_vanishes_at_separate_solutions(numba, trafo):
+    """The block residual at the states of separate solves of three steps of the meshed
+    net (ZIP loads, shunts, an sgen; the numba kernel on its lines, the NumPy path with its
+    T-circuit trafo) is below their tolerance."""
+    from pp_islanded.batch import block_kernel
+    from pp_islanded.batch.block_model import BlockModel
+    from pp_islanded.batch.fast import FastPath
+    from pp_islanded.batch.profiles import validate_profiles
+    from pp_islanded.batch.solver import parse_output
+    from pp_islanded.recycle import cache_of
+
+    net = meshed_mv_lv_net()
+    if not trafo:  # two islands: the MV ring and the LV feeder
+        net.trafo = net.trafo.iloc[0:0]
+    profiles = load_profiles(net, 3)
+    steps, targets = validate_profiles(net, profiles, None)
+    work = copy.deepcopy(net)
+    ppi.runpp_droop(work)
+    entry = cache_of(work).entry
+    specs = parse_output(None)
+    fast = FastPath(work, specs, {s.key: work[s.table].index for s in specs}, {})
+    bm = BlockModel(entry.model, work, entry.private, targets, fast, numba=numba)
+    assert bm.kernel == (numba and block_kernel.AVAILABLE)
+    assert bool(len(bm.tm)) == trafo
+    pp_bus = entry.model.ppci_to_pp_bus()
+    vm, va = np.empty((bm.nb, 3)), np.empty((bm.nb, 3))
+    f = np.empty((bm.ni, 3))
+    for j, step in enumerate(steps):
+        one = solve_step(net, profiles, step)
+        vm[:, j] = one.res_bus.vm_pu.loc[pp_bus].values
+        va[:, j] = np.deg2rad(one.res_bus.va_degree.loc[pp_bus].values)
+        f[:, j] = one.res_island.f_hz.values
+    F = bm.residual(vm, va, f, bm.chunk([t.values for t in targets]))[0]
+    assert np.abs(F).max() * bm.base < 1e-7
+    unsolved = bm.residual(
+        vm[:, ::-1], va[:, ::-1], f[:, ::-1], bm.chunk([t.values for t in targets])
+    )[0]
+    assert np.abs(unsolved).max() * bm.base > 1e-4  # the states belong to their own steps
