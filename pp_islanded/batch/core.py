@@ -67,73 +67,82 @@ def run_steps(
     """
     from pp_islanded.batch.block import BlockSolver
 
-    last = None  # (values, columns) of the last step solved through ``solver``
+    loop = _Loop(solver, targets, steps, warmup, raise_on_divergence)
     for i in range(warmup):
-        vals = [t.values[i] for t in targets]
-        try:
-            last = (vals, solver.solve(vals))
-        except IslandedNotConverged:
-            solver.reset()
-            last = None
-    n = len(steps) - warmup
-    n_out = len(solver.outputs)
-    values: list[np.ndarray | None] = [None] * n_out
-    converged = np.zeros(n, dtype=bool)
-    errors: dict[int, str] = {}
-    paths = {"block": 0, "single": 0}
-
-    def store(rows, res) -> None:
-        for k, arr in enumerate(res):
-            if values[k] is None:
-                values[k] = np.full((n, arr.shape[-1]), np.nan)
-            values[k][rows] = arr
-
-    def single(i: int) -> None:
-        nonlocal last
-        vals = [t.values[warmup + i] for t in targets]
-        try:
-            res = solver.solve(vals)
-        except IslandedNotConverged as err:
-            solver.reset()
-            last = None
-            if raise_on_divergence:
-                label = step_label(steps[warmup + i])
-                err.args = (f"run_batch, time step {label!r}: {err.args[0]}", *err.args[1:])
-                err.time_step = label
-                raise
-            errors[i] = str(err)  # position within the returned steps
-        else:
-            last = (vals, res)
-            converged[i] = True
-            paths["single"] += 1
-            store(i, res)
-
+        loop.solve(i - warmup, keep=False)
+    n = loop.n
     blk = None if block else False
     i = 0
     while i < n:
-        if blk is None and last is not None and solver._fast:
-            blk = BlockSolver.create(solver, *last) or False
+        if blk is None and loop.last is not None and solver._fast:
+            blk = BlockSolver.create(solver, *loop.last) or False
         if not blk:
-            single(i)
-            i += 1
-            if advance is not None:
-                advance(1)
-            continue
-        j = min(n, i + blk.chunk)
-        got, ok = blk.solve_chunk([t.values[warmup + i : warmup + j] for t in targets])
-        rows = np.flatnonzero(ok)
-        store(i + rows, [g[rows] for g in got])
-        converged[i + rows] = True
-        paths["block"] += len(rows)
-        for m in np.flatnonzero(~ok):
-            single(i + int(m))
+            loop.solve(i)
+            done = 1
+        else:
+            j = min(n, i + blk.chunk)
+            got, ok = blk.solve_chunk([t.values[warmup + i : warmup + j] for t in targets])
+            rows = np.flatnonzero(ok)
+            loop.store(i + rows, [g[rows] for g in got], "block")
+            for m in np.flatnonzero(~ok):  # the per-step path, unchanged
+                loop.solve(i + int(m))
+            done = j - i
+        i += done
         if advance is not None:
-            advance(j - i)
-        i = j
-    columns = [None] * n_out
-    if solver.columns is not None:
-        columns = [solver.columns[s.key] for s in solver.outputs]
-    return ChunkResult(values, columns, converged, errors, paths)
+            advance(done)
+    return loop.result()
+
+
+class _Loop:
+    """The results of :func:`run_steps` and the per-step solve of one step."""
+
+    def __init__(self, solver, targets, steps, warmup: int, raise_on_divergence: bool):
+        self.solver, self.targets, self.steps = solver, targets, steps
+        self.warmup, self.raise_on_divergence = warmup, raise_on_divergence
+        self.n = len(steps) - warmup
+        self.values: list[np.ndarray | None] = [None] * len(solver.outputs)
+        self.converged = np.zeros(self.n, dtype=bool)
+        self.errors: dict[int, str] = {}
+        self.paths = {"block": 0, "single": 0}
+        self.last = None  # (values, columns) of the last step solved through ``solver``
+
+    def store(self, rows, res: Sequence[np.ndarray], path: str) -> None:
+        """Write the columns ``res`` of the steps ``rows`` (positions)."""
+        for k, arr in enumerate(res):
+            if self.values[k] is None:
+                self.values[k] = np.full((self.n, arr.shape[-1]), np.nan)
+            self.values[k][rows] = arr
+        self.converged[rows] = True
+        self.paths[path] += int(np.size(rows))
+
+    def solve(self, i: int, keep: bool = True) -> None:
+        """Solve step ``i`` (position among the returned steps; negative: a warm-up step,
+        ``keep=False``) through the step solver."""
+        vals = [t.values[self.warmup + i] for t in self.targets]
+        try:
+            res = self.solver.solve(vals)
+        except IslandedNotConverged as err:
+            self.solver.reset()
+            self.last = None
+            if not keep:
+                return
+            if self.raise_on_divergence:
+                label = step_label(self.steps[self.warmup + i])
+                err.args = (f"run_batch, time step {label!r}: {err.args[0]}", *err.args[1:])
+                err.time_step = label
+                raise
+            self.errors[i] = str(err)  # position within the returned steps
+            return
+        self.last = (vals, res)
+        if keep:
+            self.store(i, res, "single")
+
+    def result(self) -> ChunkResult:
+        solver = self.solver
+        columns = [None] * len(solver.outputs)
+        if solver.columns is not None:
+            columns = [solver.columns[s.key] for s in solver.outputs]
+        return ChunkResult(self.values, columns, self.converged, self.errors, self.paths)
 
 
 def _progress_bar(total: int, enabled: bool):

@@ -68,7 +68,7 @@ def small_radial() -> pp.pandapowerNet:
     net = pp.create_empty_network(sn_mva=1.0)
     root = pp.create_bus(net, 10.0)
     ends = []
-    for feeder in range(4):
+    for _ in range(4):
         prev = root
         for node in range(5):
             b = pp.create_bus(net, 10.0)
