@@ -59,7 +59,8 @@ def run_steps(
         warmup: the first ``warmup`` steps only warm the solver up (a Dask chunk starts at
             the step before its first, as the serial run would reach it): solved, not
             returned.
-        block: allow the block path (False: every step through ``solver``).
+        block: allow the block path (False: every step through ``solver``); the block
+            solver is kept as ``solver.block`` (a later call on the same solver reuses it).
 
     Returns:
         A :class:`ChunkResult`; rows of failed steps (and all rows before the first
@@ -71,11 +72,11 @@ def run_steps(
     for i in range(warmup):
         loop.solve(i - warmup, keep=False)
     n = loop.n
-    blk = None if block else False
     i = 0
     while i < n:
-        if blk is None and loop.last is not None and solver._fast:
-            blk = BlockSolver.create(solver, *loop.last) or False
+        if block and solver.block is None and loop.last is not None and solver._fast:
+            solver.block = BlockSolver.create(solver, *loop.last) or False
+        blk = solver.block if block else False
         if not blk:
             loop.solve(i)
             done = 1

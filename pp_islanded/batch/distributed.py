@@ -1,17 +1,21 @@
 """The batch path on a Dask cluster (``run_batch(..., client=Client)``).
 
-The steps are split into consecutive chunks (a few per worker), the working net is sent
-to the workers once (``client.scatter(..., broadcast=True)``), each worker runs the serial
-batch path (:func:`~pp_islanded.batch.core.run_steps`) on its chunks and the chunks are
-gathered in step order. Each chunk but the first starts cold one step early (that step
-only warms it up), so its steps are solved as in the serial run and equal it to the
-solver's accuracy. A chunk whose worker is lost
-is recomputed on another worker by the scheduler; a chunk that raises is retried
+The steps are split into consecutive chunks (a few per worker); the working net travels
+as the result of one task (:func:`_hold`, so a lost worker's copy is recomputed), fetched
+once per worker. Each worker builds its :class:`~pp_islanded.batch.solver.StepSolver` (the
+model, the block solver) once per batch and keeps it for its further chunks of that batch
+(:data:`_WORKER_SOLVERS`); it runs the serial batch path
+(:func:`~pp_islanded.batch.core.run_steps`, the block path where it applies) on its
+chunks, which are gathered in step order. A worker's first chunk but the batch's first
+starts cold one step early (that step only warms it up), so its steps are solved as in
+the serial run and equal it to the solver's accuracy. A chunk whose worker is lost is
+recomputed on another worker by the scheduler; a chunk that raises is retried
 (``retries``). Needs the ``[dask]`` extra (``dask[distributed]``).
 """
 
 from __future__ import annotations
 
+import uuid
 from collections.abc import Sequence
 
 import numpy as np
@@ -26,15 +30,37 @@ CHUNKS_PER_WORKER = 2
 RETRIES = 2
 
 
-def _run_chunk(net, targets, outputs, steps, algorithm, options, raise_on_divergence, warmup):
-    """One chunk on a worker: the serial batch path on a copy of the scattered net."""
+#: per worker process: {batch token: StepSolver} of the batch running (one kept; a solver
+#: is taken out while a chunk runs on it, so threads of one worker never share one).
+_WORKER_SOLVERS: dict = {}
+
+
+def _hold(net):
+    """The task whose result is the working net on the cluster (recomputable)."""
+    return net
+
+
+def _run_chunk(
+    net, targets, outputs, steps, algorithm, options, raise_on_divergence, warmup, token
+):
+    """One chunk on a worker: the serial batch path, on this worker's solver of the batch
+    where it has one with a block solver (then the warm-up step is skipped), else on a new
+    one built on a copy of the net."""
     import copy
 
     from pp_islanded.batch.core import run_steps
     from pp_islanded.batch.solver import StepSolver
 
-    solver = StepSolver(copy.deepcopy(net), targets, outputs, algorithm, options)
-    return run_steps(solver, targets, steps, raise_on_divergence, warmup=warmup)
+    solver = _WORKER_SOLVERS.pop(token, None)
+    if solver is not None and solver.block:
+        targets = [t.chunk(warmup, len(t.values)) for t in targets]
+        steps, warmup = steps[warmup:], 0
+    else:
+        solver = StepSolver(copy.deepcopy(net), targets, outputs, algorithm, options)
+    out = run_steps(solver, targets, steps, raise_on_divergence, warmup=warmup)
+    _WORKER_SOLVERS.clear()
+    _WORKER_SOLVERS[token] = solver
+    return out
 
 
 def chunk_bounds(n_steps: int, n_chunks: int) -> list[tuple[int, int]]:
@@ -60,7 +86,7 @@ def run_distributed(
 
     Args:
         client: a ``dask.distributed.Client``.
-        net: the working copy of the net (scattered once to every worker).
+        net: the working copy of the net (sent once to every worker).
         targets: the validated profiles.
         outputs: the logged result columns.
         steps: the step labels.
@@ -83,8 +109,8 @@ def run_distributed(
     bounds = chunk_bounds(len(steps), n_chunks)
     if not bounds:
         return []
-    # in a list: the net (a dict subclass) must travel as one value, not table by table
-    (net_future,) = client.scatter([net], broadcast=True)
+    token = uuid.uuid4().hex
+    net_future = client.submit(_hold, net, pure=False, retries=RETRIES)
     futures = [
         client.submit(
             _run_chunk,
@@ -96,6 +122,7 @@ def run_distributed(
             options,
             raise_on_divergence,
             int(a > 0),
+            token,
             pure=False,
             retries=RETRIES,
         )

@@ -132,6 +132,7 @@ class StepSolver:
         self._fast = None  # the FastPath after the first cold step (False: not usable)
         self._floor = 0.0  # the mismatch [MVA] a cold solve reached, x10
         self.block_reason: str | None = None  # why the block path is not taken
+        self.block = None  # the BlockSolver (batch.block) once made, False: not usable
 
     def _warm_tolerance(self, tol: float) -> float:
         """A warm start converges in fewer iterations, so its last iterate would sit near
