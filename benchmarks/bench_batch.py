@@ -12,8 +12,8 @@ Side by side in one process, one thread (issue 13, item 3):
   runpp_droop on the grid-connected net and on an island with four units (target >= 1.5x);
 * ``dask`` (not run by default): the 1,001-node island, 1,500 steps, serial vs a 2-worker
   LocalCluster (target speed-up >= 1.4x);
-* ``memory``: peak memory of ``run_batch``'s results for 8,760 steps x 1,001 buses (always; the
-  solve stubbed after one real step: it measures result storage and assembly).
+* ``memory``: peak memory of a real ``run_batch`` of 8,760 steps x 1,001 buses (the block
+  path's chunks and the result arrays).
 
 Equality checks: run_batch against separate runpp_droop solves, PGM against pp.runpp.
 Run: ``python benchmarks/bench_batch.py [--steps N] [--repeat R] [--cases cigre radial]``
@@ -35,7 +35,7 @@ import pandapower.networks as pn
 import pandas as pd
 
 import pp_islanded as ppi
-from pp_islanded.batch import DEFAULT_OUTPUT, StepSolver
+from pp_islanded.batch import DEFAULT_OUTPUT
 
 warnings.simplefilter("ignore", FutureWarning)
 
@@ -196,7 +196,8 @@ def vs_pgm(name, island, grid, source_bus, steps, repeat, units, pgm_steps) -> N
     err = check_batch(island, ours, res, ours["load.p_mw"].index[[0, steps // 2, -1]])
     r_ours, r_pgm = steps / t_ours, pgm_steps / t_pgm
     print(
-        f"{name}: run_batch {steps} steps {r_ours:9.1f} steps/s (all converged: {ok}; "
+        f"{name}: run_batch {steps} steps {r_ours:9.1f} steps/s (all converged: {ok}; paths "
+        f"{res['converged'].attrs.get('paths')}; "
         f"vs separate runpp_droop {err:.1e})  PGM {pgm_steps} steps {r_pgm:9.1f} steps/s "
         f"(vs pp.runpp {check_pgm(grid, profiles, out, source_bus):.1e} pu)  "
         f"ratio {r_ours / r_pgm:.4f}"
@@ -250,30 +251,23 @@ def bench_case33bw(steps: int, repeat: int, tmp: str) -> None:
 
 
 def bench_memory(steps: int) -> None:
-    """Peak traced memory of run_batch's results for ``steps`` x 1,001 buses."""
+    """Peak traced memory of a real run_batch of ``steps`` x 1,001 buses (the block path:
+    chunks of a few hundred steps, results written into preallocated arrays)."""
     net = radial_feeder()
     profiles = daily_profiles(net, steps)
-    cache = {}
-    solve = StepSolver.solve
-
-    def stub(self, values):  # one real solve, then its arrays again: measures storage only
-        if "res" not in cache:
-            cache["res"] = solve(self, values)
-        return [a.copy() for a in cache["res"]]
-
-    StepSolver.solve = stub
-    try:
-        tracemalloc.start()
-        base = tracemalloc.get_traced_memory()[0]
-        res = ppi.run_batch(net, profiles, progress=False)
-        peak = tracemalloc.get_traced_memory()[1] - base
-        tracemalloc.stop()
-    finally:
-        StepSolver.solve = solve
+    ppi.run_batch(net, {k: v.iloc[:3] for k, v in profiles.items()}, progress=False)
+    tracemalloc.start()
+    base = tracemalloc.get_traced_memory()[0]
+    t0 = time.perf_counter()
+    res = ppi.run_batch(net, profiles, progress=False)
+    elapsed = time.perf_counter() - t0
+    peak = tracemalloc.get_traced_memory()[1] - base
+    tracemalloc.stop()
     size = sum(df.values.nbytes for k, df in res.items() if k != "converged")
     cols = sum(df.shape[1] for k, df in res.items() if k != "converged")
     print(
-        f"memory: {steps} steps x {len(net.bus)} buses ({cols} logged columns): results "
+        f"memory: {steps} steps x {len(net.bus)} buses ({cols} logged columns, paths "
+        f"{res['converged'].attrs.get('paths')}, {elapsed:.1f} s traced): results "
         f"{size / 2**20:.0f} MiB, peak traced during run_batch {peak / 2**20:.0f} MiB "
         f"(profiles {sum(v.values.nbytes for v in profiles.values()) / 2**20:.0f} MiB)"
     )

@@ -19,6 +19,9 @@ go back to the per-step path unchanged (:func:`~pp_islanded.batch.core.run_steps
 
 from __future__ import annotations
 
+import contextlib
+import functools
+
 import numpy as np
 import scipy.linalg
 from scipy.sparse.linalg import splu
@@ -48,6 +51,26 @@ VERIFY_ATOL = 1e-7
 def chunk_steps(n_bus: int, n_branch: int) -> int:
     """Steps per block chunk for a net of this size (64 ... 4096)."""
     return int(np.clip(CHUNK_BUDGET // max(n_bus + n_branch, 1), 64, 4096))
+
+
+@functools.cache
+def _blas_controller():
+    """threadpoolctl's controller of the loaded BLAS libraries (None without it)."""
+    try:
+        from threadpoolctl import ThreadpoolController
+    except ImportError:  # pragma: no cover - optional
+        return None
+    return ThreadpoolController()
+
+
+def one_blas_thread():
+    """A context in which BLAS runs on one thread: the block's many small products and
+    SuperLU's multi-right-hand-side solves lose to threads spinning on a busy machine
+    (parallelism is Dask's job). A no-op without threadpoolctl (the ``[numba]`` extra)."""
+    controller = _blas_controller()
+    if controller is None:  # pragma: no cover - optional
+        return contextlib.nullcontext()
+    return controller.limit(limits=1, user_api="blas")
 
 
 def _dsbus_dv(numba: bool):
@@ -177,6 +200,10 @@ class BlockSolver:
             (columns, ok): the logged columns (S x columns each; rows of steps not ok are
             NaN) and which steps the block solved (the others go to the per-step path).
         """
+        with one_blas_thread():
+            return self._solve_chunk(values)
+
+    def _solve_chunk(self, values: list[np.ndarray]) -> tuple[list[np.ndarray], np.ndarray]:
         bm = self.bm
         ch = bm.chunk(values)
         S = ch.s_const.shape[1]
