@@ -40,7 +40,7 @@ CHUNK_BUDGET = 400_000
 #: The block iterates to this fraction of a warm single solve's tolerance (or until the
 #: mismatch, already below ``tolerance_mva``, stops falling): chunks of other composition
 #: (Dask) then agree with the serial run to rounding.
-TIGHTER = 1e-2
+TIGHTER = 1e-3
 #: Where the block path and the per-step path must agree on the first step (relative and
 #: absolute: pu, degree, Hz, MW, MVAr, percent). The per-step solve stops at its first
 #: iterate below ``tolerance_mva`` (1e-8 MVA), the block far below it; an unmodelled
