@@ -37,10 +37,14 @@ MAX_REFRESH = 4
 SLOW_RATE = 0.25
 #: Complex (bus + branch) x step entries per chunk (memory: about 0.5 kB each).
 CHUNK_BUDGET = 400_000
-#: The block iterates to this fraction of a warm single solve's tolerance (or until the
-#: mismatch, already below ``tolerance_mva``, stops falling): chunks of other composition
-#: (Dask) then agree with the serial run to rounding.
+#: The block iterates to this fraction of a warm single solve's tolerance: chunks of
+#: other composition (Dask) then agree with the serial run to rounding.
 TIGHTER = 1e-3
+#: The target is never below this multiple of eps x the largest bus's sum |Y| |V|^2.
+ROUNDING = 10.0
+#: A step whose mismatch stops falling within this multiple of the target is converged
+#: (rounding floor); one that stalls higher goes to the per-step path.
+FLOOR = 100.0
 #: Where the block path and the per-step path must agree on the first step (relative and
 #: absolute: pu, degree, Hz, MW, MVAr, percent). The per-step solve stops at its first
 #: iterate below ``tolerance_mva`` (1e-8 MVA), the block far below it; an unmodelled
@@ -86,14 +90,16 @@ class BlockSolver:
     the chord iterations / Jacobian factorisations it took.
     """
 
-    def __init__(self, bm: BlockModel, start: dict, target_mva: float, tol_mva: float, numba):
+    def __init__(self, bm: BlockModel, start: dict, target_mva: float, numba: bool):
         self.bm = bm
         self.model = bm.model
         self.vm0 = np.asarray(start["vm"], float)
         self.va0 = np.asarray(start["va"], float)
         self.f0 = np.asarray(start["f_island"], float)
-        self.target = TIGHTER * target_mva / bm.base
-        self.accept = tol_mva / bm.base
+        # the rounding floor of the mismatch: eps x the largest sum of |Y_ij| |V_i| |V_j|
+        y_abs = abs(self.model.ybus(self.f0)).sum(axis=1).max()
+        floor = ROUNDING * np.finfo(float).eps * float(y_abs) * float(np.max(self.vm0)) ** 2
+        self.target = max(TIGHTER * target_mva / bm.base, floor)
         self.numba = numba
         self.chunk = chunk_steps(bm.nb, bm.nbr)
         from pp_islanded.newton.unknowns import Unknowns
@@ -128,7 +134,7 @@ class BlockSolver:
         bm = BlockModel(entry.model, solver.net, entry.private, solver.targets, fast, numba)
         tol = solver.options.get("tolerance_mva", 1e-8)
         try:
-            block = cls(bm, entry.start, solver._warm_tolerance(tol), tol, numba)
+            block = cls(bm, entry.start, solver._warm_tolerance(tol), numba)
         except (RuntimeError, ValueError, np.linalg.LinAlgError) as err:
             solver.block_reason = f"no Jacobian ({err})"
             return None
@@ -241,11 +247,11 @@ class BlockSolver:
             mis = np.maximum(np.abs(F.real), np.abs(F.imag)).max(axis=0)
             finite = np.isfinite(mis)
             conv = finite & (mis < self.target)
-            if prev is not None:  # stalled at the rounding floor, below the tolerance
-                conv |= finite & (mis < self.accept) & (mis > 0.9 * prev)
-            if it == MAX_ITERATION:
-                conv |= finite & (mis < self.accept)
             stop = conv | ~finite | (it == MAX_ITERATION)
+            if prev is not None:  # stalled: at the rounding floor near the target, done;
+                stalled = finite & (mis > 0.9 * prev)  # elsewhere (a kink): per step
+                conv |= stalled & (mis < FLOOR * self.target)
+                stop |= stalled & (it > 4)
             if stop.any():
                 cols = act[stop]
                 VM[:, cols], VA[:, cols], FF[:, cols] = vm[:, stop], va[:, stop], f[:, stop]

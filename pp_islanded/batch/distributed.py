@@ -1,10 +1,10 @@
 """The batch path on a Dask cluster (``run_batch(..., client=Client)``).
 
-The steps are split into consecutive chunks (a few per worker); the working net travels
-as the result of one task (:func:`_hold`, so a lost worker's copy is recomputed), fetched
-once per worker. Each worker builds its :class:`~pp_islanded.batch.solver.StepSolver` (the
-model, the block solver) once per batch and keeps it for its further chunks of that batch
-(:data:`_WORKER_SOLVERS`); it runs the serial batch path
+The steps are split into consecutive chunks (a few per worker, consecutive ones on one
+worker); the working net travels once to every worker, as the result of one task there
+(:func:`_hold`, so a lost copy is recomputed). Each worker builds its
+:class:`~pp_islanded.batch.solver.StepSolver` (the model, the block solver) once per
+batch and keeps it for its further chunks of that batch (:data:`_WORKER_SOLVERS`); it runs the serial batch path
 (:func:`~pp_islanded.batch.core.run_steps`, the block path where it applies) on its
 chunks, which are gathered in step order. A worker's first chunk but the batch's first
 starts cold one step early (that step only warms it up), so its steps are solved as in
@@ -103,18 +103,33 @@ def run_distributed(
 
     from pp_islanded.batch.core import _progress_bar
 
+    workers = sorted(client.scheduler_info().get("workers", {}))
     if n_chunks is None:
-        n_workers = max(1, len(client.scheduler_info().get("workers", {})))
-        n_chunks = CHUNKS_PER_WORKER * n_workers
+        n_chunks = CHUNKS_PER_WORKER * max(1, len(workers))
     bounds = chunk_bounds(len(steps), n_chunks)
     if not bounds:
         return []
     token = uuid.uuid4().hex
-    net_future = client.submit(_hold, net, pure=False, retries=RETRIES)
+    # one copy of the net per worker (a task each: recomputed where its worker is lost);
+    # consecutive chunks go to one worker, where its solver goes on (any worker if lost)
+    home = [
+        workers[i * len(workers) // len(bounds)] if workers else None for i in range(len(bounds))
+    ]
+    held = {
+        w: client.submit(
+            _hold,
+            net,
+            pure=False,
+            retries=RETRIES,
+            workers=None if w is None else [w],
+            allow_other_workers=True,
+        )
+        for w in dict.fromkeys(home)
+    }
     futures = [
         client.submit(
             _run_chunk,
-            net_future,
+            held[home[i]],
             [t.chunk(max(a - 1, 0), b) for t in targets],
             list(outputs),
             steps[max(a - 1, 0) : b],
@@ -125,8 +140,10 @@ def run_distributed(
             token,
             pure=False,
             retries=RETRIES,
+            workers=None if home[i] is None else [home[i]],
+            allow_other_workers=True,
         )
-        for a, b in bounds
+        for i, (a, b) in enumerate(bounds)
     ]
     sizes = {f.key: b - a for f, (a, b) in zip(futures, bounds, strict=True)}
     try:
@@ -137,6 +154,5 @@ def run_distributed(
                 bar.update(sizes[fut.key])
         return client.gather(futures)
     finally:
-        for f in futures:
+        for f in [*futures, *held.values()]:
             f.cancel()
-        net_future.cancel()
