@@ -432,6 +432,8 @@ class BlockModel:
     def _loading(self, vm: np.ndarray, flows: tuple) -> np.ndarray:
         """loading_percent of every line (lines x S), as ``FastPath._loading``."""
         S = vm.shape[1]
+        if self.fast.line is None:  # no lines
+            return np.zeros((0, S))
         f0, t0 = self.fast.line
         rows = np.arange(f0, t0)
         pos = np.full(self.n_ppc_branch, -1, dtype=np.int64)

@@ -4,13 +4,13 @@ The steps are split into consecutive chunks (a few per worker, consecutive ones 
 worker); the working net travels once to every worker, as the result of one task there
 (:func:`_hold`, so a lost copy is recomputed). Each worker builds its
 :class:`~pp_islanded.batch.solver.StepSolver` (the model, the block solver) once per
-batch and keeps it for its further chunks of that batch (:data:`_WORKER_SOLVERS`); it runs the serial batch path
-(:func:`~pp_islanded.batch.core.run_steps`, the block path where it applies) on its
-chunks, which are gathered in step order. A worker's first chunk but the batch's first
-starts cold one step early (that step only warms it up), so its steps are solved as in
-the serial run and equal it to the solver's accuracy. A chunk whose worker is lost is
-recomputed on another worker by the scheduler; a chunk that raises is retried
-(``retries``). Needs the ``[dask]`` extra (``dask[distributed]``).
+batch and keeps it for its further chunks of that batch (:data:`_WORKER_SOLVERS`); it
+runs the serial batch path (:func:`~pp_islanded.batch.core.run_steps`, the block path
+where it applies) on its chunks, which are gathered in step order. A worker's first chunk
+but the batch's first starts cold one step early (that step only warms it up), so its
+steps are solved as in the serial run and equal it to the solver's accuracy. A chunk
+whose worker is lost is recomputed on another worker by the scheduler; a chunk that
+raises is retried (``retries``). Needs the ``[dask]`` extra (``dask[distributed]``).
 """
 
 from __future__ import annotations
