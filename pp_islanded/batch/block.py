@@ -27,6 +27,7 @@ import scipy.linalg
 from scipy.sparse.linalg import splu
 
 from pp_islanded.batch.block_model import BlockModel, Chunk, unsupported
+from pp_islanded.batch.block_results import BlockResults
 
 #: Dense LU below this many unknowns, SuperLU above.
 DENSE_MAX = 400
@@ -92,6 +93,7 @@ class BlockSolver:
 
     def __init__(self, bm: BlockModel, start: dict, target_mva: float, numba: bool):
         self.bm = bm
+        self.out = BlockResults(bm)
         self.model = bm.model
         self.vm0 = np.asarray(start["vm"], float)
         self.va0 = np.asarray(start["va"], float)
@@ -221,7 +223,7 @@ class BlockSolver:
             sat = bm.saturated(at_p)
             ok[np.flatnonzero(ok)[sat]] = False
         cols = np.flatnonzero(ok)
-        got = bm.results(vm[:, cols], va[:, cols], f[:, cols], ch.take(cols))
+        got = self.out.results(vm[:, cols], va[:, cols], f[:, cols], ch.take(cols))
         out = []
         for g in got:
             full = np.full((S, g.shape[1]), np.nan)

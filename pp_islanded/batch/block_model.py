@@ -6,9 +6,9 @@ from the profiles' p, q and scaling, the droop set-points), the bus mismatch of 
 (branch admittances at each step's island frequency by the laws of
 :meth:`pp_islanded.model.Network.branch_admittances`, bus currents through the branch
 incidence, bus shunts, ZIP loads, the droop laws with the limit rule of
-:meth:`pp_islanded.model.Units.limit_droop` at ``tol = 0``) and the logged result columns
-as :class:`~pp_islanded.batch.fast.FastPath` computes them. Only a pure droop model is
-covered (:func:`unsupported` says why not).
+:meth:`pp_islanded.model.Units.limit_droop` at ``tol = 0``). Only a pure droop model is
+covered (:func:`unsupported` says why not); the logged columns:
+:mod:`pp_islanded.batch.block_results`.
 """
 
 from __future__ import annotations
@@ -16,8 +16,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from pandapower.pypower.idx_brch import F_BUS, T_BUS
-from pandapower.pypower.idx_bus import BASE_KV, VM
 from scipy.sparse import csr_matrix
 
 from pp_islanded.model.laws import frequency_factor
@@ -93,7 +91,6 @@ class BlockModel:
         self._network(model)
         self._units(model, net)
         self._injections(model, net, private)
-        self._loading_setup(model)
         from pp_islanded.batch import block_kernel
 
         self.kernel = bool(numba) and block_kernel.AVAILABLE and not len(self.tm)
@@ -211,19 +208,6 @@ class BlockModel:
             "f_ref_hz": (self.u.f_ref, 1.0),
             "vm_ref_pu": (self.u.vm_ref, 1.0),
         }
-
-    def _loading_setup(self, model) -> None:
-        fast = self.fast
-        ppc_branch = model.ppc["branch"]
-        self.n_ppc_branch = ppc_branch.shape[0]
-        branch_is = np.asarray(model.ppci["internal"]["branch_is"])
-        if branch_is.dtype == bool:
-            branch_is = np.flatnonzero(branch_is)
-        self.branch_is = branch_is
-        self.br_idx = ppc_branch[:, (F_BUS, T_BUS)].real.astype(np.int64)
-        self.kv = model.ppc["bus"][:, BASE_KV].real
-        self.vm_out = model.ppc["bus"][self.nb :, VM].real
-        self.i_max = fast.i_max
 
     # ------------------------------------------------------------------ injections
     def chunk(self, values: list[np.ndarray]) -> Chunk:
@@ -394,67 +378,6 @@ class BlockModel:
             return np.zeros(0, dtype=bool)
         free = _island_sum((at_p == 0).astype(float), self.u.island, self.ni)
         return (free == 0).any(axis=0)
-
-    # ------------------------------------------------------------------ results
-    def results(self, vm, va, f, ch: Chunk) -> list[np.ndarray]:
-        """The logged columns (steps x columns, as ``FastPath.extract``) of solved steps."""
-        fast = self.fast
-        nb, base = self.nb, self.base
-        S = vm.shape[1]
-        cache: dict = {}
-        out = []
-        for spec in fast.specs:
-            where = fast.where[spec.key]
-            if spec.key == "res_island.f_hz":
-                out.append(f[where].T)
-            elif spec.table == "res_bus":
-                inside = where < nb
-                values = np.full((len(where), S), np.nan)
-                src = vm if spec.column == "vm_pu" else np.rad2deg(va)
-                values[inside] = src[where[inside]]
-                out.append(values.T)
-            elif spec.table == "res_droop":
-                if "pq" not in cache:
-                    _, p, q, _, flows = self.residual(vm, va, f, ch, flows=True)
-                    cache["pq"], cache["flows"] = (p, q), flows
-                values = np.full((len(where), S), np.nan)
-                ok = where >= 0
-                values[ok] = cache["pq"][0 if spec.column == "p_mw" else 1][where[ok]] * base
-                out.append(values.T)
-            else:
-                if "loading" not in cache:
-                    if "flows" not in cache:
-                        cache["flows"] = self.residual(vm, va, f, ch, flows=True)[4]
-                    cache["loading"] = self._loading(vm, cache["flows"])
-                out.append(cache["loading"][where].T)
-        return out
-
-    def _loading(self, vm: np.ndarray, flows: tuple) -> np.ndarray:
-        """loading_percent of every line (lines x S), as ``FastPath._loading``."""
-        S = vm.shape[1]
-        if self.fast.line is None:  # no lines
-            return np.zeros((0, S))
-        f0, t0 = self.fast.line
-        rows = np.arange(f0, t0)
-        pos = np.full(self.n_ppc_branch, -1, dtype=np.int64)
-        pos[self.branch_is] = np.arange(len(self.branch_is))
-        p = pos[rows]
-        inside = p >= 0
-        s_f = np.zeros((len(rows), S))
-        s_t = np.zeros((len(rows), S))
-        s_f[inside] = np.abs(flows[0][p[inside]]) * self.base
-        s_t[inside] = np.abs(flows[1][p[inside]]) * self.base
-        vm_all = np.empty((len(self.kv), S))
-        vm_all[: self.nb] = vm
-        vm_all[self.nb :] = self.vm_out[:, None]
-        fb, tb = self.br_idx[rows, 0], self.br_idx[rows, 1]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            i_f = s_f / (vm_all[fb] * self.kv[fb, None]) / np.sqrt(3)
-            i_t = s_t / (vm_all[tb] * self.kv[tb, None]) / np.sqrt(3)
-            i_ka = np.maximum(i_f, i_t)
-        loading = np.full_like(i_ka, np.inf)
-        np.divide(i_ka, self.i_max[:, None], where=self.i_max[:, None] != 0, out=loading)
-        return loading * 100
 
 
 def _island_sum(values: np.ndarray, group: np.ndarray, n: int) -> np.ndarray:

@@ -1,0 +1,97 @@
+"""The logged result columns of the block path, for a whole chunk of solved steps.
+
+:class:`BlockResults` computes ``res_island.f_hz``, ``res_bus.vm_pu`` / ``va_degree``,
+``res_droop.p_mw`` / ``q_mvar`` and ``res_line.loading_percent`` (steps x columns) as
+:meth:`pp_islanded.batch.fast.FastPath.extract` does for one step (the loading as
+pandapower's ``_get_line_results``), from the states of a
+:class:`~pp_islanded.batch.block_model.BlockModel` chunk.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pandapower.pypower.idx_brch import F_BUS, T_BUS
+from pandapower.pypower.idx_bus import BASE_KV, VM
+
+from pp_islanded.batch.block_model import BlockModel, Chunk
+
+
+class BlockResults:
+    """The column maps of the step solver's :class:`~pp_islanded.batch.fast.FastPath`
+    applied to the block model ``bm``."""
+
+    def __init__(self, bm: BlockModel):
+        self.bm = bm
+        self.fast = fast = bm.fast
+        model = bm.model
+        nb = bm.nb
+        ppc_branch = model.ppc["branch"]
+        self.n_ppc_branch = ppc_branch.shape[0]
+        branch_is = np.asarray(model.ppci["internal"]["branch_is"])
+        if branch_is.dtype == bool:
+            branch_is = np.flatnonzero(branch_is)
+        self.branch_is = branch_is
+        self.br_idx = ppc_branch[:, (F_BUS, T_BUS)].real.astype(np.int64)
+        self.kv = model.ppc["bus"][:, BASE_KV].real
+        self.vm_out = model.ppc["bus"][nb:, VM].real
+        self.i_max = fast.i_max
+
+    def results(self, vm, va, f, ch: Chunk) -> list[np.ndarray]:
+        """The logged columns (steps x columns, as ``FastPath.extract``) of solved steps."""
+        fast, bm = self.fast, self.bm
+        nb, base = bm.nb, bm.base
+        S = vm.shape[1]
+        cache: dict = {}
+        out = []
+        for spec in fast.specs:
+            where = fast.where[spec.key]
+            if spec.key == "res_island.f_hz":
+                out.append(f[where].T)
+            elif spec.table == "res_bus":
+                inside = where < nb
+                values = np.full((len(where), S), np.nan)
+                src = vm if spec.column == "vm_pu" else np.rad2deg(va)
+                values[inside] = src[where[inside]]
+                out.append(values.T)
+            elif spec.table == "res_droop":
+                if "pq" not in cache:
+                    _, p, q, _, flows = bm.residual(vm, va, f, ch, flows=True)
+                    cache["pq"], cache["flows"] = (p, q), flows
+                values = np.full((len(where), S), np.nan)
+                ok = where >= 0
+                values[ok] = cache["pq"][0 if spec.column == "p_mw" else 1][where[ok]] * base
+                out.append(values.T)
+            else:
+                if "loading" not in cache:
+                    if "flows" not in cache:
+                        cache["flows"] = bm.residual(vm, va, f, ch, flows=True)[4]
+                    cache["loading"] = self._loading(vm, cache["flows"])
+                out.append(cache["loading"][where].T)
+        return out
+
+    def _loading(self, vm: np.ndarray, flows: tuple) -> np.ndarray:
+        """loading_percent of every line (lines x S), as ``FastPath._loading``."""
+        S, bm = vm.shape[1], self.bm
+        if self.fast.line is None:  # no lines
+            return np.zeros((0, S))
+        f0, t0 = self.fast.line
+        rows = np.arange(f0, t0)
+        pos = np.full(self.n_ppc_branch, -1, dtype=np.int64)
+        pos[self.branch_is] = np.arange(len(self.branch_is))
+        p = pos[rows]
+        inside = p >= 0
+        s_f = np.zeros((len(rows), S))
+        s_t = np.zeros((len(rows), S))
+        s_f[inside] = np.abs(flows[0][p[inside]]) * bm.base
+        s_t[inside] = np.abs(flows[1][p[inside]]) * bm.base
+        vm_all = np.empty((len(self.kv), S))
+        vm_all[: bm.nb] = vm
+        vm_all[bm.nb :] = self.vm_out[:, None]
+        fb, tb = self.br_idx[rows, 0], self.br_idx[rows, 1]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            i_f = s_f / (vm_all[fb] * self.kv[fb, None]) / np.sqrt(3)
+            i_t = s_t / (vm_all[tb] * self.kv[tb, None]) / np.sqrt(3)
+            i_ka = np.maximum(i_f, i_t)
+        loading = np.full_like(i_ka, np.inf)
+        np.divide(i_ka, self.i_max[:, None], where=self.i_max[:, None] != 0, out=loading)
+        return loading * 100
