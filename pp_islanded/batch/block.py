@@ -41,11 +41,12 @@ CHUNK_BUDGET = 400_000
 #: The block iterates to this fraction of a warm single solve's tolerance: chunks of
 #: other composition (Dask) then agree with the serial run to rounding.
 TIGHTER = 1e-3
-#: The target is never below this multiple of eps x the largest bus's sum |Y| |V|^2.
-ROUNDING = 10.0
+#: The target is never below this multiple of eps x the largest bus's sum |Y| |V|^2 (the
+#: rounding noise of the mismatch, measured at about 0.05 ... 0.2 of it).
+ROUNDING = 0.3
 #: A step whose mismatch stops falling within this multiple of the target is converged
 #: (rounding floor); one that stalls higher goes to the per-step path.
-FLOOR = 100.0
+FLOOR = 10.0
 #: Where the block path and the per-step path must agree on the first step (relative and
 #: absolute: pu, degree, Hz, MW, MVAr, percent). The per-step solve stops at its first
 #: iterate below ``tolerance_mva`` (1e-8 MVA), the block far below it; an unmodelled

@@ -59,6 +59,10 @@ def test_dask_equals_serial(cigre, profiles, client):
     assert serial["converged"].all()
     parallel = ppi.run_batch(cigre, profiles, progress=False, client=client, numba=False)
     assert_equal(parallel, serial)
+    # each worker builds its solver once, then its chunks go through the block path
+    assert serial["converged"].attrs["paths"] == {"block": STEPS - 1, "single": 1}
+    paths = parallel["converged"].attrs["paths"]
+    assert sum(paths.values()) == STEPS and paths["block"] >= STEPS - 2
 
 
 @pytest.mark.slow  # a LocalCluster
