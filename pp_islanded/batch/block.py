@@ -7,10 +7,11 @@ takes over where the model is a pure droop model (:func:`block_model.unsupported
 block reproduces that step's logged columns. A chunk of S steps is then one set of arrays
 with a trailing step axis (:class:`~pp_islanded.batch.block_model.BlockModel`); the Newton
 Jacobian of the slot map (:meth:`pp_islanded.newton.unknowns.Unknowns.jacobian`) is taken
-once at a solved state and factorised once (dense LU for small nets, SuperLU else), and
+once at a solved state and factorised once (the explicit inverse for small nets, SuperLU
+else), and
 ``x <- x - J0^-1 F(x)`` runs for all steps together, one triangular solve with S right-hand
 sides per iteration; J0 is refreshed at a representative state when the contraction is
-slow. Every step iterates to the mismatch a warm-started single solve reaches
+slow. Every step iterates below the mismatch a warm-started single solve reaches
 (:meth:`StepSolver._warm_tolerance`), so it equals a separate ``runpp_droop`` of it. Steps
 that do not converge within the budget, are infeasible (an island with every unit at a P
 limit, lossless demand beyond the limits), leave the modelled range (f <= 0.2 f_nom, NaN)
@@ -29,7 +30,7 @@ from scipy.sparse.linalg import splu
 from pp_islanded.batch.block_model import BlockModel, Chunk, unsupported
 from pp_islanded.batch.block_results import BlockResults
 
-#: Dense LU below this many unknowns, SuperLU above.
+#: The explicit (dense) inverse of J0 up to this many unknowns, SuperLU above.
 DENSE_MAX = 400
 #: Chord iterations per chunk and Jacobian refreshes within them.
 MAX_ITERATION = 40

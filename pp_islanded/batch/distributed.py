@@ -1,7 +1,7 @@
 """The batch path on a Dask cluster (``run_batch(..., client=Client)``).
 
-The steps are split into consecutive chunks (a few per worker, consecutive ones on one
-worker); the working net travels once to every worker, as the result of one task there
+The steps are split into consecutive chunks (:data:`CHUNKS_PER_WORKER`, consecutive ones
+on one worker); the working net travels once to every worker, as the result of one task there
 (:func:`_hold`, so a lost copy is recomputed). Each worker builds its
 :class:`~pp_islanded.batch.solver.StepSolver` (the model, the block solver) once per
 batch and keeps it for its further chunks of that batch (:data:`_WORKER_SOLVERS`); it
@@ -24,8 +24,9 @@ import pandas as pd
 from pp_islanded.batch.profiles import ProfileTarget
 from pp_islanded.batch.solver import OutputSpec
 
-#: chunks per worker: more chunks balance the load, fewer keep more warm starts.
-CHUNKS_PER_WORKER = 2
+#: chunks per worker: more chunks balance the load, one (measured: 1.6x against 1.0x with
+#: two on the 1,001-node island) sends each worker one task and one result.
+CHUNKS_PER_WORKER = 1
 #: a chunk that raised (other than a failed step) is run again this often.
 RETRIES = 2
 
