@@ -55,17 +55,21 @@ class Entry:
     private: dict
     start: dict | None = None
     floor: float = 0.0  # the mismatch [MVA] the cold solve reached, x10
+    writer: object = None  # the result_writer.FastWriter of this topology (None: cold one)
 
 
 @dataclass
 class RecycleCache:
     """The cached :class:`Entry` of a net and counters (``builds``: cold model builds,
-    ``hits``: calls that reused the model). Copies and pickles of it are empty."""
+    ``hits``: calls that reused the model; ``last_hit``: the last call reused it,
+    ``last_fast_write``: ... and wrote its results with the recycle path's writer,
+    :mod:`pp_islanded.result_writer`). Copies and pickles of it are empty."""
 
     entry: Entry | None = None
     builds: int = 0
     hits: int = 0
     last_hit: bool = False
+    last_fast_write: bool = False
     extra: dict = field(default_factory=dict)
 
     def __deepcopy__(self, memo) -> RecycleCache:

@@ -9,6 +9,8 @@ the droop units' injections in ``res_bus`` (like an sgen's), the frequency law o
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import pandas as pd
 from pandapower.auxiliary import _clean_up, pandapowerNet
@@ -17,6 +19,7 @@ from pandapower.pypower.idx_bus import PD, QD, VA, VM
 from pandapower.pypower.idx_gen import GEN_BUS, PG, QG
 from pandapower.pypower.pfsoln import _update_p, _update_q
 from pandapower.results import _copy_results_ppci_to_ppc, _extract_results, init_results
+from pandapower.results_bus import _set_buses_out_of_service
 
 from pp_islanded.model import IslandModel, frequency_factor
 from pp_islanded.output_writer import island_element_table, nan_unsolved_steps
@@ -124,12 +127,35 @@ def start_from_previous(model: IslandModel, prev: dict | None) -> dict | None:
     return {"vm": vm, "va": va, "f_island": f}
 
 
-def write_results(net: pandapowerNet, model: IslandModel, sol: Solution) -> None:
-    """Fill ``res_*`` of ``net`` from the converged solution ``sol``."""
+@dataclass
+class Solved:
+    """A converged solution as the result writers need it (ppc: the result ppc with VM, VA,
+    branch flows PF..QT and gen PG, QG; the droop units' injections [MW, MVAr] at their
+    terminal and internal buses; ``unit_pos``: their buses' positions in ``net.bus``)."""
+
+    model: IslandModel
+    V: np.ndarray
+    f: np.ndarray
+    ppc: dict
+    s_from: np.ndarray
+    s_to: np.ndarray
+    p_state: np.ndarray
+    q_state: np.ndarray
+    p_mw: np.ndarray
+    q_mvar: np.ndarray
+    p_int: np.ndarray
+    q_int: np.ndarray
+    p_grid: np.ndarray
+    unit_pos: np.ndarray
+
+
+def solved_ppc(net: pandapowerNet, model: IslandModel, sol: Solution) -> Solved:
+    """The result ppc of ``sol`` and the droop units' injections (the model is never
+    written; pandapower's out-of-service buses get NaN voltages, as ``_extract_results``)."""
     base = model.base_mva
     if model.secondary.any:  # the units' set-points as shifted by the solved signals
         model = model.with_secondary_signal(sol.secondary_signal)
-    ppci = _result_copy(model.ppci)  # the model is never written
+    ppci = _result_copy(model.ppci)
     V = sol.V
     f = sol.f_island
     ppci["bus"][:, VM] = np.abs(V)
@@ -150,6 +176,38 @@ def write_results(net: pandapowerNet, model: IslandModel, sol: Solution) -> None
     p_d, q_d = model.droop_injection(np.abs(V), f, p_state, q_state, sol.p_fix, sol.q_fix)[:2]
     p_grid = _gen_results(model, ppci, V, Ybus, f, p_d, q_d)
     ppc = _copy_results_ppci_to_ppc(ppci, _result_copy(model.ppc), "pf")
+    _set_buses_out_of_service(ppc)
+    # droop units, injected like an sgen, at the terminal bus (differs from the internal
+    # source's with a virtual impedance)
+    p_t, q_t = terminal_power(model, V, f, p_d, q_d)
+    return Solved(
+        model=model,
+        V=V,
+        f=f,
+        ppc=ppc,
+        s_from=s_from,
+        s_to=s_to,
+        p_state=p_state,
+        q_state=q_state,
+        p_mw=p_t * base,
+        q_mvar=q_t * base,
+        p_int=p_d * base,
+        q_int=q_d * base,
+        p_grid=p_grid,
+        unit_pos=pd.Index(net.bus.index).get_indexer(model.units.bus_pp),
+    )
+
+
+def write_results(net: pandapowerNet, model: IslandModel, sol: Solution) -> Solved:
+    """Fill ``res_*`` of ``net`` from the converged solution ``sol``.
+
+    Returns:
+        The :class:`Solved` the tables were written from.
+    """
+    solved = solved_ppc(net, model, sol)
+    model = solved.model
+    V, f = solved.V, solved.f
+    ppc = solved.ppc
     for element in ("ext_grid", "gen"):  # only elements at out-of-service buses: no lookup
         lookups = net["_pd2ppc_lookups"]
         if len(net[element]) and lookups.get(element) is None:
@@ -170,6 +228,7 @@ def write_results(net: pandapowerNet, model: IslandModel, sol: Solution) -> None
     # what the dependent loads (net.load_dependency) and the loads with a series R-L
     # impedance share (load_z_model="series_rl") actually draw at their bus's |V| and their
     # island's f (pandapower's res_load holds p0 or its ZIP model); res_bus sums these
+    base = model.base_mva
     for rows, draw_of in (
         (model.loads.dep_load, model.loads.dependent_loads),
         (model.loads.rl_load, model.loads.load_draw),
@@ -179,24 +238,36 @@ def write_results(net: pandapowerNet, model: IslandModel, sol: Solution) -> None
             net.res_load.iloc[rows, net.res_load.columns.get_loc("p_mw")] = draw.real
             net.res_load.iloc[rows, net.res_load.columns.get_loc("q_mvar")] = draw.imag
 
-    # droop units, injected like an sgen (res_bus p/q are consumption)
-    # at the terminal bus (differs from the internal source's with a virtual impedance)
-    p_int, q_int = p_d, q_d
-    p_d, q_d = terminal_power(model, V, f, p_int, q_int)
-    p_d, q_d, p_int, q_int = p_d * base, q_d * base, p_int * base, q_int * base
     res_bus_p, res_bus_q = _element_bus_sums(net)
-    bus_pos = pd.Index(net.bus.index)
-    pos = bus_pos.get_indexer(model.units.bus_pp)
-    np.subtract.at(res_bus_p, pos, p_d)
-    np.subtract.at(res_bus_q, pos, q_d)
+    np.subtract.at(res_bus_p, solved.unit_pos, solved.p_mw)
+    np.subtract.at(res_bus_q, solved.unit_pos, solved.q_mvar)
     net.res_bus["p_mw"] = res_bus_p
     net.res_bus["q_mvar"] = res_bus_q
+    droop, island = droop_and_island_columns(net, solved, sol)
+    net["res_droop"] = pd.DataFrame(droop, index=droop_index_of(net))
+    net["res_island"] = island_frame(island, model.n_island)
+    net["island"] = island_element_table(net.res_island)  # OutputWriter's index source
+    net["res_droop_history"] = sol.history
+    net["converged"] = True
+    return solved
 
-    droop_index = (
-        net.droop.index
-        if isinstance(net.get("droop"), pd.DataFrame)
-        else pd.Index([], dtype=np.int64)
-    )
+
+def droop_index_of(net: pandapowerNet) -> pd.Index:
+    """The index of ``res_droop``: ``net.droop``'s (empty without a droop table)."""
+    droop = net.get("droop")
+    return droop.index if isinstance(droop, pd.DataFrame) else pd.Index([], dtype=np.int64)
+
+
+def droop_and_island_columns(
+    net: pandapowerNet, solved: Solved, sol: Solution, results: dict | None = None
+) -> tuple[dict, dict]:
+    """The columns of ``res_droop`` (one row per ``net.droop`` row) and ``res_island``
+    (``results``: element results for the island totals, as :func:`island_totals`)."""
+    model = solved.model
+    V = solved.V
+    base = model.base_mva
+    nd = len(model.units.bus)
+    droop_index = droop_index_of(net)
     pos = droop_index.get_indexer(model.units.index)
     n = len(droop_index)
     columns = {
@@ -206,23 +277,23 @@ def write_results(net: pandapowerNet, model: IslandModel, sol: Solution) -> None
         "va_degree": np.full(n, np.nan),
         "island": np.full(n, -1, dtype=np.int64),
     }
-    columns["p_mw"][pos] = p_d
-    columns["q_mvar"][pos] = q_d
+    columns["p_mw"][pos] = solved.p_mw
+    columns["q_mvar"][pos] = solved.q_mvar
     columns["vm_pu"][pos] = np.abs(V[model.units.term_bus])
     columns["va_degree"][pos] = np.rad2deg(np.angle(V[model.units.term_bus]))
     columns["island"][pos] = model.units.island
     for name, st, side in (
-        ("at_p_min", p_state, -1),
-        ("at_p_max", p_state, 1),
-        ("at_q_min", q_state, -1),
-        ("at_q_max", q_state, 1),
+        ("at_p_min", solved.p_state, -1),
+        ("at_p_max", solved.p_state, 1),
+        ("at_q_min", solved.q_state, -1),
+        ("at_q_max", solved.q_state, 1),
     ):
         columns[name] = np.zeros(n, dtype=bool)
         columns[name][pos] = st == side
     # the internal source the droop laws act on (= the terminal without virtual impedance)
     for name, values in (
-        ("p_internal_mw", p_int),
-        ("q_internal_mvar", q_int),
+        ("p_internal_mw", solved.p_int),
+        ("q_internal_mvar", solved.q_int),
         ("vm_internal_pu", np.abs(V[model.units.bus])),
         ("va_internal_degree", np.rad2deg(np.angle(V[model.units.bus]))),
     ):
@@ -231,20 +302,20 @@ def write_results(net: pandapowerNet, model: IslandModel, sol: Solution) -> None
     # secondary frequency control: each unit's shift of its output [MW] (of the internal
     # source's P, which its droop law sets, behind a virtual impedance)
     shift = (
-        model.secondary_unit_shift(p_int / base, f) * base if model.secondary.any else np.zeros(nd)
+        model.secondary_unit_shift(solved.p_int / base, solved.f) * base
+        if model.secondary.any
+        else np.zeros(nd)
     )
     columns["p_shift_mw"] = np.zeros(n)
     columns["p_shift_mw"][pos] = shift
-    net["res_droop"] = pd.DataFrame(columns, index=droop_index)
-
-    s_loss = s_from + s_to
+    s_loss = solved.s_from + solved.s_to
     if model.units.virtual is not None:  # the virtual impedances are the units', not the net's
         s_loss = s_loss.copy()
         s_loss[model.units.virtual.branch] = 0.0
-    net["res_island"] = island_table(net, model, sol, p_d, q_d, s_loss, shift, p_grid)
-    net["island"] = island_element_table(net.res_island)  # OutputWriter's index source
-    net["res_droop_history"] = sol.history
-    net["converged"] = True
+    island = island_columns(
+        net, model, sol, solved.p_mw, solved.q_mvar, s_loss, shift, solved.p_grid, results
+    )
+    return columns, island
 
 
 #: Element tables summed into res_bus p/q (consumption sign), as pandapower does.
@@ -337,7 +408,17 @@ def _gen_results(
     )
 
 
-def island_table(
+def island_frame(columns: dict, n_island: int) -> pd.DataFrame:
+    """``res_island`` from :func:`island_columns` (index ``island``, the dtypes of
+    :data:`RES_ISLAND_COLUMNS`)."""
+    table = pd.DataFrame(columns, index=pd.RangeIndex(n_island, name="island"))
+    # cast only the columns whose dtype differs (astype of every column costs ~0.03 ms each)
+    dtypes = table.dtypes
+    cast = {c: d for c, d in RES_ISLAND_COLUMNS.items() if str(dtypes[c]) != d}
+    return table.astype(cast) if cast else table
+
+
+def island_columns(
     net: pandapowerNet,
     model: IslandModel,
     sol: Solution,
@@ -346,7 +427,8 @@ def island_table(
     s_loss: np.ndarray,
     shift: np.ndarray,
     s_grid: np.ndarray | None = None,
-) -> pd.DataFrame:
+    results: dict | None = None,
+) -> dict:
     """One row per energised island: frequency, size, droop output, load, losses, the
     secondary control's target and shift (``shift`` [MW] per unit), and whether it is
     grid-connected with the exchange of its slack elements [MW, MVAr]."""
@@ -355,41 +437,31 @@ def island_table(
     ni = model.n_island
     base = model.base_mva
     ref_pp = model.ppci_to_pp_bus()[model.topology.ref_bus]
-    load_isl = island_totals(net, model, CONSUMERS)
-    sgen_isl = island_totals(net, model, GENERATORS)
+    load_isl = island_totals(net, model, CONSUMERS, results)
+    sgen_isl = island_totals(net, model, GENERATORS, results)
     pp_lookup = model.topology.bus_lookup[net.bus.index.values]
     n_bus = np.bincount(model.topology.bus_island[pp_lookup[pp_lookup < model.n_bus]], minlength=ni)
-    table = pd.DataFrame(
-        {
-            "f_hz": sol.f_island,
-            "ref_bus": ref_pp.astype(np.int64),
-            "n_bus": n_bus,
-            "n_droop": np.bincount(model.units.island, minlength=ni),
-            "p_droop_mw": np.bincount(model.units.island, weights=p_d, minlength=ni),
-            "q_droop_mvar": np.bincount(model.units.island, weights=q_d, minlength=ni),
-            "p_load_mw": load_isl.real,
-            "q_load_mvar": load_isl.imag,
-            "p_sgen_mw": sgen_isl.real,
-            "q_sgen_mvar": sgen_isl.imag,
-            "p_loss_mw": np.bincount(
-                model.topology.branch_island, weights=s_loss.real, minlength=ni
-            )
-            * base,
-            "q_loss_mvar": np.bincount(
-                model.topology.branch_island, weights=s_loss.imag, minlength=ni
-            )
-            * base,
-            "f_target_hz": model.secondary.f_target,
-            "p_shift_mw": np.bincount(model.units.island, weights=shift, minlength=ni),
-            "restored": np.isfinite(model.secondary.f_target)
-            & (np.abs(sol.f_island - model.secondary.f_target) <= RESTORED_TOL_HZ),
-            "grid_connected": model.topology.grid,
-            "p_grid_mw": s_grid.real,
-            "q_grid_mvar": s_grid.imag,
-        },
-        index=pd.RangeIndex(ni, name="island"),
-    )
-    # cast only the columns whose dtype differs (astype of every column costs ~0.03 ms each)
-    dtypes = table.dtypes
-    cast = {c: d for c, d in RES_ISLAND_COLUMNS.items() if str(dtypes[c]) != d}
-    return table.astype(cast) if cast else table
+    columns = {
+        "f_hz": np.asarray(sol.f_island, dtype=np.float64),
+        "ref_bus": ref_pp.astype(np.int64),
+        "n_bus": n_bus.astype(np.int64),
+        "n_droop": np.bincount(model.units.island, minlength=ni).astype(np.int64),
+        "p_droop_mw": np.bincount(model.units.island, weights=p_d, minlength=ni),
+        "q_droop_mvar": np.bincount(model.units.island, weights=q_d, minlength=ni),
+        "p_load_mw": load_isl.real,
+        "q_load_mvar": load_isl.imag,
+        "p_sgen_mw": sgen_isl.real,
+        "q_sgen_mvar": sgen_isl.imag,
+        "p_loss_mw": np.bincount(model.topology.branch_island, weights=s_loss.real, minlength=ni)
+        * base,
+        "q_loss_mvar": np.bincount(model.topology.branch_island, weights=s_loss.imag, minlength=ni)
+        * base,
+        "f_target_hz": np.asarray(model.secondary.f_target, dtype=np.float64),
+        "p_shift_mw": np.bincount(model.units.island, weights=shift, minlength=ni),
+        "restored": np.isfinite(model.secondary.f_target)
+        & (np.abs(sol.f_island - model.secondary.f_target) <= RESTORED_TOL_HZ),
+        "grid_connected": np.asarray(model.topology.grid, dtype=bool),
+        "p_grid_mw": s_grid.real,
+        "q_grid_mvar": s_grid.imag,
+    }
+    return {c: np.asarray(v).astype(RES_ISLAND_COLUMNS[c], copy=False) for c, v in columns.items()}

@@ -18,10 +18,13 @@ from pp_islanded.conversion import pd2ppc_islanded
 from pp_islanded.exceptions import IslandedNotConverged
 from pp_islanded.model import IslandModel, build_from_ppc
 from pp_islanded.newton import solve_newton
+from pp_islanded.output_writer import nan_unsolved_steps
 from pp_islanded.plausibility import warn_implausible
+from pp_islanded.result_writer import setup_writer, write_fast
 from pp_islanded.results import (
     clear_results,
     previous_state,
+    solved_ppc,
     start_from_previous,
     write_results,
 )
@@ -299,15 +302,24 @@ def runpp_droop(
         algorithm=algorithm, tolerance_mva=tolerance_mva, max_iteration=max_iteration, init=init
     )
     prev = previous_state(net) if init == "results" else None
-    clear_results(net)
     recycle = kwargs.pop("recycle", None)
     cache = recycle_mod.cache_of(net)
-    cache.last_hit = False
-    if options["algorithm"] == "newton" and not recycle_mod.wants_rebuild(recycle):
+    cache.last_hit = cache.last_fast_write = False
+    warm = options["algorithm"] == "newton" and not recycle_mod.wants_rebuild(recycle)
+    # the recycle path writes every table anew: clearing them waits for a failure
+    deferred = warm and cache.entry is not None and cache.entry.writer is not None
+    if deferred:
+        net["converged"] = False
+        nan_unsolved_steps(net)
+    else:
+        clear_results(net)
+    if warm:
         try:
-            sol, model = _solve_recycled(net, cache, options, kwargs, prev)
+            sol, model = _solve_recycled(net, cache, options, kwargs, prev, deferred)
         except BaseException:  # e.g. an interrupt: nothing half-updated is kept
             cache.entry = None
+            if deferred:
+                clear_results(net)
             raise
     else:
         cache.entry = None
@@ -320,6 +332,8 @@ def runpp_droop(
             sol = solve_nested(net, model, options)
     if not sol.converged:
         cache.entry = None
+        if deferred:  # no result of the previous call is left
+            clear_results(net)
         net["res_droop_history"] = sol.history
         worst = int(model.ppci_to_pp_bus()[sol.worst_bus]) if model.n_bus else None
         where = (
@@ -343,10 +357,23 @@ def runpp_droop(
             f_hz=sol.f_island,
             hint=_hint(options["algorithm"]),
         )
-    write_results(net, model, sol)
+    _write(net, cache, model, sol)
     warn_implausible(net, options)
     if options["secondary"] is not None:
         _warn_not_restored(net)
+
+
+def _write(net: pandapowerNet, cache, model: IslandModel, sol) -> None:
+    """The results of a converged solve: on the recycle path with the cached writer, else
+    cold (then a writer for the next recycled calls is set up where it reproduces them)."""
+    entry = cache.entry
+    if cache.last_hit and entry is not None and entry.writer is not None:
+        write_fast(net, entry.writer, solved_ppc(net, model, sol), sol)
+        cache.last_fast_write = True
+        return
+    solved = write_results(net, model, sol)
+    if entry is not None and entry.writer is None and entry.model is model:
+        entry.writer = setup_writer(net, solved, sol)
 
 
 def _solve(model: IslandModel, options: dict, init: str, start: dict | None, net, tol=None):
@@ -362,7 +389,9 @@ def _solve(model: IslandModel, options: dict, init: str, start: dict | None, net
     )
 
 
-def _solve_recycled(net, cache, options: dict, kwargs: dict, prev: dict | None) -> tuple:
+def _solve_recycled(
+    net, cache, options: dict, kwargs: dict, prev: dict | None, deferred: bool = False
+) -> tuple:
     """Newton on the cached model where only injections changed (warm-started from the
     cached solution unless ``init="flat"``, iterated below the tolerance by
     :data:`WARM_TOLERANCE_FACTOR`, retried cold where that fails), else on a new model."""
@@ -377,6 +406,8 @@ def _solve_recycled(net, cache, options: dict, kwargs: dict, prev: dict | None) 
         raise
     if model is None:
         cache.entry = None
+        if deferred:  # a rebuild: the tables are cleared as on any cold call
+            clear_results(net)
         model = build_model(net, **{**kwargs, **options})
         sol = _solve(model, options, init, start_from_previous(model, prev), net)
         if sol.converged:

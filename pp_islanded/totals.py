@@ -16,28 +16,38 @@ CONSUMERS = ("load", "asymmetric_load", "storage", "ward", "motor")
 GENERATORS = ("sgen", "asymmetric_sgen")
 
 
-def island_totals(net, model, elements: tuple[str, ...]) -> np.ndarray:
+def island_totals(net, model, elements: tuple[str, ...], results: dict | None = None) -> np.ndarray:
     """P + jQ [MW + j MVAr] of ``elements`` summed per island, from their ``res_*`` tables.
 
     Args:
         net: the solved net (``res_<element>`` written).
         model: the island model (its topology's ``bus_lookup`` and ``bus_island``).
         elements: element table names.
+        results: ``{"res_<element>": {"p_mw": array, "q_mvar": array}}`` in the element
+            tables' row order, used in place of the net's tables (the recycle path's
+            writer computes them before it writes any table); elements missing there
+            are read from the net.
     """
     ni = model.n_island
     total = np.zeros(ni, dtype=complex)
     for element in elements:
-        tab, res = net.get(element), net.get(f"res_{element}")
-        if not isinstance(tab, pd.DataFrame) or not len(tab) or not isinstance(res, pd.DataFrame):
+        tab = net.get(element)
+        if not isinstance(tab, pd.DataFrame) or not len(tab):
             continue
-        if "p_mw" not in res or "q_mvar" not in res:
-            continue
-        res = res.reindex(tab.index)
+        given = (results or {}).get(f"res_{element}")
+        if given is not None:
+            p_all, q_all = given["p_mw"], given["q_mvar"]
+        else:
+            res = net.get(f"res_{element}")
+            if not isinstance(res, pd.DataFrame) or "p_mw" not in res or "q_mvar" not in res:
+                continue
+            res = res.reindex(tab.index)
+            p_all, q_all = res.p_mw.values.astype(float), res.q_mvar.values.astype(float)
         lb = model.topology.bus_lookup[tab.bus.values.astype(np.int64)]
         live = (lb >= 0) & (lb < model.n_bus)
         isl = model.topology.bus_island[lb[live]]
-        p = np.nan_to_num(res.p_mw.values.astype(float)[live])
-        q = np.nan_to_num(res.q_mvar.values.astype(float)[live])
+        p = np.nan_to_num(p_all[live])
+        q = np.nan_to_num(q_all[live])
         total += np.bincount(isl, weights=p, minlength=ni) + 1j * np.bincount(
             isl, weights=q, minlength=ni
         )
