@@ -124,3 +124,128 @@ def fingerprint(net: pandapowerNet) -> Fingerprint:
 def only_injections_changed(old: Fingerprint, new: Fingerprint) -> bool:
     """True when two fingerprints share the topology (injections may or may not differ)."""
     return old.topology == new.topology
+
+
+class _TableSnap(NamedTuple):
+    df: pd.DataFrame
+    columns: tuple
+    index: np.ndarray
+    blocks: tuple  # (column positions, copy of the block's values) per pandas block
+
+
+def _blocks(df: pd.DataFrame) -> tuple | None:
+    """(positions, 2-D values) of the DataFrame's pandas blocks (an extension array as one
+    object row; None: pandas' internals not as expected)."""
+    try:
+        out = []
+        n = len(df.columns)
+        for blk in df._mgr.blocks:
+            values = blk.values
+            if not isinstance(values, np.ndarray):
+                values = np.asarray(values, dtype=object).reshape(1, -1)
+            if values.ndim != 2:
+                return None
+            out.append((np.arange(n)[blk.mgr_locs.indexer], values))
+        return tuple(out)
+    except (AttributeError, TypeError, IndexError, ValueError):
+        return None
+
+
+def _equal(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Per row of two equal-shape 2-D blocks: all values equal (NaN equals NaN; object
+    values by identity or ==)."""
+    if a.dtype.kind == "f":
+        return ((a == b) | (np.isnan(a) & np.isnan(b))).all(axis=1)
+    if a.dtype.kind == "O":
+        return np.array([x.tolist() == y.tolist() for x, y in zip(a, b, strict=True)], dtype=bool)
+    return (a == b).all(axis=1)
+
+
+class Snapshot:
+    """Copies of a net's input tables, to find which columns changed since (the recycle
+    path's change detection: the same split as :func:`fingerprint`, cheaper than hashing
+    every column per call: one comparison per pandas block where nothing changed).
+
+    Args:
+        net: the net (its tables are copied; result tables, private keys and the
+            tables of ``_SKIP_TABLES`` are not).
+    """
+
+    def __init__(self, net: pandapowerNet):
+        self.scalars = tuple(net.get(a) for a in SCALARS)
+        self.keys = self._keys(net)
+        self.tables: dict[str, _TableSnap] = {}
+        for key in self.keys:
+            self.tables[key] = self._snap(net[key])
+
+    @staticmethod
+    def _keys(net) -> tuple:
+        return tuple(
+            k
+            for k, v in net.items()
+            if not k.startswith(("res_", "_"))
+            and k not in _SKIP_TABLES
+            and isinstance(v, pd.DataFrame)
+            and len(v)
+        )
+
+    @staticmethod
+    def _snap(df: pd.DataFrame) -> _TableSnap:
+        blocks = _blocks(df)
+        if blocks is None:  # one column per "block"
+            blocks = tuple(
+                (np.array([i]), np.asarray(df.iloc[:, i].to_numpy())[None, :])
+                for i in range(len(df.columns))
+            )
+        blocks = tuple((pos, values.copy()) for pos, values in blocks)
+        return _TableSnap(df, tuple(df.columns), df.index.to_numpy().copy(), blocks)
+
+    def changed(self, net: pandapowerNet) -> set | None:
+        """The (table, column) pairs whose values changed since the snapshot (empty: none),
+        or None where more than values changed (tables, rows, columns, dtypes, scalars)."""
+        if tuple(net.get(a) for a in SCALARS) != self.scalars or self._keys(net) != self.keys:
+            return None
+        out: set = set()
+        for key, snap in self.tables.items():
+            df = net[key]
+            if tuple(df.columns) != snap.columns or not np.array_equal(
+                df.index.to_numpy(), snap.index
+            ):
+                return None
+            blocks = _blocks(df)
+            if blocks is None or len(blocks) != len(snap.blocks):
+                blocks = None
+            else:
+                for (pos, values), (pos0, values0) in zip(blocks, snap.blocks, strict=True):
+                    if values.dtype != values0.dtype or not np.array_equal(pos, pos0):
+                        blocks = None
+                        break
+            if blocks is None:  # another block layout: column by column
+                if not self._by_column(df, snap, key, out):
+                    return None
+                continue
+            for (pos, values), (_, values0) in zip(blocks, snap.blocks, strict=True):
+                if values.dtype.kind != "O" and np.array_equal(values, values0, equal_nan=True):
+                    continue
+                same = _equal(values, values0)
+                out.update((key, snap.columns[p]) for p in pos[~same])
+        return out
+
+    @staticmethod
+    def _by_column(df, snap: _TableSnap, key: str, out: set) -> bool:
+        for pos, values0 in snap.blocks:
+            for row, p in enumerate(pos):
+                have = df.iloc[:, p].to_numpy()
+                want = values0[row]
+                if have.dtype != want.dtype and not (
+                    want.dtype.kind == "O" and have.dtype.kind not in "biuf"
+                ):
+                    return False
+                if not _equal(have[None, :], want[None, :])[0]:
+                    out.add((key, snap.columns[p]))
+        return True
+
+    def update(self, net: pandapowerNet, tables: set) -> None:
+        """Take the snapshot of ``tables`` anew (after their changed values were used)."""
+        for key in tables:
+            self.tables[key] = self._snap(net[key])

@@ -159,7 +159,7 @@ def solve_newton(
         iterations=pr.it,
         max_mismatch_mva=pr.mis,
         worst_bus=pr.worst,
-        history=history_frame(pr.history) if history else pd.DataFrame(),
+        history=fast_history_frame(pr.history) if history else pd.DataFrame(),
         elapsed_s=time.perf_counter() - t0,
         algorithm="newton",
         message=message,
@@ -174,3 +174,26 @@ def solve_newton(
             "p_slack": st.p_slack,
         },
     )
+
+
+def fast_history_frame(rows: list[dict]) -> pd.DataFrame:
+    """:func:`~pp_islanded.solution.history_frame` of rows that share their keys and hold
+    only ints and floats, built from one array (the same index, columns and dtypes: int64
+    where every row holds an int, else float64); other rows through ``history_frame``."""
+    if not rows:
+        return history_frame(rows)
+    keys = tuple(rows[0])
+    if keys[0] != "iteration" or any(tuple(r) != keys for r in rows):
+        return history_frame(rows)
+    values = [tuple(r.values()) for r in rows]
+    kinds = {type(v) for row in values for v in row}
+    if not kinds <= {int, float}:
+        return history_frame(rows)
+    is_int = [all(type(row[j]) is int for row in values) for j in range(len(keys))]
+    block = np.array(values, dtype=np.float64)
+    index = pd.Index(block[:, 0].astype(np.int64), name="iteration")
+    columns = {
+        keys[j]: block[:, j].astype(np.int64) if is_int[j] else block[:, j]
+        for j in range(1, len(keys))
+    }
+    return pd.DataFrame(columns, index=index, copy=False)

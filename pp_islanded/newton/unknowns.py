@@ -72,13 +72,11 @@ class Unknowns:
         self.extra_col = np.searchsorted(self.pvpq, self.extra_bus)  # their angle slots
         self.free_va = np.ones(n, dtype=bool)
         self.free_va[self.extra_col] = False
-        if len(self.extra_bus):
-            eye = (np.arange(n), np.arange(n))
-            self.keep_va = csr_matrix((self.free_va.astype(float), eye), shape=(n, n))
-            self.col_p_extra = csr_matrix(
-                (-np.ones(len(self.extra_bus)), (self.extra_bus, self.extra_col)),
-                shape=(self.nb, n),
-            )
+        # the angle slot of each bus' angle (-1: a reference's, or a further slack's whose
+        # slot its P takes)
+        self.va_col = np.full(self.nb, -1, dtype=np.int64)
+        self.va_col[self.pvpq] = np.arange(n)
+        self.va_col[self.extra_bus] = -1
         self.has_gens = bool(len(top.slack_bus) or len(top.pv_bus))
         self.grid_isl = np.flatnonzero(top.grid)
         self.iso_u = np.flatnonzero(units.iso)
@@ -170,24 +168,41 @@ class Unknowns:
         dY: csr_matrix,
         inj: tuple,
         dsbus_dv: Callable,
-    ) -> csr_matrix:
+    ) -> csc_matrix:
         """The Jacobian [d(P, Q) / d slots] at the state; ``inj``: the droop injection's
-        (p, q, dP/df, dQ/d|V|, dQ/df, dQ/dP) (:meth:`IslandModel.droop_injection`)."""
+        (p, q, dP/df, dQ/d|V|, dQ/df, dQ/dP) (:meth:`IslandModel.droop_injection`).
+
+        Assembled once from (row, column, value) triplets of its three column blocks (angle
+        slots, |V| slots, f slots) and their real and imaginary parts: one sparse build.
+        """
         model = st.model
         nb, rows = self.nb, self.rows
         _, _, dp_df, dq_dvm, dq_df, dq_dp = inj
         dS_dVm, dS_dVa = dsbus_dv(Ybus, V)
         load_dvm, load_df = model.loads.derivatives(st.vm, st.f)
         diag_vm = load_dvm + 1j * (model.units.C @ dq_dvm)
-        dF_dVm = dS_dVm - csr_matrix((diag_vm, (rows, rows)), shape=(nb, nb))
-        if st.hold_bus.any():  # |V_b| held: the slot of Q_b, dF_Q/dQ_b = -1
-            keep = csr_matrix(((~st.hold_bus).astype(float), (rows, rows)), shape=(nb, nb))
-            dF_dVm = dF_dVm @ keep - csr_matrix((1j * st.hold_bus, (rows, rows)), shape=(nb, nb))
-        dF_dVa = dS_dVa.tocsc()[:, self.pvpq]
-        if len(self.extra_bus):  # further slacks: their P takes the angle slot
-            dF_dVa = dF_dVa @ self.keep_va + self.col_p_extra
-        dF_df = self._frequency_columns(st, V, dY, dp_df, dq_df, dq_dp, load_df)
-        return _stack_real_imag((dF_dVa, dF_dVm, dF_df), nb)
+        # |V| slots: dS/d|V| - the injections' diagonal; a held |V_b| gives its slot to
+        # Q_b (dF_Q/dQ_b = -1): its column is -j on the diagonal
+        r_m, c_m = _coordinates(dS_dVm)
+        keep = ~st.hold_bus[c_m]
+        r_vm = np.concatenate([r_m[keep], rows])
+        c_vm = np.concatenate([c_m[keep], rows]) + self.npvpq
+        d_vm = np.concatenate([dS_dVm.data[keep], np.where(st.hold_bus, -1j, -diag_vm)])
+        # angle slots (not the references'; a further slack's P takes its angle's slot)
+        r_a, c_a = _coordinates(dS_dVa)
+        col = self.va_col[c_a]
+        keep = col >= 0
+        r_va = np.concatenate([r_a[keep], self.extra_bus])
+        c_va = np.concatenate([col[keep], self.extra_col])
+        d_va = np.concatenate([dS_dVa.data[keep], -np.ones(len(self.extra_bus), dtype=complex)])
+        r_f, c_f, d_f = self._frequency_columns(st, V, dY, dp_df, dq_df, dq_dp, load_df)
+        r = np.concatenate([r_va, r_vm, r_f])
+        c = np.concatenate([c_va, c_vm, c_f + self.npvpq + nb])
+        d = np.concatenate([d_va, d_vm, d_f])
+        return csc_matrix(
+            (np.concatenate([d.real, d.imag]), (np.concatenate([r, r + nb]), np.tile(c, 2))),
+            shape=(2 * nb, self.npvpq + nb + self.ni),
+        )
 
     def _f_slot_units(self, st: NewtonState) -> tuple[np.ndarray, np.ndarray | float]:
         """Units whose P (isochronous) or shift (secondary participants) fills an f slot,
@@ -201,8 +216,9 @@ class Unknowns:
         w_p = np.concatenate([np.ones(len(on_p)), alpha[sp]])
         return np.concatenate([on_p, sp]), w_p
 
-    def _frequency_columns(self, st, V, dY, dp_df, dq_df, dq_dp, load_df) -> csr_matrix:
-        """dF/df_k, or the column of the unknown that holds island k's f slot."""
+    def _frequency_columns(self, st, V, dY, dp_df, dq_df, dq_dp, load_df) -> tuple:
+        """dF/df_k, or the column of the unknown that holds island k's f slot, as (rows,
+        columns, values) triplets."""
         model = st.model
         units, top = model.units, model.topology
         col_f = V * np.conj(dY @ V) - units.C @ (dp_df + 1j * dq_df) - load_df
@@ -212,7 +228,7 @@ class Unknowns:
         values = np.concatenate([col_f, -w_p * (1.0 + 1j * dq_dp[on_p]), -np.ones(len(grid))])
         r = np.concatenate([self.rows, units.bus[on_p], top.ref_bus[grid]])
         c = np.concatenate([top.bus_island, units.island[on_p], grid])
-        return csr_matrix((values, (r, c)), shape=(self.nb, self.ni))
+        return r, c, values
 
     # ------------------------------------------------------------------ the step
     def apply(self, st: NewtonState, dx: np.ndarray) -> None:
@@ -237,20 +253,7 @@ class Unknowns:
             st.p_slack[top.slack_extra] += d_va[self.extra_col]
 
 
-def _stack_real_imag(blocks: tuple, nb: int) -> csc_matrix:
-    """``[[B.real ...], [B.imag ...]]`` of complex column blocks with ``nb`` rows each, as
-    one csc matrix (what ``bmat`` gives, built from one COO conversion per block)."""
-    rows, cols, vals = [], [], []
-    offset = 0
-    for block in blocks:
-        coo = block.tocoo()
-        r = coo.row.astype(np.int64)
-        c = coo.col.astype(np.int64) + offset
-        rows += [r, r + nb]
-        cols += [c, c]
-        vals += [coo.data.real, coo.data.imag]
-        offset += block.shape[1]
-    return csc_matrix(
-        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-        shape=(2 * nb, offset),
-    )
+def _coordinates(m: csr_matrix) -> tuple[np.ndarray, np.ndarray]:
+    """Row and column of each stored entry of a csr matrix (in ``m.data`` order)."""
+    rows = np.repeat(np.arange(m.shape[0]), np.diff(m.indptr))
+    return rows, m.indices
