@@ -23,7 +23,7 @@ import numpy as np
 import pandas as pd
 from pandapower.auxiliary import pandapowerNet
 
-from pp_islanded.batch.fingerprint import Fingerprint
+from pp_islanded.batch.fingerprint import _SKIP_COLUMNS, Fingerprint, Snapshot
 from pp_islanded.exceptions import input_error
 
 #: The private key of the cache on the net.
@@ -56,6 +56,7 @@ class Entry:
     start: dict | None = None
     floor: float = 0.0  # the mismatch [MVA] the cold solve reached, x10
     writer: object = None  # the result_writer.FastWriter of this topology (None: cold one)
+    snapshot: Snapshot | None = None  # the net's tables the model was last updated from
 
 
 @dataclass
@@ -159,8 +160,17 @@ def check_injections(net: pandapowerNet) -> None:
                 )
 
 
-def store(cache: RecycleCache, key: tuple, fp: Fingerprint, net, model, z_model: str) -> None:
-    """Keep a cold-built ``model`` of ``net`` (fingerprint ``fp``, options ``key``)."""
+def store(
+    cache: RecycleCache,
+    key: tuple,
+    fp: Fingerprint,
+    net,
+    model,
+    z_model: str,
+    snapshot: Snapshot | None = None,
+) -> None:
+    """Keep a cold-built ``model`` of ``net`` (fingerprint ``fp``, options ``key``;
+    ``snapshot``: the net's tables as they were built from, for :func:`reuse`)."""
     lookup = np.asarray(net["_pd2ppc_lookups"]["bus"])
     cache.entry = Entry(
         key=key,
@@ -170,48 +180,119 @@ def store(cache: RecycleCache, key: tuple, fp: Fingerprint, net, model, z_model:
         fixed=_fixed_columns(net),
         pq={"s": _pq_mw(net, net["_is_elements"], lookup, model.ppc["bus"].shape[0])},
         private={k: net[k] for k in _PRIVATE if k in net},
+        snapshot=snapshot,
     )
     cache.builds += 1
 
 
-def reuse(cache: RecycleCache, key: tuple, fp: Fingerprint, net):
-    """The model of ``net`` from the cache where only injections changed, else None.
+#: Columns :func:`reuse` updates on the cached model: {table: columns}.
+UPDATABLE = {
+    **{t: ("p_mw", "q_mvar", "scaling") for t in PQ_TABLES},
+    "droop": tuple(SET_POINTS.values()),
+}
+
+
+def _changes(entry: Entry, net) -> set | None:
+    """The (table, column) pairs :func:`reuse` must update, or None: rebuild."""
+    if entry.snapshot is None:
+        return None
+    changed = entry.snapshot.changed(net)
+    if changed is None:
+        return None
+    changed = {(t, c) for t, c in changed if c not in _SKIP_COLUMNS}
+    if any(c not in UPDATABLE.get(t, ()) for t, c in changed):
+        return None  # topology, parameters, gen / ext_grid set-points: rebuild
+    return changed
+
+
+def _check_pq(net, changed: set) -> None:
+    """:func:`check_injections` of the changed columns (the full check, with its message,
+    where one is not a finite float64 column)."""
+    for table, column in changed:
+        if table not in PQ_TABLES:
+            continue
+        df = net[table]
+        values = df[column].to_numpy()
+        if (
+            values.dtype != np.float64
+            or not np.isfinite(values[df.in_service.to_numpy().astype(bool)]).all()
+        ):
+            check_injections(net)
+            return
+
+
+def _set_points(net, model, entry: Entry) -> dict:
+    """The units' set-points [pu, Hz] from ``net.droop``, checked as the build checks them
+    (finite numbers, plausible f_ref_hz / vm_ref_pu bands; same messages)."""
+    from pp_islanded.validate.droop import (
+        F_REF_BAND,
+        VM_REF_BAND,
+        check_set_point_bands,
+        numeric_droop_columns,
+    )
+
+    if not len(model.units.index):
+        return {}
+    droop = net.droop
+    pos = droop.index.get_indexer(model.units.index)
+    values = {c: droop[c].to_numpy() for c in SET_POINTS.values()}
+    ok = all(v.dtype == np.float64 for v in values.values())
+    if ok:
+        values = {c: v[pos] for c, v in values.items()}
+        f, vm, f_nom = values["f_ref_hz"], values["vm_ref_pu"], float(net.f_hz)
+        ok = (
+            all(np.isfinite(v).all() for v in values.values())
+            and ((f >= F_REF_BAND[0] * f_nom) & (f <= F_REF_BAND[1] * f_nom)).all()
+            and ((vm >= VM_REF_BAND[0]) & (vm <= VM_REF_BAND[1])).all()
+        )
+    if not ok:  # the build's checks: they raise with the table, row and column
+        rows = droop.loc[model.units.index]
+        numeric = numeric_droop_columns(rows)
+        check_set_point_bands(rows, numeric, net.f_hz)
+        values = {c: numeric[c] for c in SET_POINTS.values()}
+    base = model.base_mva
+    return {
+        "p_ref": values["p_ref_mw"] / base,
+        "q_ref": values["q_ref_mvar"] / base,
+        "f_ref": values["f_ref_hz"],
+        "vm_ref": values["vm_ref_pu"],
+    }
+
+
+def reuse(cache: RecycleCache, key: tuple, net) -> tuple[object | None, bool]:
+    """The model of ``net`` from the cache where only injections changed, else None; and
+    whether nothing changed at all since the cached model's solve.
 
     Raises:
         DroopInputError: a changed injection or set-point is invalid.
     """
     entry = cache.entry
-    if entry is None or entry.key != key or entry.fp.topology != fp.topology:
-        return None
-    fixed = _fixed_columns(net)
-    if fixed.keys() != entry.fixed.keys() or not all(
-        np.array_equal(fixed[k], entry.fixed[k]) for k in fixed
-    ):
-        return None
+    if entry is None or entry.key != key:
+        return None, False
+    changed = _changes(entry, net)
+    if changed is None:
+        return None, False
     for k, v in entry.private.items():
         net[k] = v
-    if fp.injections == entry.fp.injections:
-        return entry.model
-    from pp_islanded.validate.droop import check_set_point_bands, numeric_droop_columns
-
-    check_injections(net)
+    stale = entry.fp.injections == ""  # the batch fast path moved the model on
+    if not changed and not stale:
+        return entry.model, True
+    if stale:
+        changed = {(t, c) for t, cols in UPDATABLE.items() if t in net for c in cols}
+    _check_pq(net, changed)
     model = entry.model
-    base = model.base_mva
-    set_points = {}
-    if len(model.units.index):
-        rows = net.droop.loc[model.units.index]
-        numeric = numeric_droop_columns(rows)
-        check_set_point_bands(rows, numeric, net.f_hz)
-        set_points = {
-            "p_ref": numeric["p_ref_mw"] / base,
-            "q_ref": numeric["q_ref_mvar"] / base,
-            "f_ref": numeric["f_ref_hz"],
-            "vm_ref": numeric["vm_ref_pu"],
-        }
-    lookup = np.asarray(net["_pd2ppc_lookups"]["bus"])
-    s_new = _pq_mw(net, net["_is_elements"], lookup, model.ppc["bus"].shape[0])
+    tables = {t for t, _ in changed}
+    set_points = _set_points(net, model, entry) if "droop" in tables else {}
+    delta = None
+    if tables & set(PQ_TABLES):
+        lookup = np.asarray(net["_pd2ppc_lookups"]["bus"])
+        s_new = _pq_mw(net, net["_is_elements"], lookup, model.ppc["bus"].shape[0])
+        delta = s_new - entry.pq["s"]
+        entry.pq = {"s": s_new}
     new = model.with_injections(
-        s_new - entry.pq["s"], net=net, load_z_model=entry.z_model, **set_points
+        delta, net=net if delta is not None else None, load_z_model=entry.z_model, **set_points
     )
-    entry.model, entry.fp, entry.pq = new, fp, {"s": s_new}
-    return new
+    entry.model = new
+    entry.fp = Fingerprint(entry.fp.topology, "updated")
+    entry.snapshot.update(net, tables & set(net.keys()))
+    return new, False

@@ -13,7 +13,7 @@ import pandas as pd
 from pandapower.auxiliary import _init_runpp_options, pandapowerNet
 
 from pp_islanded import recycle as recycle_mod
-from pp_islanded.batch.fingerprint import fingerprint
+from pp_islanded.batch.fingerprint import Snapshot, fingerprint
 from pp_islanded.conversion import pd2ppc_islanded
 from pp_islanded.exceptions import IslandedNotConverged
 from pp_islanded.model import IslandModel, build_from_ppc
@@ -397,10 +397,8 @@ def _solve_recycled(
     :data:`WARM_TOLERANCE_FACTOR`, retried cold where that fails), else on a new model."""
     init = options["init"]
     key = recycle_mod.option_key(options, kwargs)
-    fp = fingerprint(net)
-    unchanged = cache.entry is not None and cache.entry.fp == fp
     try:
-        model = recycle_mod.reuse(cache, key, fp, net)
+        model, unchanged = recycle_mod.reuse(cache, key, net)
     except Exception:
         cache.entry = None
         raise
@@ -408,10 +406,11 @@ def _solve_recycled(
         cache.entry = None
         if deferred:  # a rebuild: the tables are cleared as on any cold call
             clear_results(net)
+        fp, snapshot = fingerprint(net), Snapshot(net)
         model = build_model(net, **{**kwargs, **options})
         sol = _solve(model, options, init, start_from_previous(model, prev), net)
         if sol.converged:
-            recycle_mod.store(cache, key, fp, net, model, options["load_z_model"])
+            recycle_mod.store(cache, key, fp, net, model, options["load_z_model"], snapshot)
             cache.entry.floor = 10.0 * sol.max_mismatch_mva
             cache.entry.start = _state(sol)
         return sol, model

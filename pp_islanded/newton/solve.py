@@ -29,18 +29,25 @@ def _dsbus_dv(use_numba: bool):
 
 
 def start_state(
-    base: IslandModel, slots: Unknowns, init: str, start: dict | None, tol: float
+    base: IslandModel,
+    slots: Unknowns,
+    init: str,
+    start: dict | None,
+    tol: float,
+    lossless: tuple | None = None,
 ) -> NewtonState:
     """The first iterate and active set: the secondary signals of the lossless balance, the
     initial voltages and frequencies, the limit rule there (an island left without a unit
-    on its P law starts with all its units on their laws) and the gens' P, Q residuals."""
+    on its P law starts with all its units on their laws) and the gens' P, Q residuals.
+    ``lossless``: the base model's lossless balance (f, shortfall, p_fix) where known."""
     ni, nb = base.n_island, base.n_bus
     model, sig = base, np.zeros(ni)
     if base.secondary.any:  # the island signals s_k of the lossless balance at f_t
         sig = base.secondary.signal(base.secondary_balance(base.lossless_demand())[0])
         model = base.with_secondary_signal(sig)
+        lossless = None  # the shifted set-points' balance differs
     top, units = model.topology, model.units
-    vm, va, f, p_fix = initial_state(model, init, start)
+    vm, va, f, p_fix = initial_state(model, init, start, lossless)
     va -= va[top.ref_bus][top.bus_island]  # reference angle 0 in every island
     va += top.ref_va[top.bus_island]  # ... or the slack's va_degree
     vm[top.slack_bus] = top.slack_vm
@@ -85,6 +92,19 @@ def start_state(
     return st
 
 
+def _lossless_balance(model: IslandModel) -> tuple:
+    """The lossless balance (f, shortfall, p_fix) of the start, after the feasibility check
+    of :meth:`IslandModel.check_lossless_balance` (which raises where it fails)."""
+    demand = model.lossless_demand()
+    balance = model.balance_frequency(demand, return_p_fix=True)
+    shortfall = balance[1]
+    if model.units.limits.any and np.any(
+        np.abs(shortfall) > 1e-12 * np.maximum(np.abs(demand), 1.0)
+    ):
+        model.check_lossless_balance("newton")
+    return balance
+
+
 def solve_newton(
     model: IslandModel,
     *,
@@ -125,10 +145,10 @@ def solve_newton(
         IslandInfeasible: an island cannot be balanced within its units' P limits.
     """
     t0 = time.perf_counter()
-    model.check_lossless_balance("newton")
+    lossless = _lossless_balance(model)
     tol = tolerance_mva / model.base_mva
     slots = Unknowns(model)
-    st = start_state(model, slots, init, start, tol)
+    st = start_state(model, slots, init, start, tol, lossless)
     gen_lims = bool(enforce_q_lims) and len(model.topology.pv_bus) > 0
     loop = ActiveSetLoop(max_passes=2 * len(model.units.bus) + 10, tol=tol, gen_lims=gen_lims)
     pr = Progress()

@@ -39,7 +39,7 @@ def mismatch(
 
 
 def initial_state(
-    model: IslandModel, init: str, start: dict | None = None
+    model: IslandModel, init: str, start: dict | None = None, lossless: tuple | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(vm, va [rad], f_island [Hz], p_fix [pu]) to start from.
 
@@ -50,10 +50,14 @@ def initial_state(
     power flow without load). ``"auto"``: 1 pu, angles of a DC power flow, f from the
     lossless power balance of the droop laws (:meth:`IslandModel.balance_frequency`).
     ``"results"``: ``start`` (the previous solution) where available, else ``"auto"``.
+    ``lossless``: ``model.balance_frequency(model.lossless_demand(), return_p_fix=True)``
+    where already known.
     """
     nb = model.n_bus
     vm = np.ones(nb)
-    f_lossless, _, p_fix = model.balance_frequency(model.lossless_demand(), return_p_fix=True)
+    if lossless is None:
+        lossless = model.balance_frequency(model.lossless_demand(), return_p_fix=True)
+    f_lossless, _, p_fix = lossless
     full = (
         init == "results"
         and start is not None

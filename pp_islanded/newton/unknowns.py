@@ -57,6 +57,12 @@ class NewtonState:
         return self.vm * np.exp(1j * self.va)
 
 
+#: Jacobian sparsity patterns kept between solves, keyed by the sizes and the (row, column)
+#: of every entry (one per net and active set / held slots seen; cleared when full).
+_MAX_PATTERNS = 64
+_PATTERNS: dict = {}
+
+
 class Unknowns:
     """The slot map of one solve of ``base`` (the model without secondary signals)."""
 
@@ -199,10 +205,30 @@ class Unknowns:
         r = np.concatenate([r_va, r_vm, r_f])
         c = np.concatenate([c_va, c_vm, c_f + self.npvpq + nb])
         d = np.concatenate([d_va, d_vm, d_f])
-        return csc_matrix(
-            (np.concatenate([d.real, d.imag]), (np.concatenate([r, r + nb]), np.tile(c, 2))),
-            shape=(2 * nb, self.npvpq + nb + self.ni),
+        inverse, indices, indptr = self._pattern(r, c)
+        data = np.bincount(
+            inverse, weights=np.concatenate([d.real, d.imag]), minlength=len(indices)
         )
+        return csc_matrix((data, indices, indptr), shape=(2 * nb, self.npvpq + nb + self.ni))
+
+    def _pattern(self, r: np.ndarray, c: np.ndarray) -> tuple:
+        """The csc structure of the stacked Jacobian with complex entries at (r, c) and the
+        position of each real / imaginary part in its data (duplicates summed), built once
+        per pattern (the active set and held slots decide it) and kept (:data:`_PATTERNS`)."""
+        key = (self.nb, self.npvpq, self.ni, r.tobytes(), c.tobytes())
+        found = _PATTERNS.get(key)
+        if found is not None:
+            return found
+        n_rows = 2 * self.nb
+        lin = np.tile(c, 2) * n_rows + np.concatenate([r, r + self.nb])
+        keys, inverse = np.unique(lin, return_inverse=True)
+        n_cols = self.npvpq + self.nb + self.ni
+        indptr = np.searchsorted(keys // n_rows, np.arange(n_cols + 1)).astype(np.int32)
+        found = (inverse, (keys % n_rows).astype(np.int32), indptr)
+        if len(_PATTERNS) >= _MAX_PATTERNS:
+            _PATTERNS.clear()
+        _PATTERNS[key] = found
+        return found
 
     def _f_slot_units(self, st: NewtonState) -> tuple[np.ndarray, np.ndarray | float]:
         """Units whose P (isochronous) or shift (secondary participants) fills an f slot,
