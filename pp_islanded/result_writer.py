@@ -413,7 +413,42 @@ class FastWriter:
                     block[:, j] = a
                 net[name] = pd.DataFrame(block, index=index, columns=columns, copy=False)
             else:
-                net[name] = pd.DataFrame(dict(cols), index=index, copy=False)
+                old = net.get(name)
+                new = None
+                if isinstance(old, pd.DataFrame) and old.columns.equals(columns):
+                    new = _refill(old, cols) if old.index.equals(index) else None
+                net[name] = new if new is not None else _frame(arrays, columns, index)
+
+
+def _refill(old: pd.DataFrame, cols: dict) -> pd.DataFrame | None:
+    """A copy of ``old`` (fresh arrays, its blocks' layout) holding ``cols`` (None where a
+    block is not a numpy array of the column's dtype)."""
+    try:
+        new = old.copy()
+        names = new.columns
+        for blk in new._mgr.blocks:
+            values = blk.values
+            if not isinstance(values, np.ndarray) or values.ndim != 2:
+                return None
+            for row, loc in enumerate(np.arange(len(names))[blk.mgr_locs.indexer]):
+                src = cols[names[loc]]
+                if src.dtype != values.dtype:
+                    return None
+                values[row] = src
+        return new
+    except (AttributeError, TypeError, KeyError, ValueError):  # pragma: no cover
+        return None
+
+
+def _frame(arrays: list, columns: pd.Index, index: pd.Index) -> pd.DataFrame:
+    """A DataFrame of mixed-dtype columns (pandas' own ``from_records`` builder, a third of
+    the cost of the dict constructor; the dict constructor where it is missing)."""
+    try:
+        return pd.DataFrame._from_arrays(
+            arrays, columns=columns, index=index, verify_integrity=False
+        )
+    except (AttributeError, TypeError):  # pragma: no cover - another pandas
+        return pd.DataFrame(dict(zip(columns, arrays, strict=True)), index=index)
 
 
 def solved_load_draws(model, solved, res_load: dict | None) -> None:

@@ -128,9 +128,10 @@ def only_injections_changed(old: Fingerprint, new: Fingerprint) -> bool:
 
 class _TableSnap(NamedTuple):
     df: pd.DataFrame
-    columns: tuple
-    index: np.ndarray
-    blocks: tuple  # (column positions, copy of the block's values) per pandas block
+    columns: pd.Index
+    index: pd.Index
+    block_tuple: tuple | None  # pandas' tuple of blocks at the snapshot (identity check)
+    blocks: tuple  # (column positions, copy of the 2-D values, their content) per block
 
 
 def _blocks(df: pd.DataFrame) -> tuple | None:
@@ -151,6 +152,19 @@ def _blocks(df: pd.DataFrame) -> tuple | None:
         return None
 
 
+def _block_tuple(df: pd.DataFrame) -> tuple | None:
+    try:
+        return df._mgr.blocks
+    except AttributeError:
+        return None
+
+
+def _content(values: np.ndarray):
+    """What two equal blocks share: their bytes (numbers; NaNs with the same bits, so a
+    difference is never missed) or the list of their objects."""
+    return values.tobytes() if values.dtype.kind in "biufcmM" else values.tolist()
+
+
 def _equal(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Per row of two equal-shape 2-D blocks: all values equal (NaN equals NaN; object
     values by identity or ==)."""
@@ -164,7 +178,8 @@ def _equal(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 class Snapshot:
     """Copies of a net's input tables, to find which columns changed since (the recycle
     path's change detection: the same split as :func:`fingerprint`, cheaper than hashing
-    every column per call: one comparison per pandas block where nothing changed).
+    every column per call: one comparison of bytes per pandas block where nothing changed,
+    the pandas block layout checked by identity).
 
     Args:
         net: the net (its tables are copied; result tables, private keys and the
@@ -197,8 +212,9 @@ class Snapshot:
                 (np.array([i]), np.asarray(df.iloc[:, i].to_numpy())[None, :])
                 for i in range(len(df.columns))
             )
-        blocks = tuple((pos, values.copy()) for pos, values in blocks)
-        return _TableSnap(df, tuple(df.columns), df.index.to_numpy().copy(), blocks)
+        copies = tuple((pos, values.copy()) for pos, values in blocks)
+        blocks = tuple((pos, values, _content(values)) for pos, values in copies)
+        return _TableSnap(df, df.columns, df.index, _block_tuple(df), blocks)
 
     def changed(self, net: pandapowerNet) -> set | None:
         """The (table, column) pairs whose values changed since the snapshot (empty: none),
@@ -208,34 +224,51 @@ class Snapshot:
         out: set = set()
         for key, snap in self.tables.items():
             df = net[key]
-            if tuple(df.columns) != snap.columns or not np.array_equal(
-                df.index.to_numpy(), snap.index
-            ):
+            if not (df.columns is snap.columns or df.columns.equals(snap.columns)):
                 return None
-            blocks = _blocks(df)
-            if blocks is None or len(blocks) != len(snap.blocks):
-                blocks = None
+            if not (df.index is snap.index or df.index.equals(snap.index)):
+                return None
+            tup = _block_tuple(df)
+            if tup is not None and tup is snap.block_tuple:  # the same pandas blocks
+                blocks = [blk.values for blk in tup]
+                blocks = [
+                    v if isinstance(v, np.ndarray) else np.asarray(v, dtype=object).reshape(1, -1)
+                    for v in blocks
+                ]
             else:
-                for (pos, values), (pos0, values0) in zip(blocks, snap.blocks, strict=True):
-                    if values.dtype != values0.dtype or not np.array_equal(pos, pos0):
-                        blocks = None
-                        break
-            if blocks is None:  # another block layout: column by column
-                if not self._by_column(df, snap, key, out):
-                    return None
-                continue
-            for (pos, values), (_, values0) in zip(blocks, snap.blocks, strict=True):
-                if values.dtype.kind != "O" and np.array_equal(values, values0, equal_nan=True):
+                blocks = self._layout(df, snap)
+                if blocks is None:  # another block layout: column by column
+                    if not self._by_column(df, snap, key, out):
+                        return None
+                    continue
+            for values, (pos, values0, content0) in zip(blocks, snap.blocks, strict=True):
+                if _content(values) == content0:
                     continue
                 same = _equal(values, values0)
                 out.update((key, snap.columns[p]) for p in pos[~same])
         return out
 
     @staticmethod
+    def _layout(df, snap: _TableSnap) -> list | None:
+        """The blocks' values where pandas' layout (positions, dtypes) is the snapshot's."""
+        blocks = _blocks(df)
+        if blocks is None or len(blocks) != len(snap.blocks):
+            return None
+        for (pos, values), (pos0, values0, _) in zip(blocks, snap.blocks, strict=True):
+            if values.dtype != values0.dtype or not np.array_equal(pos, pos0):
+                return None
+        return [values for _, values in blocks]
+
+    @staticmethod
     def _by_column(df, snap: _TableSnap, key: str, out: set) -> bool:
-        for pos, values0 in snap.blocks:
+        blocks = _blocks(df)
+        if blocks is None:
+            column = {i: np.asarray(df.iloc[:, i].to_numpy()) for i in range(len(df.columns))}
+        else:
+            column = {int(p): values[row] for pos, values in blocks for row, p in enumerate(pos)}
+        for pos, values0, _ in snap.blocks:
             for row, p in enumerate(pos):
-                have = df.iloc[:, p].to_numpy()
+                have = column[int(p)]
                 want = values0[row]
                 if have.dtype != want.dtype and not (
                     want.dtype.kind == "O" and have.dtype.kind not in "biuf"
