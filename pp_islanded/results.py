@@ -168,7 +168,9 @@ def solved_ppc(net: pandapowerNet, model: IslandModel, sol: Solution) -> Solved:
     ppci["success"] = True
     ppci["iterations"] = sol.iterations
     ppci["et"] = sol.elapsed_s
-    Ybus = model.ybus(f)
+    Ybus = sol.extra.get("ybus")  # Newton's Y_bus at the solution's f, where it kept it
+    if Ybus is None or Ybus.shape != (model.n_bus, model.n_bus):
+        Ybus = model.ybus(f)
     ppci["internal"]["Ybus"] = Ybus
     nd = len(model.units.bus)
     p_state = sol.p_state if sol.p_state is not None else np.zeros(nd, dtype=np.int8)

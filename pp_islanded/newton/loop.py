@@ -25,6 +25,7 @@ class Progress:
     worst: int = 0
     p_d: np.ndarray | None = None
     q_d: np.ndarray | None = None
+    ybus: object = None  # Y_bus at the last converged iterate's frequencies
 
 
 def _record(st: NewtonState, pr: Progress, F: np.ndarray, inj, it_pass: int) -> None:
@@ -81,6 +82,7 @@ def newton_pass(
         if not np.isfinite(pr.mis):
             return False, "the iteration diverged (non-finite mismatch)"
         if pr.mis < tolerance_mva:
+            pr.ybus = Ybus
             return True, ""
         if it_pass >= max_iteration:
             return False, f"no convergence after {max_iteration} iterations"

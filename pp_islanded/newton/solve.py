@@ -192,6 +192,7 @@ def solve_newton(
             "limit_passes": pr.passes,
             "pv_state": st.pv_state,
             "p_slack": st.p_slack,
+            "ybus": pr.ybus if converged else None,  # Y_bus(f) of the solution
         },
     )
 
@@ -210,10 +211,12 @@ def fast_history_frame(rows: list[dict]) -> pd.DataFrame:
     if not kinds <= {int, float}:
         return history_frame(rows)
     is_int = [all(type(row[j]) is int for row in values) for j in range(len(keys))]
-    block = np.array(values, dtype=np.float64)
-    index = pd.Index(block[:, 0].astype(np.int64), name="iteration")
-    columns = {
-        keys[j]: block[:, j].astype(np.int64) if is_int[j] else block[:, j]
-        for j in range(1, len(keys))
-    }
-    return pd.DataFrame(columns, index=index, copy=False)
+    block = np.array(values, dtype=np.float64).T
+    index = pd.Index(block[0].astype(np.int64), name="iteration")
+    arrays = [block[j].astype(np.int64) if is_int[j] else block[j] for j in range(1, len(keys))]
+    try:  # pandas' own from_records builder (a third of the dict constructor's cost)
+        return pd.DataFrame._from_arrays(
+            arrays, columns=pd.Index(keys[1:]), index=index, verify_integrity=False
+        )
+    except (AttributeError, TypeError):  # pragma: no cover - another pandas
+        return pd.DataFrame(dict(zip(keys[1:], arrays, strict=True)), index=index)
