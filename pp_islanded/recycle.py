@@ -64,13 +64,15 @@ class RecycleCache:
     """The cached :class:`Entry` of a net and counters (``builds``: cold model builds,
     ``hits``: calls that reused the model; ``last_hit``: the last call reused it,
     ``last_fast_write``: ... and wrote its results with the recycle path's writer,
-    :mod:`pp_islanded.result_writer`). Copies and pickles of it are empty."""
+    :mod:`pp_islanded.result_writer`; ``fast_writes``: how many calls did). Copies and
+    pickles of it are empty."""
 
     entry: Entry | None = None
     builds: int = 0
     hits: int = 0
     last_hit: bool = False
     last_fast_write: bool = False
+    fast_writes: int = 0
     extra: dict = field(default_factory=dict)
 
     def __deepcopy__(self, memo) -> RecycleCache:

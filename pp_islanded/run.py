@@ -370,6 +370,7 @@ def _write(net: pandapowerNet, cache, model: IslandModel, sol) -> None:
     if cache.last_hit and entry is not None and entry.writer is not None:
         write_fast(net, entry.writer, solved_ppc(net, model, sol), sol)
         cache.last_fast_write = True
+        cache.fast_writes += 1
         return
     solved = write_results(net, model, sol)
     if entry is not None and entry.writer is None and entry.model is model:
