@@ -131,10 +131,11 @@ def _pq_mw(net, is_elements: dict, lookup: np.ndarray, n: int) -> np.ndarray:
         if not isinstance(df, pd.DataFrame) or not len(df):
             continue
         active = np.asarray(is_elements[table], dtype=float)
-        scale = df.scaling.to_numpy(np.float64) * active
+        scale = df["scaling"].to_numpy(np.float64) * active
         sign = -1.0 if table == "sgen" else 1.0
-        val = sign * scale * (df.p_mw.to_numpy(np.float64) + 1j * df.q_mvar.to_numpy(np.float64))
-        bus = lookup[df.bus.to_numpy(np.int64)]
+        p, q = df["p_mw"].to_numpy(np.float64), df["q_mvar"].to_numpy(np.float64)
+        val = sign * scale * (p + 1j * q)
+        bus = lookup[df["bus"].to_numpy(np.int64)]
         ok = active > 0
         s += np.bincount(bus[ok], weights=val.real[ok], minlength=n)[:n]
         s += 1j * np.bincount(bus[ok], weights=val.imag[ok], minlength=n)[:n]

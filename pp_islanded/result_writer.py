@@ -108,6 +108,10 @@ class FastWriter:
                 idx = net[element].index.to_numpy(np.int64)[on]
                 self.gen_ppc[element] = (on, np.asarray(lookups[element])[idx])
         self.bb_switches = net.get("_impedance_bb_switches")
+        from pp_islanded.results import droop_index_of
+
+        self.unit_pos = self.bus_pos.get_indexer(model.units.bus_pp)
+        self.droop_pos = droop_index_of(net).get_indexer(model.units.index)
         self.tables: dict[str, tuple[pd.Index, pd.Index]] = {}
 
     # ------------------------------------------------------------------ branches
@@ -366,7 +370,9 @@ class FastWriter:
         np.subtract.at(p_bus, solved.unit_pos, solved.p_mw)
         np.subtract.at(q_bus, solved.unit_pos, solved.q_mvar)
         out["res_bus"] = {"vm_pu": vm, "va_degree": va, "p_mw": p_bus, "q_mvar": q_bus}
-        out["res_droop"], out["res_island"] = droop_and_island_columns(net, solved, sol, out)
+        out["res_droop"], out["res_island"] = droop_and_island_columns(
+            net, solved, sol, out, self.droop_pos
+        )
         return out
 
     def _bus_sums(self, out: dict) -> tuple[np.ndarray, np.ndarray]:

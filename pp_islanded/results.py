@@ -149,9 +149,12 @@ class Solved:
     unit_pos: np.ndarray
 
 
-def solved_ppc(net: pandapowerNet, model: IslandModel, sol: Solution) -> Solved:
+def solved_ppc(
+    net: pandapowerNet, model: IslandModel, sol: Solution, unit_pos: np.ndarray | None = None
+) -> Solved:
     """The result ppc of ``sol`` and the droop units' injections (the model is never
-    written; pandapower's out-of-service buses get NaN voltages, as ``_extract_results``)."""
+    written; pandapower's out-of-service buses get NaN voltages, as ``_extract_results``;
+    ``unit_pos``: the units' bus positions in ``net.bus`` where known)."""
     base = model.base_mva
     if model.secondary.any:  # the units' set-points as shifted by the solved signals
         model = model.with_secondary_signal(sol.secondary_signal)
@@ -196,7 +199,11 @@ def solved_ppc(net: pandapowerNet, model: IslandModel, sol: Solution) -> Solved:
         p_int=p_d * base,
         q_int=q_d * base,
         p_grid=p_grid,
-        unit_pos=pd.Index(net.bus.index).get_indexer(model.units.bus_pp),
+        unit_pos=(
+            pd.Index(net.bus.index).get_indexer(model.units.bus_pp)
+            if unit_pos is None
+            else unit_pos
+        ),
     )
 
 
@@ -261,16 +268,21 @@ def droop_index_of(net: pandapowerNet) -> pd.Index:
 
 
 def droop_and_island_columns(
-    net: pandapowerNet, solved: Solved, sol: Solution, results: dict | None = None
+    net: pandapowerNet,
+    solved: Solved,
+    sol: Solution,
+    results: dict | None = None,
+    droop_pos: np.ndarray | None = None,
 ) -> tuple[dict, dict]:
     """The columns of ``res_droop`` (one row per ``net.droop`` row) and ``res_island``
-    (``results``: element results for the island totals, as :func:`island_totals`)."""
+    (``results``: element results for the island totals, as :func:`island_totals`;
+    ``droop_pos``: the units' rows in ``net.droop`` where known)."""
     model = solved.model
     V = solved.V
     base = model.base_mva
     nd = len(model.units.bus)
     droop_index = droop_index_of(net)
-    pos = droop_index.get_indexer(model.units.index)
+    pos = droop_index.get_indexer(model.units.index) if droop_pos is None else droop_pos
     n = len(droop_index)
     columns = {
         "p_mw": np.zeros(n),

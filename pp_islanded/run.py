@@ -368,7 +368,7 @@ def _write(net: pandapowerNet, cache, model: IslandModel, sol) -> None:
     cold (then a writer for the next recycled calls is set up where it reproduces them)."""
     entry = cache.entry
     if cache.last_hit and entry is not None and entry.writer is not None:
-        write_fast(net, entry.writer, solved_ppc(net, model, sol), sol)
+        write_fast(net, entry.writer, solved_ppc(net, model, sol, entry.writer.unit_pos), sol)
         cache.last_fast_write = True
         cache.fast_writes += 1
         return
