@@ -57,6 +57,12 @@ class NewtonState:
         return self.vm * np.exp(1j * self.va)
 
 
+try:  # pandapower's numba kernel of dS/dV (the values of dS_dVm, dS_dVa in Y_bus's structure)
+    from pandapower.pf.dSbus_dV_numba import dSbus_dV as _NUMBA_DSBUS
+    from pandapower.pf.dSbus_dV_numba import dSbus_dV_numba_sparse as _NUMBA_KERNEL
+except ImportError:  # pragma: no cover - numba missing
+    _NUMBA_DSBUS = _NUMBA_KERNEL = None
+
 #: Jacobian sparsity patterns kept between solves, keyed by the sizes and the (row, column)
 #: of every entry (one per net and active set / held slots seen; cleared when full).
 _MAX_PATTERNS = 64
@@ -89,6 +95,7 @@ class Unknowns:
         self.vfix_u = np.flatnonzero(units.vfix)
         self.sec = base.secondary.any
         self.rows = np.arange(self.nb)
+        self._y_coords: tuple | None = None
 
     # ------------------------------------------------------------------ held quantities
     def hold(self, st: NewtonState, p_now: np.ndarray, q_now: np.ndarray) -> None:
@@ -184,23 +191,21 @@ class Unknowns:
         model = st.model
         nb, rows = self.nb, self.rows
         _, _, dp_df, dq_dvm, dq_df, dq_dp = inj
-        dS_dVm, dS_dVa = dsbus_dv(Ybus, V)
+        (r_m, c_m, dm), (r_a, c_a, da) = self._ds_dv(Ybus, V, dsbus_dv)
         load_dvm, load_df = model.loads.derivatives(st.vm, st.f)
         diag_vm = load_dvm + 1j * (model.units.C @ dq_dvm)
         # |V| slots: dS/d|V| - the injections' diagonal; a held |V_b| gives its slot to
         # Q_b (dF_Q/dQ_b = -1): its column is -j on the diagonal
-        r_m, c_m = _coordinates(dS_dVm)
         keep = ~st.hold_bus[c_m]
         r_vm = np.concatenate([r_m[keep], rows])
         c_vm = np.concatenate([c_m[keep], rows]) + self.npvpq
-        d_vm = np.concatenate([dS_dVm.data[keep], np.where(st.hold_bus, -1j, -diag_vm)])
+        d_vm = np.concatenate([dm[keep], np.where(st.hold_bus, -1j, -diag_vm)])
         # angle slots (not the references'; a further slack's P takes its angle's slot)
-        r_a, c_a = _coordinates(dS_dVa)
         col = self.va_col[c_a]
         keep = col >= 0
         r_va = np.concatenate([r_a[keep], self.extra_bus])
         c_va = np.concatenate([col[keep], self.extra_col])
-        d_va = np.concatenate([dS_dVa.data[keep], -np.ones(len(self.extra_bus), dtype=complex)])
+        d_va = np.concatenate([da[keep], -np.ones(len(self.extra_bus), dtype=complex)])
         r_f, c_f, d_f = self._frequency_columns(st, V, dY, dp_df, dq_df, dq_dp, load_df)
         r = np.concatenate([r_va, r_vm, r_f])
         c = np.concatenate([c_va, c_vm, c_f + self.npvpq + nb])
@@ -210,6 +215,22 @@ class Unknowns:
             inverse, weights=np.concatenate([d.real, d.imag]), minlength=len(indices)
         )
         return csc_matrix((data, indices, indptr), shape=(2 * nb, self.npvpq + nb + self.ni))
+
+    def _ds_dv(self, Ybus: csr_matrix, V: np.ndarray, dsbus_dv: Callable) -> tuple:
+        """(rows, columns, values) of dS/d|V| and dS/dVa. pandapower's numba kernel where
+        ``dsbus_dv`` is its numba version (its values come in Y_bus's own structure, whose
+        coordinates are kept while Y_bus keeps its index arrays), else ``dsbus_dv``."""
+        if dsbus_dv is _NUMBA_DSBUS and _NUMBA_KERNEL is not None:
+            if self._y_coords is None or self._y_coords[0] is not Ybus.indptr:
+                rows, cols = _coordinates(Ybus)
+                self._y_coords = (Ybus.indptr, rows, cols)
+            _, rows, cols = self._y_coords
+            dm, da = _NUMBA_KERNEL(
+                Ybus.data, Ybus.indptr, Ybus.indices, V, V / np.abs(V), np.zeros(len(V), complex)
+            )
+            return (rows, cols, dm), (rows, cols, da)
+        dS_dVm, dS_dVa = dsbus_dv(Ybus, V)
+        return (*_coordinates(dS_dVm), dS_dVm.data), (*_coordinates(dS_dVa), dS_dVa.data)
 
     def _pattern(self, r: np.ndarray, c: np.ndarray) -> tuple:
         """The csc structure of the stacked Jacobian with complex entries at (r, c) and the
