@@ -307,7 +307,7 @@ def runpp_droop(
     cache.last_hit = cache.last_fast_write = False
     warm = options["algorithm"] == "newton" and not recycle_mod.wants_rebuild(recycle)
     # the recycle path writes every table anew: clearing them waits for a failure
-    deferred = warm and cache.entry is not None and cache.entry.writer is not None
+    deferred = warm and cache.entry is not None and bool(cache.entry.writer)
     if deferred:
         net["converged"] = False
         nan_unsolved_steps(net)
@@ -367,14 +367,20 @@ def _write(net: pandapowerNet, cache, model: IslandModel, sol) -> None:
     """The results of a converged solve: on the recycle path with the cached writer, else
     cold (then a writer for the next recycled calls is set up where it reproduces them)."""
     entry = cache.entry
-    if cache.last_hit and entry is not None and entry.writer is not None:
-        write_fast(net, entry.writer, solved_ppc(net, model, sol, entry.writer.unit_pos), sol)
-        cache.last_fast_write = True
-        cache.fast_writes += 1
-        return
+    if cache.last_hit and entry is not None and entry.writer:
+        try:
+            write_fast(net, entry.writer, solved_ppc(net, model, sol, entry.writer.unit_pos), sol)
+        except Exception:  # noqa: BLE001 - never half-written tables: the cold writer
+            logger.warning("recycle writer failed; writing cold", exc_info=True)
+            entry.writer = False
+            clear_results(net)
+        else:
+            cache.last_fast_write = True
+            cache.fast_writes += 1
+            return
     solved = write_results(net, model, sol)
     if entry is not None and entry.writer is None and entry.model is model:
-        entry.writer = setup_writer(net, solved, sol)
+        entry.writer = setup_writer(net, solved, sol) or False  # False: tried, none fits
 
 
 def _solve(model: IslandModel, options: dict, init: str, start: dict | None, net, tol=None):

@@ -171,8 +171,16 @@ def _equal(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     if a.dtype.kind == "f":
         return ((a == b) | (np.isnan(a) & np.isnan(b))).all(axis=1)
     if a.dtype.kind == "O":
-        return np.array([x.tolist() == y.tolist() for x, y in zip(a, b, strict=True)], dtype=bool)
+        return np.array([_same_list(x.tolist(), y.tolist()) for x, y in zip(a, b, strict=True)])
     return (a == b).all(axis=1)
+
+
+def _same_list(x, y) -> bool:
+    """``x == y`` of two lists (False where an element cannot say, e.g. an array)."""
+    try:
+        return bool(x == y)
+    except (ValueError, TypeError):
+        return False
 
 
 class Snapshot:
@@ -242,7 +250,10 @@ class Snapshot:
                         return None
                     continue
             for values, (pos, values0, content0) in zip(blocks, snap.blocks, strict=True):
-                if _content(values) == content0:
+                content = _content(values)
+                if isinstance(content, bytes) and content == content0:
+                    continue
+                if isinstance(content, list) and _same_list(content, content0):
                     continue
                 same = _equal(values, values0)
                 out.update((key, snap.columns[p]) for p in pos[~same])

@@ -166,10 +166,39 @@ def test_uncovered_element_keeps_cold_writer(meshed):
     """A ward has no recycle writer: the recycle path still solves, writing cold."""
     pp.create_ward(meshed, meshed.bus.index[1], ps_mw=0.01, qs_mvar=0.0, pz_mw=0.0, qz_mvar=0.0)
     ppi.runpp_droop(meshed)
-    assert cache_of(meshed).entry.writer is None
+    assert not cache_of(meshed).entry.writer
     meshed.load["p_mw"] *= 1.1
     ppi.runpp_droop(meshed)
     assert cache_of(meshed).last_hit and not cache_of(meshed).last_fast_write
+    assert_cold_tables(meshed)
+
+
+def test_writer_failure_falls_back_to_the_cold_writer(meshed, monkeypatch):
+    ppi.runpp_droop(meshed)
+    assert cache_of(meshed).entry.writer
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("broken writer")
+
+    monkeypatch.setattr("pp_islanded.result_writer.FastWriter.values", broken)
+    meshed.load["p_mw"] *= 1.1
+    ppi.runpp_droop(meshed)
+    cache = cache_of(meshed)
+    assert cache.last_hit and not cache.last_fast_write and cache.entry.writer is False
+    monkeypatch.undo()
+    assert_cold_tables(meshed)
+
+
+def test_object_columns_with_arrays_never_hide_a_change(meshed):
+    """A column of arrays (no == per element) counts as changed where it is touched."""
+    meshed.line["extra"] = [np.zeros(2) for _ in range(len(meshed.line))]
+    ppi.runpp_droop(meshed)
+    meshed.load["p_mw"] *= 1.1
+    ppi.runpp_droop(meshed)
+    assert cache_of(meshed).last_hit  # the same array objects: unchanged
+    meshed.line["extra"] = [np.ones(2) for _ in range(len(meshed.line))]
+    ppi.runpp_droop(meshed)
+    assert not cache_of(meshed).last_hit
     assert_cold_tables(meshed)
 
 
