@@ -235,3 +235,45 @@ def test_batch_fast_path_equals_runpp_droop(cigre):
             want = cold[spec.table][spec.column].reindex(solver.columns[spec.key])
             atol = 1e-7 if spec.column == "loading_percent" else 1e-9
             np.testing.assert_allclose(values, want.values, atol=atol, err_msg=spec.key)
+
+
+@pytest.mark.parametrize(
+    "change, hit",
+    [
+        ("replace_column", False),
+        ("loc_parameter", False),
+        ("object_column", False),
+        ("dtype", False),
+        ("new_row", False),
+        ("name_only", True),
+        ("replace_load_column", True),
+        ("droop_set_point_loc", True),
+    ],
+)
+def test_snapshot_change_detection(meshed, change, hit):
+    """Every way of changing a parameter rebuilds (whatever pandas' block layout does);
+    names and injections alone keep the recycle path."""
+    ppi.runpp_droop(meshed)
+    if change == "replace_column":
+        meshed.line["length_km"] = meshed.line.length_km.values * 2
+    elif change == "loc_parameter":
+        meshed.line.loc[meshed.line.index[2], "r_ohm_per_km"] *= 2
+    elif change == "object_column":
+        meshed.trafo["tap_side"] = "lv"
+        meshed.trafo["tap_pos"] = 1.0
+        meshed.trafo["tap_neutral"] = 0.0
+        meshed.trafo["tap_step_percent"] = 2.5
+    elif change == "dtype":
+        meshed.line["parallel"] = meshed.line.parallel.astype(float)
+    elif change == "new_row":
+        pp.create_load(meshed, meshed.bus.index[2], p_mw=0.01)
+    elif change == "name_only":
+        meshed.bus.loc[meshed.bus.index[0], "name"] = "renamed"
+        meshed.load["p_mw"] *= 1.05
+    elif change == "replace_load_column":
+        meshed.load["q_mvar"] = meshed.load.q_mvar.values * 0.9
+    else:
+        meshed.droop.loc[meshed.droop.index[2], "q_ref_mvar"] = 0.01
+    ppi.runpp_droop(meshed)
+    assert cache_of(meshed).last_hit == hit
+    assert_cold_equal(meshed)
