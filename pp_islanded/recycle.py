@@ -2,17 +2,19 @@
 
 ``runpp_droop`` keeps its last model of a net under the private key ``net["_ppi_recycle"]``
 (a :class:`RecycleCache`; pandapower's JSON skips ``_`` keys, a deepcopy or pickle of the
-net carries an empty cache). On the next call it compares the net's
-:func:`~pp_islanded.batch.fingerprint.fingerprint` and options with the cached ones: where
-only injections and set-points changed (load, sgen and storage p, q and scaling, the droop
-``p_ref_mw``, ``q_ref_mvar``, ``f_ref_hz``, ``vm_ref_pu``) it builds the new model from the
-cached one (:meth:`~pp_islanded.model.IslandModel.with_injections`: topology and network
-shared) and warm-starts Newton from the previous solution; any other change (topology,
-parameters, in_service, switches, gains, f_hz, gen/ext_grid set-points, options) rebuilds.
-The changed injections are validated (:func:`check_injections`) on every call. A failed
-solve drops the cache. ``recycle=False`` turns the reuse off; a pandapower-style dict is
-honoured: ``trafo`` or ``gen`` True (they changed) rebuilds, otherwise the fingerprint
-decides (it is never skipped: a stale model is never used).
+net carries an empty cache). On the next call it compares the net's tables with copies
+taken when the model was built (:class:`~pp_islanded.batch.fingerprint.Snapshot`: the
+bytes of each pandas block, the block layout by identity) and the options with the cached
+ones: where only injections and set-points changed (load, sgen and storage p, q and
+scaling, the droop ``p_ref_mw``, ``q_ref_mvar``, ``f_ref_hz``, ``vm_ref_pu``) it builds the
+new model from the cached one (:meth:`~pp_islanded.model.IslandModel.with_injections`:
+topology and network shared) and warm-starts Newton from the previous solution; any other
+change (topology, parameters, in_service, switches, gains, f_hz, gen/ext_grid set-points,
+new rows or dtypes, options) rebuilds. The changed columns alone are validated (same
+messages as the build). A failed solve drops the cache. ``recycle=False`` turns the reuse
+off; a pandapower-style dict is honoured: ``trafo`` or ``gen`` True (they changed)
+rebuilds, otherwise the comparison decides (it is never skipped: a stale model is never
+used). Results of a recycled solve are written by :mod:`pp_islanded.result_writer`.
 """
 
 from __future__ import annotations

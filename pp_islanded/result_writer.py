@@ -55,6 +55,11 @@ _BUS_SUMS = (
 _SQRT3 = np.sqrt(3)
 
 
+def _finite(x: np.ndarray) -> np.ndarray:
+    """``np.nan_to_num(x)`` (``x`` itself where it is all finite: the usual case)."""
+    return x if np.isfinite(x).all() else np.nan_to_num(x)
+
+
 def _nonempty(net, table: str) -> bool:
     df = net.get(table)
     return isinstance(df, pd.DataFrame) and len(df) > 0
@@ -108,6 +113,7 @@ class FastWriter:
                 idx = net[element].index.to_numpy(np.int64)[on]
                 self.gen_ppc[element] = (on, np.asarray(lookups[element])[idx])
         self.bb_switches = net.get("_impedance_bb_switches")
+        self._line_static: tuple | None = None
         from pp_islanded.results import droop_index_of
 
         self.unit_pos = self.bus_pos.get_indexer(model.units.bus_pp)
@@ -136,11 +142,15 @@ class FastWriter:
         e = self._two_ends(ppc, f, t)
         with np.errstate(invalid="ignore"):
             i_ka = np.max(i_ft[f:t], axis=1)
-        line = net.line
-        i_max = line.max_i_ka.to_numpy(float) * line.df.to_numpy(float)
-        i_max = i_max * line.parallel.to_numpy(float)
-        fb = ppc["branch"][f:t, F_BUS].real.astype(np.int64)
-        tb = ppc["branch"][f:t, T_BUS].real.astype(np.int64)
+        if self._line_static is None:  # parameters and buses: fixed while recycling
+            line = net.line
+            i_max = line.max_i_ka.to_numpy(float) * line.df.to_numpy(float)
+            self._line_static = (
+                i_max * line.parallel.to_numpy(float),
+                ppc["branch"][f:t, F_BUS].real.astype(np.int64),
+                ppc["branch"][f:t, T_BUS].real.astype(np.int64),
+            )
+        i_max, fb, tb = self._line_static
         vmf, vaf = self._bus_v(ppc, fb)
         vmt, vat = self._bus_v(ppc, tb)
         loading = np.full_like(i_ka, np.inf, dtype=np.float64)
@@ -367,8 +377,9 @@ class FastWriter:
             self._shunt(net, model, ppc, solved.f, out)
         solved_load_draws(model, solved, out.get("res_load"))
         p_bus, q_bus = self._bus_sums(out)
-        np.subtract.at(p_bus, solved.unit_pos, solved.p_mw)
-        np.subtract.at(q_bus, solved.unit_pos, solved.q_mvar)
+        n = len(p_bus)
+        p_bus -= np.bincount(solved.unit_pos, weights=solved.p_mw, minlength=n)
+        q_bus -= np.bincount(solved.unit_pos, weights=solved.q_mvar, minlength=n)
         out["res_bus"] = {"vm_pu": vm, "va_degree": va, "p_mw": p_bus, "q_mvar": q_bus}
         out["res_droop"], out["res_island"] = droop_and_island_columns(
             net, solved, sol, out, self.droop_pos
@@ -383,8 +394,8 @@ class FastWriter:
             if pos is None:
                 continue
             res = out[f"res_{element}"]
-            np.add.at(p, pos, sign * np.nan_to_num(res["p_mw"]))
-            np.add.at(q, pos, sign * np.nan_to_num(res["q_mvar"]))
+            p += np.bincount(pos, weights=sign * _finite(res["p_mw"]), minlength=n)
+            q += np.bincount(pos, weights=sign * _finite(res["q_mvar"]), minlength=n)
         return p, q
 
     # ------------------------------------------------------------------ tables

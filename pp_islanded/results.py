@@ -5,6 +5,8 @@ Goes through pandapower's own result extraction (``_extract_results``) so that `
 flows come from the frequency-scaled admittances. Then adds what pandapower does not know:
 the droop units' injections in ``res_bus`` (like an sgen's), the frequency law of shunts in
 ``res_shunt``, and the tables ``res_droop``, ``res_island`` and ``res_droop_history``.
+A recycled solve writes the same tables vectorised (:mod:`pp_islanded.result_writer`,
+from :func:`solved_ppc` and :func:`droop_and_island_columns`).
 """
 
 from __future__ import annotations
