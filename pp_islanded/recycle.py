@@ -2,17 +2,19 @@
 
 ``runpp_droop`` keeps its last model of a net under the private key ``net["_ppi_recycle"]``
 (a :class:`RecycleCache`; pandapower's JSON skips ``_`` keys, a deepcopy or pickle of the
-net carries an empty cache). On the next call it compares the net's
-:func:`~pp_islanded.batch.fingerprint.fingerprint` and options with the cached ones: where
-only injections and set-points changed (load, sgen and storage p, q and scaling, the droop
-``p_ref_mw``, ``q_ref_mvar``, ``f_ref_hz``, ``vm_ref_pu``) it builds the new model from the
-cached one (:meth:`~pp_islanded.model.IslandModel.with_injections`: topology and network
-shared) and warm-starts Newton from the previous solution; any other change (topology,
-parameters, in_service, switches, gains, f_hz, gen/ext_grid set-points, options) rebuilds.
-The changed injections are validated (:func:`check_injections`) on every call. A failed
-solve drops the cache. ``recycle=False`` turns the reuse off; a pandapower-style dict is
-honoured: ``trafo`` or ``gen`` True (they changed) rebuilds, otherwise the fingerprint
-decides (it is never skipped: a stale model is never used).
+net carries an empty cache). On the next call it compares the net's tables with copies
+taken when the model was built (:class:`~pp_islanded.batch.fingerprint.Snapshot`: the
+bytes of each pandas block, the block layout by identity) and the options with the cached
+ones: where only injections and set-points changed (load, sgen and storage p, q and
+scaling, the droop ``p_ref_mw``, ``q_ref_mvar``, ``f_ref_hz``, ``vm_ref_pu``) it builds the
+new model from the cached one (:meth:`~pp_islanded.model.IslandModel.with_injections`:
+topology and network shared) and warm-starts Newton from the previous solution; any other
+change (topology, parameters, in_service, switches, gains, f_hz, gen/ext_grid set-points,
+new rows or dtypes, options) rebuilds. The changed columns alone are validated (same
+messages as the build). A failed solve drops the cache. ``recycle=False`` turns the reuse
+off; a pandapower-style dict is honoured: ``trafo`` or ``gen`` True (they changed)
+rebuilds, otherwise the comparison decides (it is never skipped: a stale model is never
+used). Results of a recycled solve are written by :mod:`pp_islanded.result_writer`.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ import numpy as np
 import pandas as pd
 from pandapower.auxiliary import pandapowerNet
 
-from pp_islanded.batch.fingerprint import Fingerprint
+from pp_islanded.batch.fingerprint import _SKIP_COLUMNS, Fingerprint, Snapshot
 from pp_islanded.exceptions import input_error
 
 #: The private key of the cache on the net.
@@ -55,17 +57,26 @@ class Entry:
     private: dict
     start: dict | None = None
     floor: float = 0.0  # the mismatch [MVA] the cold solve reached, x10
+    writer: object = (
+        None  # result_writer.FastWriter of this topology (None: not tried, False: none)
+    )
+    snapshot: Snapshot | None = None  # the net's tables the model was last updated from
 
 
 @dataclass
 class RecycleCache:
     """The cached :class:`Entry` of a net and counters (``builds``: cold model builds,
-    ``hits``: calls that reused the model). Copies and pickles of it are empty."""
+    ``hits``: calls that reused the model; ``last_hit``: the last call reused it,
+    ``last_fast_write``: ... and wrote its results with the recycle path's writer,
+    :mod:`pp_islanded.result_writer`; ``fast_writes``: how many calls did). Copies and
+    pickles of it are empty."""
 
     entry: Entry | None = None
     builds: int = 0
     hits: int = 0
     last_hit: bool = False
+    last_fast_write: bool = False
+    fast_writes: int = 0
     extra: dict = field(default_factory=dict)
 
     def __deepcopy__(self, memo) -> RecycleCache:
@@ -124,10 +135,11 @@ def _pq_mw(net, is_elements: dict, lookup: np.ndarray, n: int) -> np.ndarray:
         if not isinstance(df, pd.DataFrame) or not len(df):
             continue
         active = np.asarray(is_elements[table], dtype=float)
-        scale = df.scaling.to_numpy(np.float64) * active
+        scale = df["scaling"].to_numpy(np.float64) * active
         sign = -1.0 if table == "sgen" else 1.0
-        val = sign * scale * (df.p_mw.to_numpy(np.float64) + 1j * df.q_mvar.to_numpy(np.float64))
-        bus = lookup[df.bus.to_numpy(np.int64)]
+        p, q = df["p_mw"].to_numpy(np.float64), df["q_mvar"].to_numpy(np.float64)
+        val = sign * scale * (p + 1j * q)
+        bus = lookup[df["bus"].to_numpy(np.int64)]
         ok = active > 0
         s += np.bincount(bus[ok], weights=val.real[ok], minlength=n)[:n]
         s += 1j * np.bincount(bus[ok], weights=val.imag[ok], minlength=n)[:n]
@@ -155,8 +167,17 @@ def check_injections(net: pandapowerNet) -> None:
                 )
 
 
-def store(cache: RecycleCache, key: tuple, fp: Fingerprint, net, model, z_model: str) -> None:
-    """Keep a cold-built ``model`` of ``net`` (fingerprint ``fp``, options ``key``)."""
+def store(
+    cache: RecycleCache,
+    key: tuple,
+    fp: Fingerprint,
+    net,
+    model,
+    z_model: str,
+    snapshot: Snapshot | None = None,
+) -> None:
+    """Keep a cold-built ``model`` of ``net`` (fingerprint ``fp``, options ``key``;
+    ``snapshot``: the net's tables as they were built from, for :func:`reuse`)."""
     lookup = np.asarray(net["_pd2ppc_lookups"]["bus"])
     cache.entry = Entry(
         key=key,
@@ -166,48 +187,119 @@ def store(cache: RecycleCache, key: tuple, fp: Fingerprint, net, model, z_model:
         fixed=_fixed_columns(net),
         pq={"s": _pq_mw(net, net["_is_elements"], lookup, model.ppc["bus"].shape[0])},
         private={k: net[k] for k in _PRIVATE if k in net},
+        snapshot=snapshot,
     )
     cache.builds += 1
 
 
-def reuse(cache: RecycleCache, key: tuple, fp: Fingerprint, net):
-    """The model of ``net`` from the cache where only injections changed, else None.
+#: Columns :func:`reuse` updates on the cached model: {table: columns}.
+UPDATABLE = {
+    **{t: ("p_mw", "q_mvar", "scaling") for t in PQ_TABLES},
+    "droop": tuple(SET_POINTS.values()),
+}
+
+
+def _changes(entry: Entry, net) -> set | None:
+    """The (table, column) pairs :func:`reuse` must update, or None: rebuild."""
+    if entry.snapshot is None:
+        return None
+    changed = entry.snapshot.changed(net)
+    if changed is None:
+        return None
+    changed = {(t, c) for t, c in changed if c not in _SKIP_COLUMNS}
+    if any(c not in UPDATABLE.get(t, ()) for t, c in changed):
+        return None  # topology, parameters, gen / ext_grid set-points: rebuild
+    return changed
+
+
+def _check_pq(net, changed: set) -> None:
+    """:func:`check_injections` of the changed columns (the full check, with its message,
+    where one is not a finite float64 column)."""
+    for table, column in changed:
+        if table not in PQ_TABLES:
+            continue
+        df = net[table]
+        values = df[column].to_numpy()
+        if (
+            values.dtype != np.float64
+            or not np.isfinite(values[df.in_service.to_numpy().astype(bool)]).all()
+        ):
+            check_injections(net)
+            return
+
+
+def _set_points(net, model, entry: Entry) -> dict:
+    """The units' set-points [pu, Hz] from ``net.droop``, checked as the build checks them
+    (finite numbers, plausible f_ref_hz / vm_ref_pu bands; same messages)."""
+    from pp_islanded.validate.droop import (
+        F_REF_BAND,
+        VM_REF_BAND,
+        check_set_point_bands,
+        numeric_droop_columns,
+    )
+
+    if not len(model.units.index):
+        return {}
+    droop = net.droop
+    pos = droop.index.get_indexer(model.units.index)
+    values = {c: droop[c].to_numpy() for c in SET_POINTS.values()}
+    ok = all(v.dtype == np.float64 for v in values.values())
+    if ok:
+        values = {c: v[pos] for c, v in values.items()}
+        f, vm, f_nom = values["f_ref_hz"], values["vm_ref_pu"], float(net.f_hz)
+        ok = (
+            all(np.isfinite(v).all() for v in values.values())
+            and ((f >= F_REF_BAND[0] * f_nom) & (f <= F_REF_BAND[1] * f_nom)).all()
+            and ((vm >= VM_REF_BAND[0]) & (vm <= VM_REF_BAND[1])).all()
+        )
+    if not ok:  # the build's checks: they raise with the table, row and column
+        rows = droop.loc[model.units.index]
+        numeric = numeric_droop_columns(rows)
+        check_set_point_bands(rows, numeric, net.f_hz)
+        values = {c: numeric[c] for c in SET_POINTS.values()}
+    base = model.base_mva
+    return {
+        "p_ref": values["p_ref_mw"] / base,
+        "q_ref": values["q_ref_mvar"] / base,
+        "f_ref": values["f_ref_hz"],
+        "vm_ref": values["vm_ref_pu"],
+    }
+
+
+def reuse(cache: RecycleCache, key: tuple, net) -> tuple[object | None, bool]:
+    """The model of ``net`` from the cache where only injections changed, else None; and
+    whether nothing changed at all since the cached model's solve.
 
     Raises:
         DroopInputError: a changed injection or set-point is invalid.
     """
     entry = cache.entry
-    if entry is None or entry.key != key or entry.fp.topology != fp.topology:
-        return None
-    fixed = _fixed_columns(net)
-    if fixed.keys() != entry.fixed.keys() or not all(
-        np.array_equal(fixed[k], entry.fixed[k]) for k in fixed
-    ):
-        return None
+    if entry is None or entry.key != key:
+        return None, False
+    changed = _changes(entry, net)
+    if changed is None:
+        return None, False
     for k, v in entry.private.items():
         net[k] = v
-    if fp.injections == entry.fp.injections:
-        return entry.model
-    from pp_islanded.validate.droop import check_set_point_bands, numeric_droop_columns
-
-    check_injections(net)
+    stale = entry.fp.injections == ""  # the batch fast path moved the model on
+    if not changed and not stale:
+        return entry.model, True
+    if stale:
+        changed = {(t, c) for t, cols in UPDATABLE.items() if t in net for c in cols}
+    _check_pq(net, changed)
     model = entry.model
-    base = model.base_mva
-    set_points = {}
-    if len(model.units.index):
-        rows = net.droop.loc[model.units.index]
-        numeric = numeric_droop_columns(rows)
-        check_set_point_bands(rows, numeric, net.f_hz)
-        set_points = {
-            "p_ref": numeric["p_ref_mw"] / base,
-            "q_ref": numeric["q_ref_mvar"] / base,
-            "f_ref": numeric["f_ref_hz"],
-            "vm_ref": numeric["vm_ref_pu"],
-        }
-    lookup = np.asarray(net["_pd2ppc_lookups"]["bus"])
-    s_new = _pq_mw(net, net["_is_elements"], lookup, model.ppc["bus"].shape[0])
+    tables = {t for t, _ in changed}
+    set_points = _set_points(net, model, entry) if "droop" in tables else {}
+    delta = None
+    if tables & set(PQ_TABLES):
+        lookup = np.asarray(net["_pd2ppc_lookups"]["bus"])
+        s_new = _pq_mw(net, net["_is_elements"], lookup, model.ppc["bus"].shape[0])
+        delta = s_new - entry.pq["s"]
+        entry.pq = {"s": s_new}
     new = model.with_injections(
-        s_new - entry.pq["s"], net=net, load_z_model=entry.z_model, **set_points
+        delta, net=net if delta is not None else None, load_z_model=entry.z_model, **set_points
     )
-    entry.model, entry.fp, entry.pq = new, fp, {"s": s_new}
-    return new
+    entry.model = new
+    entry.fp = Fingerprint(entry.fp.topology, "updated")
+    entry.snapshot.update(net, tables & set(net.keys()))
+    return new, False

@@ -13,15 +13,18 @@ import pandas as pd
 from pandapower.auxiliary import _init_runpp_options, pandapowerNet
 
 from pp_islanded import recycle as recycle_mod
-from pp_islanded.batch.fingerprint import fingerprint
+from pp_islanded.batch.fingerprint import Snapshot, fingerprint
 from pp_islanded.conversion import pd2ppc_islanded
 from pp_islanded.exceptions import IslandedNotConverged
 from pp_islanded.model import IslandModel, build_from_ppc
 from pp_islanded.newton import solve_newton
+from pp_islanded.output_writer import nan_unsolved_steps
 from pp_islanded.plausibility import warn_implausible
+from pp_islanded.result_writer import setup_writer, write_fast
 from pp_islanded.results import (
     clear_results,
     previous_state,
+    solved_ppc,
     start_from_previous,
     write_results,
 )
@@ -299,15 +302,24 @@ def runpp_droop(
         algorithm=algorithm, tolerance_mva=tolerance_mva, max_iteration=max_iteration, init=init
     )
     prev = previous_state(net) if init == "results" else None
-    clear_results(net)
     recycle = kwargs.pop("recycle", None)
     cache = recycle_mod.cache_of(net)
-    cache.last_hit = False
-    if options["algorithm"] == "newton" and not recycle_mod.wants_rebuild(recycle):
+    cache.last_hit = cache.last_fast_write = False
+    warm = options["algorithm"] == "newton" and not recycle_mod.wants_rebuild(recycle)
+    # the recycle path writes every table anew: clearing them waits for a failure
+    deferred = warm and cache.entry is not None and bool(cache.entry.writer)
+    if deferred:
+        net["converged"] = False
+        nan_unsolved_steps(net)
+    else:
+        clear_results(net)
+    if warm:
         try:
-            sol, model = _solve_recycled(net, cache, options, kwargs, prev)
+            sol, model = _solve_recycled(net, cache, options, kwargs, prev, deferred)
         except BaseException:  # e.g. an interrupt: nothing half-updated is kept
             cache.entry = None
+            if deferred:
+                clear_results(net)
             raise
     else:
         cache.entry = None
@@ -320,6 +332,8 @@ def runpp_droop(
             sol = solve_nested(net, model, options)
     if not sol.converged:
         cache.entry = None
+        if deferred:  # no result of the previous call is left
+            clear_results(net)
         net["res_droop_history"] = sol.history
         worst = int(model.ppci_to_pp_bus()[sol.worst_bus]) if model.n_bus else None
         where = (
@@ -343,10 +357,30 @@ def runpp_droop(
             f_hz=sol.f_island,
             hint=_hint(options["algorithm"]),
         )
-    write_results(net, model, sol)
+    _write(net, cache, model, sol)
     warn_implausible(net, options)
     if options["secondary"] is not None:
         _warn_not_restored(net)
+
+
+def _write(net: pandapowerNet, cache, model: IslandModel, sol) -> None:
+    """The results of a converged solve: on the recycle path with the cached writer, else
+    cold (then a writer for the next recycled calls is set up where it reproduces them)."""
+    entry = cache.entry
+    if cache.last_hit and entry is not None and entry.writer:
+        try:
+            write_fast(net, entry.writer, solved_ppc(net, model, sol, entry.writer.unit_pos), sol)
+        except Exception:  # noqa: BLE001 - never half-written tables: the cold writer
+            logger.warning("recycle writer failed; writing cold", exc_info=True)
+            entry.writer = False
+            clear_results(net)
+        else:
+            cache.last_fast_write = True
+            cache.fast_writes += 1
+            return
+    solved = write_results(net, model, sol)
+    if entry is not None and entry.writer is None and entry.model is model:
+        entry.writer = setup_writer(net, solved, sol) or False  # False: tried, none fits
 
 
 def _solve(model: IslandModel, options: dict, init: str, start: dict | None, net, tol=None):
@@ -362,25 +396,28 @@ def _solve(model: IslandModel, options: dict, init: str, start: dict | None, net
     )
 
 
-def _solve_recycled(net, cache, options: dict, kwargs: dict, prev: dict | None) -> tuple:
+def _solve_recycled(
+    net, cache, options: dict, kwargs: dict, prev: dict | None, deferred: bool = False
+) -> tuple:
     """Newton on the cached model where only injections changed (warm-started from the
     cached solution unless ``init="flat"``, iterated below the tolerance by
     :data:`WARM_TOLERANCE_FACTOR`, retried cold where that fails), else on a new model."""
     init = options["init"]
     key = recycle_mod.option_key(options, kwargs)
-    fp = fingerprint(net)
-    unchanged = cache.entry is not None and cache.entry.fp == fp
     try:
-        model = recycle_mod.reuse(cache, key, fp, net)
+        model, unchanged = recycle_mod.reuse(cache, key, net)
     except Exception:
         cache.entry = None
         raise
     if model is None:
         cache.entry = None
+        if deferred:  # a rebuild: the tables are cleared as on any cold call
+            clear_results(net)
+        fp, snapshot = fingerprint(net), Snapshot(net)
         model = build_model(net, **{**kwargs, **options})
         sol = _solve(model, options, init, start_from_previous(model, prev), net)
         if sol.converged:
-            recycle_mod.store(cache, key, fp, net, model, options["load_z_model"])
+            recycle_mod.store(cache, key, fp, net, model, options["load_z_model"], snapshot)
             cache.entry.floor = 10.0 * sol.max_mismatch_mva
             cache.entry.start = _state(sol)
         return sol, model
