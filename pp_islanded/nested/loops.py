@@ -22,6 +22,9 @@ from pp_islanded.solution import history_row
 STALL_FLOWS = 6
 STALL_FACTOR = 100.0
 
+#: A Q-loop step whose inner power flow fails is halved at most this many times.
+STEP_HALVINGS = 6
+
 
 def island_max(values: np.ndarray, island: np.ndarray, n: int) -> np.ndarray:
     """Largest of ``values`` per island (0 where an island has none)."""
@@ -51,12 +54,33 @@ def vfix_q(run: NestedRun, model: IslandModel, q_now: np.ndarray, q_sb: np.ndarr
     return out
 
 
-def power_flow(run: NestedRun, st: NestedState, loop: str) -> None:
+def _implicit_law(run: NestedRun, st: NestedState) -> tuple[np.ndarray, np.ndarray]:
+    """The units' (limited) Q-V laws at the last flow's |V| and their slopes -dQ/d|V| [pu]
+    (1/nq on the law, 0 at a Q limit and for nq = 0 units)."""
+    model = st.model
+    q_fix = vfix_q(run, model, st.q_d, st.q_sb)
+    lim = model.limit_droop(*model.droop_pq(np.abs(st.V), st.f, st.p_fix, q_fix))
+    slope = np.where(lim.q_state == 0, model.units.inv_nq, 0.0)
+    return lim.q, slope
+
+
+def power_flow(run: NestedRun, st: NestedState, loop: str, blend: float = 1.0) -> None:
     """One inner power flow at the state's f, P, Q and V_sb; records it in the history and
-    as the state's last flow (``V``, ``f_pf``, ``p_sb``, ``q_sb``)."""
+    as the state's last flow (``V``, ``f_pf``, ``p_sb``, ``q_sb``). With ``run.implicit``
+    (``k="auto"``) the units' Q-V laws enter the flow linearised at the last |V| (a move
+    ``blend`` of the way from the present Q), and ``q_d`` becomes the Q they inject."""
     model = st.model
     base, ni = model.base_mva, model.n_island
-    V, p_sb, q_sb = run.wn.run(st.f, st.p_d, st.q_d, st.vsb)
+    if run.implicit:  # the Q-V laws linearised inside the flow (WorkingNet.run)
+        q_law, slope = _implicit_law(run, st)
+        q_old = st.q_d
+        q_try = q_old + blend * (q_law - q_old)
+        V, p_sb, q_sb = run.wn.run(
+            st.f, st.p_d, q_try, st.vsb, slope=blend * slope, vm0=np.abs(st.V)[model.units.bus]
+        )
+        st.q_d = run.wn.q_eff.copy()
+    else:
+        V, p_sb, q_sb = run.wn.run(st.f, st.p_d, st.q_d, st.vsb)
     q_fix = vfix_q(run, model, st.q_d, q_sb)
     F = with_gens(model, mismatch(model, V, st.f, p_fix=st.p_fix, q_fix=q_fix)[0])
     mis = float(np.max(np.maximum(np.abs(F.real), np.abs(F.imag)))) * base
@@ -93,18 +117,38 @@ def _share_p(run: NestedRun, st: NestedState, open_p: np.ndarray) -> None:
         model = st.model = model.with_secondary_signal(st.s_sec)
     f_new, shortfall, p_fix_new = model.balance_frequency(demand, return_p_fix=True)
     f_new = np.where(st.restorable, model.secondary.f_target, f_new)
+    if run.implicit and not run.sec:
+        f_new = _secant_frequency(st, f_new, open_p & (model.units.island_iso < 0))
     st.f = np.where(open_p, f_new, st.f)
     st.p_fix = np.where(open_p[model.units.island], p_fix_new, st.p_fix)
     st.saturated |= open_p & (shortfall != 0)
     st.p_d = model.limit_droop(*model.droop_pq(np.abs(st.V), st.f, st.p_fix)).p
 
 
+def _secant_frequency(st: NestedState, f_new: np.ndarray, use: np.ndarray) -> np.ndarray:
+    """The P loop's update f <- f_new (the study's sharing) as a fixed point g(f) = f_new - f
+    = 0, solved by secant steps where two passes show a slope g' in [-20, -0.05] (the
+    study's step oscillates for g' < -1 and crawls for g' near 0); else f_new."""
+    g = f_new - st.f
+    f_prev, g_prev = st.p_prev
+    with np.errstate(divide="ignore", invalid="ignore"):
+        slope = (g - g_prev) / (st.f - f_prev)
+        f_sec = st.f - g / slope
+    ok = use & np.isfinite(f_sec) & (slope <= -0.05) & (slope >= -20.0)
+    st.p_prev = (st.f.copy(), g)
+    return np.where(ok, f_sec, f_new)
+
+
 def p_loop(run: NestedRun, st: NestedState) -> bool:
     """Power flows until every open island's |P_sb| < tol_p (False: the limit was hit)."""
     grid = st.model.topology.grid
     st.saturated = np.zeros(st.model.n_island, dtype=bool)  # units at P limits, P_sb left
+    st.p_prev = (np.full(st.model.n_island, np.nan), np.full(st.model.n_island, np.nan))
     for n_p in range(run.max_it + 1):
-        power_flow(run, st, "p")
+        if run.implicit:
+            implicit_flow(run, st, "p")
+        else:
+            power_flow(run, st, "p")
         open_p = (np.abs(st.p_sb) >= run.tol_p) & ~st.saturated & ~grid
         if not open_p.any():
             return True
@@ -151,6 +195,37 @@ def _observe_modes(st: NestedState, r: np.ndarray, r_old: np.ndarray) -> float |
     return float(min(max(k, 1.0), 1000.0))
 
 
+def _damped_step(run: NestedRun, st: NestedState, step: np.ndarray) -> bool:
+    """Q <- Q + ``step`` and a power flow; where that flow fails, the step is halved back
+    toward the last converged Q (at most STEP_HALVINGS times; then the flow's error is
+    raised). Returns whether the full step was taken."""
+    q_old = st.q_d.copy()
+    for n in range(STEP_HALVINGS + 1):
+        st.q_d = q_old + step
+        try:
+            power_flow(run, st, "q")
+            return n == 0
+        except LoadflowNotConverged:
+            st.q_d = q_old
+            if n == STEP_HALVINGS:
+                raise
+        step = 0.5 * step
+        st.halvings += 1
+
+
+def implicit_flow(run: NestedRun, st: NestedState, loop: str) -> None:
+    """A power flow with the Q-V laws inside (``run.implicit``); where it fails, the move
+    toward the laws is halved (at most STEP_HALVINGS times; then the error is raised)."""
+    for n in range(STEP_HALVINGS + 1):
+        try:
+            power_flow(run, st, loop, blend=0.5**n)
+            return
+        except LoadflowNotConverged:
+            if n == STEP_HALVINGS:
+                raise
+            st.halvings += 1
+
+
 def q_loop(run: NestedRun, st: NestedState) -> bool:
     """Damped Q-V updates until the voltages settle (False: the limit was hit)."""
     model = st.model
@@ -161,13 +236,16 @@ def q_loop(run: NestedRun, st: NestedState) -> bool:
     best, stalled = np.inf, 0
     for _ in range(run.max_q_it):
         r = (q_dg - st.q_d) * model.units.nq
-        if r_old is not None and np.max(np.abs(r_old)) > 10.0 * np.min(run.tol_v):
+        if not run.implicit and r_old is not None and np.max(np.abs(r_old)) > 10.0 * np.min(
+            run.tol_v
+        ):
             k_new = _observe_modes(st, r, r_old)  # (below: rounding noise, nothing to learn)
             if run.k_auto and k_new is not None:
-                st.k = k_new
-        r_old = r
-        st.q_d = st.q_d + (q_dg - st.q_d) / st.k
-        power_flow(run, st, "q")
+                st.k = max(k_new, st.k_min)
+        if run.implicit:
+            implicit_flow(run, st, "q")
+        else:  # (a halved step tells nothing about the modes of the loop at k)
+            r_old = r if _damped_step(run, st, (q_dg - st.q_d) / st.k) else None
         vm = np.abs(st.V)
         q_dg = _droop_q(run, st, vm)
         dv = island_max(np.abs(vm - vm_prev), model.topology.bus_island, ni)
@@ -234,7 +312,7 @@ def _q_loop_retrying(run: NestedRun, st: NestedState) -> str:
     """The Q loop; with ``k="auto"`` a diverging loop is undone and rerun with 4 k (at most
     3 times). Returns ``"ok"`` or the reason it failed."""
     keep = ("q_d", "V", "f_pf", "p_sb", "q_sb")
-    for _ in range(4 if run.k_auto else 1):
+    for _ in range(4 if run.k_auto and not run.implicit else 1):
         snap = {name: np.copy(getattr(st, name)) for name in keep}
         try:
             if q_loop(run, st):
@@ -242,7 +320,7 @@ def _q_loop_retrying(run: NestedRun, st: NestedState) -> str:
             reason = st.message
         except LoadflowNotConverged as err:
             reason = f"an inner pandapower power flow did not converge in the Q loop ({err})"
-        if not run.k_auto:
+        if not run.k_auto or run.implicit:
             return reason
         for name, value in snap.items():
             setattr(st, name, value)
@@ -250,6 +328,7 @@ def _q_loop_retrying(run: NestedRun, st: NestedState) -> str:
             st.k,
             min(4.0 * max(st.k, st.a_seen[1] if np.isfinite(st.a_seen[1]) else 1.0), 1000.0),
         )
+        st.k_min = st.k  # (the observed modes may not lower it again)
         st.tried.append(f"Q loop at k={k_old:.3g}: {reason}; rerun with k={st.k:.3g}")
     return reason
 

@@ -47,6 +47,7 @@ class NestedRun:
         tol_vm: ``tol_vm_pu`` [pu] (an accepted bracket is narrower).
         slope0: first estimate of dQ_sb/dV_sb per island [MVAr/pu], sum_d 1/nq_d.
         k_auto: whether the damping adapts (``k="auto"``).
+        implicit: the units' Q-V laws enter every inner flow linearised (``k="auto"``).
         q_accept: |Q_sb| [MVAr] accepted with a bracket narrower than tol_vm: tol_q plus
             what the inner flows' tolerance leaves on the slack (10 n_bus tolerance).
         slack_pp: the pandapower bus of each island's slack.
@@ -74,6 +75,7 @@ class NestedRun:
     slope0: np.ndarray
     k_auto: bool
     q_accept: float
+    implicit: bool = False
 
 
 @dataclass
@@ -114,6 +116,9 @@ class NestedState:
     accepted: np.ndarray
     k: float
     a_seen: tuple = (float("nan"), float("nan"))
+    k_min: float = 1.0
+    p_prev: tuple = (None, None)
+    halvings: int = 0
     saved: dict | None = None
     retreats: int = 0
     tried: list = field(default_factory=list)
@@ -244,6 +249,7 @@ def start(
         slope0=s_mvar_per_pu,
         k_auto=k_auto,
         q_accept=tol_q + 10.0 * model.n_bus * inner_tolerance(options, model.n_bus),
+        implicit=k_auto,
     )
     return run, _initial_state(model, options, run, lo, hi)
 

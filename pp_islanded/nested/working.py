@@ -170,6 +170,20 @@ class WorkingNet:
             q_mvar=np.zeros(nd),
             name=[f"droop {d}" for d in model.units.index],
         )
+        # implicit Q-V laws (k="auto"): per unit a shunt carrying the law's slope (below)
+        self.law_shunts = np.zeros(0, dtype=np.int64)
+        if options["k"] == "auto":
+            idx = pp.create_shunts(
+                work,
+                d_bus_pp,
+                q_mvar=np.zeros(nd),
+                p_mw=np.zeros(nd),
+                vn_kv=work.bus.vn_kv.loc[d_bus_pp].values,
+                name=[f"nested Q-V law of droop {d}" for d in model.units.index],
+            )
+            self.law_shunts = work.shunt.index.get_indexer(idx)
+        self.law_last: np.ndarray | None = None
+        self.q_eff = np.zeros(nd)  # [pu] the units' Q in the last flow (with the law shunts)
         # a temporary slack in every island without its own (a grid-connected island keeps
         # its ext_grids / slack gens)
         self.temp = np.flatnonzero(~model.topology.grid)
@@ -245,7 +259,8 @@ class WorkingNet:
         self.pf_kwargs["only_v_results"] = not len(self.gvfix_u) and not has_gens
         self.can_recycle = not (has_gens and options["enforce_q_lims"]) and not len(self.gvfix_u)
         self.y_valid = False  # the last flow succeeded and Y_bus has not changed since
-        self.res_stale = False  # res_bus older than the last (recycled) flow
+        self.res_stale = False  # res_bus older than the last converged (recycled) flow
+        self.good: np.ndarray | None = None  # ppc bus (VM, VA) of the last converged flow
         self.vm_sb_applied: np.ndarray | None = None
         self.n_pf = 0
         self.n_ok = 0  # converged inner flows
@@ -311,9 +326,25 @@ class WorkingNet:
 
     def _flow(self, gen_changed: bool) -> None:
         """One pandapower power flow: recycled (Y_bus kept, warm start from the last
-        solution) where allowed, else a full ``runpp`` from the last converged results."""
+        solution) where allowed, else a full ``runpp`` from the last converged results.
+
+        A failed flow leaves the start of the next one at the last converged solution (a
+        failed pandapower run overwrites the ppc voltages that recycle and res_bus read)."""
         work = self.work
         self.n_pf += 1
+        try:
+            self._flow_once(gen_changed)
+        except LoadflowNotConverged:
+            self.y_valid = False
+            self.res_stale = self.good is not None  # res_bus from the last good solution
+            raise
+        self.n_ok += 1
+        self.y_valid = True
+        ppc_bus = work["_ppc"]["bus"]
+        self.good = ppc_bus[:, [VM, VA]].real.copy()
+
+    def _flow_once(self, gen_changed: bool) -> None:
+        work = self.work
         if self.can_recycle and self.y_valid:
             self.n_recycled += 1
             self.y_valid = False
@@ -326,29 +357,27 @@ class WorkingNet:
                     f"iterations! (recycled)"
                 )
             self.res_stale = True
-        else:
-            if self.res_stale:
-                self._write_res_bus()
-            init = "results" if self.n_ok else self.first_init
-            self.y_valid = False
-            try:
-                pp.runpp(work, init=init, **self.pf_kwargs)
-            except LoadflowNotConverged:
-                if init == "flat":
-                    raise
-                self.n_pf += 1  # a second try from a flat start
-                pp.runpp(work, init="flat", **self.pf_kwargs)
-        self.n_ok += 1
-        self.y_valid = True
+            return
+        if self.res_stale:
+            self._write_res_bus()
+        init = "results" if self.n_ok else self.first_init
+        self.y_valid = False
+        try:
+            pp.runpp(work, init=init, **self.pf_kwargs)
+        except LoadflowNotConverged:
+            if init == "flat":
+                raise
+            self.n_pf += 1  # a second try from a flat start
+            pp.runpp(work, init="flat", **self.pf_kwargs)
 
     def _write_res_bus(self) -> None:
-        """res_bus vm/va of the copy from its last (recycled) solution, the next start."""
+        """res_bus vm/va of the copy from its last converged solution, the next start."""
         work = self.work
         lk = work["_pd2ppc_lookups"]["bus"][work.bus.index.values.astype(np.int64)]
-        ppc_bus = work["_ppc"]["bus"]
-        ok = (lk >= 0) & (lk < len(ppc_bus))
-        vm = np.where(ok, ppc_bus[np.clip(lk, 0, None), VM].real, np.nan)
-        va = np.where(ok, ppc_bus[np.clip(lk, 0, None), VA].real, np.nan)
+        good = self.good
+        ok = (lk >= 0) & (lk < len(good))
+        vm = np.where(ok, good[np.clip(lk, 0, len(good) - 1), 0], np.nan)
+        va = np.where(ok, good[np.clip(lk, 0, len(good) - 1), 1], np.nan)
         work.res_bus["vm_pu"] = np.where(np.isfinite(vm), vm, work.res_bus.vm_pu.values)
         work.res_bus["va_degree"] = np.where(np.isfinite(va), va, work.res_bus.va_degree.values)
         self.res_stale = False
@@ -360,11 +389,17 @@ class WorkingNet:
         q_pu: np.ndarray,
         vm_sb: np.ndarray,
         settle: bool = True,
+        slope: np.ndarray | None = None,
+        vm0: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One pandapower power flow at island frequencies ``f`` [Hz], droop injections
         ``p_pu``, ``q_pu`` and slack voltages ``vm_sb`` [pu]; ``settle``: repeat it until
         the dependent loads' draw matches the voltages (else one flow, the draw at the last
-        flow's voltages).
+        flow's voltages). ``slope`` [pu Q per pu V] per unit: its Q-V law enters the flow
+        linearised, Q(V) = q + slope (V0^2 - V^2) / (2 V0) with V0 = the unit's |V| of the
+        last flow, ``vm0`` (a shunt of slope / (2 V0) and the sgen at q + slope V0 / 2): exact in Q and
+        dQ/dV at V0, so the flow itself solves the law to second order (:attr:`q_eff`: the
+        units' Q at the solved voltages).
 
         Returns (V [pu, model ppci order, angle 0 at each island's reference bus],
         P_sb [MW], Q_sb [MVAr]) per island.
@@ -373,7 +408,15 @@ class WorkingNet:
         if self.f_applied is None or np.any(f != self.f_applied):
             self._apply_frequency(f)
         base = model.base_mva
-        p_mw, q_mvar = p_pu * base, q_pu * base
+        q_set = q_pu
+        if slope is not None and len(self.law_shunts):
+            q_set = q_pu + 0.5 * slope * vm0
+            law = 0.5 * slope / vm0 * base
+            set_column(work.shunt, "q_mvar", self.law_shunts, law)
+            if self.law_last is None or np.any(law != self.law_last):
+                self.y_valid = False
+            self.law_last = law
+        p_mw, q_mvar = p_pu * base, q_set * base
         set_column(work.sgen, "p_mw", self.sgen_pos, p_mw)
         set_column(work.sgen, "q_mvar", self.sgen_pos, q_mvar)
         vm_new = vm_sb[self.temp]
@@ -407,6 +450,10 @@ class WorkingNet:
                 break
         if len(self.gvfix_u):
             self.q_gvfix = work.res_gen.q_mvar.loc[self.gvfix_gens].values / base
+        self.q_eff = q_pu.copy()
+        if slope is not None:
+            vm_u = ppc_bus[row, VM].real[model.units.bus]
+            self.q_eff = q_set - 0.5 * slope * vm_u * vm_u / vm0
         V = ppc_bus[row, VM].real * np.exp(1j * np.deg2rad(ppc_bus[row, VA].real))
         V *= np.exp(1j * (model.topology.ref_va - np.angle(V[model.topology.ref_bus])))[
             model.topology.bus_island
@@ -414,5 +461,5 @@ class WorkingNet:
         # the slack's injection, from the model at the solved voltages (pandapower's
         # res_ext_grid counts the loads at the slack bus at their 1 pu power, ignoring their
         # voltage dependence, which would bias both loops when a ZIP load sits there)
-        s_sb = model.bus_residual(V, f, p_pu, q_pu)[self.slack_ppci] * base
+        s_sb = model.bus_residual(V, f, p_pu, self.q_eff)[self.slack_ppci] * base
         return V, s_sb.real - self.p_gen_slack, s_sb.imag
