@@ -36,7 +36,8 @@ class NestedRun:
     Attributes:
         wn: the working copy and its inner power flow.
         k: damping factor of the Q loop (>= 1).
-        tol_p, tol_q: slack tolerances [MW], [MVAr].
+        tol_p, tol_q: slack tolerances [MW], [MVAr] (``k="auto"``: tol_p a tenth of
+            ``tol_p_mw``).
         tol_v: voltage tolerance of the Q loop per island [pu] (``tol_vm_pu``, tightened so
             that the loop's residual stays below tol_q / 10).
         max_it, max_q_it, max_outer: power flows per P loop, per Q loop; outer passes.
@@ -230,7 +231,10 @@ def start(
     run = NestedRun(
         wn=wn,
         k=k,
-        tol_p=float(options["tol_p_mw"]),
+        # k="auto" closes P_sb to a tenth of tol_p_mw (its secant P loop makes that cheap):
+        # a unit whose Q sits on its rating's circle carries dQ/dP (~ -P/Q, often 10-20)
+        # times the P error into its Q
+        tol_p=float(options["tol_p_mw"]) * (0.1 if k_auto else 1.0),
         tol_q=tol_q,
         tol_v=tol_v_eff,
         max_it=max_it,
