@@ -11,7 +11,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from pp_islanded.nested.slack import VM_SEARCH_MARGIN_PU
 from pp_islanded.nested.state import NestedRun, NestedState
+
+#: How far [pu] a default search interval may be widened (:func:`_widen`).
+VM_SEARCH_FLOOR_PU = 0.4
+VM_SEARCH_CEIL_PU = 1.6
 
 #: The state fields a retreat restores (the last converged pass).
 _SAVED = ("f", "p_fix", "p_d", "q_d", "V", "f_pf", "p_sb", "q_sb", "s_sec", "restorable")
@@ -93,6 +98,23 @@ def _next_voltage(run: NestedRun, st: NestedState, search: np.ndarray) -> np.nda
     return np.where(search, np.where(both, fp, sec), v)
 
 
+def _widen(run: NestedRun, st: NestedState, top: np.ndarray, bottom: np.ndarray) -> None:
+    """Move a default (not user-given) end of the search interval that the search ran into
+    by another VM_SEARCH_MARGIN_PU, within [VM_SEARCH_FLOOR_PU, VM_SEARCH_CEIL_PU] (a
+    capacitive island may settle above max(vm_ref) + 0.2 pu); the inner flows decide how
+    far the search goes there (a failed flow retreats)."""
+    up = top & run.widen_hi & (run.hi_start < VM_SEARCH_CEIL_PU)
+    down = bottom & run.widen_lo & (run.lo_start > VM_SEARCH_FLOOR_PU)
+    if not (up | down).any():
+        return
+    run.hi_start[up] = np.minimum(run.hi_start[up] + VM_SEARCH_MARGIN_PU, VM_SEARCH_CEIL_PU)
+    run.lo_start[down] = np.maximum(run.lo_start[down] - VM_SEARCH_MARGIN_PU, VM_SEARCH_FLOOR_PU)
+    st.tried.append(
+        f"slack-voltage search interval of island(s) {np.flatnonzero(up | down).tolist()} "
+        f"widened to [{_fmt(run.lo_start[up | down])}] - [{_fmt(run.hi_start[up | down])}] pu"
+    )
+
+
 def voltage_step(run: NestedRun, st: NestedState, open_q: np.ndarray) -> str:
     """After a converged pass: record Q_sb, accept narrow brackets, move V_sb.
 
@@ -126,6 +148,9 @@ def voltage_step(run: NestedRun, st: NestedState, open_q: np.ndarray) -> str:
     v, q = st.vsb, st.q_sb
     stuck_hi = search & (q < 0) & (v >= run.hi_start)
     stuck_lo = search & (q > 0) & (v <= run.lo_start)
+    _widen(run, st, stuck_hi, stuck_lo)
+    stuck_hi &= v >= run.hi_start
+    stuck_lo &= v <= run.lo_start
     if (stuck_hi | stuck_lo).any():
         i = int(np.flatnonzero(stuck_hi | stuck_lo)[0])
         top = bool(stuck_hi[i])

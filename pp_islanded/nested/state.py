@@ -49,6 +49,8 @@ class NestedRun:
         slope0: first estimate of dQ_sb/dV_sb per island [MVAr/pu], sum_d 1/nq_d.
         k_auto: whether the damping adapts (``k="auto"``).
         implicit: the units' Q-V laws enter every inner flow linearised (``k="auto"``).
+        widen_lo, widen_hi: per island, whether that end of the search interval is the
+            default one (it may be widened where the search runs into it).
         q_accept: |Q_sb| [MVAr] accepted with a bracket narrower than tol_vm: tol_q plus
             what the inner flows' tolerance leaves on the slack (10 n_bus tolerance).
         slack_pp: the pandapower bus of each island's slack.
@@ -77,6 +79,8 @@ class NestedRun:
     k_auto: bool
     q_accept: float
     implicit: bool = False
+    widen_lo: np.ndarray | None = None
+    widen_hi: np.ndarray | None = None
 
 
 @dataclass
@@ -254,6 +258,8 @@ def start(
         k_auto=k_auto,
         q_accept=tol_q + 10.0 * model.n_bus * inner_tolerance(options, model.n_bus),
         implicit=k_auto,
+        widen_lo=np.full(ni, options.get("vm_min_pu") is None),
+        widen_hi=np.full(ni, options.get("vm_max_pu") is None),
     )
     return run, _initial_state(model, options, run, lo, hi)
 
