@@ -2,8 +2,9 @@
 
 Reference: the Newton solver (a different algorithm on the same model, no pandapower inner
 flows); tolerances 1e-6 pu, 1e-5 Hz, 1e-5 MW / MVAr (issue 10). Cases: case33bw cut from
-its grid, a 38-bus Baran-Wu microgrid (dependent loads, a Q limit) and seeded random islands
-(the large draw is marked slow). A failed solve fails the test.
+its grid, a 38-bus Baran-Wu microgrid (dependent loads, a Q limit), pandapower's
+mv_oberrhein converted to 155 droop units in 2 islands, and seeded random islands (the
+large draw is marked slow). A failed solve fails the test.
 """
 
 from __future__ import annotations
@@ -12,6 +13,8 @@ import copy
 import warnings
 
 import numpy as np
+import pandapower as pp
+import pandapower.networks as pn
 import pytest
 from nested_cases import baran_wu_38_microgrid, case33bw_island, random_island_net
 
@@ -46,7 +49,6 @@ def test_case33bw_fixed_k_also_converges():
     assert_nested_equals_newton(case33bw_island, k=10)
 
 
-@pytest.mark.slow  # about 80 s: the dependent loads' fixed point in every inner flow
 def test_baran_wu_38_bus_microgrid():
     ref = assert_nested_equals_newton(baran_wu_38_microgrid)
     assert len(ref.bus) == 38
@@ -94,24 +96,47 @@ def test_random_islands(seed):
     _check_seed(seed)
 
 
-#: seeds where nested still fails although Newton converges (issue 10, open): 9, 60 and 75
-#: at an inner power flow from the start, 66 converges elsewhere than Newton (|V| off by
-#: more than 1e-6 pu). Strict: a fix turns these red until they are removed from the list.
-NESTED_STILL_FAILS = {9, 60, 66, 75}
+#: seeds on which nested (k="auto") failed before issue 10's fixes, and why (each draw has an
+#: LV part behind a 0.63 MVA transformer carrying MV-sized loads, close to its nose):
+#:
+#: * 9: a 0.87 MW load on that LV part needs 1.22 MVAr from the unit beside it; the study's
+#:   start Q = Q_dg(V_sb) = -0.07 MVAr put the first inner flow past the feeder's nose (no
+#:   solution from any start). Fixed by the Q-V laws inside the inner flow (the unit holds
+#:   up its voltage from the first flow on).
+#: * 60: the explicit Q loop has a mode a >> 2 k at those units; it swung a unit to -4.9 MVAr
+#:   where no inner flow exists, and the k="auto" retry was reset to the observed k. Fixed
+#:   by the laws inside the flow (17 flows).
+#: * 66: the explicit loops converged, but to the low-voltage power flow solution of the
+#:   stressed LV part (|V| 0.69 pu below Newton's); the implicit laws start on and stay on
+#:   the high-voltage branch that Newton's start leads to.
+#: * 75: the explicit Q loop walked the LV part down its nose at fixed V_sb; with the laws
+#:   inside, the P loop oscillated (its fixed-point slope below -1), fixed by secant steps.
+FORMERLY_FAILING = (9, 60, 66, 75)
+
+
+@pytest.mark.parametrize("seed", FORMERLY_FAILING)
+def test_random_islands_formerly_failing(seed):
+    _check_seed(seed)
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(
-    "seed",
-    [
-        pytest.param(
-            s,
-            marks=pytest.mark.xfail(strict=True, reason="issue 10: nested fails on this draw")
-            if s in NESTED_STILL_FAILS
-            else (),
-        )
-        for s in range(6, 100)
-    ],
-)
+@pytest.mark.parametrize("seed", [s for s in range(6, 100) if s not in FORMERLY_FAILING])
 def test_random_islands_large_draw(seed):
     _check_seed(seed)
+
+
+def _mv_oberrhein_islanded() -> ppi.pandapowerNet:
+    """pandapower's mv_oberrhein islanded as in examples/convert_existing_nets.ipynb: its two
+    ext_grids (rated at twice their grid-connected P) and its sgens as droop units."""
+    net = pn.mv_oberrhein()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        pp.runpp(net)
+    ppi.convert_to_droop(net, "ext_grid", sn_mva=2 * net.res_ext_grid.p_mw.abs().values)
+    ppi.convert_to_droop(net, "sgen")
+    return net
+
+
+def test_mv_oberrhein_converted():
+    ref = assert_nested_equals_newton(_mv_oberrhein_islanded)
+    assert len(ref.res_island) == 2 and len(ref.droop) == 155
