@@ -184,3 +184,95 @@ def random_case(
 def islanded_cases(**kwargs):
     """Strategy of :func:`random_case` draws (hypothesis draws the seed)."""
     return st.builds(lambda seed: random_case(seed, **kwargs), st.integers(0, 2**32 - 1))
+
+
+def _mv_island(net, rng, f_nom: float) -> None:
+    """One MV island for :func:`random_mv_case`: a 20 kV feeder (radial or meshed), often
+    with a weak LV part behind a 0.63 MVA 20/0.4 kV transformer, units on both levels, loads
+    below a fifth of each level's loadability."""
+    n = int(rng.integers(4, 16))
+    mv = list(pp.create_buses(net, n, 20.0))
+    edges = [(int(rng.integers(0, i)), i) for i in range(1, n)]
+    edges += [tuple(sorted(rng.choice(n, 2, replace=False))) for _ in range(rng.integers(0, 3))]
+    m = len(edges)
+    km, r, x = rng.uniform(0.2, 2.0, m), rng.uniform(0.1, 0.6, m), rng.uniform(0.1, 0.4, m)
+    pp.create_lines_from_parameters(
+        net, [mv[a] for a, _ in edges], [mv[b] for _, b in edges], length_km=km,
+        r_ohm_per_km=r, x_ohm_per_km=x, c_nf_per_km=rng.uniform(0.0, 300.0, m),
+        max_i_ka=np.full(m, 0.4),
+    )  # fmt: skip
+    z_mv = float(np.sum(km * np.hypot(r, x)))
+    p_mv = 0.2 * 20.0**2 / z_mv  # [MW] a fifth of V^2 / Z over all MV lines
+    lv: list[int] = []
+    p_lv = 0.0
+    if rng.random() < 0.6:
+        k = int(rng.integers(2, 7))
+        lv = list(pp.create_buses(net, k, 0.4))
+        vk = float(rng.uniform(4.0, 6.0))
+        pp.create_transformer_from_parameters(
+            net, mv[int(rng.integers(0, n))], lv[0], sn_mva=0.63, vn_hv_kv=20.0, vn_lv_kv=0.4,
+            vkr_percent=1.0, vk_percent=vk, pfe_kw=1.0, i0_percent=0.3,
+        )  # fmt: skip
+        e = [(int(rng.integers(0, i)), i) for i in range(1, k)]
+        km_l, r_l = rng.uniform(0.01, 0.1, len(e)), rng.uniform(0.05, 1.0, len(e))
+        x_l = rng.uniform(0.05, 0.3, len(e))
+        if e:
+            pp.create_lines_from_parameters(
+                net, [lv[a] for a, _ in e], [lv[b] for _, b in e], length_km=km_l,
+                r_ohm_per_km=r_l, x_ohm_per_km=x_l, c_nf_per_km=np.zeros(len(e)),
+                max_i_ka=np.full(len(e), 0.3),
+            )  # fmt: skip
+        z_lv = vk / 100.0 * 0.4**2 / 0.63 + float(np.sum(km_l * np.hypot(r_l, x_l)))
+        p_lv = min(0.2 * 0.4**2 / z_lv, 0.5)
+    buses = mv + lv
+    n_units = int(rng.integers(1, min(6, len(buses) - 1) + 1))
+    at = rng.choice(buses, n_units, replace=False)
+    at[0] = mv[int(rng.integers(0, n))]  # the first (unlimited) unit on the MV feeder
+    rating = np.where(
+        np.isin(at, lv), rng.uniform(0.05, 0.3, n_units), rng.uniform(0.5, 2.0, n_units)
+    )
+    limited = rng.random(n_units) < 0.25
+    limited[0] = False
+    ppi.create_droops(
+        net, at, mp_hz_per_mw=0.01 * f_nom / rating * rng.uniform(0.5, 2.0, n_units),
+        nq_pu_per_mvar=0.05 / rating * rng.uniform(0.5, 2.0, n_units),
+        f_ref_hz=f_nom + rng.uniform(0.2, 0.8, n_units),
+        vm_ref_pu=rng.uniform(1.0, 1.03, n_units),
+        q_max_mvar=np.where(limited, 0.3 * rating, np.nan),
+        p_max_mw=np.where(limited & (rng.random(n_units) < 0.5), 0.8 * rating, np.nan),
+    )  # fmt: skip
+    loads = []
+    for level, p_cap in ((mv, min(p_mv, 0.5 * rating.sum())), (lv, p_lv)):
+        if not level:
+            continue
+        where = rng.choice(level, int(rng.integers(1, len(level) + 1)), replace=True)
+        p = rng.uniform(0.0, 1.0, len(where))
+        p *= rng.uniform(0.2, 1.0) * p_cap / p.sum()
+        q = p * np.tan(np.arccos(rng.uniform(0.9, 1.0, len(where))))
+        loads += list(pp.create_loads(net, where, p_mw=p, q_mvar=q))
+    if rng.random() < 0.3:
+        dep = rng.choice(loads, max(1, len(loads) // 2), replace=False)
+        ppi.create_load_dependencies(
+            net, dep, vm_exponent_p=float(rng.uniform(0, 2)),
+            vm_exponent_q=float(rng.uniform(0, 3)), kpf=float(rng.uniform(0, 2)),
+            kqf=float(rng.uniform(-1, 1)),
+        )  # fmt: skip
+
+
+def random_mv_case(seed: int):
+    """``(net, {})``: 1-2 MV islands (20 kV feeders, radial or meshed, line charging), most
+    with a weak LV part behind a 0.63 MVA transformer, 1-6 units per island on both levels,
+    Q and P limits on some, dependent loads in some islands (the nested method's hard
+    cases: the LV part's units carry its reactive demand). Every draw is solvable (loads
+    below a fifth of each level's loadability); reproduced by its seed alone."""
+    rng = np.random.default_rng(seed)
+    f_nom = float(rng.choice([50.0, 60.0]))
+    net = empty_network(f_nom)
+    for _ in range(int(rng.integers(1, 3))):
+        _mv_island(net, rng, f_nom)
+    return net, {}
+
+
+def mv_islanded_cases():
+    """Strategy of :func:`random_mv_case` draws (hypothesis draws the seed)."""
+    return st.builds(random_mv_case, st.integers(0, 2**32 - 1))

@@ -236,8 +236,10 @@ def q_loop(run: NestedRun, st: NestedState) -> bool:
     best, stalled = np.inf, 0
     for _ in range(run.max_q_it):
         r = (q_dg - st.q_d) * model.units.nq
-        if not run.implicit and r_old is not None and np.max(np.abs(r_old)) > 10.0 * np.min(
-            run.tol_v
+        if (
+            not run.implicit
+            and r_old is not None
+            and np.max(np.abs(r_old)) > 10.0 * np.min(run.tol_v)
         ):
             k_new = _observe_modes(st, r, r_old)  # (below: rounding noise, nothing to learn)
             if run.k_auto and k_new is not None:

@@ -396,10 +396,10 @@ class WorkingNet:
         ``p_pu``, ``q_pu`` and slack voltages ``vm_sb`` [pu]; ``settle``: repeat it until
         the dependent loads' draw matches the voltages (else one flow, the draw at the last
         flow's voltages). ``slope`` [pu Q per pu V] per unit: its Q-V law enters the flow
-        linearised, Q(V) = q + slope (V0^2 - V^2) / (2 V0) with V0 = the unit's |V| of the
-        last flow, ``vm0`` (a shunt of slope / (2 V0) and the sgen at q + slope V0 / 2): exact in Q and
-        dQ/dV at V0, so the flow itself solves the law to second order (:attr:`q_eff`: the
-        units' Q at the solved voltages).
+        linearised, Q(V) = q + slope (V0^2 - V^2) / (2 V0) with V0 = ``vm0``, the unit's
+        |V| of the last flow (a shunt of slope / (2 V0) and the sgen at q + slope V0 / 2):
+        exact in Q and dQ/dV at V0, so the flow itself solves the law to second order
+        (:attr:`q_eff`: the units' Q at the solved voltages).
 
         Returns (V [pu, model ppci order, angle 0 at each island's reference bus],
         P_sb [MW], Q_sb [MVAr]) per island.
