@@ -1,13 +1,15 @@
 """Cost of the study's nested loops in plain ``pandapower.runpp`` calls, side by side.
 
 For each case: the median time of ``runpp_droop(algorithm="nested")`` for each k, its number
-of inner power flows (``res_droop_history`` rows; recycled ones in brackets) and the ratio
+of inner pandapower flows (recycled ones and loop steps, ``res_droop_history`` rows, in
+brackets) and the ratio
 to one plain ``pandapower.runpp`` of the same net (its own ext_grid back in service, else a
 temporary one at its first droop bus), measured in one process after a warm-up,
 interleaved so that machine load affects them alike. Targets (issue 10): CIGRE k = 1 <= 40,
 k = 10 <= 300. Run:
 ``python benchmarks/bench_nested.py [--repeat N] [--k 1 2 10 auto] [--cases cigre case33bw]
-[--random N]`` (``--random N``: N seeded random islands of tests/solvers, totals only).
+[--random N]`` (``--random N``: N seeded random islands of tests/solvers, totals only;
+"bw38" is the 38-bus Baran-Wu microgrid with dependent loads).
 """
 
 from __future__ import annotations
@@ -26,9 +28,13 @@ import pp_islanded as ppi
 import pp_islanded.nested.working as working
 
 sys.path.insert(0, str(Path(__file__).parents[1] / "tests" / "solvers"))
-from nested_cases import case33bw_island, random_island_net  # noqa: E402
+from nested_cases import baran_wu_38_microgrid, case33bw_island, random_island_net  # noqa: E402
 
-CASES = {"cigre": ppi.networks.cigre_lv_residential_island, "case33bw": case33bw_island}
+CASES = {
+    "cigre": ppi.networks.cigre_lv_residential_island,
+    "case33bw": case33bw_island,
+    "bw38": baran_wu_38_microgrid,
+}
 
 
 def _plain(net: pp.pandapowerNet) -> pp.pandapowerNet:
@@ -49,17 +55,23 @@ def _timed(func) -> float:
 
 
 def _counting():
-    """Count recycled inner flows (patches WorkingNet._flow for the benchmark only)."""
-    counts = {"recycled": 0}
-    orig = working.WorkingNet._flow
+    """Count the inner pandapower flows of each solve (every ``WorkingNet`` built records
+    its ``n_pf`` and ``n_recycled``; patched for the benchmark only)."""
+    counts = {"flows": 0, "recycled": 0, "nets": []}
+    orig = working.WorkingNet.__init__
 
-    def flow(self, gen_changed):
-        before = self.n_recycled
-        orig(self, gen_changed)
-        counts["recycled"] += self.n_recycled - before
+    def init(self, *args, **kwargs):
+        orig(self, *args, **kwargs)
+        counts["nets"].append(self)
 
-    working.WorkingNet._flow = flow
+    working.WorkingNet.__init__ = init
     return counts
+
+
+def _take(counts: dict) -> tuple[int, int]:
+    """(inner flows, recycled) since the last call."""
+    nets, counts["nets"] = counts["nets"], []
+    return sum(w.n_pf for w in nets), sum(w.n_recycled for w in nets)
 
 
 def bench_case(name: str, ks: list, repeat: int, counts: dict) -> None:
@@ -80,12 +92,14 @@ def bench_case(name: str, ks: list, repeat: int, counts: dict) -> None:
     print(f"{name}: plain pandapower.runpp {med['plain runpp'] * 1e3:.1f} ms")
     for k in ks:
         label = f"nested k={k}"
-        counts["recycled"] = 0
+        _take(counts)
         ppi.runpp_droop(nets[k], algorithm="nested", k=k)
+        flows, recycled = _take(counts)
         rows = len(nets[k].res_droop_history)
         print(
-            f"  {label:<16} {med[label] * 1e3:9.1f} ms  {rows:5d} inner flows "
-            f"({counts['recycled']} recycled)  ratio {med[label] / med['plain runpp']:7.1f}"
+            f"  {label:<16} {med[label] * 1e3:9.1f} ms  {flows:5d} inner flows "
+            f"({recycled} recycled, {rows} loop steps)  "
+            f"ratio {med[label] / med['plain runpp']:7.1f}"
         )
 
 
@@ -102,12 +116,13 @@ def bench_random(n: int, k, counts: dict) -> None:
                 continue
             total["cases"] += 1
             nested = copy.deepcopy(net)
+            _take(counts)
             try:
                 total["t"] += _timed(lambda n=nested: ppi.runpp_droop(n, algorithm="nested", k=k))
             except ppi.IslandedNotConverged:
                 total["nested_fail"] += 1
                 continue
-        total["rows"] += len(nested.res_droop_history)
+        total["rows"] += _take(counts)[0]
         plain = _plain(net)
         try:
             total["plain"] += statistics.median(
@@ -127,14 +142,14 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--repeat", type=int, default=3, help="timed runs per variant")
     parser.add_argument("--k", nargs="+", default=["1", "2", "10", "auto"])
-    parser.add_argument("--cases", nargs="+", default=["cigre", "case33bw"])
+    parser.add_argument("--cases", nargs="+", default=["cigre", "case33bw", "bw38"])
     parser.add_argument("--random", type=int, default=0)
     args = parser.parse_args()
     ks = [k if k == "auto" else float(k) for k in args.k]
     counts = _counting()
     for name in args.cases:
         try:
-            bench_case(name, ks if name == "cigre" else ["auto", 10.0], args.repeat, counts)
+            bench_case(name, ks if name == "cigre" else ["auto"], args.repeat, counts)
         except ppi.IslandedNotConverged as err:
             print(f"{name}: {str(err)[:200]}")
     if args.random:

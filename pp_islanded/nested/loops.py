@@ -76,7 +76,13 @@ def power_flow(run: NestedRun, st: NestedState, loop: str, blend: float = 1.0) -
         q_old = st.q_d
         q_try = q_old + blend * (q_law - q_old)
         V, p_sb, q_sb = run.wn.run(
-            st.f, st.p_d, q_try, st.vsb, slope=blend * slope, vm0=np.abs(st.V)[model.units.bus]
+            st.f,
+            st.p_d,
+            q_try,
+            st.vsb,
+            settle=False,  # the dependent loads settle with the loops (the laws are inside)
+            slope=blend * slope,
+            vm0=np.abs(st.V)[model.units.bus],
         )
         st.q_d = run.wn.q_eff.copy()
     else:
