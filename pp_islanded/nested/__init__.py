@@ -6,7 +6,9 @@ are repeated while outer loops move the droop set-points until the slack carries
 (reference page, section 2; Algorithm 2 with damping k, k = 1 is Algorithm 1):
 
 * P loop: the slack's P is shared among the units by their droop laws (a new f);
-* Q loop: damped updates Q <- Q + (Q_dg(V) - Q) / k until the voltages settle;
+* Q loop: damped updates Q <- Q + (Q_dg(V) - Q) / k until the voltages settle (k given as
+  a number, the study's); with ``k="auto"`` (default) the laws enter every inner flow
+  linearised at the last |V| (a shunt per unit), so the flows solve them themselves;
 * bisection of the slack voltage V_sb until the slack's Q vanishes.
 
 Modules: :mod:`~pp_islanded.nested.scaling` (X and B at f), :mod:`~.zipload` (ZIP and

@@ -173,7 +173,8 @@ def _droop_q(run: NestedRun, st: NestedState, vm: np.ndarray) -> np.ndarray:
 
 
 def _observe_modes(st: NestedState, r: np.ndarray, r_old: np.ndarray) -> float | None:
-    """Learn the Q loop's modes from one damped step; the damping they call for.
+    """Learn the Q loop's modes from one damped step (for the failure hint); the damping
+    they call for.
 
     With r, r' the Q-V law residuals [pu V] before and after a damped step, a linear loop
     contracts each mode by 1 - a / k, and rho = <r', r> / <r, r> gives a = k (1 - rho) of
@@ -247,9 +248,7 @@ def q_loop(run: NestedRun, st: NestedState) -> bool:
             and r_old is not None
             and np.max(np.abs(r_old)) > 10.0 * np.min(run.tol_v)
         ):
-            k_new = _observe_modes(st, r, r_old)  # (below: rounding noise, nothing to learn)
-            if run.k_auto and k_new is not None:
-                st.k = max(k_new, st.k_min)
+            _observe_modes(st, r, r_old)  # (below: rounding noise, nothing to learn)
         if run.implicit:
             implicit_flow(run, st, "q")
         else:  # (a halved step tells nothing about the modes of the loop at k)
@@ -316,29 +315,14 @@ def outer_check(run: NestedRun, st: NestedState) -> str:
     return status
 
 
-def _q_loop_retrying(run: NestedRun, st: NestedState) -> str:
-    """The Q loop; with ``k="auto"`` a diverging loop is undone and rerun with 4 k (at most
-    3 times). Returns ``"ok"`` or the reason it failed."""
-    keep = ("q_d", "V", "f_pf", "p_sb", "q_sb")
-    for _ in range(4 if run.k_auto and not run.implicit else 1):
-        snap = {name: np.copy(getattr(st, name)) for name in keep}
-        try:
-            if q_loop(run, st):
-                return "ok"
-            reason = st.message
-        except LoadflowNotConverged as err:
-            reason = f"an inner pandapower power flow did not converge in the Q loop ({err})"
-        if not run.k_auto or run.implicit:
-            return reason
-        for name, value in snap.items():
-            setattr(st, name, value)
-        k_old, st.k = (
-            st.k,
-            min(4.0 * max(st.k, st.a_seen[1] if np.isfinite(st.a_seen[1]) else 1.0), 1000.0),
-        )
-        st.k_min = st.k  # (the observed modes may not lower it again)
-        st.tried.append(f"Q loop at k={k_old:.3g}: {reason}; rerun with k={st.k:.3g}")
-    return reason
+def _q_loop_once(run: NestedRun, st: NestedState) -> str:
+    """The Q loop: ``"ok"`` or the reason it failed."""
+    try:
+        if q_loop(run, st):
+            return "ok"
+        return st.message
+    except LoadflowNotConverged as err:
+        return f"an inner pandapower power flow did not converge in the Q loop ({err})"
 
 
 def _one_pass(run: NestedRun, st: NestedState) -> str:
@@ -350,7 +334,7 @@ def _one_pass(run: NestedRun, st: NestedState) -> str:
         raise
     except LoadflowNotConverged as err:
         return f"an inner pandapower power flow did not converge in the P loop ({err})"
-    return _q_loop_retrying(run, st)
+    return _q_loop_once(run, st)
 
 
 def run_loops(run: NestedRun, st: NestedState) -> None:

@@ -121,7 +121,6 @@ class NestedState:
     accepted: np.ndarray
     k: float
     a_seen: tuple = (float("nan"), float("nan"))
-    k_min: float = 1.0
     p_prev: tuple = (None, None)
     halvings: int = 0
     saved: dict | None = None
