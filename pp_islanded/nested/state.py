@@ -154,7 +154,8 @@ class NestedSolution(Solution):
             much), not by |Q_sb| < tol_q_mvar.
         retreats: failed passes undone by halving the slack-voltage step.
         tried: one line per such retreat.
-        k_final: the damping factor at the end (``k="auto"``: the adapted one).
+        k_final: the damping factor at the end (``k="auto"``: 1, the laws sit inside the
+            inner flows).
     """
 
     outer_iterations: int = 0
