@@ -105,6 +105,7 @@ def bench_case(name: str, ks: list, repeat: int, counts: dict) -> None:
 
 def bench_random(n: int, k, counts: dict) -> None:
     total = {"cases": 0, "newton_fail": 0, "nested_fail": 0, "rows": 0, "t": 0.0, "plain": 0.0}
+    paired = 0.0  # nested time [s] of the cases whose plain runpp converged (the ratio's)
     for seed in range(n):
         net = random_island_net(seed)
         with warnings.catch_warnings():
@@ -118,7 +119,8 @@ def bench_random(n: int, k, counts: dict) -> None:
             nested = copy.deepcopy(net)
             _take(counts)
             try:
-                total["t"] += _timed(lambda n=nested: ppi.runpp_droop(n, algorithm="nested", k=k))
+                t_nested = _timed(lambda n=nested: ppi.runpp_droop(n, algorithm="nested", k=k))
+                total["t"] += t_nested
             except ppi.IslandedNotConverged:
                 total["nested_fail"] += 1
                 continue
@@ -128,13 +130,14 @@ def bench_random(n: int, k, counts: dict) -> None:
             total["plain"] += statistics.median(
                 _timed(lambda n=plain: pp.runpp(n)) for _ in range(3)
             )
+            paired += t_nested
         except pp.LoadflowNotConverged:
-            total["plain"] += float("nan")
+            pass  # (a temporary slack at the first unit's bus may not converge alone)
     print(
         f"random islands (seeds 0..{n - 1}), k={k}: {total['cases']} solved by newton "
         f"({total['newton_fail']} not), nested failed on {total['nested_fail']}; "
         f"{total['rows']} inner flows, {total['t']:.1f} s, "
-        f"ratio to plain runpp {total['t'] / total['plain']:.1f}"
+        f"ratio to plain runpp {paired / total['plain']:.1f} (where that converged)"
     )
 
 
