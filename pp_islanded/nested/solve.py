@@ -133,10 +133,13 @@ def _failure_note(run: NestedRun, st: NestedState) -> str:
     if np.isfinite(a_hi) and not run.k_auto and run.k < 0.5 * a_hi:
         note += (
             f"; the Q loop oscillates with a mode that needs k > {0.5 * a_hi:.3g} "
-            f"(damping k={run.k:g}): use k='auto', which adapts it"
+            f"(damping k={run.k:g}): use k='auto', which has no such limit"
         )
-    elif not run.k_auto:
-        note += "; k='auto' adapts the damping to the Q loop's observed contraction"
+    if not run.k_auto:
+        note += (
+            "; k='auto' (the default) puts the Q-V laws into every inner flow instead of "
+            "iterating on them"
+        )
     return note + "; algorithm='newton' solves the same model"
 
 

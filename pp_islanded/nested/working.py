@@ -19,6 +19,10 @@ from pp_islanded.virtual_impedance import (
     working_bus_to_ppci,
 )
 
+#: |V| [pu] a unit may move from the reference voltage of its law shunt before the shunt
+#: (hence Y_bus) is re-taken (:meth:`WorkingNet._law_shunts`).
+LAW_VREF_TOL = 0.005
+
 #: pandapower ``_options`` passed through to every inner power flow.
 _PASS_THROUGH = {
     "trafo3w_losses": "trafo3w_losses",
@@ -182,7 +186,9 @@ class WorkingNet:
                 name=[f"nested Q-V law of droop {d}" for d in model.units.index],
             )
             self.law_shunts = work.shunt.index.get_indexer(idx)
-        self.law_last: np.ndarray | None = None
+        self.law_vref: np.ndarray | None = None  # V_r of the law shunts (_law_shunts)
+        self.law_slope: np.ndarray | None = None
+        self.law_b = np.zeros(nd)
         self.q_eff = np.zeros(nd)  # [pu] the units' Q in the last flow (with the law shunts)
         # a temporary slack in every island without its own (a grid-connected island keeps
         # its ext_grids / slack gens)
@@ -382,6 +388,27 @@ class WorkingNet:
         work.res_bus["va_degree"] = np.where(np.isfinite(va), va, work.res_bus.va_degree.values)
         self.res_stale = False
 
+    def _law_shunts(self, slope: np.ndarray, vm0: np.ndarray) -> np.ndarray:
+        """Set the law shunts for ``slope`` near ``vm0``; returns their b [pu Q at 1 pu].
+
+        b = slope / (2 V_r) with V_r = ``vm0`` re-taken only where the slopes changed or a
+        unit's |V| moved more than LAW_VREF_TOL from it: Y_bus (and pandapower's recycle)
+        then stays while the Q loop runs at one f; the sgen still matches the law's value at
+        vm0, its slope is off by |vm0 - V_r| / V_r at most."""
+        vref = self.law_vref
+        if (
+            vref is None
+            or np.any(slope != self.law_slope)
+            or np.any(np.abs(vm0 - vref) > LAW_VREF_TOL)
+        ):
+            vref = vm0.copy()
+            self.law_vref, self.law_slope = vref, slope.copy()
+            b = 0.5 * slope / vref
+            set_column(self.work.shunt, "q_mvar", self.law_shunts, b * self.model.base_mva)
+            self.law_b = b
+            self.y_valid = False
+        return self.law_b
+
     def run(
         self,
         f: np.ndarray,
@@ -397,8 +424,9 @@ class WorkingNet:
         the dependent loads' draw matches the voltages (else one flow, the draw at the last
         flow's voltages). ``slope`` [pu Q per pu V] per unit: its Q-V law enters the flow
         linearised, Q(V) = q + slope (V0^2 - V^2) / (2 V0) with V0 = ``vm0``, the unit's
-        |V| of the last flow (a shunt of slope / (2 V0) and the sgen at q + slope V0 / 2):
-        exact in Q and dQ/dV at V0, so the flow itself solves the law to second order
+        |V| of the last flow (a shunt of slope / (2 V0) and the sgen at q + slope V0 / 2;
+        the shunt's V0 is kept while |V| stays near it, :meth:`_law_shunts`): exact in Q
+        and dQ/dV at V0, so the flow itself solves the law to second order
         (:attr:`q_eff`: the units' Q at the solved voltages).
 
         Returns (V [pu, model ppci order, angle 0 at each island's reference bus],
@@ -408,14 +436,10 @@ class WorkingNet:
         if self.f_applied is None or np.any(f != self.f_applied):
             self._apply_frequency(f)
         base = model.base_mva
-        q_set = q_pu
+        q_set, b = q_pu, None
         if slope is not None and len(self.law_shunts):
-            q_set = q_pu + 0.5 * slope * vm0
-            law = 0.5 * slope / vm0 * base
-            set_column(work.shunt, "q_mvar", self.law_shunts, law)
-            if self.law_last is None or np.any(law != self.law_last):
-                self.y_valid = False
-            self.law_last = law
+            b = self._law_shunts(slope, vm0)
+            q_set = q_pu + b * vm0 * vm0
         p_mw, q_mvar = p_pu * base, q_set * base
         set_column(work.sgen, "p_mw", self.sgen_pos, p_mw)
         set_column(work.sgen, "q_mvar", self.sgen_pos, q_mvar)
@@ -451,9 +475,9 @@ class WorkingNet:
         if len(self.gvfix_u):
             self.q_gvfix = work.res_gen.q_mvar.loc[self.gvfix_gens].values / base
         self.q_eff = q_pu.copy()
-        if slope is not None:
+        if b is not None:
             vm_u = ppc_bus[row, VM].real[model.units.bus]
-            self.q_eff = q_set - 0.5 * slope * vm_u * vm_u / vm0
+            self.q_eff = q_set - b * vm_u * vm_u
         V = ppc_bus[row, VM].real * np.exp(1j * np.deg2rad(ppc_bus[row, VA].real))
         V *= np.exp(1j * (model.topology.ref_va - np.angle(V[model.topology.ref_bus])))[
             model.topology.bus_island
