@@ -231,6 +231,9 @@ def _mv_island(net, rng, f_nom: float) -> None:
     rating = np.where(
         np.isin(at, lv), rng.uniform(0.05, 0.3, n_units), rng.uniform(0.5, 2.0, n_units)
     )
+    on_lv = np.isin(at, lv)
+    if on_lv.any() and rating[on_lv].sum() > 0.3 * p_lv:  # their export fits the LV part too
+        rating[on_lv] *= 0.3 * p_lv / rating[on_lv].sum()
     limited = rng.random(n_units) < 0.25
     limited[0] = False
     ppi.create_droops(
