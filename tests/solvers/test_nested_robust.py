@@ -17,6 +17,7 @@ import pandapower as pp
 import pandapower.networks as pn
 import pytest
 from nested_cases import baran_wu_38_microgrid, case33bw_island, random_island_net
+from strategies import random_case
 
 import pp_islanded as ppi
 from pp_islanded.exceptions import DroopInputError
@@ -140,3 +141,23 @@ def _mv_oberrhein_islanded() -> ppi.pandapowerNet:
 def test_mv_oberrhein_converted():
     ref = assert_nested_equals_newton(_mv_oberrhein_islanded)
     assert len(ref.res_island) == 2 and len(ref.droop) == 155
+
+
+def _capacitive_island() -> tuple[ppi.pandapowerNet, dict]:
+    """tests/strategies.py's draw 39: its second island settles at 1.23 pu (a capacitor
+    bank), above the default search interval's top max(vm_ref) + 0.2 pu = 1.2003 pu."""
+    return random_case(39, nested=True, max_buses=20)
+
+
+def test_default_search_interval_widens():
+    net, options = _capacitive_island()
+    ref = assert_nested_equals_newton(lambda: copy.deepcopy(net), **options)
+    assert ref.res_bus.vm_pu.max() > 1.22
+
+
+def test_user_search_interval_stays():
+    net, options = _capacitive_island()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        with pytest.raises(ppi.IslandedNotConverged, match="raise vm_max_pu"):
+            ppi.runpp_droop(net, algorithm="nested", vm_max_pu=1.2, **options)
