@@ -125,6 +125,16 @@ def _share_p(run: NestedRun, st: NestedState, open_p: np.ndarray) -> None:
     f_new = np.where(st.restorable, model.secondary.f_target, f_new)
     if run.implicit and not run.sec:
         f_new = _secant_frequency(st, f_new, open_p & (model.units.island_iso < 0))
+        hold = open_p & (model.units.island_iso >= 0) & (f_new == st.f)
+        iso = model.units.island_iso[hold]  # isochronous units holding f: secant on their P
+        if len(iso):
+            x, g_prev = st.p_iso_prev
+            g = np.zeros(model.n_island)
+            g[hold] = p_fix_new[iso] - st.p_fix[iso]
+            p_new = _secant(np.where(hold, 0.0, np.nan), st.p_fix, iso, hold, g, x, g_prev)
+            st.p_iso_prev = (np.where(hold, _at(st.p_fix, iso, hold), np.nan), g)
+            p_fix_new = p_fix_new.copy()
+            p_fix_new[iso] = np.where(np.isfinite(p_new[hold]), p_new[hold], p_fix_new[iso])
     st.f = np.where(open_p, f_new, st.f)
     st.p_fix = np.where(open_p[model.units.island], p_fix_new, st.p_fix)
     st.saturated |= open_p & (shortfall != 0)
@@ -145,11 +155,40 @@ def _secant_frequency(st: NestedState, f_new: np.ndarray, use: np.ndarray) -> np
     return np.where(ok, f_sec, f_new)
 
 
+def _at(values: np.ndarray, units: np.ndarray, islands: np.ndarray) -> np.ndarray:
+    """Per island: ``values`` of the given ``units`` at the ``islands`` mask, NaN elsewhere."""
+    out = np.full(len(islands), np.nan)
+    out[islands] = values[units]
+    return out
+
+
+def _secant(
+    out: np.ndarray,
+    p_fix: np.ndarray,
+    iso: np.ndarray,
+    hold: np.ndarray,
+    g: np.ndarray,
+    x_prev: np.ndarray | None,
+    g_prev: np.ndarray | None,
+) -> np.ndarray:
+    """Secant step on the isochronous units' P fixed point (as :func:`_secant_frequency`):
+    per island the new P, NaN where the step is not taken."""
+    x = _at(p_fix, iso, hold)
+    if x_prev is None:
+        return out * np.nan
+    with np.errstate(divide="ignore", invalid="ignore"):
+        slope = (g - g_prev) / (x - x_prev)
+        p_sec = x - g / slope
+    ok = hold & np.isfinite(p_sec) & (slope <= -0.05) & (slope >= -20.0)
+    return np.where(ok, p_sec, np.nan)
+
+
 def p_loop(run: NestedRun, st: NestedState) -> bool:
     """Power flows until every open island's |P_sb| < tol_p (False: the limit was hit)."""
     grid = st.model.topology.grid
     st.saturated = np.zeros(st.model.n_island, dtype=bool)  # units at P limits, P_sb left
     st.p_prev = (np.full(st.model.n_island, np.nan), np.full(st.model.n_island, np.nan))
+    st.p_iso_prev = (None, None)
     for n_p in range(run.max_it + 1):
         if run.implicit:
             implicit_flow(run, st, "p")

@@ -122,6 +122,7 @@ class NestedState:
     k: float
     a_seen: tuple = (float("nan"), float("nan"))
     p_prev: tuple = (None, None)
+    p_iso_prev: tuple = (None, None)
     halvings: int = 0
     saved: dict | None = None
     retreats: int = 0

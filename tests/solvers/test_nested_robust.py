@@ -161,3 +161,12 @@ def test_user_search_interval_stays():
         warnings.simplefilter("ignore")
         with pytest.raises(ppi.IslandedNotConverged, match="raise vm_max_pu"):
             ppi.runpp_droop(net, algorithm="nested", vm_max_pu=1.2, **options)
+
+
+def test_isochronous_and_voltage_holding_island():
+    """tests/strategies.py's draw 546: an island with an isochronous unit holding f and a
+    voltage-holding unit at the slack; the study's P loop, which hands P_slack to the
+    isochronous unit, swung its P by +-0.022 MW for ever (its fixed-point slope is -2);
+    k="auto" takes secant steps on that P."""
+    net, options = random_case(546, nested=True, max_buses=20)
+    assert_nested_equals_newton(lambda: copy.deepcopy(net), **options)
