@@ -25,13 +25,15 @@ from pp_islanded.exceptions import DroopInputError
 TOL_VM_PU, TOL_F_HZ, TOL_MW = 1e-6, 1e-5, 1e-5
 
 
-def assert_nested_equals_newton(make, **options) -> ppi.pandapowerNet:
-    """Solve ``make()`` by both algorithms (each must converge) and compare the results."""
+def assert_nested_equals_newton(make, model: dict | None = None, **options) -> ppi.pandapowerNet:
+    """Solve ``make()`` by both algorithms (each must converge; ``model``: options of the
+    model, e.g. ``load_z_model``, given to both; ``options`` to nested only) and compare."""
     ref, net = make(), make()
+    model = model or {}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        ppi.runpp_droop(ref, algorithm="newton")
-        ppi.runpp_droop(net, algorithm="nested", **options)
+        ppi.runpp_droop(ref, algorithm="newton", **model)
+        ppi.runpp_droop(net, algorithm="nested", **model, **options)
     assert net.converged and ref.converged
     np.testing.assert_allclose(net.res_bus.vm_pu, ref.res_bus.vm_pu, rtol=0, atol=TOL_VM_PU)
     np.testing.assert_allclose(net.res_island.f_hz, ref.res_island.f_hz, rtol=0, atol=TOL_F_HZ)
@@ -151,7 +153,7 @@ def _capacitive_island() -> tuple[ppi.pandapowerNet, dict]:
 
 def test_default_search_interval_widens():
     net, options = _capacitive_island()
-    ref = assert_nested_equals_newton(lambda: copy.deepcopy(net), **options)
+    ref = assert_nested_equals_newton(lambda: copy.deepcopy(net), model=options)
     assert ref.res_bus.vm_pu.max() > 1.22
 
 
@@ -169,4 +171,5 @@ def test_isochronous_and_voltage_holding_island():
     isochronous unit, swung its P by +-0.022 MW for ever (its fixed-point slope is -2);
     k="auto" takes secant steps on that P."""
     net, options = random_case(546, nested=True, max_buses=20)
-    assert_nested_equals_newton(lambda: copy.deepcopy(net), **options)
+    assert options["load_z_model"] == "series_rl"
+    assert_nested_equals_newton(lambda: copy.deepcopy(net), model=options)
