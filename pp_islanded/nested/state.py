@@ -36,7 +36,8 @@ class NestedRun:
     Attributes:
         wn: the working copy and its inner power flow.
         k: damping factor of the Q loop (>= 1).
-        tol_p, tol_q: slack tolerances [MW], [MVAr].
+        tol_p, tol_q: slack tolerances [MW], [MVAr] (``k="auto"``: tol_p a tenth of
+            ``tol_p_mw``).
         tol_v: voltage tolerance of the Q loop per island [pu] (``tol_vm_pu``, tightened so
             that the loop's residual stays below tol_q / 10).
         max_it, max_q_it, max_outer: power flows per P loop, per Q loop; outer passes.
@@ -47,6 +48,9 @@ class NestedRun:
         tol_vm: ``tol_vm_pu`` [pu] (an accepted bracket is narrower).
         slope0: first estimate of dQ_sb/dV_sb per island [MVAr/pu], sum_d 1/nq_d.
         k_auto: whether the damping adapts (``k="auto"``).
+        implicit: the units' Q-V laws enter every inner flow linearised (``k="auto"``).
+        widen_lo, widen_hi: per island, whether that end of the search interval is the
+            default one (it may be widened where the search runs into it).
         q_accept: |Q_sb| [MVAr] accepted with a bracket narrower than tol_vm: tol_q plus
             what the inner flows' tolerance leaves on the slack (10 n_bus tolerance).
         slack_pp: the pandapower bus of each island's slack.
@@ -74,6 +78,9 @@ class NestedRun:
     slope0: np.ndarray
     k_auto: bool
     q_accept: float
+    implicit: bool = False
+    widen_lo: np.ndarray | None = None
+    widen_hi: np.ndarray | None = None
 
 
 @dataclass
@@ -114,6 +121,9 @@ class NestedState:
     accepted: np.ndarray
     k: float
     a_seen: tuple = (float("nan"), float("nan"))
+    p_prev: tuple = (None, None)
+    p_iso_prev: tuple = (None, None)
+    halvings: int = 0
     saved: dict | None = None
     retreats: int = 0
     tried: list = field(default_factory=list)
@@ -145,7 +155,8 @@ class NestedSolution(Solution):
             much), not by |Q_sb| < tol_q_mvar.
         retreats: failed passes undone by halving the slack-voltage step.
         tried: one line per such retreat.
-        k_final: the damping factor at the end (``k="auto"``: the adapted one).
+        k_final: the damping factor at the end (``k="auto"``: 1, the laws sit inside the
+            inner flows).
     """
 
     outer_iterations: int = 0
@@ -225,7 +236,10 @@ def start(
     run = NestedRun(
         wn=wn,
         k=k,
-        tol_p=float(options["tol_p_mw"]),
+        # k="auto" closes P_sb to a tenth of tol_p_mw (its secant P loop makes that cheap):
+        # a unit whose Q sits on its rating's circle carries dQ/dP (~ -P/Q, often 10-20)
+        # times the P error into its Q
+        tol_p=float(options["tol_p_mw"]) * (0.1 if k_auto else 1.0),
         tol_q=tol_q,
         tol_v=tol_v_eff,
         max_it=max_it,
@@ -244,6 +258,9 @@ def start(
         slope0=s_mvar_per_pu,
         k_auto=k_auto,
         q_accept=tol_q + 10.0 * model.n_bus * inner_tolerance(options, model.n_bus),
+        implicit=k_auto,
+        widen_lo=np.full(ni, options.get("vm_min_pu") is None),
+        widen_hi=np.full(ni, options.get("vm_max_pu") is None),
     )
     return run, _initial_state(model, options, run, lo, hi)
 
