@@ -96,9 +96,9 @@ _FIXED_PP_KEYWORDS = {
 def _hint(algorithm: str) -> str:
     if algorithm == "nested":
         return (
-            "the message says which loop stopped and what was tried; k='auto' adapts the "
-            "damping, vm_min_pu / vm_max_pu widen the slack-voltage search; "
-            "algorithm='newton' solves the same model"
+            "the message says which loop stopped and what was tried; with a numeric k, "
+            "k='auto' (the default) converges where the study's Q loop does not; vm_min_pu / "
+            "vm_max_pu widen the slack-voltage search; algorithm='newton' solves the same model"
         )
     return (
         "check the island load against the droop units' ratings and the droop gains; "
