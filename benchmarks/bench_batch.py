@@ -281,7 +281,8 @@ def bench_dask(steps: int, repeat: int) -> None:
     profiles = daily_profiles(net, steps, units=[1, 2, 3])
     with LocalCluster(n_workers=2, threads_per_worker=1, dashboard_address=None) as cluster:
         with Client(cluster) as client:
-            warm = {k: v.iloc[:4] for k, v in profiles.items()}
+            # enough steps that every worker runs the block path once (numba, imports)
+            warm = {k: v.iloc[:200] for k, v in profiles.items()}
             ppi.run_batch(net, warm, progress=False, client=client)  # imports, JIT on workers
             ppi.run_batch(net, warm, progress=False)
             t_serial, serial = timed(lambda: ppi.run_batch(net, profiles, progress=False), repeat)

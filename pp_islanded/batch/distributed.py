@@ -1,8 +1,9 @@
 """The batch path on a Dask cluster (``run_batch(..., client=Client)``).
 
 The steps are split into consecutive chunks (:data:`CHUNKS_PER_WORKER`, consecutive ones
-on one worker); the working net travels once to every worker, as the result of one task there
-(:func:`_hold`, so a lost copy is recomputed). Each worker builds its
+on one worker); the working net and each chunk's profiles are scattered to every worker,
+straight from the client rather than through the scheduler in the task graph, so a chunk
+whose worker is lost finds its inputs on another one. Each worker builds its
 :class:`~pp_islanded.batch.solver.StepSolver` (the model, the block solver) once per
 batch and keeps it for its further chunks of that batch (:data:`_WORKER_SOLVERS`); it
 runs the serial batch path (:func:`~pp_islanded.batch.core.run_steps`, the block path
@@ -10,11 +11,19 @@ where it applies) on its chunks, which are gathered in step order. A worker's fi
 but the batch's first starts cold one step early (that step only warms it up), so its
 steps are solved as in the serial run and equal it to the solver's accuracy. A chunk
 whose worker is lost is recomputed on another worker by the scheduler; a chunk that
-raises is retried (``retries``). Needs the ``[dask]`` extra (``dask[distributed]``).
+raises is retried (``retries``). A chunk runs with glibc's large-allocation thresholds
+raised (:func:`heap_allocations`): Dask's nanny starts workers with
+``MALLOC_TRIM_THRESHOLD_=65536``, under which every large temporary array of the block path
+is a fresh ``mmap`` (measured: 0.80 s against 0.57 s for one 750-step chunk of the
+1,001-node island). Needs the ``[dask]`` extra (``dask[distributed]``).
 """
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import ctypes.util
+import os
 import uuid
 from collections.abc import Sequence
 
@@ -36,14 +45,37 @@ RETRIES = 2
 _WORKER_SOLVERS: dict = {}
 
 
-def _hold(net):
-    """The task whose result is the working net on the cluster (recomputable)."""
-    return net
+#: glibc's mallopt parameters and its default mmap threshold [bytes].
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD, _MMAP_DEFAULT = -1, -3, 128 * 1024
 
 
-def _run_chunk(
-    net, targets, outputs, steps, algorithm, options, raise_on_divergence, warmup, token
-):
+@contextlib.contextmanager
+def heap_allocations():
+    """A context in which glibc serves large arrays from the heap and keeps freed memory,
+    where the process was started with ``MALLOC_TRIM_THRESHOLD_`` (as Dask's nanny does);
+    on leaving, the thresholds that variable set are restored and the freed memory is
+    returned to the system. A no-op elsewhere (other allocators, the variable unset)."""
+    trim = os.environ.get("MALLOC_TRIM_THRESHOLD_")
+    name = ctypes.util.find_library("c")
+    libc = None
+    if trim is not None and trim.isdigit() and name:
+        with contextlib.suppress(OSError, AttributeError):
+            libc = ctypes.CDLL(name)
+            libc.mallopt  # noqa: B018 - glibc only
+    if libc is None:
+        yield
+        return
+    libc.mallopt(_M_MMAP_THRESHOLD, 1 << 28)
+    libc.mallopt(_M_TRIM_THRESHOLD, 1 << 29)
+    try:
+        yield
+    finally:
+        libc.mallopt(_M_MMAP_THRESHOLD, _MMAP_DEFAULT)
+        libc.mallopt(_M_TRIM_THRESHOLD, int(trim))
+        libc.malloc_trim(0)
+
+
+def _run_chunk(net, inputs, outputs, algorithm, options, raise_on_divergence, warmup, token):
     """One chunk on a worker: the serial batch path, on this worker's solver of the batch
     where it has one with a block solver (then the warm-up step is skipped), else on a new
     one built on a copy of the net."""
@@ -52,13 +84,15 @@ def _run_chunk(
     from pp_islanded.batch.core import run_steps
     from pp_islanded.batch.solver import StepSolver
 
+    targets, steps = inputs
     solver = _WORKER_SOLVERS.pop(token, None)
     if solver is not None and solver.block:
         targets = [t.chunk(warmup, len(t.values)) for t in targets]
         steps, warmup = steps[warmup:], 0
     else:
         solver = StepSolver(copy.deepcopy(net), targets, outputs, algorithm, options)
-    out = run_steps(solver, targets, steps, raise_on_divergence, warmup=warmup)
+    with heap_allocations():
+        out = run_steps(solver, targets, steps, raise_on_divergence, warmup=warmup)
     _WORKER_SOLVERS.clear()
     _WORKER_SOLVERS[token] = solver
     return out
@@ -116,24 +150,26 @@ def run_distributed(
     home = [
         workers[i * len(workers) // len(bounds)] if workers else None for i in range(len(bounds))
     ]
-    held = {
-        w: client.submit(
-            _hold,
+    # the net and every chunk's profiles go straight to the workers (not through the
+    # scheduler in the task graph), replicated on all of them, so a chunk whose worker is
+    # lost finds its inputs on another one
+    held, *inputs = client.scatter(
+        [
             net,
-            pure=False,
-            retries=RETRIES,
-            workers=None if w is None else [w],
-            allow_other_workers=True,
-        )
-        for w in dict.fromkeys(home)
-    }
+            *[
+                ([t.chunk(max(a - 1, 0), b) for t in targets], steps[max(a - 1, 0) : b])
+                for a, b in bounds
+            ],
+        ],
+        broadcast=True,
+        hash=False,
+    )  # one round trip for all of them
     futures = [
         client.submit(
             _run_chunk,
-            held[home[i]],
-            [t.chunk(max(a - 1, 0), b) for t in targets],
+            held,
+            inputs[i],
             list(outputs),
-            steps[max(a - 1, 0) : b],
             algorithm,
             options,
             raise_on_divergence,
@@ -155,5 +191,5 @@ def run_distributed(
                 bar.update(sizes[fut.key])
         return client.gather(futures)
     finally:
-        for f in [*futures, *held.values()]:
+        for f in [*futures, held, *inputs]:
             f.cancel()
