@@ -204,30 +204,33 @@ def vs_pgm(name, island, grid, source_bus, steps, repeat, units, pgm_steps) -> N
     )
 
 
-def bench_case33bw(steps: int, repeat: int, tmp: str) -> None:
+def timeseries_net(islanded: bool, steps: int, tmp: str):
+    """case33bw with ConstControls on load p and q and the OutputWriter of the issue's
+    comparison (res_bus.vm_pu, res_line.loading_percent); returns (net, profiles)."""
     from pandapower.control import ConstControl
-    from pandapower.timeseries import DFData, OutputWriter, run_timeseries
+    from pandapower.timeseries import DFData, OutputWriter
+
+    net = case33bw(islanded)
+    prof = daily_profiles(net, steps)
+    for key, df in prof.items():
+        t, c = key.split(".")
+        ConstControl(
+            net, t, c, element_index=df.columns, data_source=DFData(df), profile_name=df.columns
+        )
+    OutputWriter(
+        net,
+        range(steps),
+        output_path=tmp,
+        log_variables=[("res_bus", "vm_pu"), ("res_line", "loading_percent")],
+    )
+    return net, prof
+
+
+def bench_case33bw(steps: int, repeat: int, tmp: str) -> None:
+    from pandapower.timeseries import run_timeseries
 
     def prepared(islanded):
-        net = case33bw(islanded)
-        prof = daily_profiles(net, steps)
-        for key, df in prof.items():
-            t, c = key.split(".")
-            ConstControl(
-                net,
-                t,
-                c,
-                element_index=df.columns,
-                data_source=DFData(df),
-                profile_name=df.columns,
-            )
-        OutputWriter(
-            net,
-            range(steps),
-            output_path=tmp,
-            log_variables=[("res_bus", "vm_pu"), ("res_line", "loading_percent")],
-        )
-        return net, prof
+        return timeseries_net(islanded, steps, tmp)
 
     cases = {
         "pp.runpp, grid-connected": (prepared(False)[0], pp.runpp),

@@ -25,7 +25,7 @@ import warnings
 
 import numpy as np
 import pandapower as pp
-from bench_batch import case33bw, daily_profiles
+from bench_batch import case33bw, timeseries_net
 
 import pp_islanded as ppi
 
@@ -72,28 +72,10 @@ def single_calls(name: str, island, grid, calls: int, repeat: int) -> None:
 
 def timeseries(steps: int, repeat: int) -> None:
     """run_timeseries steps/s: pp.runpp (grid) vs runpp_droop (island), one process."""
-    from pandapower.control import ConstControl
-    from pandapower.timeseries import DFData, OutputWriter, run_timeseries
+    from pandapower.timeseries import run_timeseries
 
     def prepared(islanded: bool, tmp: str):
-        net = case33bw(islanded)
-        for key, df in daily_profiles(net, steps).items():
-            table, column = key.split(".")
-            ConstControl(
-                net,
-                table,
-                column,
-                element_index=df.columns,
-                data_source=DFData(df),
-                profile_name=df.columns,
-            )
-        OutputWriter(
-            net,
-            range(steps),
-            output_path=tmp,
-            log_variables=[("res_bus", "vm_pu"), ("res_line", "loading_percent")],
-        )
-        return net
+        return timeseries_net(islanded, steps, tmp)[0]
 
     def noop(net, **kwargs):
         pass
