@@ -1,5 +1,7 @@
 """The Newton loop of one active set: iterate until the largest bus mismatch is below the
-tolerance, the iteration limit is reached or the step fails (sparse LU, ``spsolve``)."""
+tolerance, the iteration limit is reached or the step fails (a dense LU up to
+:data:`DENSE_MAX` unknowns, where SuperLU's set-up costs more than the factorisation; sparse
+LU, ``spsolve``, above)."""
 
 from __future__ import annotations
 
@@ -12,6 +14,10 @@ from scipy.sparse.linalg import MatrixRankWarning, spsolve
 
 from pp_islanded.newton.unknowns import NewtonState, Unknowns
 from pp_islanded.solution import history_row
+
+#: Jacobians up to this many rows are solved dense (LAPACK): on case33bw's 66 unknowns
+#: 25 us against 125 us for ``spsolve``.
+DENSE_MAX = 200
 
 
 @dataclass
@@ -48,12 +54,19 @@ def _record(st: NewtonState, pr: Progress, F: np.ndarray, inj, it_pass: int) -> 
 
 def _step(J, F: np.ndarray) -> tuple[np.ndarray | None, str]:
     """The Newton step, or None and why it failed."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", MatrixRankWarning)
+    rhs = -np.concatenate([F.real, F.imag])
+    if J.shape[0] <= DENSE_MAX:
         try:
-            dx = spsolve(J, -np.concatenate([F.real, F.imag]))
-        except (MatrixRankWarning, RuntimeError) as err:
+            dx = np.linalg.solve(J.toarray(), rhs)
+        except np.linalg.LinAlgError as err:
             return None, f"singular Jacobian ({err})"
+    else:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", MatrixRankWarning)
+            try:
+                dx = spsolve(J, rhs)
+            except (MatrixRankWarning, RuntimeError) as err:
+                return None, f"singular Jacobian ({err})"
     if not np.all(np.isfinite(dx)):
         return None, "singular Jacobian (non-finite Newton step)"
     return dx, ""

@@ -87,10 +87,10 @@ def test_keyboard_interrupt_in_nested_inner_power_flow(name, monkeypatch):
 
 @pytest.mark.parametrize("name", list(NETS))
 def test_keyboard_interrupt_in_newton_loop(name, monkeypatch):
-    # the Newton loop's spsolve (the DC start has its own, in newton.start): call 1 is the
-    # first Newton step's linear solve
+    # the Newton loop's linear solve (dense or sparse; the DC start has its own, in
+    # newton.start): call 1 is the first Newton step
     make = NETS[name]
-    check_interrupted(make(), make, "newton", monkeypatch, pp_islanded.newton.loop, "spsolve", 1)
+    check_interrupted(make(), make, "newton", monkeypatch, pp_islanded.newton.loop, "_step", 1)
 
 
 @pytest.mark.parametrize(("name", "algorithm"), CASES)
