@@ -480,3 +480,13 @@ def assert_algorithms_agree(newton, nested):
                 np.testing.assert_allclose(
                     nested[table][col], newton[table][col], rtol=0, atol=AGREE_PQ_MVA
                 )
+
+
+def solve_step(net, profiles: dict, step, **kwargs):
+    """An independent cold runpp_droop of one step of a batch's ``profiles`` (a deepcopy)."""
+    one = copy.deepcopy(net)
+    for key, df in profiles.items():
+        table, column = key.split(".")
+        one[table].loc[df.columns, column] = df.loc[step].values
+    ppi.runpp_droop(one, **kwargs)
+    return one

@@ -9,6 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 from conftest import input_tables_json
+from helpers import solve_step
 from pandapower.control import ConstControl
 from pandapower.timeseries import DFData, OutputWriter, run_timeseries
 
@@ -35,16 +36,6 @@ def make_profiles(net, steps: int = STEPS, seed: int = 0) -> dict[str, pd.DataFr
             1.0 + 0.01 * rng.random((steps, 2)), index, net.droop.index[[1, 5]]
         ),
     }
-
-
-def solve_step(net, profiles: dict, step, **kwargs):
-    """An independent cold runpp_droop of one step on a copy of ``net``."""
-    one = copy.deepcopy(net)
-    for key, df in profiles.items():
-        table, column = key.split(".")
-        one[table].loc[df.columns, column] = df.loc[step].values
-    ppi.runpp_droop(one, **kwargs)
-    return one
 
 
 def assert_step_equal(res: dict, net_step, step) -> None:

@@ -11,6 +11,7 @@ import pandapower as pp
 import pandas as pd
 import pytest
 from conftest import meshed_mv_lv_net, two_island_net
+from helpers import solve_step
 
 import pp_islanded as ppi
 from pp_islanded.batch import DEFAULT_OUTPUT
@@ -33,16 +34,6 @@ def load_profiles(net, steps: int = STEPS, seed: int = 1, spread=(0.5, 1.3)) -> 
         "load.p_mw": pd.DataFrame(scale * net.load.p_mw.values, index, net.load.index),
         "load.q_mvar": pd.DataFrame(scale * net.load.q_mvar.values, index, net.load.index),
     }
-
-
-def solve_step(net, profiles: dict, step, **kwargs):
-    """An independent cold runpp_droop of one step on a deepcopy of ``net``."""
-    one = copy.deepcopy(net)
-    for key, df in profiles.items():
-        table, column = key.split(".")
-        one[table].loc[df.columns, column] = df.loc[step].values
-    ppi.runpp_droop(one, **kwargs)
-    return one
 
 
 def assert_steps_equal(net, profiles, res, steps=None, atol=1e-9, **kwargs) -> list:
