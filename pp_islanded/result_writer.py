@@ -11,7 +11,7 @@ back as one numpy block per dtype, with the same index and columns: no ``init_re
 ``.loc`` writes, no per-column Series. Each table gets fresh arrays (a view a caller kept
 of an earlier step's column is never overwritten).
 
-A writer is only used where it reproduces what the cold write left (:meth:`FastWriter.plan`
+A writer is only used where it reproduces what the cold write left (:meth:`FastWriter.matches`
 compares every column of every table, 1e-10, NaNs alike, dtypes exact, right after the
 cold solve); a net with an element it does not cover (ward, xward, motor, asymmetric
 elements, dcline, svc, tcsc, ssc, vsc, DC buses, a shunt step table, line temperature,
@@ -25,6 +25,15 @@ import pandas as pd
 from pandapower.pypower.idx_brch import F_BUS, PF, PT, QF, QT, T_BUS
 from pandapower.pypower.idx_bus import BASE_KV, VA, VM
 from pandapower.pypower.idx_gen import PG, QG
+
+from pp_islanded.results import (
+    BUS_ELEMENTS,
+    droop_and_island_columns,
+    droop_index_of,
+    load_draws,
+    shunt_q_at_f,
+)
+from pp_islanded.solution import frame_of_arrays
 
 #: Element tables the writer covers (their ``res_*`` tables).
 COVERED = (
@@ -43,15 +52,8 @@ COVERED = (
     "droop",
     "island",
 )
-#: Elements summed into res_bus p/q (consumption sign), as results._BUS_ELEMENTS.
-_BUS_SUMS = (
-    ("load", 1.0),
-    ("storage", 1.0),
-    ("shunt", 1.0),
-    ("sgen", -1.0),
-    ("gen", -1.0),
-    ("ext_grid", -1.0),
-)
+#: The covered ones of the elements summed into res_bus p/q (consumption sign).
+_BUS_SUMS = tuple((t, sign) for t, sign in BUS_ELEMENTS if t in COVERED)
 _SQRT3 = np.sqrt(3)
 
 
@@ -63,6 +65,31 @@ def _finite(x: np.ndarray) -> np.ndarray:
 def _nonempty(net, table: str) -> bool:
     df = net.get(table)
     return isinstance(df, pd.DataFrame) and len(df) > 0
+
+
+def _end_columns(e: dict, i_ft: np.ndarray, a: str, b: str) -> dict:
+    """P, Q at both ends, the losses and the two end currents of a branch table whose ends
+    are named ``a`` and ``b`` (pandapower's column order); ``i_ft``: its rows' currents."""
+    return {
+        f"p_{a}_mw": e["pf"],
+        f"q_{a}_mvar": e["qf"],
+        f"p_{b}_mw": e["pt"],
+        f"q_{b}_mvar": e["qt"],
+        "pl_mw": e["pl"],
+        "ql_mvar": e["ql"],
+        f"i_{a}_ka": i_ft[:, 0],
+        f"i_{b}_ka": i_ft[:, 1],
+    }
+
+
+def _voltage_columns(v_a: tuple, v_b: tuple, a: str, b: str) -> dict:
+    """|V| and angle at both ends ``a``, ``b`` (each ``(vm, va)``) of a branch table."""
+    return {
+        f"vm_{a}_pu": v_a[0],
+        f"va_{a}_degree": v_a[1],
+        f"vm_{b}_pu": v_b[0],
+        f"va_{b}_degree": v_b[1],
+    }
 
 
 def uncovered(net) -> list[str]:
@@ -114,8 +141,6 @@ class FastWriter:
                 self.gen_ppc[element] = (on, np.asarray(lookups[element])[idx])
         self.bb_switches = net.get("_impedance_bb_switches")
         self._line_static: tuple | None = None
-        from pp_islanded.results import droop_index_of
-
         self.unit_pos = self.bus_pos.get_indexer(model.units.bus_pp)
         self.droop_pos = droop_index_of(net).get_indexer(model.units.index)
         self.tables: dict[str, tuple[pd.Index, pd.Index]] = {}
@@ -151,24 +176,12 @@ class FastWriter:
                 ppc["branch"][f:t, T_BUS].real.astype(np.int64),
             )
         i_max, fb, tb = self._line_static
-        vmf, vaf = self._bus_v(ppc, fb)
-        vmt, vat = self._bus_v(ppc, tb)
         loading = np.full_like(i_ka, np.inf, dtype=np.float64)
         np.divide(i_ka, i_max, where=i_max != 0, out=loading, dtype=np.float64)
         out["res_line"] = {
-            "p_from_mw": e["pf"],
-            "q_from_mvar": e["qf"],
-            "p_to_mw": e["pt"],
-            "q_to_mvar": e["qt"],
-            "pl_mw": e["pl"],
-            "ql_mvar": e["ql"],
-            "i_from_ka": i_ft[f:t, 0],
-            "i_to_ka": i_ft[f:t, 1],
+            **_end_columns(e, i_ft[f:t], "from", "to"),
             "i_ka": i_ka,
-            "vm_from_pu": vmf,
-            "va_from_degree": vaf,
-            "vm_to_pu": vmt,
-            "va_to_degree": vat,
+            **_voltage_columns(self._bus_v(ppc, fb), self._bus_v(ppc, tb), "from", "to"),
             "loading_percent": loading * 100,
         }
 
@@ -186,21 +199,9 @@ class FastWriter:
         loading = ld / tr.parallel.to_numpy(float) / tr.df.to_numpy(float)
         hv = ppc["branch"][f:t, F_BUS].real.astype(np.int64)
         lv = ppc["branch"][f:t, T_BUS].real.astype(np.int64)
-        vmh, vah = self._bus_v(ppc, hv)
-        vml, val = self._bus_v(ppc, lv)
         out["res_trafo"] = {
-            "p_hv_mw": e["pf"],
-            "q_hv_mvar": e["qf"],
-            "p_lv_mw": e["pt"],
-            "q_lv_mvar": e["qt"],
-            "pl_mw": e["pl"],
-            "ql_mvar": e["ql"],
-            "i_hv_ka": i_ft[f:t, 0],
-            "i_lv_ka": i_ft[f:t, 1],
-            "vm_hv_pu": vmh,
-            "va_hv_degree": vah,
-            "vm_lv_pu": vml,
-            "va_lv_degree": val,
+            **_end_columns(e, i_ft[f:t], "hv", "lv"),
+            **_voltage_columns(self._bus_v(ppc, hv), self._bus_v(ppc, lv), "hv", "lv"),
             "loading_percent": loading,
         }
 
@@ -251,16 +252,7 @@ class FastWriter:
     def _impedance(self, ppc, i_ft, out: dict) -> None:
         f, t = self.ranges["impedance"]
         e = self._two_ends(ppc, f, t)
-        out["res_impedance"] = {
-            "p_from_mw": e["pf"],
-            "q_from_mvar": e["qf"],
-            "p_to_mw": e["pt"],
-            "q_to_mvar": e["qt"],
-            "pl_mw": e["pl"],
-            "ql_mvar": e["ql"],
-            "i_from_ka": i_ft[f:t, 0],
-            "i_to_ka": i_ft[f:t, 1],
-        }
+        out["res_impedance"] = _end_columns(e, i_ft[f:t], "from", "to")
 
     def _switch(self, net, ppc, i_ft, out: dict) -> None:
         sw = net.switch
@@ -305,7 +297,7 @@ class FastWriter:
             p0, q0 = df.p_mw.to_numpy(float) * scale, df.q_mvar.to_numpy(float) * scale
             if element == "load" and self.options["voltage_depend_loads"]:
                 vm = ppc["bus"][self.lookup[df.bus.to_numpy(np.int64)], VM].real
-                cz_p, ci_p = df.const_z_p_percent.to_numpy(float) / 100.0, None
+                cz_p = df.const_z_p_percent.to_numpy(float) / 100.0
                 ci_p = df.const_i_p_percent.to_numpy(float) / 100.0
                 cz_q = df.const_z_q_percent.to_numpy(float) / 100.0
                 ci_q = df.const_i_q_percent.to_numpy(float) / 100.0
@@ -333,8 +325,6 @@ class FastWriter:
             out[f"res_{element}"] = cols
 
     def _shunt(self, net, model, ppc, f_island, out: dict) -> None:
-        from pp_islanded.model import frequency_factor
-
         s = net.shunt
         sidx = self.lookup[s.bus.to_numpy(np.int64)]
         u = np.nan_to_num(ppc["bus"][sidx, VM].real)
@@ -342,17 +332,16 @@ class FastWriter:
         k0 = self.is_el["shunt"] * v_ratio * s.step.to_numpy(float)
         p = u**2 * s.p_mw.to_numpy(float) * k0
         q_nom = u**2 * s.q_mvar.to_numpy(float) * k0
-        live = (sidx < model.n_bus) & (q_nom != 0)
-        k = np.ones(len(q_nom))
-        k[live] = f_island[model.topology.bus_island[sidx[live]]] / model.f_nom
-        out["res_shunt"] = {"p_mw": p, "q_mvar": q_nom * frequency_factor(-q_nom, k), "vm_pu": u}
+        out["res_shunt"] = {
+            "p_mw": p,
+            "q_mvar": shunt_q_at_f(model, sidx, q_nom, f_island),
+            "vm_pu": u,
+        }
 
     # ------------------------------------------------------------------ all tables
     def values(self, net, solved, sol) -> dict[str, dict[str, np.ndarray]]:
         """Every covered table's columns from ``solved`` (:func:`~pp_islanded.results.
         solved_ppc` of the solution ``sol``)."""
-        from pp_islanded.results import droop_and_island_columns
-
         ppc = solved.ppc
         model = solved.model
         out: dict[str, dict[str, np.ndarray]] = {}
@@ -434,7 +423,7 @@ class FastWriter:
                 new = None
                 if isinstance(old, pd.DataFrame) and old.columns.equals(columns):
                     new = _refill(old, cols) if old.index.equals(index) else None
-                net[name] = new if new is not None else _frame(arrays, columns, index)
+                net[name] = new if new is not None else frame_of_arrays(arrays, columns, index)
 
 
 def _refill(old: pd.DataFrame, cols: dict) -> pd.DataFrame | None:
@@ -457,33 +446,16 @@ def _refill(old: pd.DataFrame, cols: dict) -> pd.DataFrame | None:
         return None
 
 
-def _frame(arrays: list, columns: pd.Index, index: pd.Index) -> pd.DataFrame:
-    """A DataFrame of mixed-dtype columns (pandas' own ``from_records`` builder, a third of
-    the cost of the dict constructor; the dict constructor where it is missing)."""
-    try:
-        return pd.DataFrame._from_arrays(
-            arrays, columns=columns, index=index, verify_integrity=False
-        )
-    except (AttributeError, TypeError):  # pragma: no cover - another pandas
-        return pd.DataFrame(dict(zip(columns, arrays, strict=True)), index=index)
-
-
 def solved_load_draws(model, solved, res_load: dict | None) -> None:
     """What dependent and series R-L loads draw (results.write_results' override), then
     unsupplied loads draw 0 (``fillna``), in place of ``res_load``'s columns."""
     if res_load is None:
         return
-    vm = np.abs(solved.V)
-    for rows, draw_of in (
-        (model.loads.dep_load, model.loads.dependent_loads),
-        (model.loads.rl_load, model.loads.load_draw),
-    ):
-        if len(rows):
-            draw = draw_of(vm, solved.f) * model.base_mva
-            res_load["p_mw"] = res_load["p_mw"].copy()
-            res_load["q_mvar"] = res_load["q_mvar"].copy()
-            res_load["p_mw"][rows] = draw.real
-            res_load["q_mvar"][rows] = draw.imag
+    for rows, draw in load_draws(model, solved.V, solved.f):
+        res_load["p_mw"] = res_load["p_mw"].copy()
+        res_load["q_mvar"] = res_load["q_mvar"].copy()
+        res_load["p_mw"][rows] = draw.real
+        res_load["q_mvar"][rows] = draw.imag
     for c in ("p_mw", "q_mvar"):
         res_load[c] = np.where(np.isnan(res_load[c]), 0.0, res_load[c])
 

@@ -209,6 +209,31 @@ def solved_ppc(
     )
 
 
+def shunt_q_at_f(
+    model: IslandModel, ppci_bus: np.ndarray, q_nom: np.ndarray, f: np.ndarray
+) -> np.ndarray:
+    """Q [MVAr] of shunts drawing ``q_nom`` at f_nom (pandapower's result) at their island's
+    frequency ``f`` [Hz] (:func:`~pp_islanded.model.frequency_factor`; ``ppci_bus``: their
+    ppci buses, dead ones keep ``q_nom``)."""
+    live = (ppci_bus < model.n_bus) & (q_nom != 0)
+    k = np.ones(len(q_nom))
+    k[live] = f[model.topology.bus_island[ppci_bus[live]]] / model.f_nom
+    return q_nom * frequency_factor(-q_nom, k)
+
+
+def load_draws(model: IslandModel, V: np.ndarray, f: np.ndarray):
+    """(load rows, S [MVA]) of what the dependent loads (net.load_dependency) and the loads
+    with a series R-L impedance share (load_z_model="series_rl") actually draw at their
+    bus's |V| and their island's f (pandapower's res_load holds p0 or its ZIP model)."""
+    vm = np.abs(V)
+    for rows, draw_of in (
+        (model.loads.dep_load, model.loads.dependent_loads),
+        (model.loads.rl_load, model.loads.load_draw),
+    ):
+        if len(rows):
+            yield rows, draw_of(vm, f) * model.base_mva
+
+
 def write_results(net: pandapowerNet, model: IslandModel, sol: Solution) -> Solved:
     """Fill ``res_*`` of ``net`` from the converged solution ``sol``.
 
@@ -229,25 +254,13 @@ def write_results(net: pandapowerNet, model: IslandModel, sol: Solution) -> Solv
 
     # shunts: pandapower evaluates them at f_nom; apply each one's frequency law
     if len(net.shunt):
-        q_nom = net.res_shunt.q_mvar.values.astype(float)
         ppci_bus = model.topology.bus_lookup[net.shunt.bus.values.astype(np.int64)]
-        live = (ppci_bus < model.n_bus) & (q_nom != 0)
-        k = np.ones(len(q_nom))
-        k[live] = f[model.topology.bus_island[ppci_bus[live]]] / model.f_nom
-        net.res_shunt["q_mvar"] = q_nom * frequency_factor(-q_nom, k)
+        q_nom = net.res_shunt.q_mvar.values.astype(float)
+        net.res_shunt["q_mvar"] = shunt_q_at_f(model, ppci_bus, q_nom, f)
 
-    # what the dependent loads (net.load_dependency) and the loads with a series R-L
-    # impedance share (load_z_model="series_rl") actually draw at their bus's |V| and their
-    # island's f (pandapower's res_load holds p0 or its ZIP model); res_bus sums these
-    base = model.base_mva
-    for rows, draw_of in (
-        (model.loads.dep_load, model.loads.dependent_loads),
-        (model.loads.rl_load, model.loads.load_draw),
-    ):
-        if len(rows):
-            draw = draw_of(np.abs(V), f) * base
-            net.res_load.iloc[rows, net.res_load.columns.get_loc("p_mw")] = draw.real
-            net.res_load.iloc[rows, net.res_load.columns.get_loc("q_mvar")] = draw.imag
+    for rows, draw in load_draws(model, V, f):  # res_bus sums these
+        net.res_load.iloc[rows, net.res_load.columns.get_loc("p_mw")] = draw.real
+        net.res_load.iloc[rows, net.res_load.columns.get_loc("q_mvar")] = draw.imag
 
     res_bus_p, res_bus_q = _element_bus_sums(net)
     np.subtract.at(res_bus_p, solved.unit_pos, solved.p_mw)
@@ -335,7 +348,7 @@ def droop_and_island_columns(
 
 
 #: Element tables summed into res_bus p/q (consumption sign), as pandapower does.
-_BUS_ELEMENTS = (
+BUS_ELEMENTS = (
     ("load", 1.0),
     ("motor", 1.0),
     ("storage", 1.0),
@@ -361,7 +374,7 @@ def _element_bus_sums(net) -> tuple[np.ndarray, np.ndarray]:
     q = np.zeros(len(bus_pos))
     if len(net.load):
         net.res_load[["p_mw", "q_mvar"]] = net.res_load[["p_mw", "q_mvar"]].fillna(0.0)
-    for table, sign in _BUS_ELEMENTS:
+    for table, sign in BUS_ELEMENTS:
         res = net.get(f"res_{table}")
         if table not in net or not len(net[table]) or res is None or not len(res):
             continue

@@ -78,3 +78,14 @@ def history_row(
     row["max_mismatch_mva"] = float(max_mismatch_mva)
     row.update(extra)
     return row
+
+
+def frame_of_arrays(arrays: list, columns: pd.Index, index: pd.Index) -> pd.DataFrame:
+    """A DataFrame of (mixed-dtype) column arrays: pandas' own ``from_records`` builder, a
+    third of the dict constructor's cost; the dict constructor where it is missing."""
+    try:
+        return pd.DataFrame._from_arrays(
+            arrays, columns=columns, index=index, verify_integrity=False
+        )
+    except (AttributeError, TypeError):  # pragma: no cover - another pandas
+        return pd.DataFrame(dict(zip(columns, arrays, strict=True)), index=index)

@@ -12,7 +12,7 @@ from pp_islanded.newton.active_set import ActiveSetLoop, next_active_set
 from pp_islanded.newton.loop import Progress, newton_pass
 from pp_islanded.newton.start import initial_state, mismatch
 from pp_islanded.newton.unknowns import NewtonState, Unknowns
-from pp_islanded.solution import Solution, history_frame
+from pp_islanded.solution import Solution, frame_of_arrays, history_frame
 
 
 def _dsbus_dv(use_numba: bool):
@@ -214,9 +214,4 @@ def fast_history_frame(rows: list[dict]) -> pd.DataFrame:
     block = np.array(values, dtype=np.float64).T
     index = pd.Index(block[0].astype(np.int64), name="iteration")
     arrays = [block[j].astype(np.int64) if is_int[j] else block[j] for j in range(1, len(keys))]
-    try:  # pandas' own from_records builder (a third of the dict constructor's cost)
-        return pd.DataFrame._from_arrays(
-            arrays, columns=pd.Index(keys[1:]), index=index, verify_integrity=False
-        )
-    except (AttributeError, TypeError):  # pragma: no cover - another pandas
-        return pd.DataFrame(dict(zip(keys[1:], arrays, strict=True)), index=index)
+    return frame_of_arrays(arrays, pd.Index(keys[1:]), index)
