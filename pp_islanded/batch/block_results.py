@@ -14,6 +14,7 @@ from pandapower.pypower.idx_brch import F_BUS, T_BUS
 from pandapower.pypower.idx_bus import BASE_KV, VM
 
 from pp_islanded.batch.block_model import BlockModel, Chunk
+from pp_islanded.batch.fast import loading_percent
 
 
 class BlockResults:
@@ -88,10 +89,5 @@ class BlockResults:
         vm_all[: bm.nb] = vm
         vm_all[bm.nb :] = self.vm_out[:, None]
         fb, tb = self.br_idx[rows, 0], self.br_idx[rows, 1]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            i_f = s_f / (vm_all[fb] * self.kv[fb, None]) / np.sqrt(3)
-            i_t = s_t / (vm_all[tb] * self.kv[tb, None]) / np.sqrt(3)
-            i_ka = np.maximum(i_f, i_t)
-        loading = np.full_like(i_ka, np.inf)
-        np.divide(i_ka, self.i_max[:, None], where=self.i_max[:, None] != 0, out=loading)
-        return loading * 100
+        kv_f, kv_t = vm_all[fb] * self.kv[fb, None], vm_all[tb] * self.kv[tb, None]
+        return loading_percent(s_f, s_t, kv_f, kv_t, self.i_max)

@@ -34,6 +34,19 @@ SUPPORTED = {
 }
 
 
+def loading_percent(s_f, s_t, kv_f, kv_t, i_max: np.ndarray) -> np.ndarray:
+    """Lines' loading_percent as pandapower's ``_get_line_results``: the larger end current
+    |S| / (sqrt(3) |V| V_base) over ``i_max`` [kA] (inf where i_max = 0). ``s_f``, ``s_t``:
+    |S| [MVA] at the from/to ends; ``kv_f``, ``kv_t``: |V| [pu] x base kV there (rows:
+    lines, optionally a trailing step axis)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        i_ka = np.maximum(s_f / kv_f / np.sqrt(3), s_t / kv_t / np.sqrt(3))
+    i_max = i_max.reshape(i_max.shape + (1,) * (i_ka.ndim - 1))
+    loading = np.full_like(i_ka, np.inf)
+    np.divide(i_ka, i_max, where=i_max != 0, out=loading)
+    return loading * 100
+
+
 def _positions(index: pd.Index, of: np.ndarray) -> np.ndarray:
     """Positions of ``of`` in ``index`` (-1 where missing)."""
     return pd.Index(of).get_indexer(index)
@@ -193,11 +206,7 @@ class FastPath:
         idx = ppc_branch[:, (F_BUS, T_BUS)].real.astype(np.int64)
         vm = vm.copy()  # buses outside ppci: pandapower keeps the ppc's VM
         vm[model.n_bus :] = model.ppc["bus"][model.n_bus :, VM].real
-        kv = model.ppc["bus"][:, BASE_KV].real
-        with np.errstate(invalid="ignore", divide="ignore"):
-            i_ft = s / (vm[idx] * kv[idx]) / np.sqrt(3)
-            f, t = self.line
-            i_ka = np.max(i_ft[f:t], axis=1)
-        loading = np.full_like(i_ka, np.inf)
-        np.divide(i_ka, self.i_max, where=self.i_max != 0, out=loading)
-        return loading * 100
+        v_kv = vm * model.ppc["bus"][:, BASE_KV].real
+        f, t = self.line
+        fb, tb = idx[f:t, 0], idx[f:t, 1]
+        return loading_percent(s[f:t, 0], s[f:t, 1], v_kv[fb], v_kv[tb], self.i_max)
