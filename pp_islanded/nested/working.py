@@ -128,6 +128,21 @@ def _has_fractions(load) -> bool:
     return bool(np.any(load[cols].values.astype(float)[on] != 0))
 
 
+def _zero_shunts(work, buses: np.ndarray, names: list[str]) -> np.ndarray:
+    """New shunts of 0 MW / 0 MVAr at ``buses`` of the working copy (their values are set
+    before each power flow); their positions in ``work.shunt``."""
+    n = len(buses)
+    idx = pp.create_shunts(
+        work,
+        buses,
+        q_mvar=np.zeros(n),
+        p_mw=np.zeros(n),
+        vn_kv=work.bus.vn_kv.loc[buses].values,
+        name=names,
+    )
+    return work.shunt.index.get_indexer(idx)
+
+
 class WorkingNet:
     """The private copy of the net that the inner power flows run on."""
 
@@ -177,15 +192,9 @@ class WorkingNet:
         # implicit Q-V laws (k="auto"): per unit a shunt carrying the law's slope (below)
         self.law_shunts = np.zeros(0, dtype=np.int64)
         if options["k"] == "auto":
-            idx = pp.create_shunts(
-                work,
-                d_bus_pp,
-                q_mvar=np.zeros(nd),
-                p_mw=np.zeros(nd),
-                vn_kv=work.bus.vn_kv.loc[d_bus_pp].values,
-                name=[f"nested Q-V law of droop {d}" for d in model.units.index],
+            self.law_shunts = _zero_shunts(
+                work, d_bus_pp, [f"nested Q-V law of droop {d}" for d in model.units.index]
             )
-            self.law_shunts = work.shunt.index.get_indexer(idx)
         self.law_vref: np.ndarray | None = None  # V_r of the law shunts (_law_shunts)
         self.law_slope: np.ndarray | None = None
         self.law_b = np.zeros(nd)
@@ -297,16 +306,7 @@ class WorkingNet:
             set_column(load, f"const_i_{part}_percent", rows, share)
             set_column(load, f"const_z_{part}_percent", rows, np.zeros(len(rows)))
         pp_bus = model.ppci_to_pp_bus()[buses]
-        n = len(pp_bus)
-        idx = pp.create_shunts(
-            work,
-            pp_bus,
-            q_mvar=np.zeros(n),
-            p_mw=np.zeros(n),
-            vn_kv=work.bus.vn_kv.loc[pp_bus].values,
-            name=[f"nested series R-L loads {b}" for b in pp_bus],
-        )
-        return work.shunt.index.get_indexer(idx)
+        return _zero_shunts(work, pp_bus, [f"nested series R-L loads {b}" for b in pp_bus])
 
     def _apply_frequency(self, f: np.ndarray) -> None:
         """Rescale the copy's X and B (and the series R-L shunts) to the frequencies f."""
