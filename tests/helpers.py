@@ -25,6 +25,7 @@ from dataclasses import astuple, dataclass
 import numpy as np
 import pandapower as pp
 import pandapower.topology as top
+import pandas as pd
 
 import pp_islanded as ppi
 
@@ -490,3 +491,21 @@ def solve_step(net, profiles: dict, step, **kwargs):
         one[table].loc[df.columns, column] = df.loc[step].values
     ppi.runpp_droop(one, **kwargs)
     return one
+
+
+def control_load_p(net, profile: np.ndarray) -> pd.DataFrame:
+    """A ConstControl that scales every load's p_mw by ``profile`` (one factor per time
+    step, DFData); returns the profile of p_mw [MW] (steps x loads)."""
+    from pandapower.control import ConstControl
+    from pandapower.timeseries import DFData
+
+    p = pd.DataFrame(np.outer(profile, net.load.p_mw.values), columns=net.load.index)
+    ConstControl(
+        net,
+        "load",
+        "p_mw",
+        element_index=net.load.index,
+        data_source=DFData(p),
+        profile_name=list(net.load.index),
+    )
+    return p

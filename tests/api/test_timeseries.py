@@ -1,9 +1,8 @@
 """pandapower time series with run=pp_islanded.runpp_droop."""
 
 import numpy as np
-import pandas as pd
-from pandapower.control import ConstControl
-from pandapower.timeseries import DFData, OutputWriter, run_timeseries
+from helpers import control_load_p
+from pandapower.timeseries import OutputWriter, run_timeseries
 
 import pp_islanded as ppi
 
@@ -12,15 +11,7 @@ def test_run_timeseries_with_const_control_and_output_writer(cigre, tmp_path):
     steps = 24
     hours = np.arange(steps)
     profile = 0.6 + 0.4 * np.sin(np.pi * hours / (steps - 1))  # a daily load shape
-    p = pd.DataFrame(np.outer(profile, cigre.load.p_mw.values), columns=cigre.load.index)
-    ConstControl(
-        cigre,
-        "load",
-        "p_mw",
-        element_index=cigre.load.index,
-        data_source=DFData(p),
-        profile_name=list(cigre.load.index),
-    )
+    p = control_load_p(cigre, profile)
     ow = OutputWriter(
         cigre,
         time_steps=range(steps),

@@ -2,11 +2,10 @@
 step fails."""
 
 import numpy as np
-import pandas as pd
 import pytest
 from conftest import two_island_net
-from pandapower.control import ConstControl
-from pandapower.timeseries import DFData, OutputWriter, run_timeseries
+from helpers import control_load_p
+from pandapower.timeseries import OutputWriter, run_timeseries
 
 import pp_islanded as ppi
 
@@ -14,15 +13,7 @@ PROFILE = np.array([1.0, 1.1, 40.0, 0.9])  # step 2: far beyond the units' ratin
 
 
 def _run(net, continue_on_divergence=True, profile=PROFILE):
-    p = pd.DataFrame(np.outer(profile, net.load.p_mw.values), columns=net.load.index)
-    ConstControl(
-        net,
-        "load",
-        "p_mw",
-        element_index=net.load.index,
-        data_source=DFData(p),
-        profile_name=list(net.load.index),
-    )
+    control_load_p(net, profile)
     ow = OutputWriter(net, time_steps=range(len(profile)), log_variables=[])
     ow.log_variable("res_island", "f_hz")  # no index=
     ow.log_variable("res_island", "p_load_mw")

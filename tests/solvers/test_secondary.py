@@ -13,10 +13,9 @@ import warnings
 
 import numpy as np
 import pandapower as pp
-import pandas as pd
 import pytest
 from conftest import input_tables_json, two_island_net
-from helpers import assert_reference
+from helpers import assert_reference, control_load_p
 
 import pp_islanded as ppi
 
@@ -551,21 +550,12 @@ def test_bad_secondary_options(kwargs, match):
 def test_run_timeseries_with_secondary_control():
     """``secondary`` passes through pandapower's run_timeseries(**kwargs): f stays at the
     target at every step while the shift follows the load."""
-    from pandapower.control import ConstControl
-    from pandapower.timeseries import DFData, OutputWriter, run_timeseries
+    from pandapower.timeseries import OutputWriter, run_timeseries
 
     net = cigre()
     steps = 4
     profile = np.array([0.6, 0.8, 1.0, 0.7])
-    p = pd.DataFrame(np.outer(profile, net.load.p_mw.values), columns=net.load.index)
-    ConstControl(
-        net,
-        "load",
-        "p_mw",
-        element_index=net.load.index,
-        data_source=DFData(p),
-        profile_name=list(net.load.index),
-    )
+    control_load_p(net, profile)
     ow = OutputWriter(net, time_steps=range(steps), log_variables=[])
     ow.log_variable("res_island", "f_hz", index=[0])
     ow.log_variable("res_island", "p_shift_mw", index=[0])
