@@ -65,6 +65,13 @@ def test_create_droop_errors_name_table_and_column(net):
         ppi.create_droop(net, 1, 1.0, 1.0, index=3)
 
 
+def assert_droop_survives_json_and_deepcopy(net) -> None:
+    """net.droop, values and dtypes, after a JSON round trip and after a deepcopy."""
+    for loaded in (pp.from_json_string(pp.to_json(net)), copy.deepcopy(net)):
+        assert loaded.droop.equals(net.droop)
+        assert (loaded.droop.dtypes == net.droop.dtypes).all()
+
+
 def test_create_droop_from_limits_uses_the_study_definition(net):
     idx = ppi.create_droop_from_limits(
         net,
@@ -86,9 +93,7 @@ def test_create_droop_from_limits_uses_the_study_definition(net):
 
 def test_droop_table_round_trips_json_and_deepcopy(net, tmp_path):
     ppi.create_droops(net, [0, 2], [50.0, 40.0], [4.0, 3.0], name=["a", "b"])
-    for loaded in (pp.from_json_string(pp.to_json(net)), copy.deepcopy(net)):
-        assert loaded.droop.equals(net.droop)
-        assert (loaded.droop.dtypes == net.droop.dtypes).all()
+    assert_droop_survives_json_and_deepcopy(net)
     path = tmp_path / "net.json"
     pp.to_json(net, str(path))
     loaded = pp.from_json(str(path))
@@ -105,9 +110,7 @@ def test_create_droop_stores_limits_nan_means_none(net):
     np.testing.assert_array_equal(net.droop.loc[more, "p_min_mw"], [0.0, np.nan])
     np.testing.assert_array_equal(net.droop.loc[more, "q_max_mvar"], [0.02, 0.02])
     assert {c: str(t) for c, t in net.droop.dtypes.items() if c in DROOP_COLUMNS} == DROOP_COLUMNS
-    for loaded in (pp.from_json_string(pp.to_json(net)), copy.deepcopy(net)):
-        assert loaded.droop.equals(net.droop)
-        assert (loaded.droop.dtypes == net.droop.dtypes).all()
+    assert_droop_survives_json_and_deepcopy(net)
 
 
 def test_create_droop_from_limits_stores_its_ratings_as_limits(net):
