@@ -80,20 +80,20 @@ def test_k_refused(k):
         ppi.runpp_droop(case33bw_island(), algorithm="nested", k=k)
 
 
+#: seeds 0-99 that Newton does not solve either (the generator's rare draws past a feeder's
+#: nose): nothing to agree with, so they are left out; on every other seed a Newton failure
+#: fails the test.
+NEWTON_UNSOLVABLE = (3, 72, 78, 80)
+
+
 def _check_seed(seed: int) -> None:
     net = random_island_net(seed)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        try:
-            ppi.runpp_droop(copy.deepcopy(net))
-        except ppi.IslandedNotConverged:
-            return  # nothing to agree with (the generator's rare unsolvable draw)
     assert_nested_equals_newton(lambda: copy.deepcopy(net))
 
 
 @pytest.mark.parametrize(
     "seed",
-    [0, 1, pytest.param(2, marks=pytest.mark.slow), 3, 4, pytest.param(5, marks=pytest.mark.slow)],
+    [0, 1, pytest.param(2, marks=pytest.mark.slow), 4, pytest.param(5, marks=pytest.mark.slow)],
 )
 def test_random_islands(seed):
     _check_seed(seed)
@@ -123,7 +123,9 @@ def test_random_islands_formerly_failing(seed):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("seed", [s for s in range(6, 100) if s not in FORMERLY_FAILING])
+@pytest.mark.parametrize(
+    "seed", [s for s in range(6, 100) if s not in FORMERLY_FAILING + NEWTON_UNSOLVABLE]
+)
 def test_random_islands_large_draw(seed):
     _check_seed(seed)
 
