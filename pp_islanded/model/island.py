@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from functools import cached_property
 
 import numpy as np
 import pandas as pd
@@ -24,6 +25,7 @@ from scipy.sparse import csr_matrix
 
 from pp_islanded.model import feasibility
 from pp_islanded.model.balance import balance_frequency
+from pp_islanded.model.frozen import freeze_array
 from pp_islanded.model.loads import Loads, build_loads
 from pp_islanded.model.network import Network, build_branches, build_network
 from pp_islanded.model.secondary import Secondary, build_secondary
@@ -125,7 +127,7 @@ class IslandModel:
             loads = build_loads(net, ppci, self.topology.bus_island, load_z_model)
             model = replace(model, ppc=ppc, ppci=ppci, loads=loads)
         if set_points or delta_mva is not None:
-            f_lossless, _ = model.balance_frequency(model.lossless_demand())
+            f_lossless = model.lossless_balance[1]
             units = model.units
             check_lossless_frequency(units.index, units.island, f_lossless, ~model.secondary.island)
         return model
@@ -229,6 +231,15 @@ class IslandModel:
             demand -= np.bincount(top.pv_island, weights=top.pv_p, minlength=self.n_island)
         return demand
 
+    @cached_property
+    def lossless_balance(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(demand, f [Hz], shortfall, p_fix) [pu] of the lossless balance:
+        :meth:`lossless_demand` and :meth:`balance_frequency` of it with the isochronous
+        units' P. Worked out once (the model never changes); the arrays are read-only."""
+        demand = self.lossless_demand()
+        out = (demand, *self.balance_frequency(demand, return_p_fix=True))
+        return tuple(freeze_array(a) for a in out)
+
     def balance_frequency(self, p_demand: np.ndarray, return_p_fix: bool = False) -> tuple:
         """Island frequencies [Hz] at which the limited units supply ``p_demand`` [pu]:
         (f, shortfall [pu]) and with ``return_p_fix`` the isochronous units' P
@@ -319,6 +330,7 @@ def build_from_ppc(
         units=units,
         secondary=build_secondary(units, topology.grid, base, f_target, participation),
     )
-    f_lossless, _ = model.balance_frequency(model.lossless_demand())
-    check_lossless_frequency(units.index, units.island, f_lossless, ~model.secondary.island)
+    check_lossless_frequency(
+        units.index, units.island, model.lossless_balance[1], ~model.secondary.island
+    )
     return model

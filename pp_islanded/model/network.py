@@ -13,6 +13,7 @@ depend on f (k = f / f_nom, f_nom = ``net.f_hz``). The rule is
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -36,6 +37,7 @@ from scipy.sparse import csr_matrix
 
 from pp_islanded.model.frozen import Part
 from pp_islanded.model.laws import frequency_factor, frequency_factor_derivative
+from pp_islanded.sparse import with_data
 
 
 def _pu_shunt_mvar(net, lookup: np.ndarray, base_kv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -263,7 +265,13 @@ class Network(Part):
         data = np.bincount(
             self.y_inverse, weights=values.real, minlength=self.y_nnz
         ) + 1j * np.bincount(self.y_inverse, weights=values.imag, minlength=self.y_nnz)
-        return csr_matrix((data, self.y_indices, self.y_indptr), shape=(self.n_bus, self.n_bus))
+        return with_data(self._y_template, data)
+
+    @cached_property
+    def _y_template(self) -> csr_matrix:
+        """Y_bus's structure (zero values), the template of :meth:`_assemble`'s matrices."""
+        nnz, shape = self.y_nnz, (self.n_bus, self.n_bus)
+        return csr_matrix((np.zeros(nnz, complex), self.y_indices, self.y_indptr), shape=shape)
 
     def ybus(self, f_island: ArrayLike) -> csr_matrix:
         """Y_bus at the island frequencies ``f_island`` [Hz] (csr, pu)."""

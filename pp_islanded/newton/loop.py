@@ -53,11 +53,11 @@ def _record(st: NewtonState, pr: Progress, F: np.ndarray, inj, it_pass: int) -> 
 
 
 def _step(J, F: np.ndarray) -> tuple[np.ndarray | None, str]:
-    """The Newton step, or None and why it failed."""
+    """The Newton step (``J`` dense or sparse), or None and why it failed."""
     rhs = -np.concatenate([F.real, F.imag])
-    if J.shape[0] <= DENSE_MAX:
+    if isinstance(J, np.ndarray):
         try:
-            dx = np.linalg.solve(J.toarray(), rhs)
+            dx = np.linalg.solve(J, rhs)
         except np.linalg.LinAlgError as err:
             return None, f"singular Jacobian ({err})"
     else:
@@ -99,7 +99,8 @@ def newton_pass(
             return True, ""
         if it_pass >= max_iteration:
             return False, f"no convergence after {max_iteration} iterations"
-        dx, message = _step(slots.jacobian(st, V, Ybus, dY, inj, dsbus_dv), F)
+        dense = 2 * model.n_bus <= DENSE_MAX
+        dx, message = _step(slots.jacobian(st, V, Ybus, dY, inj, dsbus_dv, dense=dense), F)
         if dx is None:
             return False, message
         slots.apply(st, dx)

@@ -95,14 +95,12 @@ def start_state(
 def _lossless_balance(model: IslandModel) -> tuple:
     """The lossless balance (f, shortfall, p_fix) of the start, after the feasibility check
     of :meth:`IslandModel.check_lossless_balance` (which raises where it fails)."""
-    demand = model.lossless_demand()
-    balance = model.balance_frequency(demand, return_p_fix=True)
-    shortfall = balance[1]
+    demand, f, shortfall, p_fix = model.lossless_balance
     if model.units.limits.any and np.any(
         np.abs(shortfall) > 1e-12 * np.maximum(np.abs(demand), 1.0)
     ):
         model.check_lossless_balance("newton")
-    return balance
+    return f.copy(), shortfall.copy(), p_fix.copy()  # the start's arrays change in a solve
 
 
 def solve_newton(

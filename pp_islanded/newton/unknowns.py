@@ -24,6 +24,7 @@ import numpy as np
 from scipy.sparse import csc_matrix, csr_matrix
 
 from pp_islanded.model import IslandModel
+from pp_islanded.sparse import with_data
 
 
 @dataclass
@@ -181,12 +182,14 @@ class Unknowns:
         dY: csr_matrix,
         inj: tuple,
         dsbus_dv: Callable,
-    ) -> csc_matrix:
+        dense: bool = False,
+    ) -> csc_matrix | np.ndarray:
         """The Jacobian [d(P, Q) / d slots] at the state; ``inj``: the droop injection's
         (p, q, dP/df, dQ/d|V|, dQ/df, dQ/dP) (:meth:`IslandModel.droop_injection`).
 
         Assembled once from (row, column, value) triplets of its three column blocks (angle
-        slots, |V| slots, f slots) and their real and imaginary parts: one sparse build.
+        slots, |V| slots, f slots) and their real and imaginary parts: one sparse build
+        (``dense=True``: the same values in a dense array, for a dense LU).
         """
         model = st.model
         nb, rows = self.nb, self.rows
@@ -210,11 +213,15 @@ class Unknowns:
         r = np.concatenate([r_va, r_vm, r_f])
         c = np.concatenate([c_va, c_vm, c_f + self.npvpq + nb])
         d = np.concatenate([d_va, d_vm, d_f])
-        inverse, indices, indptr = self._pattern(r, c)
+        inverse, template, flat = self._pattern(r, c)
         data = np.bincount(
-            inverse, weights=np.concatenate([d.real, d.imag]), minlength=len(indices)
+            inverse, weights=np.concatenate([d.real, d.imag]), minlength=len(template.data)
         )
-        return csc_matrix((data, indices, indptr), shape=(2 * nb, self.npvpq + nb + self.ni))
+        if not dense:
+            return with_data(template, data)
+        out = np.zeros(template.shape[0] * template.shape[1])
+        out[flat] = data
+        return out.reshape(template.shape)
 
     def _ds_dv(self, Ybus: csr_matrix, V: np.ndarray, dsbus_dv: Callable) -> tuple:
         """(rows, columns, values) of dS/d|V| and dS/dVa. pandapower's numba kernel where
@@ -233,9 +240,11 @@ class Unknowns:
         return (*_coordinates(dS_dVm), dS_dVm.data), (*_coordinates(dS_dVa), dS_dVa.data)
 
     def _pattern(self, r: np.ndarray, c: np.ndarray) -> tuple:
-        """The csc structure of the stacked Jacobian with complex entries at (r, c) and the
-        position of each real / imaginary part in its data (duplicates summed), built once
-        per pattern (the active set and held slots decide it) and kept (:data:`_PATTERNS`)."""
+        """The position of each real / imaginary part of the complex entries at (r, c) in
+        the stacked Jacobian's csc data (duplicates summed), a csc template of that
+        structure and each stored entry's position in the row-major dense matrix; built
+        once per pattern (the active set and held slots decide it) and kept
+        (:data:`_PATTERNS`)."""
         key = (self.nb, self.npvpq, self.ni, r.tobytes(), c.tobytes())
         found = _PATTERNS.get(key)
         if found is not None:
@@ -245,7 +254,9 @@ class Unknowns:
         keys, inverse = np.unique(lin, return_inverse=True)
         n_cols = self.npvpq + self.nb + self.ni
         indptr = np.searchsorted(keys // n_rows, np.arange(n_cols + 1)).astype(np.int32)
-        found = (inverse, (keys % n_rows).astype(np.int32), indptr)
+        indices = (keys % n_rows).astype(np.int32)
+        template = csc_matrix((np.zeros(len(keys)), indices, indptr), shape=(n_rows, n_cols))
+        found = (inverse, template, indices * n_cols + keys // n_rows)
         if len(_PATTERNS) >= _MAX_PATTERNS:
             _PATTERNS.clear()
         _PATTERNS[key] = found
