@@ -14,18 +14,9 @@ from __future__ import annotations
 
 import numpy as np
 
-try:
-    from numba import njit
+from pp_islanded._numba import AVAILABLE, njit
 
-    AVAILABLE = True
-except ImportError:  # pragma: no cover - numba missing
-    AVAILABLE = False
-
-    def njit(*args, **kwargs):
-        def wrap(func):
-            return func
-
-        return wrap
+__all__ = ["AVAILABLE", "bus_powers"]
 
 
 @njit(cache=True)

@@ -35,6 +35,7 @@ from pandapower.pypower.idx_brch import (
 from pandapower.pypower.idx_bus import BASE_KV, BS, GS
 from scipy.sparse import csr_matrix
 
+from pp_islanded.model import ybus_kernel
 from pp_islanded.model.frozen import Part
 from pp_islanded.model.laws import frequency_factor, frequency_factor_derivative
 from pp_islanded.sparse import with_data
@@ -275,14 +276,30 @@ class Network(Part):
 
     def ybus(self, f_island: ArrayLike) -> csr_matrix:
         """Y_bus at the island frequencies ``f_island`` [Hz] (csr, pu)."""
+        if ybus_kernel.AVAILABLE:
+            return with_data(self._y_template, self._kernel_values(f_island)[0])
         return self._assemble(self.branch_admittances(f_island), self.bus_shunts(f_island))
 
     def ybus_and_derivative(self, f_island: ArrayLike) -> tuple[csr_matrix, csr_matrix]:
         """Y_bus(f) and dY_bus/df [pu/Hz]; the derivative of island k's block is taken with
         respect to f_k (islands are decoupled, so one matrix holds all of them)."""
+        if ybus_kernel.AVAILABLE:
+            data, ddata = self._kernel_values(f_island)
+            return with_data(self._y_template, data), with_data(self._y_template, ddata)
         y_br, dy_br = self.branch_admittances(f_island, derivative=True)
         y_sh, dy_sh = self.bus_shunts(f_island, derivative=True)
         return self._assemble(y_br, y_sh), self._assemble(dy_br, dy_sh)
+
+    def _kernel_values(self, f_island: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """Y_bus's and dY_bus/df's data by :func:`~pp_islanded.model.ybus_kernel.ybus_values`."""
+        br = self.branches
+        k_br, k_bus = self.ratios(f_island)
+        return ybus_kernel.ybus_values(
+            k_br, k_bus, br.r, br.x, br.r_t, br.x_t, br.g_f, br.b_f, br.g_t, br.b_t,
+            br.is_trafo, br.t_model, br.r_ratio, br.x_ratio, br.tap,
+            self.gs, self.bs_fixed, self.bs_cap, self.bs_ind, self.y_inverse, self.y_nnz,
+            self.f_nom,
+        )  # fmt: skip
 
     def branch_flows(self, V: np.ndarray, f_island: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Complex power [pu] entering each branch at its from and to end."""

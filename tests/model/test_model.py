@@ -89,3 +89,37 @@ def test_voltage_dependent_loads_are_per_load_not_averaged():
     vm = net.res_bus.vm_pu.at[3]
     expected_p = la.p_mw * (1 - 0.4 + 0.4 * vm**2)
     assert net.res_load.p_mw.at[a] == pytest.approx(expected_p, rel=1e-10)
+
+
+def _two_island_net():
+    """meshed_mv_lv_net and a second island: a series capacitor (x < 0), a shunt reactor
+    and a capacitor bank, so that every frequency law of the Y_bus kernel is used."""
+    net = meshed_mv_lv_net()
+    f = [pp.create_bus(net, 0.4, name=f"F{i}") for i in range(3)]
+    pp.create_line_from_parameters(net, f[0], f[1], 0.1, 0.2, 0.08, 10.0, 0.3)
+    pp.create_line_from_parameters(net, f[1], f[2], 0.1, 0.2, -0.3, 0.0, 0.3)
+    pp.create_shunt(net, f[1], q_mvar=0.01)
+    pp.create_shunt(net, f[2], q_mvar=-0.02)
+    pp.create_load(net, f[2], p_mw=0.03, q_mvar=0.01)
+    ppi.create_droop(net, f[0], mp_hz_per_mw=20.0, nq_pu_per_mvar=2.0)
+    return net
+
+
+@pytest.mark.parametrize("trafo_model", ["t", "pi"])
+def test_ybus_kernel_equals_the_numpy_assembly(trafo_model, monkeypatch):
+    from pp_islanded.model import ybus_kernel
+
+    if not ybus_kernel.AVAILABLE:
+        pytest.skip("numba is not installed: there is no kernel to compare")
+    model = build_model(_two_island_net(), trafo_model)
+    br = model.network.branches
+    assert model.n_island == 2 and (br.x < 0).any() and (br.b_f < 0).any()
+    assert br.t_model.any() == (trafo_model == "t")
+    f = np.array([49.3, 50.8])
+    y, dy = model.ybus_and_derivative(f)
+    y_only = model.ybus(f)
+    monkeypatch.setattr(ybus_kernel, "AVAILABLE", False)
+    y0, dy0 = model.ybus_and_derivative(f)
+    for ours, theirs in ((y, y0), (y_only, y0), (dy, dy0)):
+        assert (ours.indptr == theirs.indptr).all() and (ours.indices == theirs.indices).all()
+        np.testing.assert_allclose(ours.data, theirs.data, rtol=1e-13, atol=1e-13)
