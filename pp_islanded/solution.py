@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 import pandas as pd
@@ -59,6 +60,18 @@ def history_frame(rows: list[dict]) -> pd.DataFrame:
     return frame
 
 
+def history_names(n_island: int, droop_index: tuple) -> tuple[str, ...]:
+    """The value columns of an iteration record: f_hz_k per island, p_mw_d and q_mvar_d
+    per unit, max_mismatch_mva (without ``iteration`` and extra columns)."""
+    return _history_names(int(n_island), tuple(droop_index))
+
+
+@lru_cache(maxsize=64)
+def _history_names(n_island: int, droop_index: tuple) -> tuple[str, ...]:
+    units = [name for d in droop_index for name in (f"p_mw_{d}", f"q_mvar_{d}")]
+    return (*(f"f_hz_{k}" for k in range(n_island)), *units, "max_mismatch_mva")
+
+
 def history_row(
     iteration: int,
     f_island: np.ndarray,
@@ -69,15 +82,41 @@ def history_row(
     **extra: object,
 ) -> dict:
     """One iteration record: island frequencies, each unit's P and Q, largest mismatch."""
-    row = {"iteration": iteration}
-    for k, f in enumerate(np.atleast_1d(f_island)):
-        row[f"f_hz_{k}"] = float(f)
-    for d, p, q in zip(droop_index, p_mw, q_mvar, strict=True):
-        row[f"p_mw_{d}"] = float(p)
-        row[f"q_mvar_{d}"] = float(q)
-    row["max_mismatch_mva"] = float(max_mismatch_mva)
+    f_island = np.atleast_1d(f_island)
+    names = history_names(len(f_island), tuple(np.asarray(droop_index).tolist()))
+    pq = np.column_stack([np.asarray(p_mw, float), np.asarray(q_mvar, float)]).ravel()
+    values = [*f_island.astype(float).tolist(), *pq.tolist(), float(max_mismatch_mva)]
+    row = {"iteration": iteration, **dict(zip(names, values, strict=True))}
     row.update(extra)
     return row
+
+
+def numeric_history_frame(
+    rows: list[np.ndarray], n_island: int, droop_index: np.ndarray
+) -> pd.DataFrame:
+    """:func:`history_frame` of the records ``[iteration, f..., p, q per unit...,
+    max_mismatch_mva, limit_pass]`` (float arrays; the iterations 0, 1, ...): the same
+    index, columns and dtypes (int64 ``iteration`` and ``limit_pass``, else float64)."""
+    if not rows:
+        return history_frame([])
+    block = np.array(rows, dtype=np.float64).T
+    columns = _history_columns(*_history_key(n_island, droop_index))
+    arrays = [*block[1:-1], block[-1].astype(np.int64)]
+    return frame_of_arrays(arrays, columns, _iteration_index(len(rows)))
+
+
+def _history_key(n_island: int, droop_index: np.ndarray) -> tuple:
+    return int(n_island), tuple(np.asarray(droop_index).tolist())
+
+
+@lru_cache(maxsize=64)
+def _history_columns(n_island: int, droop_index: tuple) -> pd.Index:
+    return pd.Index([*_history_names(n_island, droop_index), "limit_pass"])
+
+
+@lru_cache(maxsize=256)
+def _iteration_index(n: int) -> pd.Index:
+    return pd.Index(np.arange(n, dtype=np.int64), name="iteration")
 
 
 def frame_of_arrays(arrays: list, columns: pd.Index, index: pd.Index) -> pd.DataFrame:

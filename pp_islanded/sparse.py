@@ -1,10 +1,13 @@
-"""Sparse matrices of a fixed structure: a new matrix from a template's index arrays and new
-values, without scipy's format check (the template was checked once when it was built)."""
+"""Small sparse matrices at low cost: a new matrix from a template's index arrays and new
+values, without scipy's format check (the template was checked once when it was built),
+and the csr matrix-vector product without scipy's operator overhead."""
 
 from __future__ import annotations
 
 import numpy as np
 from scipy.sparse import csc_matrix, csr_matrix
+
+from pp_islanded._numba import AVAILABLE, njit
 
 
 def with_data(template: csr_matrix | csc_matrix, data: np.ndarray) -> csr_matrix | csc_matrix:
@@ -18,3 +21,22 @@ def with_data(template: csr_matrix | csc_matrix, data: np.ndarray) -> csr_matrix
     m.__dict__.update(template.__dict__)
     m.data = data
     return m
+
+
+@njit(cache=True)
+def _csr_matvec(data, indices, indptr, x, out):  # pragma: no cover - compiled
+    for i in range(len(indptr) - 1):
+        acc = out[i]
+        for j in range(indptr[i], indptr[i + 1]):
+            acc += data[j] * x[indices[j]]
+        out[i] = acc
+    return out
+
+
+def matvec(m: csr_matrix, x: np.ndarray) -> np.ndarray:
+    """``m @ x`` of a csr matrix and a vector (numba where installed: scipy's operator
+    costs more than the product on a small net's matrices)."""
+    if AVAILABLE and m.format == "csr" and x.ndim == 1 and x.dtype.kind in "fc":
+        out = np.zeros(m.shape[0], np.result_type(m.dtype, x.dtype))
+        return _csr_matvec(m.data, m.indices, m.indptr, x, out)
+    return m @ x

@@ -26,8 +26,8 @@ class Law:
 
     ``m`` = 1/k where it is known exactly (the droop gain mp itself), None: divide by k.
     ``anchor``: the end of the bracketing segment the interpolation starts from ("left":
-    the smaller x, "right"). Both are rounding choices only: they keep each balance equal
-    to the last bit to the results of the two solvers this one replaced.
+    the smaller x, "right"). Both are rounding choices of a balance in which some term
+    meets a bound (where none does, the root of the unbounded sum is the answer).
     """
 
     c: np.ndarray
@@ -54,7 +54,8 @@ def solve_clipped_sum(law: Law, target: np.ndarray) -> tuple[np.ndarray, np.ndar
     The sum is continuous, non-increasing and piecewise linear in x with breakpoints where
     a term meets a bound; the root lies on the segment between the last breakpoint whose
     sum is at or above the target and the first at or below (a flat stretch: its largest
-    x). Returns (x, shortfall): shortfall = target - sum hi > 0 where the target lies
+    x; where no term meets a bound at the root of the unbounded sum, that root itself).
+    Returns (x, shortfall): shortfall = target - sum hi > 0 where the target lies
     beyond the terms' range (x: the breakpoint at which the last term reaches hi), target -
     sum lo < 0 below it (likewise lo), else 0. A group without terms gives NaN or inf.
     """
@@ -71,6 +72,10 @@ def solve_clipped_sum(law: Law, target: np.ndarray) -> tuple[np.ndarray, np.ndar
     )
     if not np.isfinite(law.lo[take]).any() and not np.isfinite(law.hi[take]).any():
         return x_free, shortfall
+    if np.isfinite(x_free).all():  # every term strictly inside its bounds: x_free is it
+        val = law.c + (law.x0 - x_free[grp]) * law.k
+        if np.all(~take | ((val > law.lo) & (val < law.hi))):
+            return x_free, shortfall
     x_hi, x_lo = _breakpoints(law)
     x = _bracket(law, target, x_hi, x_lo, x_free)
     sat_hi = np.full(n, np.inf)

@@ -31,6 +31,7 @@ from pp_islanded.model.network import Network, build_branches, build_network
 from pp_islanded.model.secondary import Secondary, build_secondary
 from pp_islanded.model.topology import Topology, build_topology
 from pp_islanded.model.units import DroopState, Units, build_units
+from pp_islanded.sparse import matvec
 from pp_islanded.validate.islands import check_lossless_frequency
 from pp_islanded.virtual_impedance import VirtualImpedances
 
@@ -180,10 +181,10 @@ class IslandModel:
         known."""
         if Ybus is None:
             Ybus = self.ybus(f_island)
-        s_spec = self.load_injection(np.abs(V), f_island) + self.units.C @ (p_d + 1j * q_d)
+        s_spec = self.load_injection(np.abs(V), f_island) + matvec(self.units.C, p_d + 1j * q_d)
         if s_other is not None:
             s_spec = s_spec + s_other
-        return V * np.conj(Ybus @ V) - s_spec
+        return V * np.conj(matvec(Ybus, V)) - s_spec
 
     # -- droop units
     def droop_pq(

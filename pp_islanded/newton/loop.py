@@ -13,7 +13,6 @@ import numpy as np
 from scipy.sparse.linalg import MatrixRankWarning, spsolve
 
 from pp_islanded.newton.unknowns import NewtonState, Unknowns
-from pp_islanded.solution import history_row
 
 #: Jacobians up to this many rows are solved dense (LAPACK): on case33bw's 66 unknowns
 #: 25 us against 125 us for ``spsolve``.
@@ -35,17 +34,16 @@ class Progress:
 
 
 def _record(st: NewtonState, pr: Progress, F: np.ndarray, inj, it_pass: int) -> None:
-    """The largest mismatch [MVA], its bus and the history row of the iterate."""
+    """The largest mismatch [MVA], its bus and the history record of the iterate
+    (:func:`~pp_islanded.solution.numeric_history_frame`)."""
     model = st.model
     base = model.base_mva
     absF = np.maximum(np.abs(F.real), np.abs(F.imag))
     nb = model.n_bus
     pr.worst = int(np.argmax(absF)) if nb else 0
     pr.mis = float(absF[pr.worst]) * base if nb else 0.0
-    p_d, q_d = inj[0], inj[1]
-    row = history_row(
-        pr.it, st.f, p_d * base, q_d * base, model.units.index, pr.mis, limit_pass=pr.passes
-    )
+    pq = np.column_stack([inj[0], inj[1]]).ravel() * base  # p, q of each unit in turn
+    row = np.concatenate([[pr.it], st.f, pq, [pr.mis, pr.passes]])
     if it_pass == 0 and pr.passes > 1:
         pr.history[-1] = row  # the same iterate, now with the new active set
     else:

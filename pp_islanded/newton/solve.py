@@ -12,7 +12,7 @@ from pp_islanded.newton.active_set import ActiveSetLoop, next_active_set
 from pp_islanded.newton.loop import Progress, newton_pass
 from pp_islanded.newton.start import initial_state, mismatch
 from pp_islanded.newton.unknowns import NewtonState, Unknowns
-from pp_islanded.solution import Solution, frame_of_arrays, history_frame
+from pp_islanded.solution import Solution, numeric_history_frame
 
 
 def _dsbus_dv(use_numba: bool):
@@ -177,7 +177,11 @@ def solve_newton(
         iterations=pr.it,
         max_mismatch_mva=pr.mis,
         worst_bus=pr.worst,
-        history=fast_history_frame(pr.history) if history else pd.DataFrame(),
+        history=(
+            numeric_history_frame(pr.history, model.n_island, model.units.index)
+            if history
+            else pd.DataFrame()
+        ),
         elapsed_s=time.perf_counter() - t0,
         algorithm="newton",
         message=message,
@@ -193,23 +197,3 @@ def solve_newton(
             "ybus": pr.ybus if converged else None,  # Y_bus(f) of the solution
         },
     )
-
-
-def fast_history_frame(rows: list[dict]) -> pd.DataFrame:
-    """:func:`~pp_islanded.solution.history_frame` of rows that share their keys and hold
-    only ints and floats, built from one array (the same index, columns and dtypes: int64
-    where every row holds an int, else float64); other rows through ``history_frame``."""
-    if not rows:
-        return history_frame(rows)
-    keys = tuple(rows[0])
-    if keys[0] != "iteration" or any(tuple(r) != keys for r in rows):
-        return history_frame(rows)
-    values = [tuple(r.values()) for r in rows]
-    kinds = {type(v) for row in values for v in row}
-    if not kinds <= {int, float}:
-        return history_frame(rows)
-    is_int = [all(type(row[j]) is int for row in values) for j in range(len(keys))]
-    block = np.array(values, dtype=np.float64).T
-    index = pd.Index(block[0].astype(np.int64), name="iteration")
-    arrays = [block[j].astype(np.int64) if is_int[j] else block[j] for j in range(1, len(keys))]
-    return frame_of_arrays(arrays, pd.Index(keys[1:]), index)

@@ -24,7 +24,7 @@ import numpy as np
 from scipy.sparse import csc_matrix, csr_matrix
 
 from pp_islanded.model import IslandModel
-from pp_islanded.sparse import with_data
+from pp_islanded.sparse import matvec, with_data
 
 
 @dataclass
@@ -196,7 +196,7 @@ class Unknowns:
         _, _, dp_df, dq_dvm, dq_df, dq_dp = inj
         (r_m, c_m, dm), (r_a, c_a, da) = self._ds_dv(Ybus, V, dsbus_dv)
         load_dvm, load_df = model.loads.derivatives(st.vm, st.f)
-        diag_vm = load_dvm + 1j * (model.units.C @ dq_dvm)
+        diag_vm = load_dvm + 1j * matvec(model.units.C, dq_dvm)
         # |V| slots: dS/d|V| - the injections' diagonal; a held |V_b| gives its slot to
         # Q_b (dF_Q/dQ_b = -1): its column is -j on the diagonal
         keep = ~st.hold_bus[c_m]
@@ -279,7 +279,7 @@ class Unknowns:
         columns, values) triplets."""
         model = st.model
         units, top = model.units, model.topology
-        col_f = V * np.conj(dY @ V) - units.C @ (dp_df + 1j * dq_df) - load_df
+        col_f = V * np.conj(matvec(dY, V)) - matvec(units.C, dp_df + 1j * dq_df) - load_df
         col_f = np.where(st.hold_isl[top.bus_island], 0.0, col_f)  # f_k held there
         on_p, w_p = self._f_slot_units(st)
         grid = self.grid_isl
