@@ -19,7 +19,13 @@ import pandas as pd
 from pandapower.auxiliary import pandapowerNet
 
 from pp_islanded.batch.profiles import ProfileTarget, step_label, validate_profiles
-from pp_islanded.batch.solver import OutputSpec, StepSolver, parse_output, working_copy
+from pp_islanded.batch.solver import (
+    OutputSpec,
+    StepSolver,
+    parse_output,
+    without_controllers,
+    working_copy,
+)
 from pp_islanded.exceptions import DroopInputError, IslandedNotConverged
 
 
@@ -266,13 +272,12 @@ def run_batch(
         )
     steps, targets = validate_profiles(net, profiles, time_steps)
     outputs = parse_output(output)
-    work = working_copy(net)
     if client is not None:
         from pp_islanded.batch.distributed import run_distributed
 
-        chunks = run_distributed(
+        chunks = run_distributed(  # the workers unpickle copies of their own
             client,
-            work,
+            without_controllers(net),
             targets,
             outputs,
             steps,
@@ -282,7 +287,7 @@ def run_batch(
             progress,
         )
     else:
-        solver = StepSolver(work, targets, outputs, algorithm, kwargs)
+        solver = StepSolver(working_copy(net), targets, outputs, algorithm, kwargs)
         with _progress_bar(len(steps), progress) as bar:
             chunks = [run_steps(solver, targets, steps, raise_on_divergence, bar.update)]
     _warn_failed(steps, chunks)

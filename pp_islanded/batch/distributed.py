@@ -1,10 +1,10 @@
 """The batch path on a Dask cluster (``run_batch(..., client=Client)``).
 
 The steps are split into consecutive chunks (:data:`CHUNKS_PER_WORKER`, consecutive ones
-on one worker); the working net and each chunk's profiles are scattered to every worker,
-straight from the client rather than through the scheduler in the task graph, so a chunk
-whose worker is lost finds its inputs on another one. Each worker builds its
-:class:`~pp_islanded.batch.solver.StepSolver` (the model, the block solver) once per
+on one worker); the net (pickled once: one blob) and each chunk's profiles are scattered
+to every worker, straight from the client rather than through the scheduler in the task
+graph, so a chunk whose worker is lost finds its inputs on another one. Each worker builds
+its :class:`~pp_islanded.batch.solver.StepSolver` (the model, the block solver) once per
 batch and keeps it for its further chunks of that batch (:data:`_WORKER_SOLVERS`); it
 runs the serial batch path (:func:`~pp_islanded.batch.core.run_steps`, the block path
 where it applies) on its chunks, which are gathered in step order. A worker's first chunk
@@ -24,6 +24,7 @@ import contextlib
 import ctypes
 import ctypes.util
 import os
+import pickle
 import uuid
 from collections.abc import Sequence
 
@@ -78,9 +79,7 @@ def heap_allocations():
 def _run_chunk(net, inputs, outputs, algorithm, options, raise_on_divergence, warmup, token):
     """One chunk on a worker: the serial batch path, on this worker's solver of the batch
     where it has one with a block solver (then the warm-up step is skipped), else on a new
-    one built on a copy of the net."""
-    import copy
-
+    one built on the worker's own copy of the net (``net``: the net pickled)."""
     from pp_islanded.batch.core import run_steps
     from pp_islanded.batch.solver import StepSolver
 
@@ -90,7 +89,7 @@ def _run_chunk(net, inputs, outputs, algorithm, options, raise_on_divergence, wa
         targets = [t.chunk(warmup, len(t.values)) for t in targets]
         steps, warmup = steps[warmup:], 0
     else:
-        solver = StepSolver(copy.deepcopy(net), targets, outputs, algorithm, options)
+        solver = StepSolver(pickle.loads(net), targets, outputs, algorithm, options)
     with heap_allocations():
         out = run_steps(solver, targets, steps, raise_on_divergence, warmup=warmup)
     _WORKER_SOLVERS.clear()
@@ -121,7 +120,8 @@ def run_distributed(
 
     Args:
         client: a ``dask.distributed.Client``.
-        net: the working copy of the net (sent once to every worker).
+        net: the net without controllers (pickled once and sent to every worker; only
+            read here).
         targets: the validated profiles.
         outputs: the logged result columns.
         steps: the step labels.
@@ -155,7 +155,9 @@ def run_distributed(
     # lost finds its inputs on another one
     held, *inputs = client.scatter(
         [
-            net,
+            pickle.dumps(net, protocol=pickle.HIGHEST_PROTOCOL),  # one opaque blob: Dask
+            # would serialise each of the net's tables on its own (0.29 s against 0.02 s
+            # for the 1,001-node island), and every chunk unpickles a private copy
             *[
                 ([t.chunk(max(a - 1, 0), b) for t in targets], steps[max(a - 1, 0) : b])
                 for a, b in bounds
@@ -182,14 +184,17 @@ def run_distributed(
         )
         for i, (a, b) in enumerate(bounds)
     ]
-    sizes = {f.key: b - a for f, (a, b) in zip(futures, bounds, strict=True)}
+    order = {f.key: i for i, f in enumerate(futures)}
+    results: list = [None] * len(futures)
     try:
         with _progress_bar(len(steps), progress) as bar:
             for fut in as_completed(futures):
-                if fut.status == "error":
-                    fut.result()  # raises the chunk's error (e.g. IslandedNotConverged)
-                bar.update(sizes[fut.key])
-        return client.gather(futures)
+                i = order[fut.key]
+                # each chunk's results come back while the others still run (raises the
+                # chunk's error, e.g. IslandedNotConverged)
+                results[i] = fut.result()
+                bar.update(bounds[i][1] - bounds[i][0])
+        return results
     finally:
         for f in [*futures, held, *inputs]:
             f.cancel()

@@ -90,12 +90,18 @@ def parse_output(output) -> list[OutputSpec]:
     return specs
 
 
-def working_copy(net):
-    """A deep copy of ``net`` without its controllers (their data sources stay behind)."""
+def without_controllers(net):
+    """A shallow copy of ``net`` whose controller table is empty (their data sources stay
+    behind); its tables are ``net``'s own, so it is only read or copied."""
     shallow = copy.copy(net)
     if "controller" in shallow:
         shallow["controller"] = net["controller"].iloc[0:0]
-    return copy.deepcopy(shallow)
+    return shallow
+
+
+def working_copy(net):
+    """A deep copy of ``net`` without its controllers (their data sources stay behind)."""
+    return copy.deepcopy(without_controllers(net))
 
 
 class StepSolver:
