@@ -102,7 +102,8 @@ def numeric_history_frame(
     block = np.array(rows, dtype=np.float64).T
     columns = _history_columns(*_history_key(n_island, droop_index))
     arrays = [*block[1:-1], block[-1].astype(np.int64)]
-    return frame_of_arrays(arrays, columns, _iteration_index(len(rows)))
+    # copies: a frame's index name can be set in place, the cached objects must not change
+    return frame_of_arrays(arrays, columns.copy(), _iteration_index(len(rows)).copy())
 
 
 def _history_key(n_island: int, droop_index: np.ndarray) -> tuple:

@@ -123,3 +123,24 @@ def test_ybus_kernel_equals_the_numpy_assembly(trafo_model, monkeypatch):
     for ours, theirs in ((y, y0), (y_only, y0), (dy, dy0)):
         assert (ours.indptr == theirs.indptr).all() and (ours.indices == theirs.indices).all()
         np.testing.assert_allclose(ours.data, theirs.data, rtol=1e-13, atol=1e-13)
+
+
+def test_numeric_history_frame_equals_the_frame_of_history_rows():
+    import pandas as pd
+
+    from pp_islanded.solution import history_frame, history_row, numeric_history_frame
+
+    rng = np.random.default_rng(0)
+    units = np.array([3, 7, 11])
+    records, rows = [], []
+    for it in range(4):
+        f, p, q, mis = rng.random(2) + 49, rng.random(3), rng.random(3), float(rng.random())
+        pq = np.column_stack([p, q]).ravel()
+        records.append(np.concatenate([[it], f, pq, [mis, 1 + it // 2]]))
+        rows.append(history_row(it, f, p, q, units, mis, limit_pass=1 + it // 2))
+    got = numeric_history_frame(records, 2, units)
+    want = history_frame(rows)
+    pd.testing.assert_frame_equal(got, want, check_exact=True)
+    assert list(got.columns[:4]) == ["f_hz_0", "f_hz_1", "p_mw_3", "q_mvar_3"]
+    got.index.name = "renamed"  # a frame's own index: the next frame keeps its name
+    assert numeric_history_frame(records, 2, units).index.name == "iteration"
