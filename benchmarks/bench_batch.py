@@ -288,10 +288,17 @@ def bench_dask(steps: int, repeat: int) -> None:
             warm = {k: v.iloc[:200] for k, v in profiles.items()}
             ppi.run_batch(net, warm, progress=False, client=client)  # imports, JIT on workers
             ppi.run_batch(net, warm, progress=False)
-            t_serial, serial = timed(lambda: ppi.run_batch(net, profiles, progress=False), repeat)
-            t_dask, par = timed(
-                lambda: ppi.run_batch(net, profiles, progress=False, client=client), repeat
-            )
+            # serial and Dask runs interleaved: a shared machine's speed drifts between them
+            t_s, t_d = [], []
+            for _ in range(repeat):
+                t, serial = timed(lambda: ppi.run_batch(net, profiles, progress=False), 1)
+                t_s.append(t)
+                t, par = timed(
+                    lambda: ppi.run_batch(net, profiles, progress=False, client=client), 1
+                )
+                t_d.append(t)
+    t_serial, t_dask = statistics.median(t_s), statistics.median(t_d)
+    paired = statistics.median(s / d for s, d in zip(t_s, t_d, strict=True))
     diff = {
         k.split(".", 1)[1]: float(np.nanmax(np.abs(par[k].values - serial[k].values)))
         for k in DEFAULT_OUTPUT[:-1]
@@ -300,7 +307,8 @@ def bench_dask(steps: int, repeat: int) -> None:
     print(
         f"dask radial 1,001 nodes {steps} steps: serial {steps / t_serial:.1f} steps/s, "
         f"2-worker LocalCluster {steps / t_dask:.1f} steps/s, speed-up {t_serial / t_dask:.2f} "
-        f"(max difference to serial: {diff})"
+        f"(median of the {repeat} interleaved pairs {paired:.2f}; max difference to serial: "
+        f"{diff})"
     )
 
 
@@ -344,7 +352,7 @@ def main() -> None:
         with tempfile.TemporaryDirectory() as tmp:
             bench_case33bw(n(1000), args.repeat, tmp)
     if "memory" in args.cases:
-        bench_memory(8760)  # the solve is stubbed: always the full size
+        bench_memory(8760)  # always the full size, whatever --steps says
     if "dask" in args.cases:
         bench_dask(n(1500), args.repeat)
 
