@@ -60,10 +60,10 @@ def history_frame(rows: list[dict]) -> pd.DataFrame:
     return frame
 
 
-def history_names(n_island: int, droop_index: tuple) -> tuple[str, ...]:
+def history_names(n_island: int, droop_index: np.ndarray) -> tuple[str, ...]:
     """The value columns of an iteration record: f_hz_k per island, p_mw_d and q_mvar_d
     per unit, max_mismatch_mva (without ``iteration`` and extra columns)."""
-    return _history_names(int(n_island), tuple(droop_index))
+    return _history_names(*_history_key(n_island, droop_index))
 
 
 @lru_cache(maxsize=64)
@@ -83,7 +83,7 @@ def history_row(
 ) -> dict:
     """One iteration record: island frequencies, each unit's P and Q, largest mismatch."""
     f_island = np.atleast_1d(f_island)
-    names = history_names(len(f_island), tuple(np.asarray(droop_index).tolist()))
+    names = history_names(len(f_island), droop_index)
     pq = np.column_stack([np.asarray(p_mw, float), np.asarray(q_mvar, float)]).ravel()
     values = [*f_island.astype(float).tolist(), *pq.tolist(), float(max_mismatch_mva)]
     row = {"iteration": iteration, **dict(zip(names, values, strict=True))}
