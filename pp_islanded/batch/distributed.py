@@ -1,21 +1,11 @@
 """The batch path on a Dask cluster (``run_batch(..., client=Client)``).
 
-The steps are split into consecutive chunks (:data:`CHUNKS_PER_WORKER`, consecutive ones
-on one worker); the net (pickled once: one blob) and each chunk's profiles are scattered
-to every worker, straight from the client rather than through the scheduler in the task
-graph, so a chunk whose worker is lost finds its inputs on another one. Each worker builds
-its :class:`~pp_islanded.batch.solver.StepSolver` (the model, the block solver) once per
-batch and keeps it for its further chunks of that batch (:data:`_WORKER_SOLVERS`); it
-runs the serial batch path (:func:`~pp_islanded.batch.core.run_steps`, the block path
-where it applies) on its chunks, which are gathered in step order. A worker's first chunk
-but the batch's first starts cold one step early (that step only warms it up), so its
-steps are solved as in the serial run and equal it to the solver's accuracy. A chunk
-whose worker is lost is recomputed on another worker by the scheduler; a chunk that
-raises is retried (``retries``). A chunk runs with glibc's large-allocation thresholds
-raised (:func:`heap_allocations`): Dask's nanny starts workers with
-``MALLOC_TRIM_THRESHOLD_=65536``, under which every large temporary array of the block path
-is a fresh ``mmap`` (measured: 0.80 s against 0.57 s for one 750-step chunk of the
-1,001-node island). Needs the ``[dask]`` extra (``dask[distributed]``).
+The steps are split into consecutive chunks, one task each; the net (one pickled blob) and
+each chunk's profiles travel in the task graph. Each worker runs the serial batch path
+(:func:`~pp_islanded.batch.core.run_steps`) on its chunks and returns their results as
+plain tuples of arrays, gathered in step order; a lost worker's chunk is recomputed
+elsewhere. The decisions and their measurements: ``docs/time-series.md`` ("Dask").
+Needs the ``[dask]`` extra (``dask[distributed]``).
 """
 
 from __future__ import annotations
@@ -23,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import ctypes.util
+import dataclasses
 import os
 import pickle
 import uuid
@@ -39,6 +30,9 @@ from pp_islanded.batch.solver import OutputSpec
 CHUNKS_PER_WORKER = 1
 #: a chunk that raised (other than a failed step) is run again this often.
 RETRIES = 2
+#: Dask warns of task graphs above this size; the chunks' profiles are in the graph on
+#: purpose (see :func:`run_distributed`).
+_GRAPH_WARNING = "100 GiB"
 
 
 #: per worker process: {batch token: StepSolver} of the batch running (one kept; a solver
@@ -79,7 +73,8 @@ def heap_allocations():
 def _run_chunk(net, inputs, outputs, algorithm, options, raise_on_divergence, warmup, token):
     """One chunk on a worker: the serial batch path, on this worker's solver of the batch
     where it has one with a block solver (then the warm-up step is skipped), else on a new
-    one built on the worker's own copy of the net (``net``: the net pickled)."""
+    one built on the worker's own copy of the net (``net``: the net pickled). Returns the
+    :class:`~pp_islanded.batch.core.ChunkResult`'s fields as a tuple."""
     from pp_islanded.batch.core import run_steps
     from pp_islanded.batch.solver import StepSolver
 
@@ -94,7 +89,9 @@ def _run_chunk(net, inputs, outputs, algorithm, options, raise_on_divergence, wa
         out = run_steps(solver, targets, steps, raise_on_divergence, warmup=warmup)
     _WORKER_SOLVERS.clear()
     _WORKER_SOLVERS[token] = solver
-    return out
+    # a plain tuple: Dask sends its arrays as flat frames (two 750-step chunks of the
+    # 1,001-node island: 0.06 s against 0.16-0.22 s for the dataclass, which it pickles)
+    return tuple(getattr(out, f.name) for f in dataclasses.fields(out))
 
 
 def chunk_bounds(n_steps: int, n_chunks: int) -> list[tuple[int, int]]:
@@ -134,9 +131,10 @@ def run_distributed(
     Returns:
         One :class:`~pp_islanded.batch.core.ChunkResult` per chunk, in step order.
     """
+    import dask
     from dask.distributed import as_completed
 
-    from pp_islanded.batch.core import _progress_bar
+    from pp_islanded.batch.core import ChunkResult, _progress_bar
 
     workers = sorted(client.scheduler_info().get("workers", {}))
     if n_chunks is None:
@@ -145,45 +143,39 @@ def run_distributed(
     if not bounds:
         return []
     token = uuid.uuid4().hex
-    # one copy of the net per worker (a task each: recomputed where its worker is lost);
     # consecutive chunks go to one worker, where its solver goes on (any worker if lost)
     home = [
         workers[i * len(workers) // len(bounds)] if workers else None for i in range(len(bounds))
     ]
-    # the net and every chunk's profiles go straight to the workers (not through the
-    # scheduler in the task graph), replicated on all of them, so a chunk whose worker is
-    # lost finds its inputs on another one
-    held, *inputs = client.scatter(
-        [
-            pickle.dumps(net, protocol=pickle.HIGHEST_PROTOCOL),  # one opaque blob: Dask
-            # would serialise each of the net's tables on its own (0.29 s against 0.02 s
-            # for the 1,001-node island), and every chunk unpickles a private copy
-            *[
-                ([t.chunk(max(a - 1, 0), b) for t in targets], steps[max(a - 1, 0) : b])
-                for a, b in bounds
-            ],
-        ],
-        broadcast=True,
-        hash=False,
-    )  # one round trip for all of them
-    futures = [
-        client.submit(
-            _run_chunk,
-            held,
-            inputs[i],
-            list(outputs),
-            algorithm,
-            options,
-            raise_on_divergence,
-            int(a > 0),
-            token,
-            pure=False,
-            retries=RETRIES,
-            workers=None if home[i] is None else [home[i]],
-            allow_other_workers=True,
-        )
-        for i, (a, b) in enumerate(bounds)
+    # the net (one pickled blob: Dask would serialise each of its tables on its own, 0.29 s
+    # against 0.02 s for the 1,001-node island) and each chunk's profiles go in the task
+    # graph: each worker receives its own chunk's inputs only, and the scheduler keeps them,
+    # so a chunk whose worker is lost is recomputed on another one (measured against
+    # scattering every input to every worker: the first chunk starts 0.05 s after the call
+    # against 0.08-0.24 s)
+    blob = pickle.dumps(net, protocol=pickle.HIGHEST_PROTOCOL)
+    inputs = [
+        ([t.chunk(max(a - 1, 0), b) for t in targets], steps[max(a - 1, 0) : b]) for a, b in bounds
     ]
+    with dask.config.set({"distributed.admin.large-graph-warning-threshold": _GRAPH_WARNING}):
+        futures = [
+            client.submit(
+                _run_chunk,
+                blob,
+                inputs[i],
+                list(outputs),
+                algorithm,
+                options,
+                raise_on_divergence,
+                int(a > 0),
+                token,
+                pure=False,
+                retries=RETRIES,
+                workers=None if home[i] is None else [home[i]],
+                allow_other_workers=True,
+            )
+            for i, (a, b) in enumerate(bounds)
+        ]
     order = {f.key: i for i, f in enumerate(futures)}
     results: list = [None] * len(futures)
     try:
@@ -192,9 +184,9 @@ def run_distributed(
                 i = order[fut.key]
                 # each chunk's results come back while the others still run (raises the
                 # chunk's error, e.g. IslandedNotConverged)
-                results[i] = fut.result()
+                results[i] = ChunkResult(*fut.result())
                 bar.update(bounds[i][1] - bounds[i][0])
         return results
     finally:
-        for f in [*futures, held, *inputs]:
+        for f in futures:
             f.cancel()

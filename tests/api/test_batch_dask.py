@@ -6,6 +6,7 @@ import os
 import signal
 import threading
 import time
+import warnings
 
 import numpy as np
 import pytest
@@ -15,6 +16,7 @@ from pp_islanded.batch import DEFAULT_OUTPUT
 from pp_islanded.batch.distributed import chunk_bounds
 
 distributed = pytest.importorskip("dask.distributed")
+import dask  # noqa: E402
 
 STEPS = 12
 #: numba off: every worker would JIT-compile pandapower's kernels first (~20 s)
@@ -57,7 +59,11 @@ def test_chunk_bounds_cover_the_steps_in_order():
 def test_dask_equals_serial(cigre, profiles, client):
     serial = ppi.run_batch(cigre, profiles, progress=False, numba=False)
     assert serial["converged"].all()
-    parallel = ppi.run_batch(cigre, profiles, progress=False, client=client, numba=False)
+    # the profiles travel in the task graph on purpose: no warning about its size
+    with dask.config.set({"distributed.admin.large-graph-warning-threshold": "1kB"}):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            parallel = ppi.run_batch(cigre, profiles, progress=False, client=client, numba=False)
     assert_equal(parallel, serial)
     # each worker builds its solver once, then its chunks go through the block path
     assert serial["converged"].attrs["paths"] == {"block": STEPS - 1, "single": 1}
