@@ -14,6 +14,7 @@ import contextlib
 import ctypes
 import ctypes.util
 import dataclasses
+import hashlib
 import os
 import pickle
 import uuid
@@ -35,9 +36,19 @@ RETRIES = 2
 _GRAPH_WARNING = "100 GiB"
 
 
-#: per worker process: {batch token: StepSolver} of the batch running (one kept; a solver
-#: is taken out while a chunk runs on it, so threads of one worker never share one).
+#: per worker process: {solver key: (batch token, StepSolver)} of the last chunk run (one
+#: kept; a solver is taken out while a chunk runs on it, so threads never share one).
 _WORKER_SOLVERS: dict = {}
+
+
+def solver_key(blob: bytes, targets, outputs, algorithm: str, options: dict) -> str:
+    """What a worker's solver depends on besides the step values: the pickled net's bytes,
+    the profiles' tables, columns and rows, the outputs, the algorithm and the options."""
+    digest = hashlib.blake2b(blob, digest_size=20)
+    layout = [(t.table, t.column, np.asarray(t.rows).tolist()) for t in targets]
+    extra = (layout, list(outputs), algorithm, sorted(options.items()))
+    digest.update(pickle.dumps(extra, protocol=pickle.HIGHEST_PROTOCOL))
+    return digest.hexdigest()
 
 
 #: glibc's mallopt parameters and its default mmap threshold [bytes].
@@ -70,25 +81,31 @@ def heap_allocations():
         libc.malloc_trim(0)
 
 
-def _run_chunk(net, inputs, outputs, algorithm, options, raise_on_divergence, warmup, token):
-    """One chunk on a worker: the serial batch path, on this worker's solver of the batch
-    where it has one with a block solver (then the warm-up step is skipped), else on a new
-    one built on the worker's own copy of the net (``net``: the net pickled). Returns the
+def _run_chunk(net, key, inputs, outputs, algorithm, options, raise_on_divergence, warmup, token):
+    """One chunk on a worker: the serial batch path on this worker's solver of ``key``.
+
+    The next chunk of the same batch (``token``) goes on with the solver where it stopped
+    (skipping the warm-up step) where it has a block solver; a solver of an earlier batch
+    with the same key keeps its model and starts over cold
+    (:meth:`~pp_islanded.batch.solver.StepSolver.restart`); else a new one is built on the
+    worker's own copy of the net (``net``: the net pickled). Returns the
     :class:`~pp_islanded.batch.core.ChunkResult`'s fields as a tuple."""
     from pp_islanded.batch.core import run_steps
     from pp_islanded.batch.solver import StepSolver
 
     targets, steps = inputs
-    solver = _WORKER_SOLVERS.pop(token, None)
-    if solver is not None and solver.block:
+    last, solver = _WORKER_SOLVERS.pop(key, (None, None))
+    if solver is not None and last == token and solver.block:
         targets = [t.chunk(warmup, len(t.values)) for t in targets]
         steps, warmup = steps[warmup:], 0
+    elif solver is not None:
+        solver.restart()
     else:
         solver = StepSolver(pickle.loads(net), targets, outputs, algorithm, options)
     with heap_allocations():
         out = run_steps(solver, targets, steps, raise_on_divergence, warmup=warmup)
     _WORKER_SOLVERS.clear()
-    _WORKER_SOLVERS[token] = solver
+    _WORKER_SOLVERS[key] = (token, solver)
     # a plain tuple: Dask sends its arrays as flat frames (two 750-step chunks of the
     # 1,001-node island: 0.06 s against 0.16-0.22 s for the dataclass, which it pickles)
     return tuple(getattr(out, f.name) for f in dataclasses.fields(out))
@@ -154,6 +171,7 @@ def run_distributed(
     # scattering every input to every worker: the first chunk starts 0.05 s after the call
     # against 0.08-0.24 s)
     blob = pickle.dumps(net, protocol=pickle.HIGHEST_PROTOCOL)
+    key = solver_key(blob, targets, outputs, algorithm, options)
     inputs = [
         ([t.chunk(max(a - 1, 0), b) for t in targets], steps[max(a - 1, 0) : b]) for a, b in bounds
     ]
@@ -162,6 +180,7 @@ def run_distributed(
             client.submit(
                 _run_chunk,
                 blob,
+                key,
                 inputs[i],
                 list(outputs),
                 algorithm,

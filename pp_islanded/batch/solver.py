@@ -151,6 +151,23 @@ class StepSolver:
         """Start the next step cold (``init="auto"``), e.g. after a failed step."""
         self._warm = False
 
+    def restart(self) -> None:
+        """Start over on the same net as a new solver would, keeping the model
+        ``runpp_droop`` cached on it (a Dask worker's next batch of the same net): the
+        next step is solved cold, then the fast path and the block solver are made again
+        from it."""
+        from pp_islanded.recycle import cache_of
+
+        entry = cache_of(self.net).entry
+        if entry is not None:
+            entry.start = None  # no warm start from the last batch's last step
+        self._warm = False
+        self._fast = None
+        self._floor = 0.0
+        self.columns = None
+        self.block = None
+        self.block_reason = None
+
     def _write(self, step_values: Sequence[np.ndarray]) -> None:
         columns = {key: base.copy() for key, base in self._base.items()}
         for t, values in zip(self.targets, step_values, strict=True):

@@ -216,3 +216,26 @@ def test_block_residual_vanishes_at_separate_solutions(numba, trafo):
         vm[:, ::-1], va[:, ::-1], f[:, ::-1], bm.chunk([t.values for t in targets])
     )[0]
     assert np.abs(unsolved).max() * bm.base > 1e-4  # the states belong to their own steps
+
+
+def test_a_restarted_solver_equals_a_new_one(cigre):
+    """A Dask worker's next batch of the same net: the solver keeps its model (the network
+    part is shared, not rebuilt) and solves as a new solver would."""
+    from pp_islanded.batch.core import run_steps
+    from pp_islanded.batch.profiles import validate_profiles
+    from pp_islanded.batch.solver import StepSolver, parse_output, working_copy
+    from pp_islanded.recycle import cache_of
+
+    outputs = parse_output(None)
+    steps, first = validate_profiles(cigre, load_profiles(cigre, seed=1), None)
+    _, second = validate_profiles(cigre, load_profiles(cigre, seed=2, spread=(0.7, 1.1)), None)
+    kept = StepSolver(working_copy(cigre), first, outputs)
+    run_steps(kept, first, steps)
+    network = cache_of(kept.net).entry.model.network
+    kept.restart()
+    got = run_steps(kept, second, steps)
+    assert cache_of(kept.net).entry.model.network is network
+    new = run_steps(StepSolver(working_copy(cigre), second, outputs), second, steps)
+    assert got.paths == new.paths == {"block": STEPS - 1, "single": 1}
+    for g, w in zip(got.values, new.values, strict=True):  # the model's loads are updated
+        np.testing.assert_allclose(g, w, rtol=1e-11, atol=1e-13)  # by differences: rounding

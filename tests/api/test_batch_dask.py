@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import os
 import signal
 import threading
@@ -37,6 +38,12 @@ def profiles(cigre):
     from test_batch import make_profiles
 
     return make_profiles(cigre, STEPS, seed=3)
+
+
+def make_profiles_seeded(net, seed: int) -> dict:
+    from test_batch import make_profiles
+
+    return make_profiles(net, STEPS, seed=seed)
 
 
 def assert_equal(got: dict, want: dict, atol: float = 1e-10) -> None:
@@ -87,6 +94,32 @@ def test_dask_failed_steps_as_serial(cigre, profiles, client):
         ppi.run_batch(
             cigre, faulty_profiles, progress=False, client=client, raise_on_divergence=True
         )
+
+
+def _worker_solvers():
+    from pp_islanded.batch.distributed import _WORKER_SOLVERS
+
+    return {key: id(solver) for key, (_, solver) in _WORKER_SOLVERS.items()}
+
+
+@pytest.mark.slow  # a LocalCluster
+def test_workers_keep_their_model_for_the_next_batch_of_the_same_net(cigre, profiles, client):
+    first = ppi.run_batch(cigre, profiles, progress=False, client=client, numba=False)
+    kept = client.run(_worker_solvers)
+    # another batch of the same net: each worker goes on with its solver (the model kept,
+    # started cold), equal to a serial run
+    other = make_profiles_seeded(cigre, 5)
+    again = ppi.run_batch(cigre, other, progress=False, client=client, numba=False)
+    assert client.run(_worker_solvers) == kept
+    assert_equal(again, ppi.run_batch(cigre, other, progress=False, numba=False))
+    # any other change of the net: a new solver and the answer of the changed net
+    changed = copy.deepcopy(cigre)
+    changed.line.loc[changed.line.index[3], "length_km"] *= 2.0
+    moved = ppi.run_batch(changed, profiles, progress=False, client=client, numba=False)
+    now = client.run(_worker_solvers)
+    assert all(set(now[w]).isdisjoint(kept[w]) for w in now)
+    assert_equal(moved, ppi.run_batch(changed, profiles, progress=False, numba=False))
+    assert np.abs(moved["res_bus.vm_pu"].values - first["res_bus.vm_pu"].values).max() > 1e-6
 
 
 @pytest.mark.slow
