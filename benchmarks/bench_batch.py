@@ -11,7 +11,8 @@ Side by side in one process, one thread (issue 13, item 3):
   on MATPOWER's case33bw (ConstControl on load p and q, the same OutputWriter), with
   runpp_droop on the grid-connected net and on an island with four units (target >= 1.5x);
 * ``dask`` (not run by default): the 1,001-node island, 1,500 steps, serial vs a 2-worker
-  LocalCluster (target speed-up >= 1.4x);
+  LocalCluster (target speed-up >= 1.4x), workers with the net's model from the batch before
+  and without it (a first batch of a net);
 * ``memory``: peak memory of a real ``run_batch`` of 8,760 steps x 1,001 buses (the block
   path's chunks and the result arrays).
 
@@ -288,7 +289,8 @@ def bench_dask(steps: int, repeat: int) -> None:
             warm = {k: v.iloc[:200] for k, v in profiles.items()}
             ppi.run_batch(net, warm, progress=False, client=client)  # imports, JIT on workers
             ppi.run_batch(net, warm, progress=False)
-            # serial and Dask runs interleaved: a shared machine's speed drifts between them
+            # serial and Dask runs interleaved: a shared machine's speed drifts between them;
+            # the workers keep their model from the batch before (the same net)
             t_s, t_d = [], []
             for _ in range(repeat):
                 t, serial = timed(lambda: ppi.run_batch(net, profiles, progress=False), 1)
@@ -297,8 +299,19 @@ def bench_dask(steps: int, repeat: int) -> None:
                     lambda: ppi.run_batch(net, profiles, progress=False, client=client), 1
                 )
                 t_d.append(t)
+            # a net changed in the 9th digit of one line's length: a first batch to them
+            first = []
+            for i in range(repeat):
+                other = copy.deepcopy(net)
+                other.line.loc[0, "length_km"] *= 1 + 1e-9 * (i + 1)
+                t, _ = timed(lambda o=other: ppi.run_batch(o, profiles, progress=False), 1)
+                t_c, _ = timed(
+                    lambda o=other: ppi.run_batch(o, profiles, progress=False, client=client), 1
+                )
+                first.append(t / t_c)
     t_serial, t_dask = statistics.median(t_s), statistics.median(t_d)
     paired = statistics.median(s / d for s, d in zip(t_s, t_d, strict=True))
+    first = statistics.median(first)
     diff = {
         k.split(".", 1)[1]: float(np.nanmax(np.abs(par[k].values - serial[k].values)))
         for k in DEFAULT_OUTPUT[:-1]
@@ -307,8 +320,8 @@ def bench_dask(steps: int, repeat: int) -> None:
     print(
         f"dask radial 1,001 nodes {steps} steps: serial {steps / t_serial:.1f} steps/s, "
         f"2-worker LocalCluster {steps / t_dask:.1f} steps/s, speed-up {t_serial / t_dask:.2f} "
-        f"(median of the {repeat} interleaved pairs {paired:.2f}; max difference to serial: "
-        f"{diff})"
+        f"(median of the {repeat} interleaved pairs {paired:.2f}; a first batch of a net, "
+        f"workers without its model: {first:.2f}; max difference to serial: {diff})"
     )
 
 
