@@ -17,6 +17,7 @@ import dataclasses
 import hashlib
 import os
 import pickle
+import threading
 import uuid
 from collections.abc import Sequence
 
@@ -53,14 +54,63 @@ def solver_key(blob: bytes, targets, outputs, algorithm: str, options: dict) -> 
 
 #: glibc's mallopt parameters and its default mmap threshold [bytes].
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD, _MMAP_DEFAULT = -1, -3, 128 * 1024
+#: a worker returns its freed memory this long after its last chunk [s]; a chunk that
+#: starts within it reuses the heap (17,000 page faults fewer for a 750-step chunk of
+#: the 1,001-node island: about 0.06 s).
+RELEASE_DELAY_S = 10.0
+
+
+class _Heap:
+    """This process's glibc thresholds: raised while chunks run and for
+    :data:`RELEASE_DELAY_S` after the last one, then restored (a timer)."""
+
+    def __init__(self):
+        self.lock = threading.Lock()
+        self.running = 0
+        self.raised = False
+        self.timer: threading.Timer | None = None
+
+    def enter(self, libc) -> None:
+        with self.lock:
+            if self.timer is not None:
+                self.timer.cancel()
+                self.timer = None
+            if not self.raised:
+                libc.mallopt(_M_MMAP_THRESHOLD, 1 << 28)
+                libc.mallopt(_M_TRIM_THRESHOLD, 1 << 29)
+                self.raised = True
+            self.running += 1
+
+    def leave(self, libc, trim: int, delay: float) -> None:
+        with self.lock:
+            self.running -= 1
+            if self.running == 0:
+                self.timer = threading.Timer(delay, self.release, args=(libc, trim))
+                self.timer.daemon = True
+                self.timer.start()
+
+    def release(self, libc, trim: int) -> None:
+        """Restore the thresholds and return the freed memory, unless a chunk runs."""
+        with self.lock:
+            if self.running or not self.raised:
+                return
+            libc.mallopt(_M_MMAP_THRESHOLD, _MMAP_DEFAULT)
+            libc.mallopt(_M_TRIM_THRESHOLD, trim)
+            libc.malloc_trim(0)
+            self.raised = False
+            self.timer = None
+
+
+_HEAP = _Heap()
 
 
 @contextlib.contextmanager
-def heap_allocations():
+def heap_allocations(delay: float | None = None):
     """A context in which glibc serves large arrays from the heap and keeps freed memory,
     where the process was started with ``MALLOC_TRIM_THRESHOLD_`` (as Dask's nanny does);
-    on leaving, the thresholds that variable set are restored and the freed memory is
-    returned to the system. A no-op elsewhere (other allocators, the variable unset)."""
+    ``delay`` seconds (default :data:`RELEASE_DELAY_S`) after the last such context ends,
+    the thresholds that variable set are restored and the freed memory is returned to the
+    system. A no-op elsewhere (other allocators, the variable unset)."""
     trim = os.environ.get("MALLOC_TRIM_THRESHOLD_")
     name = ctypes.util.find_library("c")
     libc = None
@@ -71,14 +121,11 @@ def heap_allocations():
     if libc is None:
         yield
         return
-    libc.mallopt(_M_MMAP_THRESHOLD, 1 << 28)
-    libc.mallopt(_M_TRIM_THRESHOLD, 1 << 29)
+    _HEAP.enter(libc)
     try:
         yield
     finally:
-        libc.mallopt(_M_MMAP_THRESHOLD, _MMAP_DEFAULT)
-        libc.mallopt(_M_TRIM_THRESHOLD, int(trim))
-        libc.malloc_trim(0)
+        _HEAP.leave(libc, int(trim), RELEASE_DELAY_S if delay is None else delay)
 
 
 def _run_chunk(net, key, inputs, outputs, algorithm, options, raise_on_divergence, warmup, token):

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import ast
 import copy
 import os
 import signal
+import subprocess
+import sys
 import threading
 import time
 import warnings
@@ -60,6 +63,43 @@ def test_chunk_bounds_cover_the_steps_in_order():
     assert chunk_bounds(10, 4) == [(0, 2), (2, 5), (5, 8), (8, 10)]
     assert chunk_bounds(3, 8) == [(0, 1), (1, 2), (2, 3)]
     assert chunk_bounds(0, 4) == []
+
+
+HEAP_PROBE = """
+import resource, time
+import numpy as np
+from pp_islanded.batch.distributed import heap_allocations
+
+def faults():  # page faults of 32 MB allocated, written and freed
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    a = np.ones(4_000_000)
+    del a
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
+
+faults()
+out = [faults()]
+with heap_allocations(delay=0.5):
+    faults()
+    out.append(faults())
+time.sleep(0.1)
+out.append(faults())
+time.sleep(1.0)
+out.append(faults())
+print(out)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc")
+def test_heap_allocations_keep_the_heap_until_the_delay_ends():
+    """Under Dask's nanny setting every large array is a fresh mmap (page faults for all of
+    its pages: 7,800 for 32 MB, fewer with transparent huge pages); in the context and for
+    its delay after it the heap is reused."""
+    env = {**os.environ, "MALLOC_TRIM_THRESHOLD_": "65536"}
+    run = subprocess.run(
+        [sys.executable, "-c", HEAP_PROBE], env=env, capture_output=True, text=True, check=True
+    )
+    nanny, inside, after, released = ast.literal_eval(run.stdout.strip())
+    assert min(nanny, released) > 10 * max(inside, after, 1)
 
 
 @pytest.mark.slow  # a LocalCluster
