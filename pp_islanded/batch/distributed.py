@@ -27,8 +27,9 @@ import pandas as pd
 from pp_islanded.batch.profiles import ProfileTarget
 from pp_islanded.batch.solver import OutputSpec
 
-#: chunks per worker: more chunks balance the load, one (measured: 1.6x against 1.0x with
-#: two on the 1,001-node island) sends each worker one task and one result.
+#: chunks per worker: more chunks balance the load, one sends each worker one task and
+#: one result (1,001-node island, 2 workers, interleaved runs on 2026-12-20: 1.31x-1.66x
+#: for one chunk, 1.34x-1.66x for two, 1.19x-1.32x for four).
 CHUNKS_PER_WORKER = 1
 #: a chunk that raised (other than a failed step) is run again this often.
 RETRIES = 2
@@ -146,7 +147,7 @@ def _run_chunk(net, key, inputs, outputs, algorithm, options, raise_on_divergenc
         targets = [t.chunk(warmup, len(t.values)) for t in targets]
         steps, warmup = steps[warmup:], 0
     elif solver is not None:
-        solver.restart()
+        solver.restart(targets)
     else:
         solver = StepSolver(pickle.loads(net), targets, outputs, algorithm, options)
     with heap_allocations():

@@ -151,13 +151,15 @@ class StepSolver:
         """Start the next step cold (``init="auto"``), e.g. after a failed step."""
         self._warm = False
 
-    def restart(self) -> None:
+    def restart(self, targets: Sequence[ProfileTarget]) -> None:
         """Start over on the same net as a new solver would, keeping the model
         ``runpp_droop`` cached on it (a Dask worker's next batch of the same net): the
         next step is solved cold, then the fast path and the block solver are made again
-        from it."""
+        from it. ``targets``: the new batch's profiles, laid out as the last ones (same
+        tables, columns and rows)."""
         from pp_islanded.recycle import cache_of
 
+        self.targets = list(targets)
         entry = cache_of(self.net).entry
         if entry is not None:
             entry.start = None  # no warm start from the last batch's last step

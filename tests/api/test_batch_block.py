@@ -232,7 +232,7 @@ def test_a_restarted_solver_equals_a_new_one(cigre):
     kept = StepSolver(working_copy(cigre), first, outputs)
     run_steps(kept, first, steps)
     network = cache_of(kept.net).entry.model.network
-    kept.restart()
+    kept.restart(second)
     got = run_steps(kept, second, steps)
     assert cache_of(kept.net).entry.model.network is network
     new = run_steps(StepSolver(working_copy(cigre), second, outputs), second, steps)
