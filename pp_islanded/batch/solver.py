@@ -129,11 +129,15 @@ class StepSolver:
         self.algorithm = algorithm
         self.options = dict(options or {})
         self.options.pop("init", None)
-        self.columns: dict[str, pd.Index] | None = None
         self._base = {}
         for t in self.targets:
             if (t.table, t.column) not in self._base:
                 self._base[t.table, t.column] = net[t.table][t.column].to_numpy(np.float64).copy()
+        self._new_run()
+
+    def _new_run(self) -> None:
+        """The state a run of steps builds up, as before its first step."""
+        self.columns: dict[str, pd.Index] | None = None
         self._warm = False
         self._fast = None  # the FastPath after the first cold step (False: not usable)
         self._floor = 0.0  # the mismatch [MVA] a cold solve reached, x10
@@ -163,12 +167,7 @@ class StepSolver:
         entry = cache_of(self.net).entry
         if entry is not None:
             entry.start = None  # no warm start from the last batch's last step
-        self._warm = False
-        self._fast = None
-        self._floor = 0.0
-        self.columns = None
-        self.block = None
-        self.block_reason = None
+        self._new_run()
 
     def _write(self, step_values: Sequence[np.ndarray]) -> None:
         columns = {key: base.copy() for key, base in self._base.items()}
