@@ -14,6 +14,7 @@ import contextlib
 import ctypes
 import ctypes.util
 import dataclasses
+import functools
 import hashlib
 import os
 import pickle
@@ -105,6 +106,19 @@ class _Heap:
 _HEAP = _Heap()
 
 
+@functools.cache
+def _glibc():
+    """This process's glibc (looked up once: ``find_library`` runs ``ldconfig``), or None
+    for other C libraries."""
+    name = ctypes.util.find_library("c")
+    if name:
+        with contextlib.suppress(OSError, AttributeError):
+            libc = ctypes.CDLL(name)
+            libc.mallopt  # noqa: B018 - glibc only
+            return libc
+    return None
+
+
 @contextlib.contextmanager
 def heap_allocations(delay: float | None = None):
     """A context in which glibc serves large arrays from the heap and keeps freed memory,
@@ -113,12 +127,7 @@ def heap_allocations(delay: float | None = None):
     the thresholds that variable set are restored and the freed memory is returned to the
     system. A no-op elsewhere (other allocators, the variable unset)."""
     trim = os.environ.get("MALLOC_TRIM_THRESHOLD_")
-    name = ctypes.util.find_library("c")
-    libc = None
-    if trim is not None and trim.isdigit() and name:
-        with contextlib.suppress(OSError, AttributeError):
-            libc = ctypes.CDLL(name)
-            libc.mallopt  # noqa: B018 - glibc only
+    libc = _glibc() if trim is not None and trim.isdigit() else None
     if libc is None:
         yield
         return
