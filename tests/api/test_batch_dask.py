@@ -43,12 +43,6 @@ def profiles(cigre):
     return make_profiles(cigre, STEPS, seed=3)
 
 
-def make_profiles_seeded(net, seed: int) -> dict:
-    from test_batch import make_profiles
-
-    return make_profiles(net, STEPS, seed=seed)
-
-
 def assert_equal(got: dict, want: dict, atol: float = 1e-10) -> None:
     assert list(got) == list(want)
     np.testing.assert_array_equal(got["converged"].values, want["converged"].values)
@@ -144,11 +138,13 @@ def _worker_solvers():
 
 @pytest.mark.slow  # a LocalCluster
 def test_workers_keep_their_model_for_the_next_batch_of_the_same_net(cigre, profiles, client):
+    from test_batch import make_profiles
+
     first = ppi.run_batch(cigre, profiles, progress=False, client=client, numba=False)
     kept = client.run(_worker_solvers)
     # another batch of the same net: each worker goes on with its solver (the model kept,
     # started cold), equal to a serial run
-    other = make_profiles_seeded(cigre, 5)
+    other = make_profiles(cigre, STEPS, seed=5)
     again = ppi.run_batch(cigre, other, progress=False, client=client, numba=False)
     assert client.run(_worker_solvers) == kept
     assert_equal(again, ppi.run_batch(cigre, other, progress=False, numba=False))
