@@ -12,7 +12,8 @@ else), and
 ``x <- x - J0^-1 F(x)`` runs for all steps together, one triangular solve with S right-hand
 sides per iteration; J0 is refreshed at a representative state when the contraction is
 slow. Every step iterates below the mismatch a warm-started single solve reaches
-(:meth:`StepSolver._warm_tolerance`), so it equals a separate ``runpp_droop`` of it. Steps
+(:meth:`StepSolver._warm_tolerance`), so it equals a separate ``runpp_droop`` of it, and
+then takes one more step, so chunks of other composition agree to rounding. Steps
 that do not converge within the budget, are infeasible (an island with every unit at a P
 limit, lossless demand beyond the limits), leave the modelled range (f <= 0.2 f_nom, NaN)
 go back to the per-step path unchanged (:func:`~pp_islanded.batch.core.run_steps`).
@@ -42,8 +43,9 @@ CHUNK_BUDGET = 400_000
 #: The block iterates to this fraction of a warm single solve's tolerance: chunks of
 #: other composition (Dask) then agree with the serial run to rounding.
 TIGHTER = 1e-3
-#: The target is never below this multiple of eps x the largest bus's sum |Y| |V|^2 (the
-#: rounding noise of the mismatch, measured at about 0.05 ... 0.2 of it).
+#: The target is never below this multiple of eps x the largest bus's sum |Y| |V|^2 (one
+#: unit in the last place of |V| there moves the mismatch that much: it stalls at about
+#: 0.05 ... 0.2 of it).
 ROUNDING = 0.3
 #: A step whose mismatch stops falling within this multiple of the target is converged
 #: (rounding floor); one that stalls higher goes to the per-step path.
@@ -234,10 +236,33 @@ class BlockSolver:
         self.counts["block"] += len(cols)
         return out, ok
 
+    def _refresh(self, vm, va, f, cha: Chunk, mis, prev, keep) -> bool:
+        """Refactorise J0 at the median of the going-on steps far from done where one of
+        them contracted slower than :data:`SLOW_RATE`; whether it did."""
+        big = keep & (mis > 100 * self.target)
+        if not big.any() or np.max(mis[big] / prev[big]) <= SLOW_RATE:
+            return False
+        cand = np.flatnonzero(big)
+        k = int(cand[np.argsort(mis[cand])[len(cand) // 2]])
+        self._factorise(vm[:, k], va[:, k], f[:, k], cha.take(np.array([k])))
+        return True
+
+    def _chord_step(self, vm, va, f, F) -> np.ndarray:
+        """x <- x - J0^-1 F in place (columns of F that are 0 stay); the steps that left
+        the modelled range (|V| or f <= 0: |V| set NaN)."""
+        n, nb = len(self.pvpq), self.bm.nb
+        dx = self._step(-np.concatenate([F.real, F.imag]))
+        va[self.pvpq] += dx[:n]
+        vm += dx[n : n + nb]
+        f += dx[n + nb :]
+        bad = (vm <= 0).any(axis=0) | (f <= 0).any(axis=0)
+        if bad.any():
+            vm[:, bad] = np.nan
+        return bad
+
     def _iterate(self, ch: Chunk, S: int) -> tuple:
         """Chord Newton on all steps of the chunk; (vm, va, f, converged)."""
         bm = self.bm
-        n, nb = len(self.pvpq), bm.nb
         VM = np.repeat(self.vm0[:, None], S, axis=1)
         VA = np.repeat(self.va0[:, None], S, axis=1)
         FF = np.repeat(self.f0[:, None], S, axis=1)
@@ -256,31 +281,22 @@ class BlockSolver:
                 stalled = finite & (mis > 0.9 * prev)  # elsewhere (a kink): per step
                 conv |= stalled & (mis < FLOOR * self.target)
                 stop |= stalled & (it > 4)
+            keep = ~stop
+            if prev is not None and refresh < MAX_REFRESH and keep.any():
+                refresh += self._refresh(vm, va, f, cha, mis, prev, keep)
+            # the converged steps take this step too: from their mismatch it settles the
+            # modes the mismatch barely shows (the units' Q sharing), so chunks of other
+            # composition (Dask) agree with the serial run to rounding
+            conv &= ~self._chord_step(vm, va, f, np.where(keep | conv, F, 0.0))
             if stop.any():
                 cols = act[stop]
                 VM[:, cols], VA[:, cols], FF[:, cols] = vm[:, stop], va[:, stop], f[:, stop]
                 ok[cols] = conv[stop]
-                keep = ~stop
                 act = act[keep]
-                vm, va, f, F, mis = vm[:, keep], va[:, keep], f[:, keep], F[:, keep], mis[keep]
+                vm, va, f, mis = vm[:, keep], va[:, keep], f[:, keep], mis[keep]
                 cha = cha.take(keep)
-                prev = None if prev is None else prev[keep]
             if not len(act):
                 break
-            if prev is not None and refresh < MAX_REFRESH:
-                big = mis > 100 * self.target
-                if big.any() and np.max(mis[big] / prev[big]) > SLOW_RATE:
-                    cand = np.flatnonzero(big)  # the median of the steps far from done
-                    k = int(cand[np.argsort(mis[cand])[len(cand) // 2]])
-                    self._factorise(vm[:, k], va[:, k], f[:, k], cha.take(np.array([k])))
-                    refresh += 1
-            dx = self._step(-np.concatenate([F.real, F.imag]))
-            va[self.pvpq] += dx[:n]
-            vm += dx[n : n + nb]
-            f += dx[n + nb :]
-            bad = (vm <= 0).any(axis=0) | (f <= 0).any(axis=0)
-            if bad.any():
-                vm[:, bad] = np.nan
             prev = mis
             self.counts["iterations"] += 1
         return VM, VA, FF, ok

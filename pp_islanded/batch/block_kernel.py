@@ -4,7 +4,9 @@
 (branch admittances at the step's island frequency with the frequency laws of
 :meth:`pp_islanded.model.Network.branch_admittances`, bus shunts with theirs) and, on
 request, the branch end flows, looping over branches outside and steps inside (the
-arrays are C-ordered, bus x step). It covers every branch but transformers converted as
+arrays are C-ordered, bus x step). Each branch current is formed from V_f / tap - V_t
+computed from the polar state, so its rounding is that of the flow, not of |Y| |V|
+(``docs/time-series.md``, "Rounding"). It covers every branch but transformers converted as
 a T circuit (those nets take the NumPy path of
 :class:`~pp_islanded.batch.block_model.BlockModel`). numba is optional (the ``[numba]``
 extra): :data:`AVAILABLE` is False without it and the NumPy path is used.
@@ -17,6 +19,37 @@ import numpy as np
 from pp_islanded._numba import AVAILABLE, njit
 
 __all__ = ["AVAILABLE", "bus_powers"]
+
+
+#: below this angle [rad], e^(jd) - 1 is summed as its series (eight terms: exact to
+#: rounding), above it taken from sin and cos
+SERIES_MAX = 0.05
+
+
+#: the series' coefficients: 1/2, 1/24, 1/720, 1/40320, 1/3628800 of 1 - cos and 1, 1/6,
+#: 1/120, 1/5040, 1/362880 of sin (multiplications: a division costs a dozen)
+_C2, _C4, _C6, _C8, _C10 = 1 / 2, 1 / 24, 1 / 720, 1 / 40320, 1 / 3628800
+_S3, _S5, _S7, _S9 = 1 / 6, 1 / 120, 1 / 5040, 1 / 362880
+
+
+@njit(cache=True)
+def rotation_minus_one(d):  # pragma: no cover - compiled
+    """(cos d - 1, sin d) without cancellation: by their series for |d| <
+    :data:`SERIES_MAX` (a libm call costs ten times more), else -2 sin^2(d/2) and sin d."""
+    if abs(d) < SERIES_MAX:
+        d2 = d * d
+        re = -d2 * (_C2 - d2 * (_C4 - d2 * (_C6 - d2 * (_C8 - d2 * _C10))))
+        im = d * (1.0 - d2 * (_S3 - d2 * (_S5 - d2 * (_S7 - d2 * _S9))))
+        return re, im
+    h = np.sin(0.5 * d)
+    return -2.0 * h * h, np.sin(d)
+
+
+@njit(cache=True)
+def _inverse(re, im):  # pragma: no cover - compiled
+    """1 / (re + j im) for finite, nonzero impedances (no scaling: one real division)."""
+    k = 1.0 / (re * re + im * im)
+    return complex(re * k, -im * k)
 
 
 @njit(cache=True)
@@ -37,6 +70,8 @@ def bus_powers(
     b_t,
     law,
     tap,
+    tap_abs,
+    tap_ang,
     gs,
     bs_fixed,
     bs_cap,
@@ -51,10 +86,12 @@ def bus_powers(
     """
     nb, S = vm.shape
     nbr = len(f_bus)
-    V = np.empty((nb, S), dtype=np.complex128)
+    same_t = (r == r_t) & (x == x_t)
+    i_isl = 1.0 / k_isl
+    E = np.empty((nb, S), dtype=np.complex128)  # e^(j va); V = vm E
     for i in range(nb):
         for s in range(S):
-            V[i, s] = vm[i, s] * (np.cos(va[i, s]) + 1j * np.sin(va[i, s]))
+            E[i, s] = np.cos(va[i, s]) + 1j * np.sin(va[i, s])
     current = np.zeros((nb, S), dtype=np.complex128)
     n_fl = nbr if flows else 0
     s_from = np.empty((n_fl, S), dtype=np.complex128)
@@ -62,23 +99,29 @@ def bus_powers(
     for b in range(nbr):
         fb, tb, isl = f_bus[b], t_bus[b], br_island[b]
         t = tap[b]
-        tap2 = (t * np.conj(t)).real
-        ct = np.conj(t)
+        i_ta, phi = 1.0 / tap_abs[b], tap_ang[b]
+        i_ct = 1.0 / np.conj(t)
+        i_tap2 = i_ta * i_ta
         for s in range(S):
             k = k_isl[isl, s]
-            ik = 1.0 / k
+            ik = i_isl[isl, s]
             kx = k if law[b, 0] else ik
             kxt = k if law[b, 1] else ik
             kbf = k if law[b, 2] else ik
             kbt = k if law[b, 3] else ik
-            y_sf = 1.0 / (r[b] + 1j * x[b] * kx)
-            y_st = 1.0 / (r_t[b] + 1j * x_t[b] * kxt)
+            y_sf = _inverse(r[b], x[b] * kx)
+            y_st = y_sf if same_t[b] and kxt == kx else _inverse(r_t[b], x_t[b] * kxt)
             sh_f = 0.5 * (g_f[b] + 1j * b_f[b] * kbf)
             sh_t = 0.5 * (g_t[b] + 1j * b_t[b] * kbt)
-            vf = V[fb, s]
-            vt = V[tb, s]
-            i_f = (y_sf + sh_f) / tap2 * vf - y_sf / ct * vt
-            i_t = -y_st / t * vf + (y_st + sh_t) * vt
+            et = E[tb, s]
+            vf = vm[fb, s] * E[fb, s]
+            vt = vm[tb, s] * et
+            # V_f / tap - V_t from the polar state (no cancellation of rounded phasors)
+            re, im = rotation_minus_one(va[fb, s] - phi - va[tb, s])
+            m = vm[fb, s] * i_ta
+            dv = et * ((m - vm[tb, s]) + m * re + 1j * m * im)
+            i_f = y_sf * i_ct * dv + sh_f * i_tap2 * vf
+            i_t = -y_st * dv + sh_t * vt
             current[fb, s] += i_f
             current[tb, s] += i_t
             if flows:
@@ -89,7 +132,7 @@ def bus_powers(
         isl = bus_island[i]
         for s in range(S):
             k = k_isl[isl, s]
-            y = gs[i] + 1j * (bs_fixed[i] + bs_cap[i] * k + bs_ind[i] / k)
-            c = current[i, s] + y * V[i, s]
-            out[i, s] = V[i, s] * np.conj(c)
+            y = gs[i] + 1j * (bs_fixed[i] + bs_cap[i] * k + bs_ind[i] * i_isl[isl, s])
+            v = vm[i, s] * E[i, s]
+            out[i, s] = v * np.conj(current[i, s] + y * v)
     return out, s_from, s_to

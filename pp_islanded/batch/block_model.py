@@ -122,7 +122,7 @@ class BlockModel:
         tap = br.tap
         self.tap2 = ((tap * np.conj(tap)).real)[:, None]
         self.ctap = np.conj(tap)[:, None]
-        self.tap = tap[:, None]
+        self.tap_abs, self.tap_ang = np.abs(tap), np.angle(tap)
         self.same_t = bool(np.array_equal(br.r, br.r_t) and np.array_equal(br.x, br.x_t))
         cols = np.arange(nbr)
         self.Af = csr_matrix((np.ones(nbr), (br.f_bus, cols)), shape=(nb, nbr))
@@ -258,8 +258,10 @@ class BlockModel:
         return bad.any(axis=0)
 
     # ------------------------------------------------------------------ residual
-    def admittances(self, f: np.ndarray) -> tuple:
-        """Branch admittances (Yff, Yft, Ytf, Ytt) [pu], (n_branch x S), at ``f`` [Hz]."""
+    def pi_sections(self, f: np.ndarray) -> tuple:
+        """The branches' pi sections at ``f`` [Hz]: series admittances seen from the from
+        and the to end and the shunt halves (y_sf, y_st, sh_f, sh_t) [pu], (n_branch x S);
+        the ideal tap sits at the from end."""
         br = self.br
         k = (f / self.f_nom)[self.br_island]
         ik = 1.0 / k
@@ -289,12 +291,7 @@ class BlockModel:
             y_st[tm] = ys
             sh_f[tm] = ya * ym / s
             sh_t[tm] = yb * ym / s
-        return (
-            (y_sf + sh_f) / self.tap2,
-            -y_sf / self.ctap,
-            -y_st / self.tap,
-            y_st + sh_t,
-        )
+        return y_sf, y_st, sh_f, sh_t
 
     def droop(self, vm: np.ndarray, f: np.ndarray, ch: Chunk) -> tuple:
         """P, Q [pu] (units x S) of the droop laws within the limits and the P-limit state
@@ -320,12 +317,17 @@ class BlockModel:
         if self.kernel:
             s_bus, *branch = self._kernel(vm, va, f, flows)
         else:
-            V = vm * np.exp(1j * va)
-            yff, yft, ytf, ytt = self.admittances(f)
-            br = self.br
-            vf, vt = V[br.f_bus], V[br.t_bus]
-            i_f = yff * vf + yft * vt
-            i_t = ytf * vf + ytt * vt
+            E = np.exp(1j * va)
+            V = vm * E
+            y_sf, y_st, sh_f, sh_t = self.pi_sections(f)
+            fb, tb = self.br.f_bus, self.br.t_bus
+            vf, vt = V[fb], V[tb]
+            # V_f / tap - V_t from the polar state: the rounded phasors would cancel
+            d = va[fb] - self.tap_ang[:, None] - va[tb]
+            m = vm[fb] / self.tap_abs[:, None]
+            dv = E[tb] * ((m - vm[tb]) - 2.0 * m * np.sin(0.5 * d) ** 2 + 1j * m * np.sin(d))
+            i_f = y_sf / self.ctap * dv + sh_f / self.tap2 * vf
+            i_t = -y_st * dv + sh_t * vt
             s_bus = V * np.conj(self.Af @ i_f + self.At @ i_t + self._shunt(f) * V)
             branch = (vf * np.conj(i_f), vt * np.conj(i_t))
         s_load = ch.s_const
@@ -358,6 +360,8 @@ class BlockModel:
             br.b_t,
             self.law,
             br.tap.astype(np.complex128),
+            self.tap_abs,
+            self.tap_ang,
             n.gs,
             n.bs_fixed,
             n.bs_cap,

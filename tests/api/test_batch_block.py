@@ -177,11 +177,32 @@ def test_block_reason_names_what_is_not_covered(cigre):
     assert "enforce_q_lims" in unsupported(model, {"enforce_q_lims": True})
 
 
-@pytest.mark.parametrize(("numba", "trafo"), [(True, False), (False, True)])
-def test_block_residual_vanishes_at_separate_solutions(numba, trafo):
-    """The block residual at the states of separate solves of three steps of the meshed
-    net (ZIP loads, shunts, an sgen; the numba kernel on its lines, the NumPy path with its
-    T-circuit trafo) is below their tolerance."""
+def stiff_radial(n_feeders: int = 100, n_nodes: int = 3) -> pp.pandapowerNet:
+    """A 10 kV root feeding many short feeders (|Y| of the root bus about 4e5 pu against
+    about 10 pu of its flows), three droop units."""
+    net = pp.create_empty_network()
+    root = pp.create_bus(net, 10.0)
+    ends = []
+    for _ in range(n_feeders):
+        prev = root
+        for _ in range(n_nodes):
+            b = pp.create_bus(net, 10.0)
+            pp.create_line_from_parameters(net, prev, b, 0.2, 0.1, 0.08, 300.0, 0.4)
+            pp.create_load(net, b, p_mw=0.02, q_mvar=0.005)
+            prev = b
+        ends.append(prev)
+    ppi.create_droops(
+        net,
+        [root, ends[0], ends[-1]],
+        mp_hz_per_mw=[0.05, 0.25, 0.25],
+        nq_pu_per_mvar=[0.005, 0.025, 0.025],
+        sn_mva=[10.0, 2.0, 2.0],
+    )
+    return net
+
+
+def block_model_of(net, profiles, numba: bool):
+    """The BlockModel of ``net`` after a runpp_droop of a deepcopy, its steps and targets."""
     from pp_islanded.batch import block_kernel
     from pp_islanded.batch.block_model import BlockModel
     from pp_islanded.batch.fast import FastPath
@@ -189,10 +210,6 @@ def test_block_residual_vanishes_at_separate_solutions(numba, trafo):
     from pp_islanded.batch.solver import parse_output
     from pp_islanded.recycle import cache_of
 
-    net = meshed_mv_lv_net()
-    if not trafo:  # two islands: the MV ring and the LV feeder
-        net.trafo = net.trafo.iloc[0:0]
-    profiles = load_profiles(net, 3)
     steps, targets = validate_profiles(net, profiles, None)
     work = copy.deepcopy(net)
     ppi.runpp_droop(work)
@@ -201,21 +218,75 @@ def test_block_residual_vanishes_at_separate_solutions(numba, trafo):
     fast = FastPath(work, specs, {s.key: work[s.table].index for s in specs}, {})
     bm = BlockModel(entry.model, work, entry.private, targets, fast, numba=numba)
     assert bm.kernel == (numba and block_kernel.AVAILABLE)
-    assert bool(len(bm.tm)) == trafo
-    pp_bus = entry.model.ppci_to_pp_bus()
-    vm, va = np.empty((bm.nb, 3)), np.empty((bm.nb, 3))
-    f = np.empty((bm.ni, 3))
+    return bm, steps, targets, entry.model.ppci_to_pp_bus()
+
+
+def solved_states(net, profiles, steps, bm, pp_bus) -> tuple:
+    """|V|, angle [rad] (bus x step) and f (island x step) of separate solves."""
+    vm, va = np.empty((bm.nb, len(steps))), np.empty((bm.nb, len(steps)))
+    f = np.empty((bm.ni, len(steps)))
     for j, step in enumerate(steps):
         one = solve_step(net, profiles, step)
         vm[:, j] = one.res_bus.vm_pu.loc[pp_bus].values
         va[:, j] = np.deg2rad(one.res_bus.va_degree.loc[pp_bus].values)
         f[:, j] = one.res_island.f_hz.values
+    return vm, va, f
+
+
+@pytest.mark.parametrize(("numba", "trafo"), [(True, False), (False, True)])
+def test_block_residual_vanishes_at_separate_solutions(numba, trafo):
+    """The block residual at the states of separate solves of three steps of the meshed
+    net (ZIP loads, shunts, an sgen; the numba kernel on its lines, the NumPy path with its
+    T-circuit trafo) is below their tolerance."""
+    net = meshed_mv_lv_net()
+    if not trafo:  # two islands: the MV ring and the LV feeder
+        net.trafo = net.trafo.iloc[0:0]
+    profiles = load_profiles(net, 3)
+    bm, steps, targets, pp_bus = block_model_of(net, profiles, numba)
+    assert bool(len(bm.tm)) == trafo
+    vm, va, f = solved_states(net, profiles, steps, bm, pp_bus)
     F = bm.residual(vm, va, f, bm.chunk([t.values for t in targets]))[0]
     assert np.abs(F).max() * bm.base < 1e-7
     unsolved = bm.residual(
         vm[:, ::-1], va[:, ::-1], f[:, ::-1], bm.chunk([t.values for t in targets])
     )[0]
     assert np.abs(unsolved).max() * bm.base > 1e-4  # the states belong to their own steps
+
+
+@pytest.mark.parametrize("numba", [True, False])
+def test_block_residual_rounds_as_the_flows_not_the_admittances(numba):
+    """Turning every angle by the same 1e-3 rad is the same state: the residual changes by
+    rounding only, of the order of eps x the flows (about 1e-15 pu here), not eps x |Y|
+    (about 1e-10 pu at the root of the stiff feeder, where the rounded phasors of its
+    ends would cancel). The two evaluations then agree far below the block's target."""
+    net = stiff_radial()
+    profiles = load_profiles(net, 2)
+    bm, steps, targets, pp_bus = block_model_of(net, profiles, numba)
+    vm, va, f = solved_states(net, profiles, steps, bm, pp_bus)
+    ch = bm.chunk([t.values for t in targets])
+    F, *_, (s_f, s_t) = bm.residual(vm, va, f, ch, flows=True)
+    flows = (bm.Af @ np.abs(s_f) + bm.At @ np.abs(s_t)).max()
+    y_abs = abs(bm.model.ybus(f[:, 0])).sum(axis=1).max()
+    assert y_abs > 1e4 * flows  # the setting where the phasor form loses digits
+    turned = bm.residual(vm, va + 1e-3, f, ch)[0]
+    assert np.abs(turned - F).max() < 100 * np.finfo(float).eps * flows
+
+
+def test_a_chunk_of_other_composition_equals_the_serial_run():
+    """The second half of a batch run on its own, from the step before it (as a Dask
+    worker runs its chunk: other start, other Jacobian refreshes), equals the whole
+    batch's steps to rounding (1e-12 Hz, pu, degree, MW, MVAr) on the stiff feeder, where
+    the units' Q sharing barely shows in the bus mismatch."""
+    net = stiff_radial()
+    profiles = load_profiles(net, 200, spread=(0.5, 1.3))
+    whole = ppi.run_batch(net, profiles, progress=False)
+    tail = ppi.run_batch(net, {k: v.iloc[99:] for k, v in profiles.items()}, progress=False)
+    assert paths(whole) == {"block": 199, "single": 1}
+    assert paths(tail) == {"block": 100, "single": 1}
+    for key in DEFAULT_OUTPUT[:-1]:
+        np.testing.assert_allclose(
+            tail[key].values[1:], whole[key].values[100:], rtol=0, atol=1e-12, err_msg=key
+        )
 
 
 def test_a_restarted_solver_equals_a_new_one(cigre):
