@@ -63,28 +63,8 @@ def daily_profiles(net, steps: int, seed: int = 0, units=()) -> dict[str, pd.Dat
 
 
 def radial_feeder(n_feeders: int = 100, n_nodes: int = 10, islanded: bool = True):
-    """1 + n_feeders x n_nodes buses at 10 kV, a 20 kW load at every feeder node; islanded:
-    six droop units (root 15 MW, five feeder ends 2 MW), else an ext_grid at the root."""
-    net = pp.create_empty_network()
-    root = pp.create_bus(net, 10.0)
-    ends = []
-    for _ in range(n_feeders):
-        prev = root
-        for _ in range(n_nodes):
-            b = pp.create_bus(net, 10.0)
-            pp.create_line_from_parameters(net, prev, b, 0.2, 0.1, 0.08, 300.0, 0.4)
-            pp.create_load(net, b, p_mw=0.02, q_mvar=0.005)
-            prev = b
-        ends.append(prev)
-    if not islanded:
-        pp.create_ext_grid(net, root)
-        return net
-    buses = [root] + ends[:: n_feeders // 5][:5]
-    rating = np.array([15.0] + [2.0] * 5)
-    ppi.create_droops(
-        net, buses, mp_hz_per_mw=0.5 / rating, nq_pu_per_mvar=0.05 / rating, sn_mva=rating
-    )
-    return net
+    """1 + n_feeders x n_nodes buses at 10 kV (:func:`pp_islanded.networks.radial_feeders`)."""
+    return ppi.networks.radial_feeders(n_feeders, n_nodes, islanded)
 
 
 def case33bw(islanded: bool):

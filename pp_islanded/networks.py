@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from importlib.resources import files
 
+import numpy as np
 import pandapower as pp
 import pandapower.networks as pn
 import pandapower.toolbox as tb
@@ -84,4 +85,46 @@ def cigre_lv_residential_grid_connected(pcc_closed: bool = True) -> pp.pandapowe
     pcc = pp.create_bus(net, vn_kv=float(net.bus.vn_kv.at[r1]), name="PCC")
     pp.create_ext_grid(net, pcc, vm_pu=1.0, va_degree=0.0, name="upstream grid")
     pp.create_switch(net, pcc, r1, et="b", closed=pcc_closed, name="PCC")
+    return net
+
+
+def radial_feeders(
+    n_feeders: int = 100, n_nodes: int = 10, islanded: bool = True
+) -> pp.pandapowerNet:
+    """A 10 kV root bus feeding ``n_feeders`` radial feeders of ``n_nodes`` nodes each
+    (power-grid-model's benchmark shape: 1,001 nodes by default).
+
+    Each feeder node has a 20 kW / 5 kvar load behind a 0.2 km line (0.1 + j0.08 ohm/km,
+    300 nF/km). The root meets many short lines: its |Y| is about 1e5 times the flows
+    through it, the setting where the rounded phasors of a bus mismatch cancel.
+
+    Args:
+        n_feeders: feeders at the root (at least 5 when islanded).
+        n_nodes: nodes per feeder.
+        islanded: six droop units (15 MW at the root, 2 MW at the ends of every
+            ``n_feeders // 5``-th feeder; mp = 0.5 Hz and nq = 0.05 pu at rating); else an
+            ext_grid at the root.
+
+    Returns:
+        The net (bus 0 is the root).
+    """
+    net = pp.create_empty_network()
+    root = pp.create_bus(net, 10.0)
+    ends = []
+    for _ in range(n_feeders):
+        prev = root
+        for _ in range(n_nodes):
+            b = pp.create_bus(net, 10.0)
+            pp.create_line_from_parameters(net, prev, b, 0.2, 0.1, 0.08, 300.0, 0.4)
+            pp.create_load(net, b, p_mw=0.02, q_mvar=0.005)
+            prev = b
+        ends.append(prev)
+    if not islanded:
+        pp.create_ext_grid(net, root)
+        return net
+    buses = [root] + ends[:: max(n_feeders // 5, 1)][:5]
+    rating = np.array([15.0] + [2.0] * (len(buses) - 1))
+    create_droops(
+        net, buses, mp_hz_per_mw=0.5 / rating, nq_pu_per_mvar=0.05 / rating, sn_mva=rating
+    )
     return net

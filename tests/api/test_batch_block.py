@@ -177,30 +177,6 @@ def test_block_reason_names_what_is_not_covered(cigre):
     assert "enforce_q_lims" in unsupported(model, {"enforce_q_lims": True})
 
 
-def stiff_radial(n_feeders: int = 100, n_nodes: int = 3) -> pp.pandapowerNet:
-    """A 10 kV root feeding many short feeders (|Y| of the root bus about 4e5 pu against
-    about 10 pu of its flows), three droop units."""
-    net = pp.create_empty_network()
-    root = pp.create_bus(net, 10.0)
-    ends = []
-    for _ in range(n_feeders):
-        prev = root
-        for _ in range(n_nodes):
-            b = pp.create_bus(net, 10.0)
-            pp.create_line_from_parameters(net, prev, b, 0.2, 0.1, 0.08, 300.0, 0.4)
-            pp.create_load(net, b, p_mw=0.02, q_mvar=0.005)
-            prev = b
-        ends.append(prev)
-    ppi.create_droops(
-        net,
-        [root, ends[0], ends[-1]],
-        mp_hz_per_mw=[0.05, 0.25, 0.25],
-        nq_pu_per_mvar=[0.005, 0.025, 0.025],
-        sn_mva=[10.0, 2.0, 2.0],
-    )
-    return net
-
-
 def block_model_of(net, profiles, numba: bool):
     """The BlockModel of ``net`` after a runpp_droop of a deepcopy, its steps and targets."""
     from pp_islanded.batch import block_kernel
@@ -257,9 +233,9 @@ def test_block_residual_vanishes_at_separate_solutions(numba, trafo):
 def test_block_residual_rounds_as_the_flows_not_the_admittances(numba):
     """Turning every angle by the same 1e-3 rad is the same state: the residual changes by
     rounding only, of the order of eps x the flows (about 1e-15 pu here), not eps x |Y|
-    (about 1e-10 pu at the root of the stiff feeder, where the rounded phasors of its
+    (about 1e-10 pu at the root of the radial feeders, where the rounded phasors of its
     ends would cancel). The two evaluations then agree far below the block's target."""
-    net = stiff_radial()
+    net = ppi.networks.radial_feeders(100, 3)
     profiles = load_profiles(net, 2)
     bm, steps, targets, pp_bus = block_model_of(net, profiles, numba)
     vm, va, f = solved_states(net, profiles, steps, bm, pp_bus)
@@ -275,9 +251,9 @@ def test_block_residual_rounds_as_the_flows_not_the_admittances(numba):
 def test_a_chunk_of_other_composition_equals_the_serial_run():
     """The second half of a batch run on its own, from the step before it (as a Dask
     worker runs its chunk: other start, other Jacobian refreshes), equals the whole
-    batch's steps to rounding (1e-12 Hz, pu, degree, MW, MVAr) on the stiff feeder, where
-    the units' Q sharing barely shows in the bus mismatch."""
-    net = stiff_radial()
+    batch's steps to rounding (1e-12 Hz, pu, degree, MW, MVAr) on the radial feeders,
+    where the units' Q sharing barely shows in the bus mismatch."""
+    net = ppi.networks.radial_feeders(100, 3)
     profiles = load_profiles(net, 200, spread=(0.5, 1.3))
     whole = ppi.run_batch(net, profiles, progress=False)
     tail = ppi.run_batch(net, {k: v.iloc[99:] for k, v in profiles.items()}, progress=False)
@@ -310,3 +286,15 @@ def test_a_restarted_solver_equals_a_new_one(cigre):
     assert got.paths == new.paths == {"block": STEPS - 1, "single": 1}
     for g, w in zip(got.values, new.values, strict=True):  # the model's loads are updated
         np.testing.assert_allclose(g, w, rtol=1e-11, atol=1e-13)  # by differences: rounding
+
+
+def test_rotation_minus_one_is_exact_to_rounding_on_both_sides_of_the_series():
+    """(cos d - 1, sin d) of the kernel against -2 sin^2(d/2) and sin d from NumPy, from
+    1e-12 rad to a 150 degree phase shift: within 2 units in the last place."""
+    from pp_islanded.batch.block_kernel import SERIES_MAX, rotation_minus_one
+
+    d = np.concatenate([np.geomspace(1e-12, 2.7, 4000), -np.geomspace(1e-12, 2.7, 4000)])
+    assert (np.abs(d) < SERIES_MAX).any() and (np.abs(d) > SERIES_MAX).any()
+    got = np.array([rotation_minus_one(x) for x in d])
+    want = np.stack([-2.0 * np.sin(0.5 * d) ** 2, np.sin(d)], axis=1)
+    np.testing.assert_allclose(got, want, rtol=4.5e-16, atol=0)
