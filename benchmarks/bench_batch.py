@@ -62,11 +62,6 @@ def daily_profiles(net, steps: int, seed: int = 0, units=()) -> dict[str, pd.Dat
     return out
 
 
-def radial_feeder(n_feeders: int = 100, n_nodes: int = 10, islanded: bool = True):
-    """1 + n_feeders x n_nodes buses at 10 kV (:func:`pp_islanded.networks.radial_feeders`)."""
-    return ppi.networks.radial_feeders(n_feeders, n_nodes, islanded)
-
-
 def case33bw(islanded: bool):
     net = pn.case33bw()
     if islanded:
@@ -237,7 +232,7 @@ def bench_case33bw(steps: int, repeat: int, tmp: str) -> None:
 def bench_memory(steps: int) -> None:
     """Peak traced memory of a real run_batch of ``steps`` x 1,001 buses (the block path:
     chunks of a few hundred steps, results written into preallocated arrays)."""
-    net = radial_feeder()
+    net = ppi.networks.radial_feeders()
     profiles = daily_profiles(net, steps)
     ppi.run_batch(net, {k: v.iloc[:3] for k, v in profiles.items()}, progress=False)
     tracemalloc.start()
@@ -261,7 +256,7 @@ def bench_dask(steps: int, repeat: int) -> None:
     """run_batch on the 1,001-node island: serial vs a 2-worker LocalCluster (processes)."""
     from dask.distributed import Client, LocalCluster
 
-    net = radial_feeder()
+    net = ppi.networks.radial_feeders()
     profiles = daily_profiles(net, steps, units=[1, 2, 3])
     with LocalCluster(n_workers=2, threads_per_worker=1, dashboard_address=None) as cluster:
         with Client(cluster) as client:
@@ -331,8 +326,8 @@ def main() -> None:
     if "radial" in args.cases:
         vs_pgm(
             "radial 1,001 nodes",
-            radial_feeder(),
-            radial_feeder(islanded=False),
+            ppi.networks.radial_feeders(),
+            ppi.networks.radial_feeders(islanded=False),
             0,
             n(1000),
             args.repeat,

@@ -95,8 +95,9 @@ def radial_feeders(
     (power-grid-model's benchmark shape: 1,001 nodes by default).
 
     Each feeder node has a 20 kW / 5 kvar load behind a 0.2 km line (0.1 + j0.08 ohm/km,
-    300 nF/km). The root meets many short lines: its |Y| is about 1e5 times the flows
-    through it, the setting where the rounded phasors of a bus mismatch cancel.
+    300 nF/km). The root meets many short lines: its |Y| is 1e4-1e5 times the flows
+    through it (3e4 by default), the setting where the rounded phasors of a bus mismatch
+    cancel.
 
     Args:
         n_feeders: feeders at the root (at least 5 when islanded).

@@ -70,8 +70,6 @@ def bus_powers(
     b_t,
     law,
     tap,
-    tap_abs,
-    tap_ang,
     gs,
     bs_fixed,
     bs_cap,
@@ -99,7 +97,7 @@ def bus_powers(
     for b in range(nbr):
         fb, tb, isl = f_bus[b], t_bus[b], br_island[b]
         t = tap[b]
-        i_ta, phi = 1.0 / tap_abs[b], tap_ang[b]
+        i_ta, phi = 1.0 / abs(t), np.angle(t)
         i_ct = 1.0 / np.conj(t)
         i_tap2 = i_ta * i_ta
         for s in range(S):

@@ -360,8 +360,6 @@ class BlockModel:
             br.b_t,
             self.law,
             br.tap.astype(np.complex128),
-            self.tap_abs,
-            self.tap_ang,
             n.gs,
             n.bs_fixed,
             n.bs_cap,
