@@ -30,7 +30,9 @@ from pp_islanded.batch.solver import OutputSpec
 
 #: chunks per worker: more chunks balance the load, one sends each worker one task and
 #: one result (1,001-node island, 2 workers, interleaved runs on 2026-12-20: 1.31x-1.66x
-#: for one chunk, 1.34x-1.66x for two, 1.19x-1.32x for four).
+#: for one chunk, 1.34x-1.66x for two, 1.19x-1.32x for four; 1.41x against 1.62x for a
+#: first and a last chunk of 64 steps around each worker's middle one, whose larger
+#: profiles reached the worker after its last chunk's).
 CHUNKS_PER_WORKER = 1
 #: a chunk that raised (other than a failed step) is run again this often.
 RETRIES = 2
@@ -138,31 +140,34 @@ def heap_allocations(delay: float | None = None):
         _HEAP.leave(libc, int(trim), RELEASE_DELAY_S if delay is None else delay)
 
 
-def _run_chunk(net, key, inputs, outputs, algorithm, options, raise_on_divergence, warmup, token):
+def _run_chunk(
+    net, key, inputs, outputs, algorithm, options, raise_on_divergence, warmup, token, after
+):
     """One chunk on a worker: the serial batch path on this worker's solver of ``key``.
 
-    The next chunk of the same batch (``token``) goes on with the solver where it stopped
-    (skipping the warm-up step) where it has a block solver; a solver of an earlier batch
-    with the same key keeps its model and starts over cold
-    (:meth:`~pp_islanded.batch.solver.StepSolver.restart`); else a new one is built on the
-    worker's own copy of the net (``net``: the net pickled). Returns the
+    A chunk that starts where this worker's last one stopped (``token``: the batch and
+    this chunk's first step; ``after``: the batch and the step after its last) goes on
+    with the solver there (skipping the warm-up step) where it has a block solver; a
+    solver of an earlier batch or other steps with the same key keeps its model and starts
+    over cold (:meth:`~pp_islanded.batch.solver.StepSolver.restart`); else a new one is
+    built on the worker's own copy of the net (``net``: the net pickled). Returns the
     :class:`~pp_islanded.batch.core.ChunkResult`'s fields as a tuple."""
     from pp_islanded.batch.core import run_steps
     from pp_islanded.batch.solver import StepSolver
 
     targets, steps = inputs
     last, solver = _WORKER_SOLVERS.pop(key, (None, None))
-    if solver is not None and last == token and solver.block:
-        targets = [t.chunk(warmup, len(t.values)) for t in targets]
-        steps, warmup = steps[warmup:], 0
-    elif solver is not None:
-        solver.restart(targets)
-    else:
-        solver = StepSolver(pickle.loads(net), targets, outputs, algorithm, options)
+    _WORKER_SOLVERS.clear()  # another net's solver: its memory goes to this one
     with heap_allocations():
+        if solver is not None and last == token and solver.block:
+            targets = [t.chunk(warmup, len(t.values)) for t in targets]
+            steps, warmup = steps[warmup:], 0
+        elif solver is not None:
+            solver.restart(targets)
+        else:
+            solver = StepSolver(pickle.loads(net), targets, outputs, algorithm, options)
         out = run_steps(solver, targets, steps, raise_on_divergence, warmup=warmup)
-    _WORKER_SOLVERS.clear()
-    _WORKER_SOLVERS[key] = (token, solver)
+    _WORKER_SOLVERS[key] = (after, solver)
     # a plain tuple: Dask sends its arrays as flat frames (two 750-step chunks of the
     # 1,001-node island: 0.06 s against 0.16-0.22 s for the dataclass, which it pickles)
     return tuple(getattr(out, f.name) for f in dataclasses.fields(out))
@@ -216,11 +221,7 @@ def run_distributed(
     bounds = chunk_bounds(len(steps), n_chunks)
     if not bounds:
         return []
-    token = uuid.uuid4().hex
-    # consecutive chunks go to one worker, where its solver goes on (any worker if lost)
-    home = [
-        workers[i * len(workers) // len(bounds)] if workers else None for i in range(len(bounds))
-    ]
+    batch = uuid.uuid4().hex
     # the net (one pickled blob: Dask would serialise each of its tables on its own, 0.29 s
     # against 0.02 s for the 1,001-node island) and each chunk's profiles go in the task
     # graph: each worker receives its own chunk's inputs only, and the scheduler keeps them,
@@ -229,40 +230,54 @@ def run_distributed(
     # against 0.08-0.24 s)
     blob = pickle.dumps(net, protocol=pickle.HIGHEST_PROTOCOL)
     key = solver_key(blob, targets, outputs, algorithm, options)
-    inputs = [
-        ([t.chunk(max(a - 1, 0), b) for t in targets], steps[max(a - 1, 0) : b]) for a, b in bounds
-    ]
     with dask.config.set({"distributed.admin.large-graph-warning-threshold": _GRAPH_WARNING}):
-        futures = [
-            client.submit(
+        futures = {}
+        for i, (a, b) in enumerate(bounds):
+            start = max(a - 1, 0)
+            # consecutive chunks go to one worker, where its solver goes on (any if lost)
+            home = workers[i * len(workers) // len(bounds)] if workers else None
+            futures[a, b] = client.submit(
                 _run_chunk,
                 blob,
                 key,
-                inputs[i],
+                ([t.chunk(start, b) for t in targets], steps[start:b]),
                 list(outputs),
                 algorithm,
                 options,
                 raise_on_divergence,
                 int(a > 0),
-                token,
+                f"{batch}:{a}",
+                f"{batch}:{b}",
                 pure=False,
                 retries=RETRIES,
-                workers=None if home[i] is None else [home[i]],
+                workers=None if home is None else [home],
                 allow_other_workers=True,
             )
-            for i, (a, b) in enumerate(bounds)
-        ]
-    order = {f.key: i for i, f in enumerate(futures)}
-    results: list = [None] * len(futures)
+    span = {f.key: ab for ab, f in futures.items()}
+    results: dict = {}
+    direct = _direct(client)
     try:
         with _progress_bar(len(steps), progress) as bar:
-            for fut in as_completed(futures):
-                i = order[fut.key]
+            for fut in as_completed(list(futures.values())):
+                a, b = span[fut.key]
                 # each chunk's results come back while the others still run (raises the
-                # chunk's error, e.g. IslandedNotConverged)
-                results[i] = ChunkResult(*fut.result())
-                bar.update(bounds[i][1] - bounds[i][0])
-        return results
+                # chunk's error, e.g. IslandedNotConverged); the worker then frees them
+                results[a] = ChunkResult(*client.gather(fut, direct=direct))
+                futures.pop((a, b)).release()
+                bar.update(b - a)
+        return [results[a] for a in sorted(results)]
     finally:
-        for f in futures:
+        for f in futures.values():
             f.cancel()
+
+
+def _direct(client) -> bool:
+    """Whether results come straight from the workers: as the client's
+    ``direct_to_workers`` says, by default where it runs a LocalCluster (two 750-step
+    results of the 1,001-node island: 0.047 s against 0.084 s through the scheduler)."""
+    direct = getattr(client, "direct_to_workers", None)
+    if direct is None:
+        from dask.distributed import LocalCluster
+
+        direct = isinstance(getattr(client, "cluster", None), LocalCluster)
+    return bool(direct)

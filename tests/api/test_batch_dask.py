@@ -59,6 +59,52 @@ def test_chunk_bounds_cover_the_steps_in_order():
     assert chunk_bounds(0, 4) == []
 
 
+def test_a_worker_goes_on_only_from_the_step_its_last_chunk_stopped(cigre, profiles, monkeypatch):
+    import pickle
+
+    from pp_islanded.batch import distributed as dist
+    from pp_islanded.batch.core import ChunkResult
+    from pp_islanded.batch.profiles import validate_profiles
+    from pp_islanded.batch.solver import StepSolver, parse_output, without_controllers
+
+    serial = ppi.run_batch(cigre, profiles, progress=False, numba=False)
+    steps, targets = validate_profiles(cigre, profiles, None)
+    outputs, options = parse_output(None), {"numba": False}
+    blob = pickle.dumps(without_controllers(cigre))
+    key = dist.solver_key(blob, targets, outputs, "newton", options)
+    restarts = []
+    restart = StepSolver.restart
+    monkeypatch.setattr(StepSolver, "restart", lambda s, t: restarts.append(1) or restart(s, t))
+    monkeypatch.setattr(dist, "_WORKER_SOLVERS", {})
+
+    def chunk(a, b):  # as run_distributed sends it, on this process as one worker
+        start = max(a - 1, 0)
+        inputs = ([t.chunk(start, b) for t in targets], steps[start:b])
+        args = (blob, key, inputs, outputs, "newton", options, False, int(a > 0))
+        out = ChunkResult(*dist._run_chunk(*args, f"batch:{a}", f"batch:{b}"))
+        for k, spec in enumerate(outputs):
+            want = serial[spec.key].iloc[a:b]
+            assert out.columns[k].equals(want.columns)
+            np.testing.assert_allclose(out.values[k], want.values, atol=1e-8, err_msg=spec.key)
+        return len(restarts)
+
+    assert chunk(0, 4) == 0  # a new solver
+    assert chunk(8, 12) == 1  # not where the last one stopped (step 4): started over
+    assert chunk(4, 8) == 2  # nor here (step 12)
+    assert chunk(8, 12) == 2  # where it stopped: goes on
+
+
+def test_results_come_straight_from_a_local_cluster(client):
+    from types import SimpleNamespace
+
+    from pp_islanded.batch.distributed import _direct
+
+    assert _direct(client)  # the fixture's LocalCluster
+    assert not _direct(SimpleNamespace(direct_to_workers=None, cluster=None))  # an address
+    assert not _direct(SimpleNamespace(direct_to_workers=False, cluster=client.cluster))
+    assert _direct(SimpleNamespace(direct_to_workers=True, cluster=None))
+
+
 HEAP_PROBE = """
 import resource, time
 import numpy as np
