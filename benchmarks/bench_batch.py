@@ -132,6 +132,19 @@ def timed(func, repeat: int) -> tuple[float, object]:
     return statistics.median(times), out
 
 
+def median_interval(values, level: float = 0.95) -> tuple[float, float]:
+    """A distribution-free interval for the median: the order statistics k and n + 1 - k,
+    k the largest with P(Binomial(n, 1/2) < k) <= (1 - level) / 2 (the first and the
+    last value where n is too small for ``level``)."""
+    from scipy.stats import binom
+
+    ordered, n = sorted(values), len(values)
+    k = max(1, int(binom.ppf((1 - level) / 2, n, 0.5)))
+    while k > 1 and binom.cdf(k - 1, n, 0.5) > (1 - level) / 2:
+        k -= 1
+    return ordered[k - 1], ordered[n - k]
+
+
 def check_batch(net, profiles, res, steps) -> float:
     """Largest difference of run_batch to separate runpp_droop solves (pu, deg, Hz, MW)."""
     worst = 0.0
@@ -285,7 +298,8 @@ def bench_dask(steps: int, repeat: int) -> None:
                 )
                 first.append(t / t_c)
     t_serial, t_dask = statistics.median(t_s), statistics.median(t_d)
-    paired = statistics.median(s / d for s, d in zip(t_s, t_d, strict=True))
+    pairs = [s / d for s, d in zip(t_s, t_d, strict=True)]
+    paired, (low, high) = statistics.median(pairs), median_interval(pairs)
     first = statistics.median(first)
     diff = {
         k.split(".", 1)[1]: float(np.nanmax(np.abs(par[k].values - serial[k].values)))
@@ -295,8 +309,9 @@ def bench_dask(steps: int, repeat: int) -> None:
     print(
         f"dask radial 1,001 nodes {steps} steps: serial {steps / t_serial:.1f} steps/s, "
         f"2-worker LocalCluster {steps / t_dask:.1f} steps/s, speed-up {t_serial / t_dask:.2f} "
-        f"(median of the {repeat} interleaved pairs {paired:.2f}; a first batch of a net, "
-        f"workers without its model: {first:.2f}; max difference to serial: {diff})"
+        f"(median of the {repeat} interleaved pairs {paired:.2f}, 95% interval "
+        f"{low:.2f}-{high:.2f}; a first batch of a net, workers without its model: "
+        f"{first:.2f}; max difference to serial: {diff})"
     )
 
 
