@@ -6,7 +6,7 @@ columns and dtypes. :class:`FastWriter` computes every column of every table a c
 :func:`~pp_islanded.results.write_results` writes with pandapower's own formulas (its
 ``_extract_results``: lines, trafos, 3-winding trafos, impedances, switches, loads, sgens,
 storages, gens, ext_grids, shunts) from the same result ppc, plus ``res_droop`` and
-``res_island`` (:func:`~pp_islanded.results.droop_and_island_columns`), and puts each table
+``res_island`` (:func:`~pp_islanded.droop_results.droop_and_island_columns`), and puts each table
 back as one numpy block per dtype, with the same index and columns: no ``init_results``, no
 ``.loc`` writes, no per-column Series. Each table gets fresh arrays (a view a caller kept
 of an earlier step's column is never overwritten).
@@ -26,13 +26,8 @@ from pandapower.pypower.idx_brch import F_BUS, PF, PT, QF, QT, T_BUS
 from pandapower.pypower.idx_bus import BASE_KV, VA, VM
 from pandapower.pypower.idx_gen import PG, QG
 
-from pp_islanded.results import (
-    BUS_ELEMENTS,
-    droop_and_island_columns,
-    droop_index_of,
-    load_draws,
-    shunt_q_at_f,
-)
+from pp_islanded.droop_results import droop_and_island_columns, droop_index_of
+from pp_islanded.results import BUS_ELEMENTS, load_draws, shunt_q_at_f
 from pp_islanded.solution import frame_of_arrays
 
 #: Element tables the writer covers (their ``res_*`` tables).
