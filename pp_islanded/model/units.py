@@ -84,16 +84,19 @@ def _next_state(
     law: np.ndarray, lo: np.ndarray, hi: np.ndarray, state: np.ndarray, tol: float
 ) -> np.ndarray:
     """Active set for one quantity: a unit at a limit stays there while its law asks for at
-    least the limit (within ``tol``); otherwise it is at the limit its law exceeds by more
-    than ``tol``, or on its law."""
+    least the limit (within ``tol``), and returns to its law otherwise, even where its law
+    is past the other limit; a unit on its law goes to the limit its law exceeds by more
+    than ``tol``."""
     out = np.where(law > hi + tol, 1, np.where(law < lo - tol, -1, 0)).astype(np.int8)
     keep_hi = (state == 1) & (law >= hi - tol)
     keep_lo = (state == -1) & (law <= lo + tol)
     out = np.where(keep_hi, 1, np.where(keep_lo, -1, out))
-    # an isochronous / voltage-holding unit at a limit (law +-inf, see droop_pq) whose law
-    # turns away from that limit returns to holding f / |V|, not to the opposite limit
-    back = np.isinf(law) & (state != 0) & (np.sign(law) != state)
-    return np.where(back, 0, out).astype(np.int8)
+    # one step at a time (a limit to the law, the law to a limit): where a unit's own
+    # output moves its law by more than its range (a unit behind a virtual impedance at a
+    # weak bus), a jump from limit to limit repeats forever; an isochronous /
+    # voltage-holding unit (law +-inf, see droop_pq) so returns to holding f / |V|
+    cross = ((state == 1) & (law < lo - tol)) | ((state == -1) & (law > hi + tol))
+    return np.where(cross, 0, out).astype(np.int8)
 
 
 @dataclass(frozen=True, eq=False)
@@ -225,9 +228,10 @@ class Units(Part):
 
         ``p_state``, ``q_state`` (the current active set, see :class:`DroopState`) add
         hysteresis: a unit at a limit stays there while its law asks for at least the limit
-        minus ``tol`` [pu]; a unit on its law moves to a limit only when its law exceeds it
-        by more than ``tol``. A state this returns for the same law values is its own fixed
-        point, so an active-set iteration ends when it stops changing the state.
+        minus ``tol`` [pu], else it returns to its law (never straight to the other limit);
+        a unit on its law moves to a limit only when its law exceeds it by more than
+        ``tol``. An active-set iteration ends when this stops changing the state; every
+        unit then follows the rule without states, within ``tol``.
         """
         nd = len(p_law)
         zero = np.zeros(nd, dtype=np.int8)

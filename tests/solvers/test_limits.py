@@ -339,6 +339,37 @@ def test_newton_active_set_that_keeps_flipping_ends_with_a_clear_failure(monkeyp
         ppi.runpp_droop(net)
 
 
+def test_a_unit_leaving_a_limit_returns_to_its_law_not_to_the_other_limit():
+    from pp_islanded.model.units import _next_state
+
+    lo, hi = np.array([-1.0, -1.0, -1.0]), np.array([1.0, 1.0, 1.0])
+    law = np.array([-3.0, 3.0, 0.5])  # past the other limit (twice), within both
+    state = np.array([1, -1, 1], dtype=np.int8)
+    np.testing.assert_array_equal(_next_state(law, lo, hi, state, 0.0), [0, 0, 0])
+    # from its law, a unit goes to the limit its law exceeds; at a limit, it stays
+    np.testing.assert_array_equal(_next_state(law, lo, hi, np.zeros(3, np.int8), 0.0), [-1, 1, 0])
+    np.testing.assert_array_equal(_next_state(-law, lo, hi, state, 0.0), [1, -1, 0])
+
+
+@pytest.mark.parametrize("seed", [548, 1543, 777, 941])
+def test_q_limits_of_a_unit_that_moves_its_own_law_do_not_cycle(seed):
+    """Random draws (tests/strategies.py) with a unit behind a virtual impedance whose own Q
+    moves its law by more than its Q range: Newton's active set jumped between the unit's
+    two Q limits forever (limit to limit); now it converges, to the nested algorithm's
+    answer and the frozen pandapower re-solve."""
+    import copy
+
+    from helpers import assert_algorithms_agree
+    from helpers import solve as solve_tight
+    from strategies import random_case
+
+    net, options = random_case(seed, nested=True)
+    newton = solve_tight(copy.deepcopy(net), **options)
+    nested = solve_tight(copy.deepcopy(net), algorithm="nested", **options)
+    assert_algorithms_agree(newton, nested)
+    assert_reference(newton, "newton", load_z_model=options.get("load_z_model", "admittance"))
+
+
 # ---------------------------------------------------------------- the P balance rule
 @functools.cache
 def _cigre_model() -> IslandModel:
