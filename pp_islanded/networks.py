@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+import functools
 import json
 from importlib.resources import files
 
@@ -41,8 +43,16 @@ def cigre_lv_residential_island() -> pp.pandapowerNet:
     nq_pu_per_mvar = nq * 1000 / 400.
 
     Returns:
-        The net; ``net.droop`` holds DG1..DG6 in the study's order (index 0..5).
+        A new net (each call its own copy); ``net.droop`` holds DG1..DG6 in the study's
+        order (index 0..5).
     """
+    return copy.deepcopy(_cigre_lv_residential_island())
+
+
+@functools.cache
+def _cigre_lv_residential_island() -> pp.pandapowerNet:
+    """The net of :func:`cigre_lv_residential_island`, built once per process (pandapower's
+    CIGRE constructor takes about 0.5 s, a deep copy about 0.01 s); never handed out."""
     net = pn.create_cigre_network_lv()
     keep = net.bus.index[net.bus.name.isin(CIGRE_RESIDENTIAL_BUSES)]
     tb.drop_buses(net, net.bus.index.difference(keep))
