@@ -310,7 +310,10 @@ def test_net_without_limit_columns_solves_as_before(unlimited):
     assert not net.res_droop[["at_p_min", "at_p_max", "at_q_min", "at_q_max"]].any().any()
 
 
-@pytest.mark.parametrize("algorithm", ALGORITHMS)
+@pytest.mark.parametrize(
+    "algorithm",
+    ["newton", pytest.param("nested", marks=pytest.mark.slow)],  # nested: ~14 s
+)
 def test_all_units_at_q_limits_fail_with_the_reason(algorithm):
     net = ppi.networks.cigre_lv_residential_island()
     net.droop["q_max_mvar"] = 0.0105  # 63 kVAr for 63.7 kVAr of load plus line losses

@@ -58,6 +58,7 @@ def test_baran_wu_38_bus_microgrid():
     assert bool(ref.res_droop.at_q_max.iloc[0])  # the limited unit holds its limit
 
 
+@pytest.mark.slow  # k = 1 runs to its outer pass limit: ~20-30 s
 def test_failure_tells_the_truth():
     """The study's k = 1 cannot converge on case33bw (its Q loop oscillates): the message
     names the loop, what was reached, a hint that works and the Newton alternative; the
