@@ -52,7 +52,7 @@ def cigre_lv_residential_island() -> pp.pandapowerNet:
 @functools.cache
 def _cigre_lv_residential_island() -> pp.pandapowerNet:
     """The net of :func:`cigre_lv_residential_island`, built once per process (pandapower's
-    CIGRE constructor takes about 0.5 s, a deep copy about 0.01 s); never handed out."""
+    CIGRE constructor takes about 0.5 s, a deep copy about 0.03 s); never handed out."""
     net = pn.create_cigre_network_lv()
     keep = net.bus.index[net.bus.name.isin(CIGRE_RESIDENTIAL_BUSES)]
     tb.drop_buses(net, net.bus.index.difference(keep))
