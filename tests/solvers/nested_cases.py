@@ -4,6 +4,9 @@ dependent loads, several islands)."""
 
 from __future__ import annotations
 
+import copy
+import functools
+
 import numpy as np
 import pandapower as pp
 import pandapower.networks as pn
@@ -15,11 +18,21 @@ CASE33_UNITS = (17, 21, 24, 32)
 CASE33_RATING_MVA = 1.5
 
 
+@functools.cache
+def _case33bw() -> pp.pandapowerNet:
+    return pn.case33bw()  # about 0.8-1.2 s; every caller gets a deep copy
+
+
+def case33bw() -> pp.pandapowerNet:
+    """A fresh copy of MATPOWER's case33bw (``pandapower.networks.case33bw``)."""
+    return copy.deepcopy(_case33bw())
+
+
 def case33bw_island() -> pp.pandapowerNet:
     """MATPOWER's case33bw cut from its grid (ext_grid out of service) with four droop units
     at buses 17, 21, 24, 32 (1.5 MVA each, mp = 1 % of f_nom per rating, nq = 5 % per
     rating)."""
-    net = pn.case33bw()
+    net = case33bw()
     net.ext_grid["in_service"] = False
     f_nom = float(net.f_hz)
     for b in CASE33_UNITS:
@@ -37,7 +50,7 @@ def baran_wu_38_microgrid() -> pp.pandapowerNet:
     five units, each on a new bus behind a short line (33 + 5 buses); exponential voltage-
     and frequency-dependent loads on every load; one unit (the one at bus 17) held at a
     reactive limit."""
-    net = pn.case33bw()
+    net = case33bw()
     net.ext_grid["in_service"] = False
     f_nom = float(net.f_hz)
     units = {17: 1.0, 21: 1.2, 24: 1.5, 29: 1.0, 32: 1.2}  # feeder bus: rating [MVA]
