@@ -28,6 +28,7 @@ from pp_islanded.exceptions import (
     ImpossibleFrequencyError,
     IslandedNotConverged,
     IslandInfeasible,
+    NetInUseError,
 )
 from pp_islanded.run import build_model, default_options, runpp_droop
 
@@ -53,6 +54,7 @@ __all__ = [
     "ImpossibleFrequencyError",
     "IslandInfeasible",
     "IslandedNotConverged",
+    "NetInUseError",
     "build_model",
     "convergence_history",
     "convert_to_droop",

@@ -67,6 +67,15 @@ def input_error(
     return DroopInputError(f"{where}: {problem}", table=table, row=row, column=column)
 
 
+class NetInUseError(RuntimeError):
+    """A second thread tried to solve a net while another thread was solving it.
+
+    A net belongs to one thread at a time: give each thread its own ``copy.deepcopy(net)``
+    or use :func:`pp_islanded.run_batch` (``client=...`` for parallel workers). Raised
+    before the refused call touches the net.
+    """
+
+
 class IslandedNotConverged(LoadflowNotConverged):
     """The islanded power flow did not converge.
 

@@ -15,7 +15,8 @@ from pandapower.auxiliary import _init_runpp_options, pandapowerNet
 from pp_islanded import recycle as recycle_mod
 from pp_islanded.batch.fingerprint import Snapshot, fingerprint
 from pp_islanded.conversion import pd2ppc_islanded
-from pp_islanded.exceptions import IslandedNotConverged
+from pp_islanded.exceptions import DroopInputError, IslandedNotConverged
+from pp_islanded.exclusive import exclusive
 from pp_islanded.model import IslandModel, build_from_ppc
 from pp_islanded.newton import solve_newton
 from pp_islanded.output_writer import nan_unsolved_steps
@@ -177,7 +178,7 @@ def build_island_model(
         warnings.warn(
             f"{len(dead)} in-service buses lie in islands without an in-service "
             f"droop unit or slack (ext_grid, slack gen) and are de-energised (NaN "
-            f"results): {list(dead[:10])}"
+            f"results): {dead[:10].tolist()}"
             f"{' ...' if len(dead) > 10 else ''}",
             UserWarning,
             stacklevel=3,
@@ -301,6 +302,21 @@ def runpp_droop(
     options.update(
         algorithm=algorithm, tolerance_mva=tolerance_mva, max_iteration=max_iteration, init=init
     )
+    with exclusive(net):
+        try:  # every call, cold or recycled, checks the same options
+            validate_options(options)
+        except DroopInputError:
+            clear_results(net)  # no result of an earlier call survives a refused one
+            raise
+        _run(net, options, kwargs)
+        warn_implausible(net, options)
+        if options["secondary"] is not None:
+            _warn_not_restored(net)
+
+
+def _run(net: pandapowerNet, options: dict, kwargs: dict) -> None:
+    """The body of :func:`runpp_droop` on validated ``options``."""
+    init = options["init"]
     prev = previous_state(net) if init == "results" else None
     recycle = kwargs.pop("recycle", None)
     cache = recycle_mod.cache_of(net)
@@ -358,9 +374,6 @@ def runpp_droop(
             hint=_hint(options["algorithm"]),
         )
     _write(net, cache, model, sol)
-    warn_implausible(net, options)
-    if options["secondary"] is not None:
-        _warn_not_restored(net)
 
 
 def _write(net: pandapowerNet, cache, model: IslandModel, sol) -> None:

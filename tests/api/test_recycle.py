@@ -277,3 +277,40 @@ def test_snapshot_change_detection(meshed, change, hit):
     ppi.runpp_droop(meshed)
     assert cache_of(meshed).last_hit == hit
     assert_cold_equal(meshed)
+
+
+#: options refused on every call: (keyword, value, what the message starts with)
+BAD_OPTIONS = [
+    ("algorithm", "fbsw", "option 'algorithm': unknown algorithm"),
+    ("init", "foo", "option 'init': unknown init"),
+    ("trafo_model", "x", "option 'trafo_model'"),
+    ("max_iteration", "auto", "option 'max_iteration': must be a positive integer"),
+    ("max_iteration", 0, "option 'max_iteration': must be a positive integer"),
+    ("tolerance_mva", -1.0, "option 'tolerance_mva': must be a finite number > 0"),
+    ("tolerance_mva", float("nan"), "option 'tolerance_mva': must be a finite number > 0"),
+    ("load_z_model", "rl", "option 'load_z_model': unknown load_z_model"),
+    ("k", 0.5, "option 'k': the damping factor must be"),
+    ("secondary", "voltage", "option 'secondary': unknown secondary control"),
+    ("secondary_f_hz", 50.0, "option 'secondary_f_hz': a frequency target needs"),
+]
+
+
+@pytest.mark.parametrize("option, value, match", BAD_OPTIONS)
+def test_a_bad_option_is_refused_alike_on_a_fresh_and_a_solved_net(cigre, option, value, match):
+    """The recycled call (a net solved before, its model cached) validates the options as
+    the first call does: the same DroopInputError naming the option, and no result of the
+    earlier solve survives the refused call."""
+    fresh = copy.deepcopy(cigre)
+    with pytest.raises(DroopInputError, match=match) as cold_err:
+        ppi.runpp_droop(fresh, **{option: value})
+    ppi.runpp_droop(cigre)
+    ppi.runpp_droop(cigre)  # the model is cached and reused now
+    assert cache_of(cigre).last_hit
+    with pytest.raises(DroopInputError, match=match) as warm_err:
+        ppi.runpp_droop(cigre, **{option: value})
+    assert str(warm_err.value) == str(cold_err.value)
+    assert warm_err.value.column == option
+    assert not cigre.converged
+    assert cigre.res_bus.vm_pu.isna().all() and cigre.res_island.empty
+    ppi.runpp_droop(cigre)  # and the net solves again afterwards
+    assert cigre.converged

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from conftest import input_tables_json
 from helpers import assert_reference, solve
-from hypothesis import given
+from hypothesis import example, given
 from hypothesis import strategies as st
 from strategies import islanded_cases, random_case
 
@@ -66,10 +66,13 @@ def test_more_load_lowers_the_frequency(case):
 
 
 @given(islanded_cases(features=False, zip_loads=False), st.floats(0.2, 0.9))
+# the load alone fits under the units' p_max, load plus losses does not (by 3.3e-5 MW)
+@example(random_case(3242084787, features=False, zip_loads=False), 0.75)
 def test_all_units_p_limited_is_infeasible_or_solved(case, factor):
-    """Every unit capped at ``factor`` times its share: either the lossless check proves the
-    island infeasible (demand from the test's own load sum, limit from the test's p_max sum)
-    or the solve succeeds with every unit at its limit or on its law."""
+    """Every unit capped at ``factor`` times its share: the lossless check proves the island
+    infeasible (demand from the test's own load sum, limit from the test's p_max sum), or
+    the iteration does once losses push the demand over the limits, or the solve succeeds
+    with every unit at its limit or on its law."""
     net, _ = case
     p_share = (net.droop.f_ref_hz - net.f_hz) / net.droop.mp_hz_per_mw
     net.droop["p_max_mw"] = factor * p_share.values
@@ -77,11 +80,15 @@ def test_all_units_p_limited_is_infeasible_or_solved(case, factor):
     try:
         solve_unchanged(net)
     except ppi.IslandInfeasible as err:
-        assert err.iterations == 0 and not net.converged
-        assert err.demand_mw == pytest.approx(demand, rel=1e-9)
+        assert not net.converged
         assert err.limit_mw == pytest.approx(limit, rel=1e-9)
-        assert err.shortfall_mw == pytest.approx(demand - limit, rel=1e-9, abs=1e-12)
-        assert demand > limit
+        assert err.shortfall_mw == pytest.approx(err.demand_mw - limit, rel=1e-9, abs=1e-12)
+        if err.iterations == 0:  # the lossless check: loads at 1 pu against the limits
+            assert err.demand_mw == pytest.approx(demand, rel=1e-9)
+            assert demand > limit
+        else:  # during the iteration: the load fits, load plus losses does not
+            assert demand <= limit * (1 + 1e-9) < err.demand_mw
+            assert err.demand_mw < demand * 1.05  # the losses of a loaded LV island
         return
     assert demand <= limit * (1 + 1e-9) + 0.05 * demand  # losses may fit only just
     assert_reference(net, "newton")

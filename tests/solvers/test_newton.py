@@ -81,10 +81,11 @@ def test_two_islands_have_their_own_frequency(two_islands):
 
 def test_island_without_droop_unit_is_de_energised_with_warning(two_islands):
     two_islands.droop.loc[2, "in_service"] = False
-    with pytest.warns(UserWarning, match="de-energised"):
+    dead = [4, 5, 6, 7]
+    # the buses as plain numbers (no numpy reprs such as np.int64(4))
+    with pytest.warns(UserWarning, match=r"de-energised \(NaN results\): \[4, 5, 6, 7\]$"):
         ppi.runpp_droop(two_islands)
     assert len(two_islands.res_island) == 1
-    dead = [4, 5, 6, 7]
     assert two_islands.res_bus.vm_pu.loc[dead].isna().all()
     assert (two_islands.res_load.p_mw[two_islands.load.bus.isin(dead)] == 0).all()
     assert two_islands.res_droop.p_mw.at[2] == 0 and two_islands.res_droop.island.at[2] == -1
