@@ -126,12 +126,14 @@ def build_model(net: pandapowerNet, **options) -> IslandModel:
 
     Raises:
         DroopInputError: invalid droop table, net or option (names table, row, column).
+        NetInUseError: another thread is solving ``net`` right now.
     """
     merged = dict(default_options)
     merged.update({k: v for k, v in options.items() if k in default_options})
     validate_options(merged)
-    droop = validate_net(net)
-    return build_island_model(net, droop, merged, **options)
+    with exclusive(net, "build_model"):
+        droop = validate_net(net)
+        return build_island_model(net, droop, merged, **options)
 
 
 def build_island_model(
@@ -296,6 +298,8 @@ def runpp_droop(
         IslandInfeasible: (an ``IslandedNotConverged``) an island's demand lies outside its
             droop units' active power limits (``net.droop`` p_min_mw / p_max_mw /
             sn_mva); names the island and the shortfall in MW.
+        NetInUseError: another thread is solving ``net`` right now (a net belongs to one
+            thread at a time: solve deep copies in parallel, or use :func:`run_batch`).
     """
     options = dict(default_options)
     options.update({k: v for k, v in kwargs.items() if k in default_options})
