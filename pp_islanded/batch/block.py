@@ -132,7 +132,7 @@ class BlockSolver:
         if entry is None or entry.start is None:
             solver.block_reason = "no cached model"
             return None
-        reason = unsupported(entry.model, solver.options)
+        reason = unsupported(entry.model, solver.options, rows=True)
         if reason:
             solver.block_reason = reason
             return None

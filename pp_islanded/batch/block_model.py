@@ -24,14 +24,23 @@ from pp_islanded.model.laws import frequency_factor
 PQ_SIGN = {"load": 1.0, "sgen": -1.0, "storage": 1.0}
 
 
-def unsupported(model, options: dict) -> str | None:
+def unsupported(model, options: dict, rows: bool = False) -> str | None:
     """Why the block residual does not model ``model`` (None: it does).
 
     Not covered: virtual impedances, secondary control, isochronous (mp = 0) and
     voltage-holding (nq = 0) units, ext_grids and gens (slack, PV), dependent loads
     (``net.load_dependency``), series R-L loads, an island without a droop unit.
+    ``rows=True`` names the ``net.droop`` rows of the unit features (``droop rows 1, 2``).
     """
     units, top, loads = model.units, model.topology, model.loads
+    virtual = np.zeros(len(units.index), dtype=bool)
+    if units.virtual is not None:
+        virtual[np.asarray(units.virtual.unit, dtype=np.int64)] = True
+    of_units = {
+        "virtual impedances": virtual,
+        "isochronous or base-load units (mp = 0)": np.asarray(units.iso | units.base_load),
+        "voltage-holding units (nq = 0)": np.asarray(units.vfix),
+    }
     checks = {
         "virtual impedances": units.virtual is not None,
         "secondary control": model.secondary.any,
@@ -46,7 +55,14 @@ def unsupported(model, options: dict) -> str | None:
         ),
         "enforce_q_lims": bool(options.get("enforce_q_lims", False)),
     }
-    reasons = [k for k, v in checks.items() if v]
+    reasons = []
+    for key, on in checks.items():
+        if not on:
+            continue
+        if rows and key in of_units and of_units[key].any():
+            which = ", ".join(str(int(i)) for i in np.asarray(units.index)[of_units[key]])
+            key = f"{key} on droop rows {which}"
+        reasons.append(key)
     return ", ".join(reasons) or None
 
 

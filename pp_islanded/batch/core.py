@@ -38,6 +38,7 @@ class ChunkResult:
     converged: np.ndarray
     errors: dict[int, str]
     paths: dict[str, int] = field(default_factory=dict)
+    slow: str | None = None  # why its steps went one by one (None: the block path ran)
 
 
 def run_steps(
@@ -97,7 +98,10 @@ def run_steps(
         i += done
         if advance is not None:
             advance(done)
-    return loop.result()
+    result = loop.result()
+    if result.paths["single"] > 1 and not (block and solver.block):
+        result.slow = solver.block_reason if block else "block=False"
+    return result
 
 
 class _Loop:
@@ -139,6 +143,7 @@ class _Loop:
                 err.time_step = label
                 raise
             self.errors[i] = str(err)  # position within the returned steps
+            self.paths["single"] += 1  # a failed step counts under the path it failed on
             return
         self.last = (vals, res)
         if keep:
@@ -208,6 +213,20 @@ def _warn_failed(steps: pd.Index, chunks: Sequence[ChunkResult]) -> None:
             UserWarning,
             stacklevel=3,
         )
+
+
+def _warn_slow(steps: pd.Index, chunks: Sequence[ChunkResult]) -> None:
+    """One warning where steps went one by one for want of the block path."""
+    reason = next((c.slow for c in chunks if c.slow), None)
+    if reason is None:
+        return
+    single = sum(int(c.paths.get("single", 0)) for c in chunks)
+    warnings.warn(
+        f"run_batch: {single} of {len(steps)} time steps were solved one by one (the "
+        f"per-step path, 10-300x slower than the block path) because of: {reason}",
+        UserWarning,
+        stacklevel=3,
+    )
 
 
 def run_batch(
@@ -291,4 +310,5 @@ def run_batch(
         with _progress_bar(len(steps), progress) as bar:
             chunks = [run_steps(solver, targets, steps, raise_on_divergence, bar.update)]
     _warn_failed(steps, chunks)
+    _warn_slow(steps, chunks)
     return _assemble(outputs, steps, chunks)

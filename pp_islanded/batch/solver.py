@@ -143,6 +143,8 @@ class StepSolver:
         self._floor = 0.0  # the mismatch [MVA] a cold solve reached, x10
         self.block_reason: str | None = None  # why the block path is not taken
         self.block = None  # the BlockSolver (batch.block) once made, False: not usable
+        if self.algorithm != "newton":
+            self.block_reason = f"algorithm={self.algorithm!r} (the block path is Newton's)"
 
     def _warm_tolerance(self, tol: float) -> float:
         """A warm start converges in fewer iterations, so its last iterate would sit near
@@ -245,24 +247,45 @@ class StepSolver:
 
     def _try_fast(self, written: list[np.ndarray]):
         """The :class:`~pp_islanded.batch.fast.FastPath` where it reproduces the columns
-        ``runpp_droop`` just wrote (to 1e-10, NaNs alike), else False (never again)."""
+        ``runpp_droop`` just wrote (to 1e-10, NaNs alike), else False (never again;
+        ``block_reason`` then says why)."""
         from pp_islanded.batch.fast import FastPath
         from pp_islanded.recycle import cache_of
 
         entry = cache_of(self.net).entry
-        if (
-            entry is None
-            or not FastPath.supports(self.outputs, entry.model)
-            or any(t.table not in FAST_TABLES for t in self.targets)
-        ):
+        reason = None if entry is None else self._no_fast_reason(entry.model)
+        if entry is None or reason:
+            self.block_reason = reason or "runpp_droop cached no model of the net"
             return False
         fast = FastPath(self.net, self.outputs, self.columns, self.options)
         model = entry.model
         sol = fast.solve_model(model, self._warm_tolerance(self.options.get("tolerance_mva", 1e-8)))
         if sol is None:
+            self.block_reason = "the fast path did not converge on the first step"
             return False
         got = fast.extract(model, sol)
-        for a, b in zip(got, written, strict=True):
+        for spec, a, b in zip(self.outputs, got, written, strict=True):
             if a.shape != b.shape or not np.allclose(a, b, rtol=0, atol=1e-10, equal_nan=True):
+                self.block_reason = f"the fast path does not reproduce {spec.key} of the first step"
                 return False
         return fast
+
+    def _no_fast_reason(self, model) -> str | None:
+        """What keeps the fast (and so the block) path off ``model`` (None: nothing)."""
+        from pp_islanded.batch.fast import SUPPORTED
+
+        reasons = []
+        other = [s.key for s in self.outputs if s.key not in SUPPORTED]
+        if other:
+            reasons.append(f"logged column{'s' * (len(other) > 1)} {', '.join(other)}")
+        keys = list(dict.fromkeys(t.key for t in self.targets if t.table not in FAST_TABLES))
+        if keys:
+            reasons.append(f"profile{'s' * (len(keys) > 1)} {', '.join(map(repr, keys))}")
+        virtual = model.units.virtual
+        if virtual is not None:
+            rows = np.asarray(model.units.index)[np.asarray(virtual.unit, dtype=np.int64)]
+            reasons.append(
+                f"a virtual impedance on droop row{'s' * (len(rows) > 1)} "
+                f"{', '.join(str(int(r)) for r in rows)}"
+            )
+        return ", ".join(reasons) or None
