@@ -13,7 +13,7 @@ from pandapower.auxiliary import pandapowerNet
 
 from pp_islanded import networks, plotting
 from pp_islanded.batch import profiles_from_controllers, run_batch
-from pp_islanded.convert import convert_to_droop
+from pp_islanded.convert import convert_to_droop, revert_droop
 from pp_islanded.create import (
     create_droop,
     create_droop_from_limits,
@@ -67,6 +67,7 @@ __all__ = [
     "networks",
     "plotting",
     "profiles_from_controllers",
+    "revert_droop",
     "run_batch",
     "runpp_droop",
 ]

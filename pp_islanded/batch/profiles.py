@@ -55,6 +55,64 @@ class ProfileTarget:
         )
 
 
+#: Tables :func:`~pp_islanded.convert_to_droop` converts, and per profiled column the
+#: droop set-point that takes its part (None: no droop equivalent).
+CONVERTED_TABLES = ("sgen", "gen", "storage", "ext_grid")
+DROOP_COLUMN_FOR = {
+    "p_mw": ("p_ref_mw",),
+    "q_mvar": ("q_ref_mvar",),
+    "scaling": ("p_ref_mw", "q_ref_mvar"),
+    "vm_pu": ("vm_ref_pu",),
+    "va_degree": (),
+}
+
+
+def converted_units(net: pandapowerNet, table: str, elements) -> tuple[list, list]:
+    """The ``elements`` of ``net[table]`` that :func:`~pp_islanded.convert_to_droop`
+    replaced (out of service and named by a ``net.droop`` row's ``element`` and
+    ``element_index``) and their droop rows."""
+    droop = net.get("droop")
+    if (
+        table not in CONVERTED_TABLES
+        or not isinstance(droop, pd.DataFrame)
+        or not {"element", "element_index"} <= set(droop.columns)
+    ):
+        return [], []
+    of = droop[(droop.element == table).to_numpy(bool) & droop.element_index.notna().to_numpy(bool)]
+    unit = dict(zip(of.element_index.astype(np.int64).tolist(), of.index.tolist(), strict=True))
+    service = net[table].in_service
+    hit = [e for e in elements if e in unit and e in service.index and not bool(service.at[e])]
+    return hit, [unit[e] for e in hit]
+
+
+def _replaced(net: pandapowerNet, key: str, table: str, column: str, elements) -> str | None:
+    """Why a profile of converted elements is refused (None: it drives none)."""
+    hit, units = converted_units(net, table, elements)
+    if not hit:
+        return None
+    names = ", ".join(str(e) for e in hit)
+    droops = ", ".join(str(u) for u in units)
+    text = (
+        f"profile {key!r} drives {table}s {names} that convert_to_droop replaced by droop "
+        f"units {droops}: they are out of service, the profile would change nothing"
+    )
+    use = DROOP_COLUMN_FOR.get(column, ())
+    if not use:
+        return f"{text}; droop units have no {column} set-point (run runpp_droop per case)"
+    cols = " and ".join(repr(f"droop.{c}") for c in use)
+    sign = "-" if table == "storage" else ""  # load sign -> generator sign
+    note = ""
+    if column in ("p_mw", "q_mvar"):
+        note = f" (= {sign}{column} x scaling{', storage is in load sign' if sign else ''})"
+    hint = ""
+    if len(use) == 1:
+        hint = (
+            f", e.g. profiles['droop.{use[0]}'] = {sign}profiles.pop({key!r})"
+            f"[[{names}]].set_axis([{droops}], axis=1)"
+        )
+    return f"{text}; give the units' set-point {cols} instead{note}{hint}"
+
+
 def step_label(label):
     """A step label as a plain Python value (numpy scalars print as ``np.int64(3)``)."""
     return label.item() if isinstance(label, np.generic) else label
@@ -144,6 +202,10 @@ def validate_profiles(
     for key, df in profiles.items():
         table, column = _split_key(key)
         checked.append((key, table, column, df, _check_frame(net, key, table, column, df)))
+        refused = _replaced(net, key, table, column, df.columns.tolist())
+        if refused:
+            hit = converted_units(net, table, df.columns.tolist())[0]
+            raise input_error(table, hit, column, refused)
     steps = _common_steps(checked, time_steps)
     targets = []
     for key, table, column, df, rows in checked:
@@ -240,6 +302,9 @@ def profiles_from_controllers(net: pandapowerNet) -> dict[str, pd.DataFrame]:
             raise input_error("controller", i, "object", str(err)) from None
         names = np.atleast_1d(obj.profile_name).tolist()
         elements = np.atleast_1d(obj.element_index).tolist()
+        refused = _replaced(net, key, obj.element, obj.variable, elements)
+        if refused:
+            raise input_error("controller", i, "object", f"a ConstControl's {refused}")
         frame = obj.data_source.df[names] * obj.scale_factor
         frame.columns = elements
         parts.setdefault(key, []).append(frame)
