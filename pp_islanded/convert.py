@@ -218,7 +218,9 @@ def _rating(rows: pd.DataFrame, p: np.ndarray, sn_mva) -> tuple[np.ndarray, np.n
 
 
 def _rows_text(index) -> str:
-    return ", ".join(str(i) for i in np.asarray(index).tolist())
+    """``row 3`` or ``rows 3, 4``."""
+    rows = np.asarray(index).tolist()
+    return f"row{'s' * (len(rows) > 1)} {', '.join(str(i) for i in rows)}"
 
 
 def _warn_assumed(index: pd.Index, rating, source, no_p) -> None:
@@ -230,12 +232,12 @@ def _warn_assumed(index: pd.Index, rating, source, no_p) -> None:
         if mask.any():
             values = ", ".join(f"{v:g}" for v in rating[mask])
             said.append(
-                f"the rating sn_mva of rows {_rows_text(index[mask])} is their {name} "
+                f"the rating sn_mva of {_rows_text(index[mask])} is its {name} "
                 f"({values} MVA)"
             )
     if no_p.any():
         said.append(
-            f"p_ref_mw = 0 for rows {_rows_text(index[no_p])}: no res_ext_grid.p_mw of a "
+            f"p_ref_mw = 0 for {_rows_text(index[no_p])}: no res_ext_grid.p_mw of a "
             f"previous pandapower.runpp"
         )
     if said:

@@ -266,7 +266,13 @@ class StepSolver:
         got = fast.extract(model, sol)
         for spec, a, b in zip(self.outputs, got, written, strict=True):
             if a.shape != b.shape or not np.allclose(a, b, rtol=0, atol=1e-10, equal_nan=True):
-                self.block_reason = f"the fast path does not reproduce {spec.key} of the first step"
+                from pp_islanded.batch.block_model import unsupported
+
+                features = unsupported(model, self.options, rows=True)
+                self.block_reason = (
+                    f"the fast path does not reproduce {spec.key} of the first step"
+                    + (f" (the model has {features})" if features else "")
+                )
                 return False
         return fast
 

@@ -4,6 +4,8 @@ profiles are checked before anything runs; failed steps; the interrupt; the net 
 from __future__ import annotations
 
 import copy
+import re
+import warnings
 
 import numpy as np
 import pandas as pd
@@ -358,3 +360,69 @@ def test_nested_algorithm(two_islands):
             np.testing.assert_allclose(
                 res[key].loc[step, one[table].index], one[table][column], atol=1e-7, err_msg=key
             )
+
+
+def slow_warnings(record) -> list[str]:
+    return [str(w.message) for w in record if "solved one by one" in str(w.message)]
+
+
+def test_paths_count_every_step_the_failed_ones_too(cigre, profiles):
+    """10 steps, step 104 infeasible: the block solves 8, the first step and the failed
+    one (handed back by the block) went through the per-step solver."""
+    with pytest.warns(UserWarning, match="did not converge"):
+        res = ppi.run_batch(cigre, faulty(cigre, profiles, 104), progress=False)
+    assert res["converged"].sum() == STEPS - 1
+    assert res["converged"].attrs["paths"] == {"block": STEPS - 2, "single": 2}
+
+
+@pytest.mark.parametrize(
+    "change, output, reason",
+    [
+        (None, ["res_bus.vm_pu", "res_load.p_mw"], "logged column res_load.p_mw"),
+        ("virtual", None, "a virtual impedance on droop row 2"),
+        ("mp0", None, r"isochronous or base-load units \(mp = 0\) on droop rows 2"),
+        ("q_lims", None, "because of: enforce_q_lims"),
+        ("ext_grid", None, "profile 'ext_grid.vm_pu'"),
+    ],
+)
+def test_one_warning_says_why_the_steps_go_one_by_one(cigre, profiles, change, output, reason):
+    options = {"enforce_q_lims": True} if change == "q_lims" else {}
+    if change == "virtual":
+        cigre.droop.loc[2, ["r_virtual_ohm", "x_virtual_ohm"]] = [0.01, 0.05]
+    elif change == "mp0":
+        cigre.droop.loc[2, "mp_hz_per_mw"] = 0.0
+    elif change == "ext_grid":
+        cigre = ppi.networks.cigre_lv_residential_grid_connected()
+        index = profiles["load.p_mw"].index
+        vm = 1.0 + 0.01 * np.linspace(-1, 1, STEPS)
+        profiles = {"ext_grid.vm_pu": pd.DataFrame(vm[:, None], index, cigre.ext_grid.index)}
+    with pytest.warns(UserWarning) as record:
+        res = ppi.run_batch(cigre, profiles, output=output, progress=False, **options)
+    assert res["converged"].all()
+    assert res["converged"].attrs["paths"] == {"block": 0, "single": STEPS}
+    said = slow_warnings(record)
+    assert len(said) == 1
+    assert re.search(rf"{STEPS} of {STEPS} time steps were solved one by one.*{reason}", said[0])
+
+
+def test_no_slow_warning_on_the_block_path(cigre, profiles):
+    with warnings.catch_warnings(record=True) as record:
+        warnings.simplefilter("always")
+        res = ppi.run_batch(cigre, profiles, progress=False)
+    assert res["converged"].attrs["paths"] == {"block": STEPS - 1, "single": 1}
+    assert slow_warnings(record) == []
+
+
+def test_the_block_reason_names_the_droop_rows(cigre):
+    from pp_islanded.batch.block_model import unsupported
+    from pp_islanded.recycle import cache_of
+
+    cigre.droop.loc[[1, 3], "nq_pu_per_mvar"] = 0.0
+    cigre.droop.loc[2, "mp_hz_per_mw"] = 0.0
+    cigre.droop.loc[4, ["r_virtual_ohm", "x_virtual_ohm"]] = [0.01, 0.05]
+    ppi.runpp_droop(cigre)
+    model = cache_of(cigre).entry.model
+    assert unsupported(model, {}, rows=True) == (
+        "virtual impedances on droop rows 4, isochronous or base-load units (mp = 0) on droop "
+        "rows 2, voltage-holding units (nq = 0) on droop rows 1, 3"
+    )
