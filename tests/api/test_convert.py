@@ -1,9 +1,12 @@
 """convert_to_droop: the generators a pandapower net has become droop units."""
 
 import copy
+import warnings
 
 import numpy as np
 import pandapower as pp
+import pandapower.networks as pn
+import pandas as pd
 import pytest
 
 import pp_islanded as ppi
@@ -95,8 +98,34 @@ def test_ext_grid_from_a_previous_runpp():
 def test_ext_grid_without_results_starts_at_zero():
     net = small_net()
     pp.create_ext_grid(net, 0)
-    ppi.convert_to_droop(net, "ext_grid", sn_mva=5.0)
+    with pytest.warns(UserWarning) as record:
+        ppi.convert_to_droop(net, "ext_grid", sn_mva=5.0)
     assert net.droop.p_ref_mw.iloc[0] == 0.0
+    said = [str(w.message) for w in record]
+    assert len(said) == 1 and "p_ref_mw = 0 for row 0: no res_ext_grid.p_mw" in said[0]
+    assert "the rating sn_mva of" not in said[0]  # sn_mva was given
+
+
+def test_ext_grid_says_what_it_assumed():
+    """MATPOWER's case9: the ext_grid's max_p_mw (250 MW, a generator's Pmax in the case
+    file) becomes the rating, and p_ref_mw is 0 without a previous runpp."""
+    net = pn.case9()
+    with pytest.warns(UserWarning) as record:
+        ppi.convert_to_droop(net, "ext_grid")
+    said = [str(w.message) for w in record if "convert_to_droop" in str(w.message)]
+    assert len(said) == 1
+    assert "the rating sn_mva of row 0 is its max_p_mw (250 MVA)" in said[0]
+    assert "p_ref_mw = 0 for row 0" in said[0]
+    assert net.droop.mp_hz_per_mw.iloc[0] == pytest.approx(0.04 * 60.0 / 250.0)
+
+
+def test_ext_grid_with_its_own_data_assumes_nothing():
+    net = small_net()
+    pp.create_ext_grid(net, 0, vm_pu=1.02)
+    pp.runpp(net)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        ppi.convert_to_droop(net, "ext_grid", sn_mva=5.0)
 
 
 def test_rating_fallbacks():
@@ -195,3 +224,153 @@ def test_converted_net_solves_and_pandapower_agrees():
     np.testing.assert_allclose(work.res_bus.vm_pu, net.res_bus.vm_pu, atol=1e-8)
     np.testing.assert_allclose(work.res_bus.va_degree, net.res_bus.va_degree, atol=1e-6)
     assert abs(work.res_ext_grid.p_mw.iloc[0]) < 1e-8
+
+
+# ----------------------------------------------------------------------------- revert_droop
+RESULTS = ("res_bus", "res_line", "res_trafo", "res_load", "res_sgen", "res_gen", "res_ext_grid")
+
+
+def grid_connected():
+    net = small_net()
+    pp.create_ext_grid(net, 0)
+    return net
+
+
+def assert_reverted(original, net) -> None:
+    """``net`` has every table of ``original`` as it was, and runpp gives its result."""
+    new = {k for k in set(net.keys()) - set(original.keys()) if not k.startswith("_")}
+    assert new <= {"droop", "island"}
+    assert pp.toolbox.nets_equal(
+        original, net, check_without_results=True, exclude_elms=["droop", "island"]
+    )
+    assert len(net.droop) == 0 and "droop_origin" not in net
+    want = copy.deepcopy(original)
+    pp.runpp(want)
+    pp.runpp(net)
+    for table in RESULTS:
+        if len(want[table]):
+            pd.testing.assert_frame_equal(net[table], want[table], rtol=0, atol=1e-10)
+
+
+@pytest.mark.parametrize(
+    "make, element",
+    [
+        (pn.case9, "ext_grid"),
+        (pn.case9, "gen"),
+        (pn.mv_oberrhein, "sgen"),
+        (grid_connected, "storage"),
+    ],
+)
+def test_revert_gives_the_original_net_and_result(make, element):
+    net = make()
+    original = copy.deepcopy(net)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # ext_grid: its assumptions
+        idx = ppi.convert_to_droop(net, element)
+    assert len(idx) and not net[element].in_service.any()
+    removed = ppi.revert_droop(net)
+    assert list(removed) == list(idx)
+    assert_reverted(original, net)
+
+
+def test_revert_restores_the_former_service_state_and_one_kind():
+    net = grid_connected()
+    pp.create_sgen(net, 2, p_mw=0.2, sn_mva=0.5, in_service=False)
+    original = copy.deepcopy(net)
+    sgens = ppi.convert_to_droop(net, "sgen", index=[0, 1])  # the second is out of service
+    gens = ppi.convert_to_droop(net, "gen")
+    net = pp.from_json_string(pp.to_json(net))  # the record travels with the net
+    ppi.runpp_droop(net)
+    assert list(ppi.revert_droop(net, "gen")) == list(gens)
+    assert net.gen.in_service.tolist() == [True]
+    assert net.droop.index.tolist() == list(sgens) and net.res_droop.index.tolist() == list(sgens)
+    assert net.droop_origin.index.tolist() == list(sgens)
+    assert list(ppi.revert_droop(net)) == list(sgens)
+    assert net.sgen.in_service.tolist() == [True, False]
+    assert len(net.res_droop) == 0
+    del net["res_droop"], net["res_island"], net["res_droop_history"]  # runpp_droop's
+    net["converged"] = False
+    assert_reverted(original, net)
+
+
+def test_revert_keeps_units_created_directly():
+    net = small_net()
+    ppi.create_droop(net, 2, 0.5, 0.05)
+    ppi.convert_to_droop(net, "sgen")
+    assert ppi.revert_droop(net).tolist() == [1]
+    assert net.droop.index.tolist() == [0] and net.sgen.in_service.all()
+    assert ppi.revert_droop(net).tolist() == []
+
+
+def test_revert_refusals_leave_the_net_unchanged():
+    net = small_net()
+    ppi.convert_to_droop(net, "sgen")
+    with pytest.raises(ppi.DroopInputError, match=r"'load' cannot be converted"):
+        ppi.revert_droop(net, "load")
+    net.sgen = net.sgen.drop(0)
+    before = copy.deepcopy(net.droop), copy.deepcopy(net.droop_origin)
+    with pytest.raises(ppi.DroopInputError, match=r"net\.droop row 0, column 'element_index'"):
+        ppi.revert_droop(net)
+    assert net.droop.equals(before[0]) and net.droop_origin.equals(before[1])
+
+
+# -------------------------------------------------------- profiles of converted elements
+def converted_net():
+    """small_net with a second (kept) sgen; sgen 0, the gen and the storage converted."""
+    net = small_net()
+    pp.create_sgen(net, 2, p_mw=0.2, q_mvar=0.0, sn_mva=0.5)
+    ppi.convert_to_droop(net, "sgen", index=[0])
+    ppi.convert_to_droop(net, "gen")
+    ppi.convert_to_droop(net, "storage")
+    return net
+
+
+@pytest.mark.parametrize(
+    "key, element, match",
+    [
+        (
+            "sgen.p_mw",
+            0,
+            r"net\.sgen row \[0\], column 'p_mw': profile 'sgen\.p_mw' drives sgens 0 that "
+            r"convert_to_droop replaced by droop units 0.*'droop\.p_ref_mw' instead.*"
+            r"profiles\['droop\.p_ref_mw'\] = profiles\.pop\('sgen\.p_mw'\)\[\[0\]\]"
+            r"\.set_axis\(\[0\], axis=1\)",
+        ),
+        ("sgen.scaling", 0, r"'droop\.p_ref_mw' and 'droop\.q_ref_mvar' instead"),
+        ("gen.vm_pu", 0, r"drives gens 0 .* droop units 1.*'droop\.vm_ref_pu'"),
+        ("storage.p_mw", 0, r"droop units 2.*= -profiles\.pop\('storage\.p_mw'\)"),
+    ],
+)
+def test_a_profile_of_converted_elements_is_refused(key, element, match):
+    net = converted_net()
+    profiles = {key: pd.DataFrame({element: [0.1, 0.2]})}
+    with pytest.raises(ppi.DroopInputError, match=match):
+        ppi.run_batch(net, profiles, progress=False)
+
+
+def test_a_profile_of_kept_sgens_still_drives_them():
+    net = converted_net()
+    res = ppi.run_batch(net, {"sgen.p_mw": pd.DataFrame({1: [0.1, 0.3]})}, progress=False)
+    assert res["converged"].all()
+    for step, p in enumerate([0.1, 0.3]):
+        one = copy.deepcopy(net)
+        one.sgen.loc[1, "p_mw"] = p
+        ppi.runpp_droop(one)
+        np.testing.assert_allclose(res["res_droop.p_mw"].loc[step], one.res_droop.p_mw, atol=1e-9)
+
+
+def test_const_controls_of_converted_sgens_are_refused():
+    from pandapower.control import ConstControl
+    from pandapower.timeseries import DFData
+
+    net = converted_net()
+    data = DFData(pd.DataFrame({"pv": [0.1, 0.2], "other": [0.2, 0.1]}))
+    ConstControl(net, "sgen", "p_mw", element_index=[1], data_source=data, profile_name=["other"])
+    assert list(ppi.profiles_from_controllers(net)) == ["sgen.p_mw"]
+    ConstControl(net, "sgen", "p_mw", element_index=[0], data_source=data, profile_name=["pv"])
+    with pytest.raises(
+        ppi.DroopInputError,
+        match=r"net\.controller row 1, column 'object': a ConstControl's profile 'sgen\.p_mw' "
+        r"drives sgens 0 .*'droop\.p_ref_mw'",
+    ):
+        ppi.profiles_from_controllers(net)
