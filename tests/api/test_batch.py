@@ -386,6 +386,11 @@ def test_paths_count_every_step_the_failed_ones_too(cigre, profiles):
     ],
 )
 def test_one_warning_says_why_the_steps_go_one_by_one(cigre, profiles, change, output, reason):
+    with warnings.catch_warnings(record=True) as record:  # the block path: no warning
+        warnings.simplefilter("always")
+        res = ppi.run_batch(cigre, profiles, progress=False)
+    assert res["converged"].attrs["paths"] == {"block": STEPS - 1, "single": 1}
+    assert slow_warnings(record) == []
     options = {"enforce_q_lims": True} if change == "q_lims" else {}
     if change == "virtual":
         cigre.droop.loc[2, ["r_virtual_ohm", "x_virtual_ohm"]] = [0.01, 0.05]
@@ -403,14 +408,6 @@ def test_one_warning_says_why_the_steps_go_one_by_one(cigre, profiles, change, o
     said = slow_warnings(record)
     assert len(said) == 1
     assert re.search(rf"{STEPS} of {STEPS} time steps were solved one by one.*{reason}", said[0])
-
-
-def test_no_slow_warning_on_the_block_path(cigre, profiles):
-    with warnings.catch_warnings(record=True) as record:
-        warnings.simplefilter("always")
-        res = ppi.run_batch(cigre, profiles, progress=False)
-    assert res["converged"].attrs["paths"] == {"block": STEPS - 1, "single": 1}
-    assert slow_warnings(record) == []
 
 
 def test_the_block_reason_names_the_droop_rows(cigre):

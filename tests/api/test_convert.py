@@ -117,15 +117,12 @@ def test_ext_grid_says_what_it_assumed():
     assert "the rating sn_mva of row 0 is its max_p_mw (250 MVA)" in said[0]
     assert "p_ref_mw = 0 for row 0" in said[0]
     assert net.droop.mp_hz_per_mw.iloc[0] == pytest.approx(0.04 * 60.0 / 250.0)
-
-
-def test_ext_grid_with_its_own_data_assumes_nothing():
-    net = small_net()
-    pp.create_ext_grid(net, 0, vm_pu=1.02)
+    # with a rating and a previous runpp nothing is assumed
+    net = pn.case9()
     pp.runpp(net)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        ppi.convert_to_droop(net, "ext_grid", sn_mva=5.0)
+        ppi.convert_to_droop(net, "ext_grid", sn_mva=300.0)
 
 
 def test_rating_fallbacks():
@@ -348,25 +345,21 @@ def test_a_profile_of_converted_elements_is_refused(key, element, match):
         ppi.run_batch(net, profiles, progress=False)
 
 
-def test_a_profile_of_kept_sgens_still_drives_them():
-    net = converted_net()
-    res = ppi.run_batch(net, {"sgen.p_mw": pd.DataFrame({1: [0.1, 0.3]})}, progress=False)
-    assert res["converged"].all()
-    for step, p in enumerate([0.1, 0.3]):
-        one = copy.deepcopy(net)
-        one.sgen.loc[1, "p_mw"] = p
-        ppi.runpp_droop(one)
-        np.testing.assert_allclose(res["res_droop.p_mw"].loc[step], one.res_droop.p_mw, atol=1e-9)
-
-
-def test_const_controls_of_converted_sgens_are_refused():
+def test_const_controls_of_kept_sgens_run_of_converted_ones_are_refused():
     from pandapower.control import ConstControl
     from pandapower.timeseries import DFData
 
     net = converted_net()
     data = DFData(pd.DataFrame({"pv": [0.1, 0.2], "other": [0.2, 0.1]}))
     ConstControl(net, "sgen", "p_mw", element_index=[1], data_source=data, profile_name=["other"])
-    assert list(ppi.profiles_from_controllers(net)) == ["sgen.p_mw"]
+    profiles = ppi.profiles_from_controllers(net)  # sgen 1 is kept: its profile still runs
+    res = ppi.run_batch(net, profiles, progress=False)
+    assert res["converged"].all()
+    for step, p in enumerate([0.2, 0.1]):
+        one = copy.deepcopy(net)
+        one.sgen.loc[1, "p_mw"] = p
+        ppi.runpp_droop(one)
+        np.testing.assert_allclose(res["res_droop.p_mw"].loc[step], one.res_droop.p_mw, atol=1e-9)
     ConstControl(net, "sgen", "p_mw", element_index=[0], data_source=data, profile_name=["pv"])
     with pytest.raises(
         ppi.DroopInputError,
