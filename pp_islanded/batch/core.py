@@ -255,7 +255,11 @@ def run_batch(
     loads, ``enforce_q_lims``; Newton; the default columns or some of them), chunks of
     steps are solved together by the block path (:mod:`pp_islanded.batch.block`), each
     step to the accuracy of a warm single solve; steps it does not solve go through the
-    per-step path. ``result["converged"].attrs["paths"]`` counts the steps of each path.
+    per-step path. ``result["converged"].attrs["paths"]`` counts the steps of each path (a
+    failed step under ``"single"``, the path it failed on: the counts sum to the steps);
+    where the steps go one by one for want of the block path, one ``UserWarning`` names
+    the feature that keeps it off (a logged column, a profile, droop rows, an option).
+    Profiles of elements that :func:`~pp_islanded.convert_to_droop` replaced are refused.
 
     Args:
         net: pandapower net with a ``droop`` table.
@@ -280,7 +284,8 @@ def run_batch(
         like pandapower's ``OutputWriter.output``; rows of failed steps are NaN.
 
     Raises:
-        DroopInputError: invalid profiles, time steps or output (before anything runs).
+        DroopInputError: invalid profiles, time steps or output, a profile of elements
+            replaced by droop units (before anything runs).
         IslandedNotConverged: with ``raise_on_divergence``, the first failed step (its
             message and ``time_step`` attribute name the step).
     """
