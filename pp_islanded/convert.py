@@ -232,8 +232,7 @@ def _warn_assumed(index: pd.Index, rating, source, no_p) -> None:
         if mask.any():
             values = ", ".join(f"{v:g}" for v in rating[mask])
             said.append(
-                f"the rating sn_mva of {_rows_text(index[mask])} is its {name} "
-                f"({values} MVA)"
+                f"the rating sn_mva of {_rows_text(index[mask])} is its {name} ({values} MVA)"
             )
     if no_p.any():
         said.append(
