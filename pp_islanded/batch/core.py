@@ -38,6 +38,7 @@ class ChunkResult:
     converged: np.ndarray
     errors: dict[int, str]
     paths: dict[str, int] = field(default_factory=dict)
+    slow: str | None = None  # why its steps went one by one (None: the block path ran)
 
 
 def run_steps(
@@ -97,7 +98,10 @@ def run_steps(
         i += done
         if advance is not None:
             advance(done)
-    return loop.result()
+    result = loop.result()
+    if result.paths["single"] > 1 and not (block and solver.block):
+        result.slow = solver.block_reason if block else "block=False"
+    return result
 
 
 class _Loop:
@@ -139,6 +143,7 @@ class _Loop:
                 err.time_step = label
                 raise
             self.errors[i] = str(err)  # position within the returned steps
+            self.paths["single"] += 1  # a failed step counts under the path it failed on
             return
         self.last = (vals, res)
         if keep:
@@ -210,6 +215,20 @@ def _warn_failed(steps: pd.Index, chunks: Sequence[ChunkResult]) -> None:
         )
 
 
+def _warn_slow(steps: pd.Index, chunks: Sequence[ChunkResult]) -> None:
+    """One warning where steps went one by one for want of the block path."""
+    reason = next((c.slow for c in chunks if c.slow), None)
+    if reason is None:
+        return
+    single = sum(int(c.paths.get("single", 0)) for c in chunks)
+    warnings.warn(
+        f"run_batch: {single} of {len(steps)} time steps were solved one by one (the "
+        f"per-step path, 10-300x slower than the block path) because of: {reason}",
+        UserWarning,
+        stacklevel=3,
+    )
+
+
 def run_batch(
     net: pandapowerNet,
     profiles: Mapping[str, pd.DataFrame],
@@ -236,7 +255,11 @@ def run_batch(
     loads, ``enforce_q_lims``; Newton; the default columns or some of them), chunks of
     steps are solved together by the block path (:mod:`pp_islanded.batch.block`), each
     step to the accuracy of a warm single solve; steps it does not solve go through the
-    per-step path. ``result["converged"].attrs["paths"]`` counts the steps of each path.
+    per-step path. ``result["converged"].attrs["paths"]`` counts the steps of each path (a
+    failed step under ``"single"``, the path it failed on: the counts sum to the steps);
+    where the steps go one by one for want of the block path, one ``UserWarning`` names
+    the feature that keeps it off (a logged column, a profile, droop rows, an option).
+    Profiles of elements that :func:`~pp_islanded.convert_to_droop` replaced are refused.
 
     Args:
         net: pandapower net with a ``droop`` table.
@@ -261,7 +284,8 @@ def run_batch(
         like pandapower's ``OutputWriter.output``; rows of failed steps are NaN.
 
     Raises:
-        DroopInputError: invalid profiles, time steps or output (before anything runs).
+        DroopInputError: invalid profiles, time steps or output, a profile of elements
+            replaced by droop units (before anything runs).
         IslandedNotConverged: with ``raise_on_divergence``, the first failed step (its
             message and ``time_step`` attribute name the step).
     """
@@ -291,4 +315,5 @@ def run_batch(
         with _progress_bar(len(steps), progress) as bar:
             chunks = [run_steps(solver, targets, steps, raise_on_divergence, bar.update)]
     _warn_failed(steps, chunks)
+    _warn_slow(steps, chunks)
     return _assemble(outputs, steps, chunks)
