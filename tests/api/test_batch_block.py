@@ -139,7 +139,10 @@ def test_a_failed_step_inside_a_block(cigre):
     with pytest.warns(UserWarning, match=r"2 of 12 time steps did not converge.*: 13, 17\. "):
         res = ppi.run_batch(cigre, profiles, progress=False)
     assert res["converged"][[infeasible, divergent]].tolist() == [False, False]
-    assert paths(res) == {"block": STEPS - 3, "single": 1}
+    assert paths(res) == {
+        "block": STEPS - 3,
+        "single": 3,
+    }  # the failed steps counted where they failed
     for key in DEFAULT_OUTPUT:
         assert res[key].loc[[infeasible, divergent]].isna().all().all(), key
     others = [s for s in res["converged"].index if s not in (infeasible, divergent)]
