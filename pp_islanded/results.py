@@ -118,6 +118,25 @@ class Solved:
     unit_pos: np.ndarray
 
 
+def unit_powers(model: IslandModel, sol: Solution) -> tuple:
+    """The droop units at the solution: the model with the solved secondary signals, the
+    active sets and P, Q [pu] leaving the units' sources (the one evaluation every writer
+    of results uses).
+
+    Returns:
+        (model, p_state, q_state, p, q): ``model`` shifted by ``sol.secondary_signal``
+        where secondary control is on; the int8 limit states per unit (0: on the law).
+    """
+    if model.secondary.any:  # the units' set-points as shifted by the solved signals
+        model = model.with_secondary_signal(sol.secondary_signal)
+    nd = len(model.units.bus)
+    p_state = sol.p_state if sol.p_state is not None else np.zeros(nd, dtype=np.int8)
+    q_state = sol.q_state if sol.q_state is not None else np.zeros(nd, dtype=np.int8)
+    vm = np.abs(sol.V)
+    p, q = model.droop_injection(vm, sol.f_island, p_state, q_state, sol.p_fix, sol.q_fix)[:2]
+    return model, p_state, q_state, p, q
+
+
 def solved_ppc(
     net: pandapowerNet, model: IslandModel, sol: Solution, unit_pos: np.ndarray | None = None
 ) -> Solved:
@@ -125,8 +144,7 @@ def solved_ppc(
     written; pandapower's out-of-service buses get NaN voltages, as ``_extract_results``;
     ``unit_pos``: the units' bus positions in ``net.bus`` where known)."""
     base = model.base_mva
-    if model.secondary.any:  # the units' set-points as shifted by the solved signals
-        model = model.with_secondary_signal(sol.secondary_signal)
+    model, p_state, q_state, p_d, q_d = unit_powers(model, sol)
     ppci = _result_copy(model.ppci)
     V = sol.V
     f = sol.f_island
@@ -144,10 +162,6 @@ def solved_ppc(
     if Ybus is None or Ybus.shape != (model.n_bus, model.n_bus):
         Ybus = model.ybus(f)
     ppci["internal"]["Ybus"] = Ybus
-    nd = len(model.units.bus)
-    p_state = sol.p_state if sol.p_state is not None else np.zeros(nd, dtype=np.int8)
-    q_state = sol.q_state if sol.q_state is not None else np.zeros(nd, dtype=np.int8)
-    p_d, q_d = model.droop_injection(np.abs(V), f, p_state, q_state, sol.p_fix, sol.q_fix)[:2]
     p_grid = _gen_results(model, ppci, V, Ybus, f, p_d, q_d)
     ppc = _copy_results_ppci_to_ppc(ppci, _result_copy(model.ppc), "pf")
     _set_buses_out_of_service(ppc)

@@ -21,6 +21,7 @@ from pandapower.pypower.idx_bus import BASE_KV, VM
 
 from pp_islanded import recycle
 from pp_islanded.newton import solve_newton
+from pp_islanded.results import unit_powers
 from pp_islanded.solution import Solution
 
 #: The columns the fast path computes itself.
@@ -186,13 +187,7 @@ class FastPath:
 
     @staticmethod
     def _droop_pq(model, sol: Solution) -> tuple:
-        if model.secondary.any:
-            model = model.with_secondary_signal(sol.extra["secondary_signal"])
-        vm = np.abs(sol.V)
-        ex = sol.extra
-        return model.droop_injection(
-            vm, sol.f_island, sol.p_state, sol.q_state, ex.get("p_fix"), ex.get("q_fix")
-        )[:2]
+        return unit_powers(model, sol)[3:]
 
     def _loading(self, model, sol: Solution, vm: np.ndarray) -> np.ndarray:
         """loading_percent of every line (pandapower's ``_get_line_results``)."""

@@ -423,3 +423,13 @@ def test_the_block_reason_names_the_droop_rows(cigre):
         "virtual impedances on droop rows 4, isochronous or base-load units (mp = 0) on droop "
         "rows 2, voltage-holding units (nq = 0) on droop rows 1, 3"
     )
+
+
+def test_secondary_control_every_step_equals_a_separate_runpp_droop(cigre, profiles):
+    """run_batch with secondary frequency control (it raised KeyError 'secondary_signal' in
+    the fast path): every step restored to net.f_hz and equal to its own solve."""
+    res = ppi.run_batch(cigre, profiles, progress=False, secondary="frequency")
+    assert res["converged"].all()
+    np.testing.assert_allclose(res["res_island.f_hz"].values, cigre.f_hz, atol=1e-9)
+    for step in profiles["load.p_mw"].index:
+        assert_step_equal(res, solve_step(cigre, profiles, step, secondary="frequency"), step)
