@@ -51,6 +51,14 @@ def _history(net_or_history: Any) -> pd.DataFrame:
     return history
 
 
+def _droop_labels(net_or_history: Any) -> dict | None:
+    """``{droop index: name}`` of a net's named droop units; None for a history frame."""
+    if isinstance(net_or_history, pd.DataFrame) or "droop" not in net_or_history:
+        return None
+    names = net_or_history["droop"]["name"]
+    return {k: v for k, v in names.items() if isinstance(v, str) and v}
+
+
 def _key(text: str) -> int | str:
     return int(text) if re.fullmatch(r"-?\d+", text) else text
 

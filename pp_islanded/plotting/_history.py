@@ -16,6 +16,7 @@ from pp_islanded.plotting._common import (
     LEGEND_UNITS,
     _axes,
     _columns,
+    _droop_labels,
     _finish,
     _history,
     _power,
@@ -28,16 +29,21 @@ from pp_islanded.plotting._common import (
 )
 
 
-def plot_frequency(history: pd.DataFrame, ax: Axes | None = None) -> Axes:
+def plot_frequency(history: pd.DataFrame | Any, ax: Axes | None = None) -> Axes:
     """Island frequency [Hz] against iteration, one line per island (``f_hz_<island>``).
 
     Args:
-        history: the convergence history (``net.res_droop_history``).
+        history: the convergence history (``net.res_droop_history``) or a net solved with
+            :func:`pp_islanded.runpp_droop` (its ``res_droop_history`` is drawn).
         ax: Axes to draw into; a new figure when None.
 
     Returns:
         The Axes.
+
+    Raises:
+        TypeError: ``history`` is neither a history DataFrame nor a solved net.
     """
+    history = _history(history)
     ax = _axes(ax)
     cols = _columns(history, "f_hz_")
     for col, island in cols:
@@ -83,7 +89,7 @@ def _plot_units(
 
 
 def plot_active_power(
-    history: pd.DataFrame,
+    history: pd.DataFrame | Any,
     ax: Axes | None = None,
     power_unit: str = "kW",
     labels: Mapping[Any, str] | None = None,
@@ -95,21 +101,29 @@ def plot_active_power(
     MW (``power_unit="MW"``).
 
     Args:
-        history: the convergence history (``net.res_droop_history``).
+        history: the convergence history (``net.res_droop_history``) or a net solved with
+            :func:`pp_islanded.runpp_droop` (its history is drawn, the legend names its
+            units by ``net.droop.name``).
         ax: Axes to draw into; a new figure when None.
         power_unit: ``"kW"`` or ``"MW"``.
-        labels: legend label per droop index (e.g. ``net.droop.name``); default
-            ``"unit <index>"``.
+        labels: legend label per droop index (e.g. ``net.droop.name``); default the
+            net's unit names, else ``"unit <index>"``.
         legend_units: with more units than this, only the ``legend_units`` largest by
             final |P| are coloured and named; the rest are grey lines, one legend entry
             ``"<n> others"``.
 
     Returns:
         The Axes.
+
+    Raises:
+        TypeError: ``history`` is neither a history DataFrame nor a solved net.
     """
     scale, p_unit, _ = _power(power_unit)
+    frame = _history(history)
+    if labels is None:
+        labels = _droop_labels(history)
     return _plot_units(
-        history,
+        frame,
         ax,
         "p_mw_",
         scale,
@@ -121,7 +135,7 @@ def plot_active_power(
 
 
 def plot_reactive_power(
-    history: pd.DataFrame,
+    history: pd.DataFrame | Any,
     ax: Axes | None = None,
     power_unit: str = "kW",
     labels: Mapping[Any, str] | None = None,
@@ -133,20 +147,28 @@ def plot_reactive_power(
     MVAr (``power_unit="MW"``).
 
     Args:
-        history: the convergence history (``net.res_droop_history``).
+        history: the convergence history (``net.res_droop_history``) or a net solved with
+            :func:`pp_islanded.runpp_droop` (its history is drawn, the legend names its
+            units by ``net.droop.name``).
         ax: Axes to draw into; a new figure when None.
         power_unit: ``"kW"`` (kVAr) or ``"MW"`` (MVAr).
-        labels: legend label per droop index (e.g. ``net.droop.name``); default
-            ``"unit <index>"``.
+        labels: legend label per droop index (e.g. ``net.droop.name``); default the
+            net's unit names, else ``"unit <index>"``.
         legend_units: with more units than this, only the ``legend_units`` largest by
             final |Q| are coloured and named (the rest grey, ``"<n> others"``).
 
     Returns:
         The Axes.
+
+    Raises:
+        TypeError: ``history`` is neither a history DataFrame nor a solved net.
     """
     scale, _, q_unit = _power(power_unit)
+    frame = _history(history)
+    if labels is None:
+        labels = _droop_labels(history)
     return _plot_units(
-        history,
+        frame,
         ax,
         "q_mvar_",
         scale,
@@ -185,7 +207,7 @@ def _law_voltages(history: pd.DataFrame, net: Any) -> pd.DataFrame:
 
 
 def plot_voltage(
-    history: pd.DataFrame,
+    history: pd.DataFrame | Any,
     ax: Axes | None = None,
     vm: pd.DataFrame | None = None,
     net: Any = None,
@@ -200,23 +222,36 @@ def plot_voltage(
       values in pu; the column name is the legend label, ``"bus <name>"``);
     * else, if the history has ``vm_slack_pu`` (``algorithm="nested"``): the voltage of the
       temporary slack bus, i.e. the set-point V_sb moved by the bisection, one line;
-    * else, with ``net`` (``algorithm="newton"``): the voltage at each droop unit's bus
-      implied by its Q-V law, |V| = vm_ref_pu - nq_pu_per_mvar (Q - q_ref_mvar) (Newton
-      evaluates every unit on its law at each iterate; |E| behind a virtual impedance;
-      vm_ref_pu for nq = 0); units that end at a Q limit are left out;
+    * else, with a net (``net``, or ``history`` itself a net; ``algorithm="newton"``): the
+      voltage at each droop unit's bus implied by its Q-V law,
+      |V| = vm_ref_pu - nq_pu_per_mvar (Q - q_ref_mvar) (Newton evaluates every unit on its
+      law at each iterate; |E| behind a virtual impedance; vm_ref_pu for nq = 0); units that
+      end at a Q limit are left out;
     * else: nothing but a note on the Axes that the history records no bus voltages.
 
     Args:
-        history: the convergence history (``net.res_droop_history``).
+        history: the convergence history (``net.res_droop_history``) or a net solved with
+            :func:`pp_islanded.runpp_droop` (then also the ``net`` of the law voltages).
         ax: Axes to draw into; a new figure when None.
         vm: optional bus voltages per iteration [pu].
-        net: the solved net, for the droop units' law voltages (Newton).
-        labels: legend label per droop index (e.g. ``net.droop.name``).
+        net: the solved net, for the droop units' law voltages (Newton); default
+            ``history`` when that is a net.
+        labels: legend label per droop index (e.g. ``net.droop.name``); default the
+            net's unit names.
         legend_units: units named at most (by final |V - 1|), the rest grey "others".
 
     Returns:
         The Axes.
+
+    Raises:
+        TypeError: ``history`` is neither a history DataFrame nor a solved net.
     """
+    frame = _history(history)
+    if net is None and not isinstance(history, pd.DataFrame):
+        net = history
+    if labels is None and net is not None:
+        labels = _droop_labels(net)
+    history = frame
     ax = _axes(ax)
     n_lines = 0
     title = "Bus voltage"
@@ -288,10 +323,7 @@ def plot_history(
         The Figure; its axes in the order frequency, active power, reactive power, voltage.
     """
     history = _history(net_or_history)
-    labels = None
-    if not isinstance(net_or_history, pd.DataFrame) and "droop" in net_or_history:
-        names = net_or_history["droop"]["name"]
-        labels = {k: v for k, v in names.items() if isinstance(v, str) and v}
+    labels = _droop_labels(net_or_history)
     fig, axes = _pyplot().subplots(2, 2, figsize=(11.0, 7.5), sharex=True)
     plot_frequency(history, ax=axes[0, 0])
     plot_active_power(history, ax=axes[0, 1], power_unit=power_unit, labels=labels)

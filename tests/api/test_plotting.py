@@ -264,3 +264,61 @@ def test_plot_history_nested(cigre_nested):
 def test_plot_island_nested(cigre_nested):
     fig = plotting.plot_island(cigre_nested)
     assert len(fig.axes[1].patches) == 2 * N_UNITS
+
+
+# --- the single-panel functions take a solved net too (issue 21) ---------------------------
+
+
+def _line_data(ax: Axes) -> dict[str, np.ndarray]:
+    return {line.get_label(): line.get_ydata() for line in ax.get_lines()}
+
+
+def test_plot_frequency_takes_a_net(cigre_newton):
+    ax = plotting.plot_frequency(cigre_newton)
+    (line,) = ax.get_lines()
+    history = cigre_newton.res_droop_history
+    np.testing.assert_array_equal(line.get_xdata(), np.arange(len(history)))
+    np.testing.assert_array_equal(line.get_ydata(), history["f_hz_0"].to_numpy())
+
+
+@pytest.mark.parametrize(
+    ("plot", "prefix"),
+    [(plotting.plot_active_power, "p_mw_"), (plotting.plot_reactive_power, "q_mvar_")],
+)
+def test_plot_powers_take_a_net(cigre_newton, plot, prefix):
+    net = cigre_newton
+    ax = plot(net, power_unit="MW")
+    data = _line_data(ax)
+    # one line per unit, named by net.droop.name, the history's column in MW / MVAr
+    assert list(data) == list(net.droop.name)
+    for d, name in net.droop.name.items():
+        np.testing.assert_array_equal(data[name], net.res_droop_history[f"{prefix}{d}"])
+    ax_kw = plot(net)
+    np.testing.assert_allclose(
+        ax_kw.get_lines()[2].get_ydata(), net.res_droop_history[f"{prefix}2"] * 1e3
+    )
+
+
+def test_plot_voltage_takes_a_net(cigre_newton):
+    net = cigre_newton
+    ax = plotting.plot_voltage(net)
+    data = _line_data(ax)
+    assert list(data) == list(net.droop.name)
+    # the law voltage |V| = vm_ref - nq (Q - q_ref) of each unit at each iterate
+    for d, row in net.droop.iterrows():
+        q = net.res_droop_history[f"q_mvar_{d}"].to_numpy()
+        expected = row.vm_ref_pu - row.nq_pu_per_mvar * (q - row.q_ref_mvar)
+        np.testing.assert_allclose(data[row["name"]], expected, rtol=0, atol=1e-14)
+    # the frame alone draws no voltages (the history holds none)
+    assert _lines(plotting.plot_voltage(net.res_droop_history)) == 0
+
+
+def test_single_panels_reject_an_unsolved_net(cigre):
+    for plot in (
+        plotting.plot_frequency,
+        plotting.plot_active_power,
+        plotting.plot_reactive_power,
+        plotting.plot_voltage,
+    ):
+        with pytest.raises(TypeError, match="res_droop_history"):
+            plot(cigre)
