@@ -16,6 +16,8 @@ _POWER_SCALE = {"kW": (1e3, "kW", "kVAr"), "MW": (1.0, "MW", "MVAr")}
 _MARKER_LIMIT = 60  # draw markers on history lines up to this many iterations
 LEGEND_UNITS = 8  # units named in a legend; the rest are drawn grey as "others"
 _ANNOTATE_UNITS = 12  # name the units on the voltage profile up to this many (else the top)
+VERTICAL_BAR_UNITS = 8  # the sharing chart: vertical bars up to this many units, else rows
+BAR_UNITS = 24  # rows of the sharing chart at most: the largest units and one "others" row
 
 
 def _pyplot():

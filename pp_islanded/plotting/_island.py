@@ -12,7 +12,14 @@ if TYPE_CHECKING:  # pragma: no cover - typing only
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
-from pp_islanded.plotting._common import _ANNOTATE_UNITS, _power, _pyplot, _top
+from pp_islanded.plotting._common import (
+    _ANNOTATE_UNITS,
+    BAR_UNITS,
+    VERTICAL_BAR_UNITS,
+    _power,
+    _pyplot,
+    _top,
+)
 
 
 def feeder_distance(net: Any, ref_bus: int) -> pd.Series:
@@ -60,8 +67,13 @@ def _empty_droop(net: Any) -> tuple[pd.DataFrame, pd.DataFrame]:
     return droop, res
 
 
-def _profile(ax_v, graph, net, droop, res_droop, isl, n, tag):
-    """One island's voltage profile along the feeder (lines, buses, units, reference)."""
+def _profile(ax_v, graph, net, droop, res_droop, isl, n, tag) -> list[tuple[float, Any]]:
+    """One island's voltage profile along the feeder (lines, buses, units, reference).
+
+    Returns:
+        ``[(|S| [MVA], annotation), ...]``: the unit names drawn (up to the
+        ``_ANNOTATE_UNITS`` largest of the island), for :func:`_declutter`.
+    """
     vm = net.res_bus.vm_pu
     ref = int(net.res_island.at[isl, "ref_bus"])
     dist = _distance(graph, ref)
@@ -76,6 +88,7 @@ def _profile(ax_v, graph, net, droop, res_droop, isl, n, tag):
     ax_v.plot(xs, ys, color=color, lw=1.2, alpha=0.6, label=f"lines{tag}")
     ax_v.plot(dist.values, vm[buses].values, "o", color=color, ms=4, label=f"buses{tag}")
     units = droop.index[droop.bus.isin(buses) & droop.in_service.astype(bool)]
+    names = []
     if len(units):
         ub = droop.loc[units, "bus"].values.astype(int)
         ax_v.plot(
@@ -87,44 +100,101 @@ def _profile(ax_v, graph, net, droop, res_droop, isl, n, tag):
             ms=8,
             label=f"droop units{tag}",
         )
-        p = res_droop.p_mw.reindex(units).to_numpy(float)
-        shown = _top(p, _ANNOTATE_UNITS)
-        for b, name, show in zip(ub, _unit_names(droop, units), shown, strict=True):
+        s = _apparent(res_droop, units)
+        shown = _top(s, _ANNOTATE_UNITS)
+        for b, name, show, s_d in zip(ub, _unit_names(droop, units), shown, s, strict=True):
             if show:
-                ax_v.annotate(
+                text = ax_v.annotate(
                     name,
                     (dist[b], vm[b]),
                     textcoords="offset points",
                     xytext=(4, 5),
                     fontsize="x-small",
                 )
+                names.append((float(np.nan_to_num(s_d)), text))
     ax_v.plot([0.0], [vm[ref]], "*", color="k", ms=11, label=f"reference bus{tag}")
+    return names
+
+
+def _apparent(res_droop: pd.DataFrame, units: Sequence) -> np.ndarray:
+    """|S| = hypot(P, Q) [MVA] of ``units`` (NaN for a unit without a result)."""
+    p = res_droop.p_mw.reindex(units).to_numpy(float)
+    q = res_droop.q_mvar.reindex(units).to_numpy(float)
+    return np.hypot(p, q)
+
+
+def _declutter(ax_v, names: list[tuple[float, Any]]) -> None:
+    """Remove unit names that would overlap a larger unit's name or the legend.
+
+    Largest |S| first, at most ``_ANNOTATE_UNITS`` kept; extents from the figure's current
+    layout (call after ``tight_layout``).
+    """
+    legend = ax_v.get_legend()
+    taken = [legend.get_window_extent()] if legend is not None else []
+    kept = 0
+    for _, text in sorted(names, key=lambda item: -item[0]):
+        box = text.get_window_extent()
+        if kept >= _ANNOTATE_UNITS or any(box.overlaps(other) for other in taken):
+            text.remove()
+            continue
+        taken.append(box)
+        kept += 1
+
+
+def _bar_rows(droop, res_droop, shown, scale) -> tuple[list[str], np.ndarray, np.ndarray, int]:
+    """Names, P and Q (scaled) of the bar chart's rows and the number of units summed.
+
+    Up to ``BAR_UNITS`` units one row each (droop index order); more: the
+    ``BAR_UNITS - 1`` largest by |S| and one row ``"<n> others (sum)"``.
+    """
+    p = res_droop.loc[shown, "p_mw"].to_numpy(float) * scale
+    q = res_droop.loc[shown, "q_mvar"].to_numpy(float) * scale
+    names = _unit_names(droop, shown)
+    if len(shown) <= BAR_UNITS:
+        return names, p, q, 0
+    keep = _top(np.hypot(p, q), BAR_UNITS - 1)
+    rest = int((~keep).sum())
+    names = [name for name, k in zip(names, keep, strict=True) if k] + [f"{rest} others (sum)"]
+    p = np.append(p[keep], np.nansum(p[~keep]))
+    q = np.append(q[keep], np.nansum(q[~keep]))
+    return names, p, q, rest
 
 
 def _sharing(ax_s, droop, res_droop, islands, scale, p_unit, q_unit, f_text):
-    """Bar chart of the units' P and Q (generator sign)."""
+    """Bar chart of the units' P and Q (generator sign): columns for a few units, else rows."""
     shown = res_droop.index[res_droop.island.isin(islands)]
-    x = np.arange(len(shown))
+    names, p, q, rest = _bar_rows(droop, res_droop, shown, scale)
+    x = np.arange(len(names))
     width = 0.38
-    p = res_droop.loc[shown, "p_mw"].to_numpy(float) * scale
-    q = res_droop.loc[shown, "q_mvar"].to_numpy(float) * scale
-    ax_s.bar(x - width / 2, p, width, label=f"P [{p_unit}]", color="C0")
-    ax_s.bar(x + width / 2, q, width, label=f"Q [{q_unit}]", color="C1")
-    names = _unit_names(droop, shown)
-    if len(shown) <= 30:
-        ax_s.set_xticks(x, names, rotation=0 if len(shown) <= 8 else 45)
+    title = f"Power sharing (f = {f_text})" if len(shown) else f"No droop units (f = {f_text})"
+    if len(shown) <= VERTICAL_BAR_UNITS:
+        ax_s.bar(x - width / 2, p, width, label=f"P [{p_unit}]", color="C0")
+        ax_s.bar(x + width / 2, q, width, label=f"Q [{q_unit}]", color="C1")
+        ax_s.set_xticks(x, names)
         ax_s.set_xlabel("droop unit")
-    else:  # too many to name: ticks at a few positions, labelled by droop index
-        step = int(np.ceil(len(shown) / 10))
-        ax_s.set_xticks(x[::step], [str(d) for d in shown[::step]])
-        ax_s.set_xlabel(f"droop unit (net.droop index; {len(shown)} units)")
-    ax_s.set_ylabel(f"P [{p_unit}], Q [{q_unit}]")
-    ax_s.set_title(
-        f"Power sharing (f = {f_text})" if len(shown) else f"No droop units (f = {f_text})"
-    )
-    ax_s.axhline(0.0, color="k", lw=0.6)
-    ax_s.grid(True, axis="y", alpha=0.3)
-    ax_s.legend(fontsize="small")
+        ax_s.set_ylabel(f"P [{p_unit}], Q [{q_unit}]")
+        ax_s.axhline(0.0, color="k", lw=0.6)
+        ax_s.grid(True, axis="y", alpha=0.3)
+        ax_s.legend(fontsize="small")
+    else:  # one row per unit, names on the y axis (horizontal text does not collide)
+        ax_s.barh(x - width / 2, p, width, label=f"P [{p_unit}]", color="C0")
+        ax_s.barh(x + width / 2, q, width, label=f"Q [{q_unit}]", color="C1")
+        ax_s.set_yticks(x, names, fontsize=_row_fontsize(ax_s, len(names)))
+        ax_s.set_ylim(len(names) - 0.5, -0.5)  # the first row at the top
+        ax_s.set_xlabel(f"P [{p_unit}], Q [{q_unit}]")
+        ax_s.axvline(0.0, color="k", lw=0.6)
+        ax_s.grid(True, axis="x", alpha=0.3)
+        if rest:
+            title += f"\nthe {len(names) - 1} largest of {len(shown)} units by |S|"
+        # beside the rows: inside, it would hide the largest bars
+        ax_s.legend(fontsize="small", loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    ax_s.set_title(title)
+
+
+def _row_fontsize(ax, rows: int) -> float:
+    """Tick label size [pt] that fits ``rows`` labels into the Axes' height."""
+    height_pt = ax.get_position().height * ax.figure.get_figheight() * 72.0
+    return float(np.clip(0.6 * height_pt / max(rows, 1), 4.0, 9.0))
 
 
 def plot_island(
@@ -135,11 +205,14 @@ def plot_island(
     Left: ``net.res_bus.vm_pu`` [pu] against the distance [km] along the lines from the
     island's reference bus ``net.res_island.ref_bus`` (:func:`feeder_distance`); each
     in-service branch is a segment between its two buses, the droop units' buses are marked
-    and (up to 12, else the 12 largest by |P|) named, the reference bus is a star. Right:
-    bar chart of each unit's ``net.res_droop.p_mw`` and ``q_mvar`` (generator sign) in
-    kW / kVAr (or MW / MVAr); with more than 30 units the ticks show droop indices. A net
-    without ``net.droop`` (grid-connected, solved by :func:`pp_islanded.runpp_droop`) draws
-    the profile and an empty sharing chart.
+    and the largest (by |S|, up to 12) named, leaving out a name that would overlap a
+    larger unit's or the legend; the reference bus is a star. Right: bar chart of each
+    unit's ``net.res_droop.p_mw`` and ``q_mvar`` (generator sign) in kW / kVAr (or
+    MW / MVAr): one column pair per unit up to :data:`VERTICAL_BAR_UNITS` units, else one
+    row per unit (names on the y axis; a new figure grows with the rows), and with more
+    than :data:`BAR_UNITS` units the ``BAR_UNITS - 1`` largest by |S| and one row summing
+    the others. A net without ``net.droop`` (grid-connected, solved by
+    :func:`pp_islanded.runpp_droop`) draws the profile and an empty sharing chart.
 
     Args:
         net: a net solved with :func:`pp_islanded.runpp_droop`.
@@ -164,19 +237,22 @@ def plot_island(
             f"are {[int(k) for k in res_island.index]}"
         )
     islands = list(res_island.index) if island is None else [island]
+    droop, res_droop = _empty_droop(net)
     if ax is None:
+        n_units = int(res_droop.island.isin(islands).sum())
+        rows = min(n_units, BAR_UNITS) if n_units > VERTICAL_BAR_UNITS else 0
         fig, (ax_v, ax_s) = _pyplot().subplots(
-            1, 2, figsize=(12.0, 4.5), gridspec_kw={"width_ratios": [3, 2]}
+            1, 2, figsize=(12.0, max(4.5, 1.8 + 0.25 * rows)), gridspec_kw={"width_ratios": [3, 2]}
         )
     else:
         ax_v, ax_s = ax
         fig = ax_v.figure
 
     graph = _graph(net)
-    droop, res_droop = _empty_droop(net)
+    names = []
     for n, isl in enumerate(islands):
         tag = f" (island {isl})" if len(islands) > 1 else ""
-        _profile(ax_v, graph, net, droop, res_droop, isl, n, tag)
+        names += _profile(ax_v, graph, net, droop, res_droop, isl, n, tag)
     ax_v.set_xlabel("distance from the reference bus [km]")
     ax_v.set_ylabel("voltage magnitude |V| [pu]")
     ax_v.set_title("Voltage profile along the feeder")
@@ -186,4 +262,5 @@ def plot_island(
     _sharing(ax_s, droop, res_droop, islands, scale, p_unit, q_unit, f_text)
     if ax is None:
         fig.tight_layout()
+    _declutter(ax_v, names)
     return fig

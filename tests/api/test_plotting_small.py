@@ -106,8 +106,13 @@ def test_plot_island_with_153_units_is_readable(many_units, tmp_path):
     fig = plotting.plot_island(many_units)
     ax_v, ax_s = fig.axes
     assert len(ax_v.texts) <= 12  # names only for the largest units
-    assert len(ax_s.patches) == 2 * N_MANY
-    assert len(ax_s.get_xticklabels()) <= 16
+    # one row per unit for the 23 largest (the six CIGRE units among them), one summing
+    # the other 130
+    rows = [t.get_text() for t in ax_s.get_yticklabels()]
+    assert len(rows) == plotting.BAR_UNITS == 24
+    assert set(many_units.droop.name.iloc[:6]) <= set(rows)
+    assert rows[-1] == f"{N_MANY - 23} others (sum)"
+    assert len(ax_s.patches) == 2 * 24
     fig.savefig(tmp_path / "island.png", dpi=50)
 
 
