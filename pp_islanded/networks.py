@@ -21,8 +21,13 @@ CIGRE_RESIDENTIAL_BUSES = [f"Bus R{i}" for i in range(1, 19)]
 def cigre_lv_psim_reference() -> dict:
     """The published steady state of the 18-bus case (PSIM time-domain simulation).
 
-    Source: the study restated in ``shared/reference/islanded-droop-power-flow.md``,
-    section 4; stored in ``pp_islanded/data/cigre_lv_residential_psim.json``.
+    Source: the published study of power flow in islanded droop-controlled AC microgrids
+    that validates its nested-loop method against PSIM time-domain simulations, on the
+    residential feeder of the CIGRE European LV benchmark (CIGRE Task Force C6.04.02,
+    "Benchmark Systems for Network Integration of Renewable and Distributed Energy
+    Resources", 2014). The table is shipped in
+    ``pp_islanded/data/cigre_lv_residential_psim.json`` (its ``source`` entry) and printed
+    in the documentation's validation page.
 
     Returns:
         ``{"f_hz": float, "units": [{"dg": 1, "bus_name": "Bus R2", "p_kw": ..,
