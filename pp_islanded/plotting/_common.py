@@ -16,6 +16,8 @@ _POWER_SCALE = {"kW": (1e3, "kW", "kVAr"), "MW": (1.0, "MW", "MVAr")}
 _MARKER_LIMIT = 60  # draw markers on history lines up to this many iterations
 LEGEND_UNITS = 8  # units named in a legend; the rest are drawn grey as "others"
 _ANNOTATE_UNITS = 12  # name the units on the voltage profile up to this many (else the top)
+VERTICAL_BAR_UNITS = 8  # the sharing chart: vertical bars up to this many units, else rows
+BAR_UNITS = 24  # rows of the sharing chart at most: the largest units and one "others" row
 
 
 def _pyplot():
@@ -49,6 +51,14 @@ def _history(net_or_history: Any) -> pd.DataFrame:
     if not isinstance(history, pd.DataFrame):
         raise TypeError("net.res_droop_history is not a DataFrame")
     return history
+
+
+def _droop_labels(net_or_history: Any) -> dict | None:
+    """``{droop index: name}`` of a net's named droop units; None for a history frame."""
+    if isinstance(net_or_history, pd.DataFrame) or "droop" not in net_or_history:
+        return None
+    names = net_or_history["droop"]["name"]
+    return {k: v for k, v in names.items() if isinstance(v, str) and v}
 
 
 def _key(text: str) -> int | str:
