@@ -1,4 +1,4 @@
-"""numba where it is installed (the optional ``[numba]`` extra): :data:`AVAILABLE` and
+"""numba (a dependency; an install without it still works): :data:`AVAILABLE` and
 ``njit``, which without numba returns the function unchanged (the kernels' callers then
 take their NumPy paths)."""
 

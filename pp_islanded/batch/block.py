@@ -75,7 +75,7 @@ def _blas_controller():
 def one_blas_thread():
     """A context in which BLAS runs on one thread: the block's many small products and
     SuperLU's multi-right-hand-side solves lose to threads spinning on a busy machine
-    (parallelism is Dask's job). A no-op without threadpoolctl (the ``[numba]`` extra)."""
+    (parallelism is Dask's job). A no-op where threadpoolctl (a dependency) is missing."""
     controller = _blas_controller()
     if controller is None:  # pragma: no cover - optional
         return contextlib.nullcontext()

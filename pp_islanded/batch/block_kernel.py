@@ -8,8 +8,8 @@ arrays are C-ordered, bus x step). Each branch current is formed from V_f / tap 
 computed from the polar state, so its rounding is that of the flow, not of |Y| |V|
 (``docs/time-series.md``, "Rounding"). It covers every branch but transformers converted as
 a T circuit (those nets take the NumPy path of
-:class:`~pp_islanded.batch.block_model.BlockModel`). numba is optional (the ``[numba]``
-extra): :data:`AVAILABLE` is False without it and the NumPy path is used.
+:class:`~pp_islanded.batch.block_model.BlockModel`). numba is a dependency; where it is
+missing anyway :data:`AVAILABLE` is False and the NumPy path is used.
 """
 
 from __future__ import annotations

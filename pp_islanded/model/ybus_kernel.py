@@ -4,8 +4,8 @@ frequencies summed into Y_bus's stored entries in one pass.
 :func:`ybus_values` computes what :meth:`pp_islanded.model.Network.branch_admittances`
 and :meth:`~pp_islanded.model.Network.bus_shunts` compute (the same laws, T circuits
 included) and sums them into Y_bus's data in the order of the NumPy assembly; on a small
-net it replaces some fifty array operations. numba is optional (the ``[numba]`` extra):
-:data:`AVAILABLE` is False without it and the NumPy path is used.
+net it replaces some fifty array operations. numba is a dependency; where it is
+missing anyway :data:`AVAILABLE` is False and the NumPy path is used.
 """
 
 from __future__ import annotations
