@@ -16,7 +16,7 @@ slow. Every step iterates below the mismatch a warm-started single solve reaches
 then takes one more step, so chunks of other composition agree to rounding. Steps
 that do not converge within the budget, are infeasible (an island with every unit at a P
 limit, lossless demand beyond the limits), leave the modelled range (f <= 0.2 f_nom, NaN)
-go back to the per-step path unchanged (:func:`~pp_islanded.batch.core.run_steps`).
+go back to the per-step path unchanged (:func:`~pp_islanded.batch.steps.run_steps`).
 """
 
 from __future__ import annotations

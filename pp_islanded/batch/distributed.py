@@ -2,7 +2,7 @@
 
 The steps are split into consecutive chunks, one task each; the net (one pickled blob) and
 each chunk's profiles travel in the task graph. Each worker runs the serial batch path
-(:func:`~pp_islanded.batch.core.run_steps`) on its chunks and returns their results as
+(:func:`~pp_islanded.batch.steps.run_steps`) on its chunks and returns their results as
 plain tuples of arrays, gathered in step order; a lost worker's chunk is recomputed
 elsewhere. The decisions and their measurements: ``docs/time-series.md`` ("Dask").
 Needs the ``[dask]`` extra (``dask[distributed]``).
@@ -27,6 +27,7 @@ import pandas as pd
 
 from pp_islanded.batch.profiles import ProfileTarget
 from pp_islanded.batch.solver import OutputSpec
+from pp_islanded.batch.steps import ChunkResult, progress_bar, run_steps
 
 #: chunks per worker: more chunks balance the load, one sends each worker one task and
 #: one result (1,001-node island, 2 workers, interleaved runs on 2026-12-20: 1.31x-1.66x
@@ -151,8 +152,7 @@ def _run_chunk(
     solver of an earlier batch or other steps with the same key keeps its model and starts
     over cold (:meth:`~pp_islanded.batch.solver.StepSolver.restart`); else a new one is
     built on the worker's own copy of the net (``net``: the net pickled). Returns the
-    :class:`~pp_islanded.batch.core.ChunkResult`'s fields as a tuple."""
-    from pp_islanded.batch.core import run_steps
+    :class:`~pp_islanded.batch.steps.ChunkResult`'s fields as a tuple."""
     from pp_islanded.batch.solver import StepSolver
 
     targets, steps = inputs
@@ -208,12 +208,10 @@ def run_distributed(
         n_chunks: number of chunks (default ``CHUNKS_PER_WORKER`` x workers).
 
     Returns:
-        One :class:`~pp_islanded.batch.core.ChunkResult` per chunk, in step order.
+        One :class:`~pp_islanded.batch.steps.ChunkResult` per chunk, in step order.
     """
     import dask
     from dask.distributed import as_completed
-
-    from pp_islanded.batch.core import ChunkResult, _progress_bar
 
     workers = sorted(client.scheduler_info().get("workers", {}))
     if n_chunks is None:
@@ -257,7 +255,7 @@ def run_distributed(
     results: dict = {}
     direct = _direct(client)
     try:
-        with _progress_bar(len(steps), progress) as bar:
+        with progress_bar(len(steps), progress) as bar:
             for fut in as_completed(list(futures.values())):
                 a, b = span[fut.key]
                 # each chunk's results come back while the others still run (raises the

@@ -271,9 +271,9 @@ def test_a_chunk_of_other_composition_equals_the_serial_run():
 def test_a_restarted_solver_equals_a_new_one(cigre):
     """A Dask worker's next batch of the same net: the solver keeps its model (the network
     part is shared, not rebuilt) and solves as a new solver would."""
-    from pp_islanded.batch.core import run_steps
     from pp_islanded.batch.profiles import validate_profiles
     from pp_islanded.batch.solver import StepSolver, parse_output, working_copy
+    from pp_islanded.batch.steps import run_steps
     from pp_islanded.recycle import cache_of
 
     outputs = parse_output(None)

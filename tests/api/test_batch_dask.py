@@ -63,9 +63,9 @@ def test_a_worker_goes_on_only_from_the_step_its_last_chunk_stopped(cigre, profi
     import pickle
 
     from pp_islanded.batch import distributed as dist
-    from pp_islanded.batch.core import ChunkResult
     from pp_islanded.batch.profiles import validate_profiles
     from pp_islanded.batch.solver import StepSolver, parse_output, without_controllers
+    from pp_islanded.batch.steps import ChunkResult
 
     serial = ppi.run_batch(cigre, profiles, progress=False, numba=False)
     steps, targets = validate_profiles(cigre, profiles, None)
