@@ -30,6 +30,7 @@ from pp_islanded.exceptions import (
     IslandInfeasible,
 )
 from pp_islanded.run import build_model, default_options, runpp_droop
+from pp_islanded.safe_load import NetFileError, UnsafeFileError, load_net
 
 try:
     __version__ = _metadata.version("pp_islanded")
@@ -53,6 +54,8 @@ __all__ = [
     "ImpossibleFrequencyError",
     "IslandInfeasible",
     "IslandedNotConverged",
+    "NetFileError",
+    "UnsafeFileError",
     "build_model",
     "convergence_history",
     "convert_to_droop",
@@ -64,6 +67,7 @@ __all__ = [
     "default_options",
     "diagnostic",
     "droop_gains_from_limits",
+    "load_net",
     "networks",
     "plotting",
     "profiles_from_controllers",

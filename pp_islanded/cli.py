@@ -4,10 +4,10 @@ The demo solves the study's 18-bus CIGRE island and compares it with the publish
 steady state. ``solve NET.json`` solves a net saved with ``pandapower.to_json`` and writes
 the solved net (``--out SOLVED.json``) or its result tables (``--out RESULTS.xlsx``).
 
-Untrusted files: pandapower's JSON reader imports every module a file names (``_module``)
-before it checks the class, so :func:`check_modules` refuses any module outside
-:data:`ALLOWED_MODULES` before pandapower sees the file. Bad input ends with a one-line
-message on stderr and a non-zero exit code (:data:`EXIT_CODES`), never a traceback.
+Untrusted files: the net is read with :func:`pp_islanded.load_net`, which refuses a module
+outside :data:`~pp_islanded.safe_load.ALLOWED_MODULES` inside pandapower's decoder, before
+it is imported. Bad input ends with a one-line message on stderr and a non-zero exit code
+(:data:`EXIT_CODES`), never a traceback.
 
 Timing: the first solve of a process compiles numba code (about 2 s): the demo reports that
 first call and a second, warm one; ``solve`` warms up on the bundled CIGRE island first and
@@ -18,24 +18,14 @@ from __future__ import annotations
 
 import argparse
 import copy
-import json
 import sys
 import time
 import warnings
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-#: Top-level packages whose modules a net file may name (their submodules too).
-ALLOWED_MODULES = (
-    "pandapower",
-    "pandas",
-    "numpy",
-    "shapely",
-    "geopandas",
-    "networkx",
-    "pp_islanded",
-)
+from pp_islanded import safe_load
+from pp_islanded.safe_load import ALLOWED_MODULES, MAX_BYTES, NetFileError
 
 #: Exit codes of ``solve``: 0 solved; 2 usage or unreadable file; 3 refused input; 4 no
 #: convergence; 5 the output could not be written; 1 anything unexpected.
@@ -50,89 +40,24 @@ class CliError(Exception):
         self.code = code
 
 
-def _modules(obj: Any) -> Iterator[Any]:
-    """Every ``_module`` value in a decoded JSON document, nested JSON strings included."""
-    stack = [obj]
-    while stack:
-        item = stack.pop()
-        if isinstance(item, dict):
-            if "_module" in item:
-                yield item["_module"]
-            stack.extend(item.values())
-        elif isinstance(item, list):
-            stack.extend(item)
-        elif isinstance(item, str) and item[:1] in ("{", "[") and "_module" in item:
-            try:
-                stack.append(json.loads(item))
-            except ValueError:
-                continue
-
-
-def module_allowed(name: Any) -> bool:
-    """True when ``name`` is one of :data:`ALLOWED_MODULES` or a submodule of one."""
-    if not isinstance(name, str):
-        return False
-    return any(name == top or name.startswith(top + ".") for top in ALLOWED_MODULES)
-
-
-def check_modules(document: Any) -> None:
-    """Refuse a decoded net file that names a module outside :data:`ALLOWED_MODULES`.
-
-    Args:
-        document: the file's content as decoded by :func:`json.loads` (no pandapower hook).
-
-    Raises:
-        CliError: naming the first module that is not allowed (exit code 3).
-    """
-    for name in _modules(document):
-        if not module_allowed(name):
-            raise CliError(
-                f"refusing the file: it names module {name!r}, which is not one of "
-                f"{', '.join(ALLOWED_MODULES)} (pandapower would import it)",
-                EXIT_CODES["input"],
-            )
-
-
 def _one_line(err: BaseException) -> str:
     text = " ".join(str(err).split())
     return text or type(err).__name__
 
 
-def load_net(path: str | Path) -> Any:
-    """Read a pandapower JSON net after checking the modules it names.
+def load_net(path: str | Path, max_bytes: int = MAX_BYTES) -> Any:
+    """:func:`pp_islanded.load_net` with its errors turned into :class:`CliError`.
 
     Raises:
-        CliError: missing or unreadable file, not JSON, a module not allowed, or not a
-            pandapower net.
+        CliError: missing or unreadable file, not JSON (exit code 2); refused (too large,
+            a module that is not allowed, a table given as a path) or not a pandapower net
+            (exit code 3).
     """
-    import pandapower as pp
-
-    path = Path(path)
-    if not path.is_file():
-        raise CliError(f"{path}: no such file", EXIT_CODES["file"])
     try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as err:
-        raise CliError(
-            f"{path}: cannot read the file ({_one_line(err)})", EXIT_CODES["file"]
-        ) from None
-    try:
-        document = json.loads(text)
-    except ValueError as err:
-        raise CliError(f"{path}: not a JSON file ({_one_line(err)})", EXIT_CODES["file"]) from None
-    check_modules(document)
-    try:
-        net = pp.from_json_string(text)
-    except Exception as err:  # noqa: BLE001 - pandapower raises many kinds
-        raise CliError(
-            f"{path}: not a pandapower net ({type(err).__name__}: {_one_line(err)})",
-            EXIT_CODES["input"],
-        ) from None
-    if not isinstance(net, pp.pandapowerNet):
-        raise CliError(
-            f"{path}: not a pandapower net (a {type(net).__name__})", EXIT_CODES["input"]
-        )
-    return net
+        return safe_load.load_net(path, max_bytes=max_bytes)
+    except NetFileError as err:
+        code = EXIT_CODES["file"] if err.kind in ("file", "json") else EXIT_CODES["input"]
+        raise CliError(str(err), code) from None
 
 
 def warm_up() -> float:
@@ -227,7 +152,7 @@ def _summary(net: Any) -> str:
 
 def run_solve(args: argparse.Namespace) -> int:
     """The ``solve`` command; returns the exit code (raises :class:`CliError`)."""
-    net = load_net(args.net)
+    net = load_net(args.net, max_bytes=int(args.max_mib * 2**20))
     if args.out is not None:
         _check_out(args.out)
     t_warm = warm_up()
@@ -301,9 +226,11 @@ examples:
   python -m pp_islanded solve net.json --algorithm nested --out results.xlsx
 
 Times exclude the first call's numba compilation, which is reported separately.
-Exit codes: 0 solved, 2 usage or unreadable file, 3 input refused (a module the file
-names that is not allowed, not a pandapower net, validation), 4 not converged,
-5 output not written, 1 unexpected.
+Net files are read with pp_islanded.load_net: a module the file names outside the
+allowed packages is refused before it is imported.
+Exit codes: 0 solved, 2 usage, unreadable file or not JSON, 3 input refused (too large,
+a module that is not allowed, a table given as a file path, not a pandapower net,
+validation), 4 not converged, 5 output not written, 1 unexpected.
 """
 
 
@@ -328,8 +255,10 @@ def build_parser() -> argparse.ArgumentParser:
     solve = sub.add_parser(
         "solve",
         help="solve a saved pandapower JSON net",
-        description="Solve a pandapower JSON net with pp_islanded.runpp_droop. Only files "
-        "whose modules belong to " + ", ".join(ALLOWED_MODULES) + " are read.",
+        description="Solve a pandapower JSON net with pp_islanded.runpp_droop. The file is read "
+        "with pp_islanded.load_net: it may name only modules of "
+        + ", ".join(ALLOWED_MODULES)
+        + " (checked before each import).",
     )
     solve.add_argument("net", metavar="NET.json", help="net saved with pandapower.to_json")
     solve.add_argument("--algorithm", default="newton", choices=["newton", "nested"])
@@ -337,6 +266,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--out",
         metavar="SOLVED.json|RESULTS.xlsx",
         help="write the solved net (.json) or the res_* tables (.xlsx, one sheet each)",
+    )
+    solve.add_argument(
+        "--max-mib",
+        type=float,
+        default=MAX_BYTES / 2**20,
+        metavar="MIB",
+        help="refuse a net file larger than this [MiB] (default %(default)g)",
     )
     return parser
 
