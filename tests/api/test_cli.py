@@ -153,11 +153,13 @@ def _planted(tmp_path: Path, cigre_json: Path) -> tuple[Path, Path, Path]:
         f"open({str(marker)!r}, 'w').write('ran')\nclass Thing:\n    pass\n"
     )
     doc = json.loads(cigre_json.read_text())
-    # nested the way pandapower nests: a JSON string inside a table's _object
+    # nested the way pandapower nests: an object in a cell of a table's _object JSON text
+    thing = {"_module": "planted_mod", "_class": "Thing", "_object": "{}"}
     doc["_object"]["extra"] = {
         "_module": "pandas.core.frame",
         "_class": "DataFrame",
-        "_object": json.dumps({"_module": "planted_mod", "_class": "Thing", "_object": "{}"}),
+        "_object": json.dumps({"columns": ["a"], "index": [0], "data": [[thing]]}),
+        "orient": "split",
     }
     path = tmp_path / "planted.json"
     path.write_text(json.dumps(doc))
@@ -177,9 +179,6 @@ def test_planted_module_never_runs(cigre_json, tmp_path):
 def test_planted_module_would_run_through_pandapower(cigre_json, tmp_path):
     """The threat the check exists for: pandapower imports the module, then refuses."""
     plant, marker, path = _planted(tmp_path, cigre_json)
-    doc = json.loads(path.read_text())
-    doc["_object"]["extra"] = json.loads(doc["_object"]["extra"]["_object"])
-    path.write_text(json.dumps(doc))
     code = (
         "import sys, pandapower as pp\n"
         f"sys.path.insert(0, {str(plant)!r})\n"
