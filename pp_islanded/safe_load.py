@@ -42,6 +42,19 @@ MAX_BYTES = 256 * 2**20
 
 _DATAFRAME_KEYS = (("DataFrame", "pandas.core.frame"), ("DataFrame", "pandas"))
 _SERIES_KEYS = (("Series", "pandas.core.series"), ("Series", "pandas"))
+#: pandapower's decoding handlers (class, module) kept as they are: read, they import
+#: nothing the file names and decode nested values with the registry's own hook. A handler
+#: a later pandapower adds is not kept: its objects go to ``rest`` and the module check.
+_REVIEWED = {
+    ("MultiGraph", "networkx"),
+    ("SplineCharacteristic", "pandapower.control.util.characteristic"),
+    ("LogSplineCharacteristic", "pandapower.control.util.characteristic"),
+    ("method", ""),
+    ("bool", "numpy"),
+    ("array", "numpy"),
+    ("GeoDataFrame", "geopandas.geodataframe"),
+    ("", "shapely"),
+}
 
 
 class NetFileError(ValueError):
@@ -71,7 +84,7 @@ def module_allowed(name: Any) -> bool:
 
     Allowed: one of :data:`ALLOWED_MODULES` or a submodule of one (``numpy.linalg``, not
     ``numpyevil``), and ``builtins`` itself (pandapower writes tuples, sets and complex
-    numbers with it). Refused: names with an empty or non-identifier component
+    numbers with it). Refused: names with an empty, non-ASCII or non-identifier component
     (``numpy..x``) and any dunder component (``numpy.f2py.__main__`` runs a program when
     imported, ``pandas.__init__`` would run the package again).
     """
@@ -80,7 +93,7 @@ def module_allowed(name: Any) -> bool:
     if name == "builtins":
         return True
     parts = name.split(".")
-    if not all(part.isidentifier() for part in parts):
+    if not all(part.isascii() and part.isidentifier() for part in parts):
         return False
     if any(part.startswith("__") and part.endswith("__") for part in parts):
         return False
@@ -102,7 +115,11 @@ class SafeRegistry(FromSerializableRegistry):
     """
 
     from_serializable = FromSerializable()
-    from_serializable.registry = dict(FromSerializableRegistry.from_serializable.registry)
+    from_serializable.registry = {
+        key: method
+        for key, method in FromSerializableRegistry.from_serializable.registry.items()
+        if key in _REVIEWED
+    }
     refused: ClassVar[list[str]] = []
 
     def __init__(self, obj, d, pp_hook_funct=None, ignore_unknown_objects=False, **kwargs):

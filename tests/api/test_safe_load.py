@@ -71,6 +71,9 @@ def _extra(case: str, name: str, tmp: Path) -> object:
         text = _frame_text({**planted, "note": "a\tb"}).replace("\\t", "\t")
         assert "\t" in text  # pandas reads it, json.loads (strict) does not
         return _frame(text)
+    if case == "net_string":  # a net inside the net as a string: pandapower decodes it apart
+        inner = json.dumps({"bus": planted}).replace('"_module"', '"\\u005fmodule"')
+        return _obj("pandapower.auxiliary", "pandapowerNet", inner)
     if case in ("path", "path_clean"):  # a DataFrame given as a path to another file
         other = tmp / "other.json"
         cell = planted if case == "path" else "secret"
@@ -79,7 +82,7 @@ def _extra(case: str, name: str, tmp: Path) -> object:
     raise AssertionError(case)
 
 
-CASES = ["plain", "prefix", "main", "space", "escape", "cell", "path", "path_clean"]
+CASES = ["plain", "prefix", "main", "space", "escape", "cell", "net_string", "path", "path_clean"]
 
 
 @pytest.fixture(scope="module")
@@ -152,7 +155,7 @@ def test_load_net_refuses_every_crafted_file(cigre_doc, tmp_path):
         assert message.startswith(f"{files[case]}: refusing the file: "), (case, message)
     assert "'numpyevil'" in result["prefix"][1]
     assert "'numpy.f2py.__main__'" in result["main"][1]
-    for case in ("plain", "space", "escape", "cell"):
+    for case in ("plain", "space", "escape", "cell", "net_string"):
         assert f"'planted_{case}'" in result[case][1], case
     for case in ("path", "path_clean"):
         assert "other.json" in result[case][1] and "not as JSON text" in result[case][1]
@@ -211,6 +214,7 @@ def test_solve_oversize_exit_3(tmp_path):
         "numpy..linalg",
         "numpy.",
         "numpy.linalg.",
+        "numpy.lin\u0430lg",  # a Cyrillic a
     ],
 )
 def test_module_refused(name):
@@ -266,3 +270,40 @@ def test_not_json_not_a_net(tmp_path, text, kind, message):
     assert info.value.kind == kind and message in str(info.value)
     with pytest.raises(ppi.NetFileError, match="no such file"):
         ppi.load_net(tmp_path / "missing.json")
+
+
+def test_every_decoding_handler_reviewed():
+    """pandapower's handlers kept as they are, pp_islanded's overrides; nothing else (a
+    handler a later pandapower adds must be read before it is kept)."""
+    from pandapower.io_utils import FromSerializableRegistry
+
+    handlers = {
+        key: method.__qualname__
+        for key, method in ppi.safe_load.SafeRegistry.from_serializable.registry.items()
+    }
+    ours = {k: v for k, v in handlers.items() if v.startswith("SafeRegistry.")}
+    assert sorted(ours) == [
+        ("", ""),
+        ("DataFrame", "pandas"),
+        ("DataFrame", "pandas.core.frame"),
+        ("Series", "pandas"),
+        ("Series", "pandas.core.series"),
+        ("function", ""),
+        ("pandapowerNet", "pandapower.auxiliary"),
+    ]
+    kept = {k: v for k, v in handlers.items() if k not in ours}
+    assert kept == {
+        ("MultiGraph", "networkx"): "FromSerializableRegistry.networkx",
+        ("SplineCharacteristic", "pandapower.control.util.characteristic"): (
+            "FromSerializableRegistry.splinecharacteristic"
+        ),
+        ("LogSplineCharacteristic", "pandapower.control.util.characteristic"): (
+            "FromSerializableRegistry.logsplinecharacteristic"
+        ),
+        ("method", ""): "FromSerializableRegistry.method",
+        ("bool", "numpy"): "FromSerializableRegistry.bool_handling",
+        ("array", "numpy"): "FromSerializableRegistry.array_handling",
+        ("GeoDataFrame", "geopandas.geodataframe"): "FromSerializableRegistry.geoDataFrame",
+        ("", "shapely"): "FromSerializableRegistry.shapely",
+    }
+    assert set(FromSerializableRegistry.from_serializable.registry) == set(handlers)
