@@ -164,7 +164,7 @@ class SafeRegistry(FromSerializableRegistry):
     @from_serializable.register(class_name="pandapowerNet", module_name="pandapower.auxiliary")
     def pandapowerNet(self):  # noqa: N802 - pandapower's registry names
         if isinstance(self.obj, str):  # a net serialised as a string (old files)
-            return _decode(self.obj, type(self))
+            return _older_format(_decode(self.obj, type(self)))
         return FromSerializableRegistry.pandapowerNet(self)
 
     @from_serializable.register(class_name="function")
@@ -188,6 +188,15 @@ class SafeRegistry(FromSerializableRegistry):
 
 def _decode(text: str, registry: type[SafeRegistry]) -> Any:
     return json.loads(text, cls=PPJSONDecoder, registry_class=registry)
+
+
+def _older_format(obj: Any) -> Any:
+    """A net of pandapower's older format (a plain dict, already decoded) as a net."""
+    if isinstance(obj, dict) and "bus" in obj and not isinstance(obj, pandapowerNet):
+        from pandapower.file_io import from_json_dict
+
+        return from_json_dict(obj)
+    return obj
 
 
 def _read(path: Path, max_bytes: int) -> str:
@@ -241,7 +250,6 @@ def load_net(path: str | Path, *, max_bytes: int = MAX_BYTES) -> pandapowerNet:
             a pandapower net.
     """
     from pandapower.convert_format import convert_format
-    from pandapower.file_io import from_json_dict
 
     path = Path(path)
     text = _read(path, max_bytes)
@@ -260,8 +268,7 @@ def load_net(path: str | Path, *, max_bytes: int = MAX_BYTES) -> pandapowerNet:
         message = f"{path}: {_NOT_NET} ({type(err).__name__}: {_one_line(err)})"
         raise NetFileError(message, "net") from None
     _raise_refused(path, registry)
-    if isinstance(net, dict) and "bus" in net and not isinstance(net, pandapowerNet):
-        net = from_json_dict(net)  # pandapower's older format, already decoded
+    net = _older_format(net)
     if not isinstance(net, pandapowerNet):
         raise NetFileError(f"{path}: {_NOT_NET} (a {type(net).__name__})", "net")
     try:
