@@ -31,6 +31,7 @@ from pp_islanded.exceptions import (
     NetInUseError,
 )
 from pp_islanded.run import build_model, default_options, runpp_droop
+from pp_islanded.safe_load import NetFileError, UnsafeFileError, load_net
 
 try:
     __version__ = _metadata.version("pp_islanded")
@@ -55,6 +56,8 @@ __all__ = [
     "IslandInfeasible",
     "IslandedNotConverged",
     "NetInUseError",
+    "NetFileError",
+    "UnsafeFileError",
     "build_model",
     "convergence_history",
     "convert_to_droop",
@@ -66,6 +69,7 @@ __all__ = [
     "default_options",
     "diagnostic",
     "droop_gains_from_limits",
+    "load_net",
     "networks",
     "plotting",
     "profiles_from_controllers",
