@@ -15,7 +15,7 @@ from pp_islanded.create import (
     VIRTUAL_IMPEDANCE_COLUMNS,
     empty_droop_table,
 )
-from pp_islanded.exceptions import input_error
+from pp_islanded.exceptions import DroopInputError, input_error
 from pp_islanded.validate.droop import (
     _as_float,
     check_set_point_bands,
@@ -25,6 +25,7 @@ from pp_islanded.validate.droop import (
     validate_virtual_impedance,
     validate_voltage_holding,
 )
+from pp_islanded.validate.elements import ELEMENT_CHECKS
 
 #: Elements that islanded operation does not support yet: (table, why).
 _UNSUPPORTED = (
@@ -50,29 +51,62 @@ def validate_net(net: pandapowerNet) -> pd.DataFrame:
     Raises:
         DroopInputError: naming the table, row and column of the first problem.
     """
-    slack = _validate_grid_elements(net)
-    droop = _droop_table(net, slack)
-    _check_bus_voltages(net.bus)
-    active = _in_service_rows(droop)
-    bus_int = _droop_buses(active, net.bus)
-    numeric = numeric_droop_columns(active)
-    virtual = validate_virtual_impedance(active)
-    validate_voltage_holding(active, bus_int, numeric, virtual)
-    check_set_point_bands(active, numeric, net.f_hz)
-    limits = validate_limits(active)
-    participation = validate_participation(active)
-    _validate_load_dependency(net)
-    _check_unsupported(net)
-    if len(active) == 0 and not slack:
-        raise input_error(
-            "droop",
-            None,
-            "in_service",
-            "no in-service droop unit: an "
-            "islanded net needs at least one "
-            "grid-forming unit per island (or an "
-            "in-service ext_grid / slack gen)",
-        )
+    return _validate(net, None)
+
+
+def validation_refusals(net: pandapowerNet) -> list[DroopInputError]:
+    """Every refusal of :func:`validate_net`, not only the first: its checks run one by one
+    (the same checks, in the same order), a failed check is recorded and the checks that
+    need its result are skipped (e.g. the droop gains when ``net.droop`` lacks a column).
+
+    Returns:
+        The :class:`DroopInputError` of each failed check (empty: the net passes).
+    """
+    errors: list[DroopInputError] = []
+    _validate(net, errors)
+    return errors
+
+
+_FAILED = object()
+
+
+def _validate(net, errors: list | None):
+    """The checks of :func:`validate_net`: raise the first refusal (``errors`` None) or
+    append each to ``errors`` and go on with the checks that do not depend on it."""
+
+    def step(check, *args):
+        if errors is None:
+            return check(*args)
+        try:
+            return check(*args)
+        except DroopInputError as err:
+            errors.append(err)
+            return _FAILED
+
+    for _, check in ELEMENT_CHECKS:
+        step(check, net)
+    slack = step(_validate_grid_elements, net)
+    if slack is _FAILED:  # an ext_grid / gen row is wrong: the net means to have a slack
+        slack = any(t in net and len(net[t]) for t in ("ext_grid", "gen"))
+    droop = step(_droop_table, net, slack)
+    step(_check_bus_voltages, net.bus)
+    active = _FAILED if droop is _FAILED else step(_in_service_rows, droop)
+    if active is not _FAILED:
+        bus_int = step(_droop_buses, active, net.bus)
+        numeric = step(numeric_droop_columns, active)
+        virtual = step(validate_virtual_impedance, active)
+        if all(x is not _FAILED for x in (bus_int, numeric, virtual)):
+            step(validate_voltage_holding, active, bus_int, numeric, virtual)
+        if numeric is not _FAILED:
+            step(check_set_point_bands, active, numeric, net.f_hz)
+        limits = step(validate_limits, active)
+        participation = step(validate_participation, active)
+    step(_validate_load_dependency, net)
+    step(_check_unsupported, net)
+    if active is not _FAILED and len(active) == 0 and not slack:
+        step(_refuse_no_unit)
+    if errors:
+        return None
     out = active.copy()
     out["bus"] = bus_int
     for columns in (numeric, limits, virtual):
@@ -80,6 +114,16 @@ def validate_net(net: pandapowerNet) -> pd.DataFrame:
             out[column] = values
     out["participation"] = participation
     return out
+
+
+def _refuse_no_unit() -> None:
+    raise input_error(
+        "droop",
+        None,
+        "in_service",
+        "no in-service droop unit: an islanded net needs at least one grid-forming unit per "
+        "island (or an in-service ext_grid / slack gen)",
+    )
 
 
 def _droop_table(net, slack: bool) -> pd.DataFrame:
