@@ -7,6 +7,7 @@ the model's builders, before any solve.
 """
 
 from pp_islanded.validate.droop import F_REF_BAND, NUMERIC_DROOP_COLUMNS, VM_REF_BAND
+from pp_islanded.validate.elements import validate_elements
 from pp_islanded.validate.islands import (
     check_isochronous_units,
     check_lossless_frequency,
@@ -18,6 +19,7 @@ from pp_islanded.validate.net import (
     validate_droop_rows,
     validate_load_dependency_table,
     validate_net,
+    validation_refusals,
 )
 from pp_islanded.validate.options import (
     ALGORITHMS,
@@ -47,5 +49,7 @@ __all__ = [
     "validate_droop_rows",
     "validate_load_dependency_table",
     "validate_net",
+    "validate_elements",
     "validate_options",
+    "validation_refusals",
 ]

@@ -103,6 +103,11 @@ NUMERIC_COLUMNS = {
     ),
 }
 
+#: Tables whose rows are all checked: pandapower sums every row's injection times its
+#: in_service flag (a NaN of an out-of-service load is NaN at its bus); the branch tables'
+#: out-of-service rows are dropped unread, so only their in-service rows are checked.
+ALL_ROWS = frozenset({"load", "sgen", "storage", "shunt", "ward"})
+
 _WHAT = {
     "finite": "a finite number",
     "nonneg": "a finite number >= 0",
@@ -169,8 +174,10 @@ def _column_values(tab: pd.DataFrame, column: str) -> tuple[np.ndarray, np.ndarr
         return raw.astype(float, copy=False), np.zeros(len(raw), dtype=bool)
     series = tab[column]
     real = series.map(
-        lambda v: isinstance(v, (int, float, np.integer, np.floating))
-        and not isinstance(v, (bool, np.bool_))
+        lambda v: (
+            isinstance(v, (int, float, np.integer, np.floating))
+            and not isinstance(v, (bool, np.bool_))
+        )
     ).values.astype(bool)
     num = pd.to_numeric(series.where(real), errors="coerce").astype(float).values
     return num, ~real
@@ -178,7 +185,7 @@ def _column_values(tab: pd.DataFrame, column: str) -> tuple[np.ndarray, np.ndarr
 
 def check_numeric_columns(net, table: str) -> None:
     """The numeric columns of ``net[table]`` that the model reads (:data:`NUMERIC_COLUMNS`)
-    follow their rule in every in-service row."""
+    follow their rule in every row (:data:`ALL_ROWS`) or every in-service row."""
     tab = net.get(table)
     if not isinstance(tab, pd.DataFrame) or not len(tab):
         return
@@ -194,7 +201,8 @@ def check_numeric_columns(net, table: str) -> None:
             bad |= finite & (values < 0)
         if not bad.any():
             continue
-        bad = _in_service(tab, bad)
+        if table not in ALL_ROWS:
+            bad = _in_service(tab, bad)
         if bad.any():
             row = tab.index[bad][0]
             got = tab[column].at[row]
