@@ -4,12 +4,17 @@ Like ``pandapower.diagnostic`` (whose checks all fail on an islanded net for wan
 reference bus): per island (pandapower's topology, switches respected) its droop units,
 their droop in percent of their rating, the demand against the units' limits and the
 lossless frequency (the frequency at which the units' P-f laws add up to the island's
-demand at 1 pu, losses and limits ignored), the de-energised buses, and whatever
-validation refuses (the :class:`~pp_islanded.exceptions.DroopInputError` message).
-The report is printed and returned as a dict.
+demand at 1 pu, losses and limits ignored), the voltage estimate of the units' Q-V laws
+(the same for the reactive demand), the de-energised buses, and every refusal of the
+validation ``runpp_droop`` runs (:mod:`pp_islanded.validate`, the island checks included;
+each a :class:`~pp_islanded.exceptions.DroopInputError` message). The report is printed
+and returned as a dict.
 """
 
 from __future__ import annotations
+
+import copy
+import warnings
 
 import numpy as np
 import pandapower.topology as top
@@ -19,8 +24,11 @@ from pandapower.auxiliary import pandapowerNet
 from pp_islanded.exceptions import DroopInputError
 from pp_islanded.plausibility import F_BAND_PERCENT
 
-#: Droop in percent of the rating outside which a unit is reported as unusual [%].
+#: Droop in percent of the rating outside which a unit is reported as unusual [%] (P-f and
+#: Q-V alike).
 DROOP_PERCENT_BAND = (0.5, 20.0)
+#: Band of the estimated island voltage [pu] outside which the Q-V laws are reported.
+VM_ESTIMATE_BAND = (0.9, 1.1)
 
 
 def _num(tab: pd.DataFrame, column: str, default: float = np.nan) -> np.ndarray:
@@ -37,8 +45,11 @@ def _on(net, table: str) -> pd.DataFrame:
     return tab[on]
 
 
-def _bus_demand(net) -> pd.Series:
-    """Active power demand [MW] at 1 pu per bus: consumers minus fixed injections."""
+def _bus_demand(net, side: str = "p") -> pd.Series:
+    """Active (``side`` "p", [MW]) or reactive ("q", [MVAr]) power demand at 1 pu per bus:
+    consumers minus fixed injections (line charging and losses ignored)."""
+    if side == "q":
+        return _bus_q_demand(net)
     parts = []
 
     def add(table, p, sign=1.0):
@@ -80,6 +91,31 @@ def _bus_demand(net) -> pd.Series:
         return pd.Series(dtype=float)
     all_parts = pd.concat(parts)
     return all_parts.groupby(level=0).sum()
+
+
+def _bus_q_demand(net) -> pd.Series:
+    """Reactive power demand [MVAr] at 1 pu per bus: loads, storage, shunts and wards
+    minus sgens (the ones whose Q is given; gens hold a voltage and are left out)."""
+    parts = []
+
+    def scaled(col):
+        return lambda t: (
+            np.nan_to_num(_num(t, col, 0.0)) * np.nan_to_num(_num(t, "scaling", 1.0), nan=1.0)
+        )
+
+    for table, q, sign in (
+        ("load", scaled("q_mvar"), 1.0),
+        ("storage", scaled("q_mvar"), 1.0),
+        ("shunt", lambda t: np.nan_to_num(_num(t, "q_mvar", 0.0)) * _num(t, "step", 1.0), 1.0),
+        ("ward", lambda t: np.nan_to_num(_num(t, "qs_mvar", 0.0)) + _num(t, "qz_mvar", 0.0), 1.0),
+        ("sgen", scaled("q_mvar"), -1.0),
+    ):
+        tab = _on(net, table)
+        if len(tab):
+            parts.append(pd.Series(sign * np.nan_to_num(q(tab)), index=tab.bus.values))
+    if not parts:
+        return pd.Series(dtype=float)
+    return pd.concat(parts).groupby(level=0).sum()
 
 
 def _components(net) -> list[set]:
@@ -124,10 +160,81 @@ def lossless_frequency(droop: pd.DataFrame, demand_mw: float) -> float:
     return float((np.sum(p_ref + f_ref * inv) - demand_mw) / np.sum(inv))
 
 
-def _island(net, buses: set, droop: pd.DataFrame, demand: pd.Series, f_nom: float) -> dict:
+def lossless_voltage(droop: pd.DataFrame, demand_mvar: float) -> float:
+    """The voltage [pu] at which the units' Q-V laws sum to ``demand_mvar`` with one
+    voltage at every unit (network drops, losses and limits ignored): sum_d (q_ref_d +
+    (vm_ref_d - V) / nq_d) = demand; a voltage-holding unit (nq = 0) holds its vm_ref_pu.
+    A value <= 0 means the laws cannot supply the demand at any voltage."""
+    nq = _num(droop, "nq_pu_per_mvar")
+    vm_ref, q_ref = _num(droop, "vm_ref_pu"), _num(droop, "q_ref_mvar")
+    hold = nq == 0
+    if hold.any():
+        return float(vm_ref[hold][0])
+    if not len(nq) or not np.isfinite(nq).all():
+        return float("nan")
+    inv = 1.0 / nq
+    return float((np.sum(q_ref + vm_ref * inv) - demand_mvar) / np.sum(inv))
+
+
+def _voltage_problems(units: pd.DataFrame, q_demand: float, v0: float) -> list[str]:
+    """The Q-V side of an island: the estimated voltage outside :data:`VM_ESTIMATE_BAND`
+    (or collapsed) and a reactive demand beyond the units' Q limits."""
+    problems = []
+    lo, hi = VM_ESTIMATE_BAND
+    if np.isfinite(v0) and v0 <= 0:
+        problems.append(
+            f"the units' Q-V droop laws cannot supply the reactive demand {q_demand:.6g} MVAr "
+            f"at any voltage (estimate {v0:.4g} pu): voltage collapse; nq_pu_per_mvar too "
+            f"large or q_ref_mvar too low (expected: an estimate within [{lo:g}, {hi:g}] pu)"
+        )
+    elif np.isfinite(v0) and not lo <= v0 <= hi:
+        problems.append(
+            f"estimated voltage {v0:.4g} pu from the units' Q-V droop laws (reactive demand "
+            f"{q_demand:.6g} MVAr) outside the expected [{lo:g}, {hi:g}] pu: check "
+            "nq_pu_per_mvar, q_ref_mvar and vm_ref_pu"
+        )
+    q_max = np.nan_to_num(_num(units, "q_max_mvar"), nan=np.inf).sum()
+    q_min = np.nan_to_num(_num(units, "q_min_mvar"), nan=-np.inf).sum()
+    if q_demand > q_max:
+        problems.append(
+            f"reactive demand {q_demand:.6g} MVAr above the units' sum of q_max_mvar "
+            f"{q_max:.6g}: no unit would be left to set the voltage"
+        )
+    if q_demand < q_min:
+        problems.append(
+            f"reactive demand {q_demand:.6g} MVAr below the units' sum of q_min_mvar "
+            f"{q_min:.6g}: no unit would be left to set the voltage"
+        )
+    return problems
+
+
+def _droop_problems(unit_rows: list[dict]) -> list[str]:
+    """Units whose P-f or Q-V droop lies outside :data:`DROOP_PERCENT_BAND` of their
+    rating."""
+    lo, hi = DROOP_PERCENT_BAND
+    problems = []
+    for u in unit_rows:
+        for key, law, column in (
+            ("p_droop_percent", "P-f", "mp_hz_per_mw"),
+            ("q_droop_percent", "Q-V", "nq_pu_per_mvar"),
+        ):
+            pct = u[key]
+            if np.isfinite(pct) and pct > 0 and not lo <= pct <= hi:
+                problems.append(
+                    f"droop {u['droop']}: {law} droop {pct:.3g} % of its rating, expected "
+                    f"{lo:g}..{hi:g} % (check {column} and the rating)"
+                )
+    return problems
+
+
+def _island(
+    net, buses: set, droop: pd.DataFrame, demand: pd.Series, f_nom: float, q_dem: pd.Series
+) -> dict:
     units = droop[droop.bus.isin(buses)]
     slack = [int(i) for i in _on(net, "ext_grid").index[_on(net, "ext_grid").bus.isin(buses)]]
     p_demand = float(demand.reindex(sorted(buses)).fillna(0.0).sum())
+    q_demand = float(q_dem.reindex(sorted(buses)).fillna(0.0).sum())
+    v0 = float("nan") if slack else lossless_voltage(units, q_demand)
     p_min = np.nan_to_num(_num(units, "p_min_mw"), nan=-np.inf).sum()
     p_max = np.nan_to_num(_num(units, "p_max_mw"), nan=np.inf).sum()
     f0 = f_nom if slack else lossless_frequency(units, p_demand)
@@ -140,12 +247,10 @@ def _island(net, buses: set, droop: pd.DataFrame, demand: pd.Series, f_nom: floa
         problems.append(f"demand {p_demand:.6g} MW above the units' sum of p_max_mw {p_max:.6g}")
     if p_demand < p_min:
         problems.append(f"demand {p_demand:.6g} MW below the units' sum of p_min_mw {p_min:.6g}")
+    if not slack:
+        problems.extend(_voltage_problems(units, q_demand, v0))
     unit_rows = _unit_rows(units, f_nom)
-    lo, hi = DROOP_PERCENT_BAND
-    for u in unit_rows:
-        pct = u["p_droop_percent"]
-        if np.isfinite(pct) and pct > 0 and not lo <= pct <= hi:
-            problems.append(f"droop {u['droop']}: P-f droop {pct:.3g} % of its rating")
+    problems.extend(_droop_problems(unit_rows))
     return {
         "buses": sorted(int(b) for b in buses),
         "droop_units": unit_rows,
@@ -154,8 +259,60 @@ def _island(net, buses: set, droop: pd.DataFrame, demand: pd.Series, f_nom: floa
         "p_min_sum_mw": float(p_min),
         "p_max_sum_mw": float(p_max),
         "lossless_f_hz": float(f0),
+        "q_demand_mvar": q_demand,
+        "lossless_vm_pu": v0,
         "problems": problems,
     }
+
+
+def refusals(net: pandapowerNet) -> list[DroopInputError]:
+    """Every refusal of the validation :func:`~pp_islanded.runpp_droop` runs, not only the
+    first: :func:`~pp_islanded.validate.validation_refusals` and, where that passes, the
+    island checks of the model's builders (:func:`~pp_islanded.build_model` on a copy of
+    ``net``) and every further isochronous unit of an island
+    (:func:`~pp_islanded.validate.check_isochronous_units`, one unit at a time).
+
+    Returns:
+        The errors, in the order ``runpp_droop`` would meet them (the first is the one it
+        raises); empty: ``runpp_droop`` refuses nothing.
+    """
+    from pp_islanded.run import build_model
+    from pp_islanded.validate import check_isochronous_units, validation_refusals
+
+    found = validation_refusals(net)
+    if found:
+        return found
+    work = copy.deepcopy(net)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            build_model(work)
+        except DroopInputError as err:
+            found.append(err)
+        components = _components(work)
+    droop = _on(work, "droop")
+    if not len(droop):
+        return found
+    island = np.full(len(droop), -1)
+    held = np.zeros(len(components), dtype=bool)  # islands whose frequency a slack holds
+    slack_bus = set(_on(work, "ext_grid").bus)
+    gen = _on(work, "gen")
+    if len(gen) and "slack" in gen:
+        slack_bus |= set(gen.bus[gen.slack.fillna(False).astype(bool)])
+    for k, buses in enumerate(components):
+        island[droop.bus.isin(buses).values] = k
+        held[k] = bool(buses & slack_bus)
+    iso = (_num(droop, "mp_hz_per_mw") == 0) & (island >= 0) & ~held[island]
+    index = droop.index.values
+    while True:  # the builder's check, repeated without each unit it refused
+        try:
+            check_isochronous_units(index, iso, island)
+            break
+        except DroopInputError as err:
+            if all(str(err) != str(e) for e in found):
+                found.append(err)
+            iso &= index != err.row
+    return found
 
 
 def diagnostic(net: pandapowerNet, report: bool = True) -> dict:
@@ -166,29 +323,35 @@ def diagnostic(net: pandapowerNet, report: bool = True) -> dict:
         report: print the report.
 
     Returns:
-        ``{"validation": message or None, "islands": [per island: buses, droop_units
-        (index, bus, gains, rating_mva, p_droop_percent, q_droop_percent), ext_grids,
-        demand_mw (at 1 pu, sgens and gens subtracted), p_min_sum_mw, p_max_sum_mw,
-        lossless_f_hz, problems], "deenergised_buses": [...]}``.
+        ``{"validation": the first refusal's message or None, "refusals": every refusal's
+        message (:func:`refusals`), "islands": [per island: buses, droop_units (index, bus,
+        gains, rating_mva, p_droop_percent, q_droop_percent), ext_grids, demand_mw (at 1 pu,
+        sgens and gens subtracted), p_min_sum_mw, p_max_sum_mw, lossless_f_hz,
+        q_demand_mvar (at 1 pu), lossless_vm_pu (:func:`lossless_voltage`), problems],
+        "deenergised_buses": [...]}``.
     """
-    from pp_islanded.validate import validate_net
-
-    try:
-        validate_net(net)
-        refused = None
-    except DroopInputError as err:
-        refused = str(err)
+    refused = [str(err) for err in refusals(net)]
     droop = _on(net, "droop") if "droop" in net else pd.DataFrame(columns=["bus"])
     f_nom = float(net.f_hz)
-    demand = _bus_demand(net)
     islands, dead = [], []
-    slack_bus = set(_on(net, "ext_grid").bus)
-    for buses in _components(net):
-        if droop.bus.isin(buses).any() or buses & slack_bus:
-            islands.append(_island(net, buses, droop, demand, f_nom))
-        else:
-            dead.extend(sorted(int(b) for b in buses))
-    out = {"validation": refused, "islands": islands, "deenergised_buses": sorted(dead)}
+    try:
+        demand, q_demand = _bus_demand(net), _bus_demand(net, "q")
+        slack_bus = set(_on(net, "ext_grid").bus)
+        for buses in _components(net):
+            if droop.bus.isin(buses).any() or buses & slack_bus:
+                islands.append(_island(net, buses, droop, demand, f_nom, q_demand))
+            else:
+                dead.extend(sorted(int(b) for b in buses))
+    except Exception:  # noqa: BLE001 - tables too broken for the islands: the refusals say why
+        if not refused:
+            raise
+        islands, dead = [], []
+    out = {
+        "validation": refused[0] if refused else None,
+        "refusals": refused,
+        "islands": islands,
+        "deenergised_buses": sorted(dead),
+    }
     if report:
         print(format_report(out))
     return out
@@ -197,13 +360,24 @@ def diagnostic(net: pandapowerNet, report: bool = True) -> dict:
 def format_report(result: dict) -> str:
     """The text of a :func:`diagnostic` result."""
     lines = ["pp_islanded diagnostic"]
-    lines.append(f"validation: {result['validation'] or 'passes'}")
+    refused = result.get("refusals") or ([result["validation"]] if result["validation"] else [])
+    if refused:
+        lines.append(f"validation: refused ({len(refused)})")
+        lines.extend(f"  refused: {message}" for message in refused)
+    else:
+        lines.append("validation: passes")
     for k, isl in enumerate(result["islands"]):
         lines.append(
             f"island {k}: {len(isl['buses'])} buses, {len(isl['droop_units'])} droop units, "
             f"{len(isl['ext_grids'])} ext_grids; demand {isl['demand_mw']:.6g} MW (units' "
             f"limits [{isl['p_min_sum_mw']:.6g}, {isl['p_max_sum_mw']:.6g}] MW); lossless "
             f"f = {isl['lossless_f_hz']:.6g} Hz"
+            + (
+                f"; reactive demand {isl['q_demand_mvar']:.6g} MVAr, estimated voltage "
+                f"{isl['lossless_vm_pu']:.4g} pu"
+                if np.isfinite(isl.get("lossless_vm_pu", np.nan))
+                else ""
+            )
         )
         for u in isl["droop_units"]:
             rated = (

@@ -130,7 +130,7 @@ def check_bus_references(net, table: str) -> None:
     tab = net.get(table)
     if not isinstance(tab, pd.DataFrame) or not len(tab):
         return
-    bus_index = net.bus.index.values
+    bus_index = net.bus.index
     for column in BUS_COLUMNS[table]:
         if column in tab:
             _check_bus_column(table, tab, column, tab[column].values, bus_index)
@@ -140,7 +140,17 @@ def check_bus_references(net, table: str) -> None:
             _check_bus_column(table, tab[bb], "element", tab.element.values[bb], bus_index)
 
 
-def _check_bus_column(table: str, tab, column: str, values, bus_index: np.ndarray) -> None:
+def _missing(values: np.ndarray, bus_index: pd.Index) -> np.ndarray:
+    """Mask of ``values`` that are not in ``bus_index`` (a binary search where the index
+    is sorted, as pandapower's usually is: cheaper than ``np.isin``)."""
+    if not bus_index.is_monotonic_increasing:
+        return ~np.isin(values, bus_index.values)
+    idx = bus_index.values
+    pos = np.minimum(np.searchsorted(idx, values), len(idx) - 1)
+    return idx[pos] != values if len(idx) else np.ones(len(values), dtype=bool)
+
+
+def _check_bus_column(table: str, tab, column: str, values, bus_index: pd.Index) -> None:
     if values.dtype.kind not in "iu":
         num = pd.to_numeric(pd.Series(values), errors="coerce").values.astype(float)
         bad = ~np.isfinite(num) | (num % 1 != 0)
@@ -150,7 +160,7 @@ def _check_bus_column(table: str, tab, column: str, values, bus_index: np.ndarra
                 table, row, column, f"must be an integer bus index, got {values[bad][0]!r}"
             )
         values = num.astype(np.int64)
-    missing = ~np.isin(values, bus_index)
+    missing = _missing(values, bus_index)
     if missing.any():
         i = int(np.flatnonzero(missing)[0])
         raise input_error(

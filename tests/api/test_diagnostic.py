@@ -71,3 +71,63 @@ def test_refusal_and_deenergised_buses():
     )
     assert out["deenergised_buses"] == [19]
     assert len(out["islands"]) == 1
+
+
+def test_three_isochronous_units_every_refusal_and_runpp_message():
+    net = ppi.networks.cigre_lv_residential_island()
+    net.droop.loc[[0, 1, 2], "mp_hz_per_mw"] = 0.0
+    out = ppi.diagnostic(net, report=False)
+    with pytest.raises(ppi.DroopInputError) as info:
+        ppi.runpp_droop(copy.deepcopy(net))
+    assert out["validation"] == str(info.value)  # before: "passes"
+    assert len(out["refusals"]) == 2  # rows 1 and 2 are each a second isochronous unit
+    assert out["refusals"][0] == str(info.value)
+    assert "net.droop row 2, column 'mp_hz_per_mw': a second isochronous" in out["refusals"][1]
+    assert net.droop.mp_hz_per_mw.tolist()[:3] == [0.0, 0.0, 0.0]
+
+
+def test_two_independent_faults_both_reported(capsys):
+    net = ppi.networks.cigre_lv_residential_island()
+    net.load.loc[3, "bus"] = 999
+    net.droop.loc[4, "nq_pu_per_mvar"] = -1.0
+    out = ppi.diagnostic(net)
+    assert out["refusals"] == [
+        "net.load row 3, column 'bus': bus 999 does not exist in net.bus",
+        "net.droop row 4, column 'nq_pu_per_mvar': droop gain must be >= 0 (0: the unit "
+        "holds f_ref_hz / vm_ref_pu), got -1.0",
+    ]
+    text = capsys.readouterr().out
+    assert "validation: refused (2)" in text and "bus 999 does not exist" in text
+
+
+def test_voltage_collapsing_gains_flagged():
+    net = ppi.networks.cigre_lv_residential_island()
+    nq = net.droop.nq_pu_per_mvar.values.copy()
+    (isl,) = ppi.diagnostic(net, report=False)["islands"]
+    q_load = net.load.q_mvar.sum()
+    # one voltage V at every unit: sum_d (1 - V) / nq_d = Q_load  ->  V = 1 - Q / sum(1/nq)
+    assert isl["lossless_vm_pu"] == pytest.approx(1 - q_load / np.sum(1 / nq))
+    assert isl["problems"] == []
+    net.droop["nq_pu_per_mvar"] *= 30  # runpp_droop diverges at the nose
+    (isl,) = ppi.diagnostic(net, report=False)["islands"]
+    assert isl["lossless_vm_pu"] == pytest.approx(1 - q_load / np.sum(1 / (30 * nq)))
+    assert isl["lossless_vm_pu"] < 0
+    assert any("voltage collapse" in p and "[0.9, 1.1] pu" in p for p in isl["problems"])
+
+
+def test_negative_q_max_reported_against_reactive_demand():
+    net = ppi.networks.cigre_lv_residential_island()
+    net.droop["q_max_mvar"] = -0.01  # every unit must absorb: -0.06 MVAr for 0.0637 demand
+    (isl,) = ppi.diagnostic(net, report=False)["islands"]
+    assert any("above the units' sum of q_max_mvar -0.06" in p for p in isl["problems"])
+
+
+def test_droop_percent_problem_names_expected_range():
+    net = pp.create_empty_network()
+    b = [pp.create_bus(net, 0.4) for _ in range(2)]
+    pp.create_line(net, b[0], b[1], 0.1, "NAYY 4x150 SE")
+    pp.create_load(net, b[1], p_mw=0.05, q_mvar=0.01)
+    pp.create_sgen(net, b[0], p_mw=0.0, sn_mva=0.1)
+    ppi.convert_to_droop(net, "sgen", p_droop_percent=0.2, q_droop_percent=5.0)
+    (isl,) = ppi.diagnostic(net, report=False)["islands"]
+    assert any("P-f droop 0.2 % of its rating, expected 0.5..20 %" in p for p in isl["problems"])
