@@ -179,9 +179,18 @@ def island_infeasible(
     )
 
 
+#: What to do about a lossless frequency <= 0 (the message's end and the error's ``hint``).
+LOSSLESS_FREQUENCY_HINT = (
+    "if the load is too large (a load spike, e.g. this step of a time series), reduce it or "
+    "add units; if the load is right, the droop gains are too steep for it: reduce "
+    "mp_hz_per_mw or raise the units' p_ref_mw / f_ref_hz"
+)
+
+
 class ImpossibleFrequencyError(DroopInputError, IslandedNotConverged):
-    """Droop gains that put an island's lossless frequency at or below 0 Hz (refused before
-    iterating).
+    """An island whose lossless frequency lies at or below 0 Hz: its load is more than its
+    units' P-f droop laws supply above 0 Hz (a load spike, or gains too steep for the load;
+    refused before iterating).
 
     Both a :class:`DroopInputError` (the gains are wrong: it names table ``droop``, a row of
     the island and column ``mp_hz_per_mw``) and an :class:`IslandedNotConverged` (so that
@@ -201,4 +210,104 @@ class ImpossibleFrequencyError(DroopInputError, IslandedNotConverged):
         self.max_mismatch_mva = float("nan")
         self.worst_bus = None
         self.f_hz = [float(x) for x in f_hz]
-        self.hint = "reduce mp_hz_per_mw or raise the units' p_ref_mw / f_ref_hz"
+        self.hint = LOSSLESS_FREQUENCY_HINT
+
+
+#: Below this |V| [pu] at the last iterate (or with a singular Jacobian, or a voltage
+#: driven to <= 0 at positive frequencies) a failed solve reads as a voltage collapse.
+COLLAPSE_VM_PU = 0.7
+
+#: The hint of a failed solve past the loadability limit (no word of mp_hz_per_mw: the
+#: frequency side is not what failed).
+COLLAPSE_HINT = (
+    "the island's load (active and reactive) is more than its feeders and its units' Q-V "
+    "droop laws deliver: reduce the load (in a time series: this step's load spike) or add "
+    "units; if the load is right, check nq_pu_per_mvar, q_ref_mvar, vm_ref_pu and "
+    "q_min_mvar / q_max_mvar (pp_islanded.diagnostic(net) estimates the voltage of the Q-V "
+    "laws)"
+)
+
+
+def not_converged_hint(algorithm: str) -> str:
+    """The hint of a failed solve that is no voltage collapse, per ``algorithm``."""
+    if algorithm == "nested":
+        return (
+            "the message says which loop stopped and what was tried; with a numeric k, "
+            "k='auto' (the default) converges where the study's Q loop does not; vm_min_pu / "
+            "vm_max_pu widen the slack-voltage search; algorithm='newton' solves the same model"
+        )
+    return (
+        "check the island load against the droop units' ratings and the droop gains; "
+        "try init='flat' or a larger max_iteration"
+    )
+
+
+def voltage_collapse_note(sol) -> str:
+    """A sentence for a failed solve whose signature is a voltage collapse, else "".
+
+    The signature (at positive, finite island frequencies): a singular Jacobian, a voltage
+    driven to <= 0 (``the iteration diverged (non-positive frequency or voltage)``), or a
+    lowest |V| below :data:`COLLAPSE_VM_PU` at the last iterate.
+
+    Args:
+        sol: the :class:`~pp_islanded.solution.Solution` of the failed solve (its
+            ``message``, ``V`` [pu], ``f_island`` [Hz]).
+    """
+    f = np.asarray(sol.f_island, dtype=float)
+    if f.size and not (np.isfinite(f).all() and (f > 0).all()):
+        return ""  # the frequency side failed
+    vm = np.abs(np.asarray(sol.V))
+    vmin = float(np.nanmin(vm)) if vm.size and np.isfinite(vm).any() else float("nan")
+    text = str(sol.message)
+    singular = "singular Jacobian" in text
+    driven = "non-positive frequency or voltage" in text
+    low = np.isfinite(vmin) and vmin < COLLAPSE_VM_PU
+    if not (singular or driven or low):
+        return ""
+    why = (
+        "the Jacobian became singular"
+        if singular
+        else "a voltage was driven to <= 0"
+        if driven
+        else f"the voltages fell to {vmin:.3g} pu"
+    )
+    return (
+        f"; the island is probably past its loadability limit (voltage collapse: {why}; "
+        f"lowest |V| at the last iterate {vmin:.3g} pu)"
+    )
+
+
+def not_converged(model, sol, algorithm: str) -> IslandedNotConverged:
+    """The :class:`IslandedNotConverged` of a failed solve: why it stopped, the largest
+    mismatch and its bus (pandapower index, or the kind of internal bus), the island
+    frequencies, a voltage-collapse note (:func:`voltage_collapse_note`) and the hint.
+
+    Args:
+        model: the :class:`~pp_islanded.model.IslandModel` solved (``n_bus``,
+            ``ppci_to_pp_bus()``).
+        sol: its failed :class:`~pp_islanded.solution.Solution`.
+        algorithm: ``"newton"`` or ``"nested"``.
+    """
+    worst = int(model.ppci_to_pp_bus()[sol.worst_bus]) if model.n_bus else None
+    where = (
+        f"bus {worst}"
+        if worst is not None and worst >= 0
+        else (
+            "an internal auxiliary bus (open-switch or 3-winding transformer star point, or "
+            "a droop unit's internal bus behind its virtual impedance)"
+        )
+    )
+    if worst is not None and worst < 0:
+        worst = None
+    note = voltage_collapse_note(sol)
+    return IslandedNotConverged(
+        f"Islanded power flow ({algorithm}) did not converge: {sol.message}{note}; "
+        f"largest mismatch {sol.max_mismatch_mva:.3g} MVA at {where}, "
+        f"island frequencies {[round(float(x), 6) for x in sol.f_island]} Hz.",
+        algorithm=algorithm,
+        iterations=sol.iterations,
+        max_mismatch_mva=sol.max_mismatch_mva,
+        worst_bus=worst,
+        f_hz=sol.f_island,
+        hint=COLLAPSE_HINT if note else not_converged_hint(algorithm),
+    )

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pp_islanded.exceptions import ImpossibleFrequencyError, input_error
+from pp_islanded.exceptions import LOSSLESS_FREQUENCY_HINT, ImpossibleFrequencyError, input_error
 
 
 def check_isochronous_units(index: np.ndarray, iso: np.ndarray, island: np.ndarray) -> None:
@@ -108,13 +108,22 @@ def check_lossless_frequency(
     row = index[rows[0]] if len(rows) else None
     where = input_error("droop", row, "mp_hz_per_mw", "")
     raise ImpossibleFrequencyError(
-        f"{str(where)[:-2]}: the droop gains put island {k}'s lossless frequency at "
-        f"{f[k]:.6g} Hz (the frequency at which its units' droop laws supply its load at "
-        f"1 pu without losses): no power flow exists at f <= 0; reduce mp_hz_per_mw or "
-        f"raise the units' p_ref_mw / f_ref_hz",
+        f"{str(where)[:-2]}: {lossless_frequency_text(k, f[k])}",
         table="droop",
         row=where.row,
         column="mp_hz_per_mw",
         island=k,
         f_hz=f,
+    )
+
+
+def lossless_frequency_text(island: int, f_hz: float) -> str:
+    """Why an island's lossless frequency ``f_hz`` [Hz] (<= 0 or non-finite) refuses it,
+    without presuming the culprit: a load spike (e.g. one step of a time series) and gains
+    too steep for the load look the same here."""
+    return (
+        f"island {island}'s load is more than its units' P-f droop laws supply above 0 Hz: "
+        f"their lossless frequency (at which the laws supply the island's load at 1 pu "
+        f"without losses) is {f_hz:.6g} Hz, and no power flow exists at f <= 0; "
+        f"{LOSSLESS_FREQUENCY_HINT}"
     )
