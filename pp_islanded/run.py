@@ -15,7 +15,7 @@ from pandapower.auxiliary import _init_runpp_options, pandapowerNet
 from pp_islanded import recycle as recycle_mod
 from pp_islanded.batch.fingerprint import Snapshot, fingerprint
 from pp_islanded.conversion import pd2ppc_islanded
-from pp_islanded.exceptions import DroopInputError, IslandedNotConverged
+from pp_islanded.exceptions import DroopInputError, not_converged
 from pp_islanded.exclusive import exclusive
 from pp_islanded.model import IslandModel, build_from_ppc
 from pp_islanded.newton import solve_newton
@@ -92,19 +92,6 @@ _FIXED_PP_KEYWORDS = {
     "only_v_results",
     "lightsim2grid",
 }
-
-
-def _hint(algorithm: str) -> str:
-    if algorithm == "nested":
-        return (
-            "the message says which loop stopped and what was tried; with a numeric k, "
-            "k='auto' (the default) converges where the study's Q loop does not; vm_min_pu / "
-            "vm_max_pu widen the slack-voltage search; algorithm='newton' solves the same model"
-        )
-    return (
-        "check the island load against the droop units' ratings and the droop gains; "
-        "try init='flat' or a larger max_iteration"
-    )
 
 
 def build_model(net: pandapowerNet, **options) -> IslandModel:
@@ -355,28 +342,7 @@ def _run(net: pandapowerNet, options: dict, kwargs: dict) -> None:
         if deferred:  # no result of the previous call is left
             clear_results(net)
         net["res_droop_history"] = sol.history
-        worst = int(model.ppci_to_pp_bus()[sol.worst_bus]) if model.n_bus else None
-        where = (
-            f"bus {worst}"
-            if worst is not None and worst >= 0
-            else (
-                "an internal auxiliary bus (open-switch or 3-winding transformer star point, or "
-                "a droop unit's internal bus behind its virtual impedance)"
-            )
-        )
-        if worst is not None and worst < 0:
-            worst = None
-        raise IslandedNotConverged(
-            f"Islanded power flow ({options['algorithm']}) did not converge: {sol.message}; "
-            f"largest mismatch {sol.max_mismatch_mva:.3g} MVA at {where}, "
-            f"island frequencies {[round(float(x), 6) for x in sol.f_island]} Hz.",
-            algorithm=options["algorithm"],
-            iterations=sol.iterations,
-            max_mismatch_mva=sol.max_mismatch_mva,
-            worst_bus=worst,
-            f_hz=sol.f_island,
-            hint=_hint(options["algorithm"]),
-        )
+        raise not_converged(model, sol, options["algorithm"])
     _write(net, cache, model, sol)
 
 

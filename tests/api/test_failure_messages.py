@@ -1,6 +1,8 @@
 """Failure messages that say what failed: the voltage collapse at the loadability limit
 and a load spike whose lossless frequency is <= 0 (neither blamed on mp_hz_per_mw)."""
 
+import copy
+
 import pytest
 
 import pp_islanded as ppi
@@ -24,9 +26,11 @@ def test_voltage_collapse_named(cigre, column, factor):
         cigre.load["scaling"] = factor  # ten times the load: past the nose
     else:
         cigre.droop["nq_pu_per_mvar"] *= factor
-    model, sol = failed_solve(cigre)
-    err = not_converged(model, sol, "newton")
-    assert isinstance(err, ppi.IslandedNotConverged)
+    model, sol = failed_solve(copy.deepcopy(cigre))
+    with pytest.raises(ppi.IslandedNotConverged) as info:
+        ppi.runpp_droop(cigre)  # what the user sees is the model's message
+    err = info.value
+    assert str(err) == str(not_converged(model, sol, "newton"))
     text = str(err)
     assert "probably past its loadability limit (voltage collapse" in text
     assert "mp_hz_per_mw" not in text  # the frequency side did not fail
