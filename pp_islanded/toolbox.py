@@ -33,8 +33,8 @@ import pandas as pd
 from pandapower.auxiliary import pandapowerNet
 from pandapower.groups import detach_from_groups
 
-from pp_islanded.create import DROOP_COLUMNS, empty_droop_table
 from pp_islanded.exceptions import input_error
+from pp_islanded.schema import DROOP_COLUMNS, empty_droop_table
 
 __all__ = [
     "create_continuous_bus_index",

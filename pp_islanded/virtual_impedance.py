@@ -34,7 +34,7 @@ from pandapower.pypower.idx_brch import (
 )
 from pandapower.pypower.idx_bus import BASE_KV, BUS_I, BUS_TYPE, NONE, PQ, VA, VM
 
-from pp_islanded.create import VIRTUAL_IMPEDANCE_COLUMNS
+from pp_islanded.schema import VIRTUAL_IMPEDANCE_COLUMNS
 
 if TYPE_CHECKING:
     from pandapower.auxiliary import pandapowerNet

@@ -186,6 +186,28 @@ class IslandModel:
             s_spec = s_spec + s_other
         return V * np.conj(matvec(Ybus, V)) - s_spec
 
+    def mismatch(
+        self,
+        V: np.ndarray,
+        f_island: ArrayLike,
+        Ybus: csr_matrix | None = None,
+        p_state: np.ndarray | None = None,
+        q_state: np.ndarray | None = None,
+        p_fix: np.ndarray | None = None,
+        q_fix: np.ndarray | None = None,
+        s_gen: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Complex bus mismatch F [pu] and the droop units' (P, Q) [pu] at (V, f): the
+        residual every solver drives to zero.
+
+        The units inject per the active set ``p_state``, ``q_state``; None: the limit rule
+        at (V, f) (:meth:`limit_droop`). ``p_fix``, ``q_fix`` [pu]: the P of isochronous and
+        the Q of voltage-holding units (NaN where not holding). ``s_gen`` [pu, per bus]:
+        the injection of ext_grids and gens (None: none).
+        """
+        p_d, q_d = self.droop_injection(np.abs(V), f_island, p_state, q_state, p_fix, q_fix)[:2]
+        return self.bus_residual(V, f_island, p_d, q_d, Ybus, s_gen), p_d, q_d
+
     # -- droop units
     def droop_pq(
         self,

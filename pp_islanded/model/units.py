@@ -23,8 +23,8 @@ import numpy as np
 import pandas as pd
 from scipy.sparse import csr_matrix
 
-from pp_islanded.create import LIMIT_COLUMNS
 from pp_islanded.model.frozen import Part
+from pp_islanded.schema import LIMIT_COLUMNS
 from pp_islanded.validate.islands import check_isochronous_units, check_voltage_holding
 from pp_islanded.virtual_impedance import VirtualImpedances
 

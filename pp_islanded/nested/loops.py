@@ -14,7 +14,6 @@ from pp_islanded.exceptions import IslandInfeasible, island_infeasible
 from pp_islanded.model import IslandModel
 from pp_islanded.nested.bracket import retreat, voltage_step
 from pp_islanded.nested.state import NestedRun, NestedState
-from pp_islanded.newton import mismatch
 from pp_islanded.solution import history_row
 
 #: The Q loop accepts a stall (STALL_FLOWS flows without a new best) within STALL_FACTOR
@@ -88,7 +87,7 @@ def power_flow(run: NestedRun, st: NestedState, loop: str, blend: float = 1.0) -
     else:
         V, p_sb, q_sb = run.wn.run(st.f, st.p_d, st.q_d, st.vsb)
     q_fix = vfix_q(run, model, st.q_d, q_sb)
-    F = with_gens(model, mismatch(model, V, st.f, p_fix=st.p_fix, q_fix=q_fix)[0])
+    F = with_gens(model, model.mismatch(V, st.f, p_fix=st.p_fix, q_fix=q_fix)[0])
     mis = float(np.max(np.maximum(np.abs(F.real), np.abs(F.imag)))) * base
     extra = {
         "loop": loop,

@@ -13,7 +13,6 @@ from pp_islanded.model import IslandModel
 from pp_islanded.nested.loops import run_loops, vfix_q, with_gens
 from pp_islanded.nested.slack import pin_gens
 from pp_islanded.nested.state import NestedRun, NestedSolution, NestedState, start
-from pp_islanded.newton import mismatch
 from pp_islanded.solution import history_frame
 
 #: A bus without slack or droop unit may not show a larger model mismatch than this many
@@ -149,7 +148,7 @@ def _finish(run: NestedRun, st: NestedState, tolerance_mva: float, t0: float) ->
     base = model.base_mva
     V, f = st.V, st.f_pf  # the last power flow's state
     q_fix = vfix_q(run, model, st.q_d, st.q_sb)
-    F = with_gens(model, mismatch(model, V, f, p_fix=st.p_fix, q_fix=q_fix)[0])
+    F = with_gens(model, model.mismatch(V, f, p_fix=st.p_fix, q_fix=q_fix)[0])
     absF = np.maximum(np.abs(F.real), np.abs(F.imag))
     worst = int(np.argmax(np.where(np.isfinite(absF), absF, np.inf))) if model.n_bus else 0
     mis = float(absF[worst]) * base if model.n_bus else 0.0

@@ -12,6 +12,6 @@ with a virtual impedance, ordinary buses of the model.
 """
 
 from pp_islanded.newton.solve import solve_newton
-from pp_islanded.newton.start import dc_angles, initial_state, mismatch
+from pp_islanded.newton.start import dc_angles, initial_state
 
-__all__ = ["dc_angles", "initial_state", "mismatch", "solve_newton"]
+__all__ = ["dc_angles", "initial_state", "solve_newton"]

@@ -10,7 +10,7 @@ import pandas as pd
 from pp_islanded.model import IslandModel
 from pp_islanded.newton.active_set import ActiveSetLoop, next_active_set
 from pp_islanded.newton.loop import Progress, newton_pass
-from pp_islanded.newton.start import initial_state, mismatch
+from pp_islanded.newton.start import initial_state
 from pp_islanded.newton.unknowns import NewtonState, Unknowns
 from pp_islanded.solution import Solution, numeric_history_frame
 
@@ -78,8 +78,7 @@ def start_state(
     )
     slots.hold(st, units.p_ref, units.q_ref)
     if slots.has_gens:  # slack P, Q and PV Q: the residual at their buses
-        F0, _, _ = mismatch(
-            model,
+        F0, _, _ = model.mismatch(
             st.voltage,
             st.f,
             p_state=st.p_state,

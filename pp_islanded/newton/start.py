@@ -1,4 +1,4 @@
-"""The Newton solver's start: the bus mismatch, the initial state and the DC angles."""
+"""The Newton solver's start: the initial state and the DC angles."""
 
 from __future__ import annotations
 
@@ -7,35 +7,12 @@ import warnings
 import numpy as np
 from pandapower.pypower.idx_brch import BR_X
 from pandapower.pypower.makeBdc import makeBdc
-from scipy.sparse import csr_matrix
 from scipy.sparse.linalg import MatrixRankWarning, spsolve
 
 from pp_islanded.model import IslandModel
 
 #: Reactance [pu] the DC start gives branches without one (makeBdc divides by x).
 _DC_ZERO_X_PU = 1e-6
-
-
-def mismatch(
-    model: IslandModel,
-    V: np.ndarray,
-    f_island: np.ndarray,
-    Ybus: csr_matrix | None = None,
-    p_state: np.ndarray | None = None,
-    q_state: np.ndarray | None = None,
-    p_fix: np.ndarray | None = None,
-    q_fix: np.ndarray | None = None,
-    s_gen: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Complex bus mismatch F [pu] and the droop units' (P, Q) [pu] at (V, f).
-
-    The units inject per the active set ``p_state``, ``q_state``; None: the limit rule at
-    (V, f) (:meth:`~pp_islanded.model.IslandModel.limit_droop`). ``p_fix``, ``q_fix`` [pu]:
-    the P of isochronous and the Q of voltage-holding units (NaN where not holding).
-    ``s_gen`` [pu, per bus]: the injection of ext_grids and gens (None: none).
-    """
-    p_d, q_d = model.droop_injection(np.abs(V), f_island, p_state, q_state, p_fix, q_fix)[:2]
-    return model.bus_residual(V, f_island, p_d, q_d, Ybus, s_gen), p_d, q_d
 
 
 def initial_state(

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from pp_islanded.create import LIMIT_COLUMNS, VIRTUAL_IMPEDANCE_COLUMNS
 from pp_islanded.exceptions import input_error
+from pp_islanded.schema import LIMIT_COLUMNS, VIRTUAL_IMPEDANCE_COLUMNS
 
 #: Plausible band for f_ref_hz, as a multiple of net.f_hz. Reactances are rescaled with
 #: f/f_nom; droop set-points half or one and a half times the nominal frequency are far

@@ -7,7 +7,8 @@ import numpy as np
 import pandas as pd
 from pandapower.auxiliary import pandapowerNet
 
-from pp_islanded.create import (
+from pp_islanded.exceptions import DroopInputError, input_error
+from pp_islanded.schema import (
     DROOP_COLUMNS,
     LIMIT_COLUMNS,
     ORIGIN_COLUMNS,
@@ -15,7 +16,6 @@ from pp_islanded.create import (
     VIRTUAL_IMPEDANCE_COLUMNS,
     empty_droop_table,
 )
-from pp_islanded.exceptions import DroopInputError, input_error
 from pp_islanded.validate.droop import (
     _as_float,
     check_set_point_bands,
