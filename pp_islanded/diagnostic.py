@@ -17,11 +17,11 @@ import copy
 import warnings
 
 import numpy as np
-import pandapower.topology as top
 import pandas as pd
 from pandapower.auxiliary import pandapowerNet
 
 from pp_islanded.exceptions import DroopInputError
+from pp_islanded.islands import bus_sets
 from pp_islanded.plausibility import F_BAND_PERCENT
 
 #: Droop in percent of the rating outside which a unit is reported as unusual [%] (P-f and
@@ -116,12 +116,6 @@ def _bus_q_demand(net) -> pd.Series:
     if not parts:
         return pd.Series(dtype=float)
     return pd.concat(parts).groupby(level=0).sum()
-
-
-def _components(net) -> list[set]:
-    graph = top.create_nxgraph(net, respect_switches=True, include_out_of_service=False)
-    live = set(net.bus.index[net.bus.in_service.values.astype(bool)])
-    return [set(c) & live for c in top.connected_components(graph) if set(c) & live]
 
 
 def _unit_rows(droop: pd.DataFrame, f_nom: float) -> list[dict]:
@@ -289,7 +283,7 @@ def refusals(net: pandapowerNet) -> list[DroopInputError]:
             build_model(work)
         except DroopInputError as err:
             found.append(err)
-        components = _components(work)
+        components = bus_sets(work)
     droop = _on(work, "droop")
     if not len(droop):
         return found
@@ -337,7 +331,7 @@ def diagnostic(net: pandapowerNet, report: bool = True) -> dict:
     try:
         demand, q_demand = _bus_demand(net), _bus_demand(net, "q")
         slack_bus = set(_on(net, "ext_grid").bus)
-        for buses in _components(net):
+        for buses in bus_sets(net):
             if droop.bus.isin(buses).any() or buses & slack_bus:
                 islands.append(_island(net, buses, droop, demand, f_nom, q_demand))
             else:
