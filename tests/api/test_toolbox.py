@@ -23,6 +23,7 @@ from conftest import input_tables_json, meshed_mv_lv_net, two_island_net
 import pp_islanded as ppi
 import pp_islanded.toolbox as ptb
 from pp_islanded.create import DROOP_COLUMNS
+from pp_islanded.validate import validation_refusals
 
 ATOL = 1e-9
 
@@ -173,7 +174,12 @@ def test_drop_buses_without_elements_keeps_units_like_pandapower():
     net = two_island_net()
     ptb.drop_buses(net, [6], drop_elements=False)
     assert net.droop.index.tolist() == [0, 1, 2]
-    assert_stale_bus_error(net, 2)
+    # like pandapower, the lines at bus 6 stay too: the solve refuses the first stale
+    # reference, and the unit's is among all of them
+    with pytest.raises(ppi.DroopInputError, match=r"bus 6 does not exist in net\.bus"):
+        ppi.runpp_droop(net)
+    where = {(e.table, e.row, e.column) for e in validation_refusals(net)}
+    assert ("droop", 2, "bus") in where and any(t == "line" for t, _, _ in where)
 
 
 # pandapower's detach_from_groups assigns through a chained .iat (a pandas FutureWarning)
