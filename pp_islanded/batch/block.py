@@ -30,6 +30,7 @@ from scipy.sparse.linalg import splu
 
 from pp_islanded.batch.block_model import BlockModel, Chunk, unsupported
 from pp_islanded.batch.block_results import BlockResults
+from pp_islanded.batch.fast import BLOCK_COLUMNS
 
 #: The explicit (dense) inverse of J0 up to this many unknowns, SuperLU above.
 DENSE_MAX = 400
@@ -132,9 +133,15 @@ class BlockSolver:
         if entry is None or entry.start is None:
             solver.block_reason = "no cached model"
             return None
-        reason = unsupported(entry.model, solver.options, rows=True)
-        if reason:
-            solver.block_reason = reason
+        reasons = []
+        other = [s.key for s in fast.specs if s.key not in BLOCK_COLUMNS]
+        if other:
+            reasons.append(f"logged column{'s' * (len(other) > 1)} {', '.join(other)}")
+        features = unsupported(entry.model, solver.options, rows=True)
+        if features:
+            reasons.append(features)
+        if reasons:
+            solver.block_reason = ", ".join(reasons)
             return None
         numba = fast.options.get("numba", True)
         bm = BlockModel(entry.model, solver.net, entry.private, solver.targets, fast, numba)

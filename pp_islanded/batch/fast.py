@@ -5,27 +5,25 @@ the model that :func:`~pp_islanded.runpp_droop` cached on the working copy
 (:mod:`pp_islanded.recycle`), builds each step's model with
 :meth:`~pp_islanded.model.IslandModel.with_injections` (no validation, conversion or
 build: the profiles were validated up front), solves with Newton warm-started from the
-previous step and computes the logged columns straight from the solution, as pandapower's
-result extraction does, without writing any ``res_*`` table. It is only used where its
-columns equal what ``runpp_droop`` wrote for the first step (:meth:`FastPath.matches`);
-otherwise (an unsupported column, virtual impedances) the solver keeps calling
-``runpp_droop``.
+previous step and takes the logged columns from the recycle path's writer
+(:mod:`pp_islanded.result_writer`, the tables ``runpp_droop`` writes, computed from the
+solution) without writing any ``res_*`` table. It is only used where that writer covers the
+net and its columns equal what ``runpp_droop`` wrote for the first step; otherwise the
+solver keeps calling ``runpp_droop``.
 """
 
 from __future__ import annotations
 
 import numpy as np
 import pandas as pd
-from pandapower.pypower.idx_brch import F_BUS, T_BUS
-from pandapower.pypower.idx_bus import BASE_KV, VM
 
 from pp_islanded import recycle
 from pp_islanded.newton import solve_newton
-from pp_islanded.results import unit_powers
+from pp_islanded.results import solved_ppc
 from pp_islanded.solution import Solution
 
-#: The columns the fast path computes itself.
-SUPPORTED = {
+#: The columns the block path computes (:mod:`pp_islanded.batch.block_results`).
+BLOCK_COLUMNS = {
     "res_island.f_hz",
     "res_bus.vm_pu",
     "res_bus.va_degree",
@@ -70,8 +68,18 @@ class FastPath:
         entry = self.cache.entry
         if entry is None:
             raise ValueError("no cached model")
+        if not entry.writer:
+            raise ValueError("no result writer covers the net")
+        self.writer = entry.writer
         model = entry.model
         self.options = options
+        # each logged column's rows in its table as the writer returns it (-1: missing)
+        self.rows = {}
+        for spec in self.specs:
+            index, names = self.writer.tables.get(spec.table, (None, ()))
+            if spec.column not in names:
+                raise ValueError(f"the result writer has no {spec.key}")
+            self.rows[spec.key] = index.get_indexer(columns[spec.key])
         lookups = entry.private["_pd2ppc_lookups"]
         self.lookup = np.asarray(lookups["bus"])
         self.n_ppc = model.ppc["bus"].shape[0]
@@ -97,11 +105,6 @@ class FastPath:
         self.i_max = (
             line.max_i_ka.to_numpy(float) * line.df.to_numpy(float) * line.parallel.to_numpy(float)
         )
-
-    @staticmethod
-    def supports(specs, model) -> bool:
-        """True where every column is computed here and the model has no virtual impedance."""
-        return model.units.virtual is None and all(s.key in SUPPORTED for s in specs)
 
     def _model(self):
         entry = self.cache.entry
@@ -158,50 +161,12 @@ class FastPath:
         return self.extract(model, sol)
 
     def extract(self, model, sol: Solution) -> list[np.ndarray]:
-        """The logged columns of ``sol``, as ``runpp_droop`` writes them."""
-        base = model.base_mva
-        nb = model.n_bus
-        vm = np.full(self.n_ppc, np.nan)
-        va = np.full(self.n_ppc, np.nan)
-        vm[:nb] = np.abs(sol.V)
-        va[:nb] = np.rad2deg(np.angle(sol.V))
-        cache = {}
+        """The logged columns of ``sol``, as ``runpp_droop`` writes them (the writer's)."""
+        solved = solved_ppc(self.net, model, sol, self.writer.unit_pos)
+        values = self.writer.values(self.net, solved, sol)
         out = []
         for spec in self.specs:
-            where = self.where[spec.key]
-            if spec.key == "res_island.f_hz":
-                out.append(np.asarray(sol.f_island, float)[where])
-            elif spec.table == "res_bus":
-                values = vm if spec.column == "vm_pu" else va
-                out.append(np.where(where < nb, values[np.minimum(where, self.n_ppc - 1)], np.nan))
-            elif spec.table == "res_droop":
-                if "pq" not in cache:
-                    cache["pq"] = self._droop_pq(model, sol)
-                values = cache["pq"][0 if spec.column == "p_mw" else 1] * base
-                out.append(np.where(where >= 0, values[where], np.nan))
-            else:
-                if "loading" not in cache:
-                    cache["loading"] = self._loading(model, sol, vm)
-                out.append(cache["loading"][where])
+            column = np.asarray(values[spec.table][spec.column], dtype=np.float64)
+            rows = self.rows[spec.key]
+            out.append(np.where(rows >= 0, column[np.maximum(rows, 0)], np.nan))
         return out
-
-    @staticmethod
-    def _droop_pq(model, sol: Solution) -> tuple:
-        return unit_powers(model, sol)[3:]
-
-    def _loading(self, model, sol: Solution, vm: np.ndarray) -> np.ndarray:
-        """loading_percent of every line (pandapower's ``_get_line_results``)."""
-        s_from, s_to = model.branch_flows(sol.V, sol.f_island)
-        ppc_branch = model.ppc["branch"]
-        n = ppc_branch.shape[0]
-        s = np.zeros((n, 2))
-        inside = model.ppci["internal"]["branch_is"]
-        s[inside, 0] = np.abs(s_from) * model.base_mva
-        s[inside, 1] = np.abs(s_to) * model.base_mva
-        idx = ppc_branch[:, (F_BUS, T_BUS)].real.astype(np.int64)
-        vm = vm.copy()  # buses outside ppci: pandapower keeps the ppc's VM
-        vm[model.n_bus :] = model.ppc["bus"][model.n_bus :, VM].real
-        v_kv = vm * model.ppc["bus"][:, BASE_KV].real
-        f, t = self.line
-        fb, tb = idx[f:t, 0], idx[f:t, 1]
-        return loading_percent(s[f:t, 0], s[f:t, 1], v_kv[fb], v_kv[tb], self.i_max)

@@ -39,6 +39,12 @@ DEFAULT_OUTPUT: tuple[str, ...] = (
 #: Profile tables the fast path updates (others, e.g. ext_grid.vm_pu: runpp_droop per step).
 FAST_TABLES = ("load", "sgen", "storage", "droop")
 
+#: The fast path takes over where its re-solve of the first step gives the columns
+#: ``runpp_droop`` wrote to this (pu, degree, MW, MVAr, Hz, percent): its columns come from
+#: the same writer, so what differs is the cold solve's own accuracy (its last iterate
+#: within tolerance_mva, e.g. 1.6e-10 degree with an isochronous unit) against the warm one.
+REPRODUCE_ATOL = 1e-9
+
 #: warm-started steps iterate to ``tolerance_mva`` times this (see :meth:`StepSolver.solve`).
 WARM_TOLERANCE_FACTOR = 1e-3
 
@@ -247,17 +253,21 @@ class StepSolver:
 
     def _try_fast(self, written: list[np.ndarray]):
         """The :class:`~pp_islanded.batch.fast.FastPath` where it reproduces the columns
-        ``runpp_droop`` just wrote (to 1e-10, NaNs alike), else False (never again;
-        ``block_reason`` then says why)."""
+        ``runpp_droop`` just wrote (to :data:`REPRODUCE_ATOL`, NaNs alike), else False
+        (never again; ``block_reason`` then says why)."""
         from pp_islanded.batch.fast import FastPath
         from pp_islanded.recycle import cache_of
 
         entry = cache_of(self.net).entry
-        reason = None if entry is None else self._no_fast_reason(entry.model)
+        reason = None if entry is None else self._no_fast_reason()
         if entry is None or reason:
             self.block_reason = reason or "runpp_droop cached no model of the net"
             return False
-        fast = FastPath(self.net, self.outputs, self.columns, self.options)
+        try:
+            fast = FastPath(self.net, self.outputs, self.columns, self.options)
+        except ValueError as err:  # no result writer, or none with a logged column
+            self.block_reason = f"the fast path cannot log its columns ({err})"
+            return False
         model = entry.model
         sol = fast.solve_model(model, self._warm_tolerance(self.options.get("tolerance_mva", 1e-8)))
         if sol is None:
@@ -265,7 +275,9 @@ class StepSolver:
             return False
         got = fast.extract(model, sol)
         for spec, a, b in zip(self.outputs, got, written, strict=True):
-            if a.shape != b.shape or not np.allclose(a, b, rtol=0, atol=1e-10, equal_nan=True):
+            if a.shape != b.shape or not np.allclose(
+                a, b, rtol=0, atol=REPRODUCE_ATOL, equal_nan=True
+            ):
                 from pp_islanded.batch.block_model import unsupported
 
                 features = unsupported(model, self.options, rows=True)
@@ -276,22 +288,9 @@ class StepSolver:
                 return False
         return fast
 
-    def _no_fast_reason(self, model) -> str | None:
-        """What keeps the fast (and so the block) path off ``model`` (None: nothing)."""
-        from pp_islanded.batch.fast import SUPPORTED
-
-        reasons = []
-        other = [s.key for s in self.outputs if s.key not in SUPPORTED]
-        if other:
-            reasons.append(f"logged column{'s' * (len(other) > 1)} {', '.join(other)}")
+    def _no_fast_reason(self) -> str | None:
+        """What keeps the fast (and so the block) path off (None: nothing)."""
         keys = list(dict.fromkeys(t.key for t in self.targets if t.table not in FAST_TABLES))
         if keys:
-            reasons.append(f"profile{'s' * (len(keys) > 1)} {', '.join(map(repr, keys))}")
-        virtual = model.units.virtual
-        if virtual is not None:
-            rows = np.asarray(model.units.index)[np.asarray(virtual.unit, dtype=np.int64)]
-            reasons.append(
-                f"a virtual impedance on droop row{'s' * (len(rows) > 1)} "
-                f"{', '.join(str(int(r)) for r in rows)}"
-            )
-        return ", ".join(reasons) or None
+            return f"profile{'s' * (len(keys) > 1)} {', '.join(map(repr, keys))}"
+        return None

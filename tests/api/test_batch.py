@@ -379,7 +379,7 @@ def test_paths_count_every_step_the_failed_ones_too(cigre, profiles):
     "change, output, reason",
     [
         (None, ["res_bus.vm_pu", "res_load.p_mw"], "logged column res_load.p_mw"),
-        ("virtual", None, "a virtual impedance on droop row 2"),
+        ("virtual", None, "virtual impedances on droop rows 2"),
         ("mp0", None, r"isochronous or base-load units \(mp = 0\) on droop rows 2"),
         ("q_lims", None, "because of: enforce_q_lims"),
         ("ext_grid", None, "profile 'ext_grid.vm_pu'"),
@@ -433,3 +433,56 @@ def test_secondary_control_every_step_equals_a_separate_runpp_droop(cigre, profi
     np.testing.assert_allclose(res["res_island.f_hz"].values, cigre.f_hz, atol=1e-9)
     for step in profiles["load.p_mw"].index:
         assert_step_equal(res, solve_step(cigre, profiles, step, secondary="frequency"), step)
+
+
+def _feature(net, name: str) -> dict:
+    """Give the CIGRE island one model feature; returns the run_batch keywords it needs."""
+    if name == "virtual":
+        net.droop.loc[2, ["r_virtual_ohm", "x_virtual_ohm"]] = [0.01, 0.05]
+    elif name == "isochronous":
+        net.droop.loc[2, "mp_hz_per_mw"] = 0.0
+    elif name == "voltage-holding":
+        net.droop.loc[1, "nq_pu_per_mvar"] = 0.0
+    elif name == "dependent":
+        ppi.create_load_dependencies(net, net.load.index[:3], vm_exponent_p=1.2, kpf=1.0)
+    elif name == "series_rl":
+        net.load["const_z_p_percent"] = net.load["const_z_q_percent"] = 40.0
+        return {"load_z_model": "series_rl"}
+    elif name == "secondary":
+        return {"secondary": "frequency"}
+    elif name == "logged":
+        return {"output": [*DEFAULT_OUTPUT, "res_load.p_mw", "res_bus.p_mw"]}
+    return {}
+
+
+FEATURES = ["virtual", "isochronous", "voltage-holding", "dependent", "series_rl", "secondary"]
+
+
+@pytest.mark.parametrize("name", [*FEATURES, "logged"])
+def test_every_feature_takes_the_fast_path_and_equals_runpp_droop(
+    cigre, profiles, monkeypatch, name
+):
+    """With any model feature or further logged column the steps after the first are
+    solved on the cached model (runpp_droop runs once, for the first step), and every
+    step equals a separate runpp_droop of it."""
+    import pp_islanded.run as run_mod
+
+    kwargs = _feature(cigre, name)
+    calls = []
+    real = run_mod.runpp_droop
+    monkeypatch.setattr(run_mod, "runpp_droop", lambda *a, **k: calls.append(1) or real(*a, **k))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the per-step path's warning
+        res = ppi.run_batch(cigre, profiles, progress=False, **kwargs)
+    monkeypatch.undo()
+    assert res["converged"].all() and len(calls) == 1
+    options = {k: v for k, v in kwargs.items() if k != "output"}
+    for step in profiles["load.p_mw"].index:
+        one = solve_step(cigre, profiles, step, **options)
+        for key in res:
+            if key == "converged":
+                continue
+            table, column = key.split(".")
+            want = one[table][column]
+            got = res[key].loc[step, want.index]
+            np.testing.assert_allclose(got.values, want.values, atol=1e-8, err_msg=key)
