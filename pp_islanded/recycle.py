@@ -28,6 +28,20 @@ from pandapower.auxiliary import pandapowerNet
 from pp_islanded.batch.fingerprint import _SKIP_COLUMNS, Fingerprint, Snapshot
 from pp_islanded.exceptions import input_error
 
+#: A warm-started solve iterates to ``tolerance_mva`` times this, or to the floor its cold
+#: solve left where that is larger (see :func:`warm_tolerance`).
+WARM_TOLERANCE_FACTOR = 1e-3
+
+
+def warm_tolerance(tol: float, floor: float) -> float:
+    """The tolerance [MVA] of a warm-started solve: a warm start converges in fewer
+    iterations, so its last iterate would sit near the edge of ``tol``; it iterates on to
+    ``tol`` x :data:`WARM_TOLERANCE_FACTOR`, or to ``floor`` (10x the mismatch the cold
+    solve reached: the accuracy of a cold solve) where that is larger, never above ``tol``.
+    """
+    return min(tol, max(tol * WARM_TOLERANCE_FACTOR, floor))
+
+
 #: The private key of the cache on the net.
 KEY = "_ppi_recycle"
 #: Injection tables the fast path updates (their p, q, scaling) and the droop set-points.

@@ -34,10 +34,6 @@ from pp_islanded.virtual_impedance import virtual_impedances
 
 logger = logging.getLogger(__name__)
 
-#: A warm-started (recycled) solve iterates to ``tolerance_mva`` times this, or to 10x the
-#: mismatch its cold solve reached where that is larger: the accuracy of a cold solve.
-WARM_TOLERANCE_FACTOR = 1e-3
-
 #: Default options of :func:`runpp_droop` (one dict, like pandapower's ``_options``).
 default_options: dict = {
     "algorithm": "newton",
@@ -384,7 +380,8 @@ def _solve_recycled(
 ) -> tuple:
     """Newton on the cached model where only injections changed (warm-started from the
     cached solution unless ``init="flat"``, iterated below the tolerance by
-    :data:`WARM_TOLERANCE_FACTOR`, retried cold where that fails), else on a new model."""
+    :func:`~pp_islanded.recycle.warm_tolerance`, retried cold where that fails), else on a
+    new model."""
     init = options["init"]
     key = recycle_mod.option_key(options, kwargs)
     try:
@@ -410,7 +407,7 @@ def _solve_recycled(
     tol = options["tolerance_mva"]
     # nothing changed: the same solve as the first call (bit-identical results)
     if init != "flat" and entry.start is not None and not unchanged:
-        warm_tol = min(tol, max(tol * WARM_TOLERANCE_FACTOR, entry.floor))
+        warm_tol = recycle_mod.warm_tolerance(tol, entry.floor)
         sol = _solve(model, options, "results", entry.start, net, tol=warm_tol)
         if sol.converged:
             entry.start = _state(sol)

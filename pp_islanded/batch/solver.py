@@ -25,6 +25,7 @@ import pandas as pd
 
 from pp_islanded.batch.profiles import ProfileTarget
 from pp_islanded.exceptions import DroopInputError, IslandedNotConverged, input_error
+from pp_islanded.recycle import warm_tolerance
 
 #: Results logged by default, as pandapower's OutputWriter keys ("res_table.column").
 DEFAULT_OUTPUT: tuple[str, ...] = (
@@ -44,9 +45,6 @@ FAST_TABLES = ("load", "sgen", "storage", "droop")
 #: the same writer, so what differs is the cold solve's own accuracy (its last iterate
 #: within tolerance_mva, e.g. 1.6e-10 degree with an isochronous unit) against the warm one.
 REPRODUCE_ATOL = 1e-9
-
-#: warm-started steps iterate to ``tolerance_mva`` times this (see :meth:`StepSolver.solve`).
-WARM_TOLERANCE_FACTOR = 1e-3
 
 
 @dataclass(frozen=True)
@@ -153,11 +151,9 @@ class StepSolver:
             self.block_reason = f"algorithm={self.algorithm!r} (the block path is Newton's)"
 
     def _warm_tolerance(self, tol: float) -> float:
-        """A warm start converges in fewer iterations, so its last iterate would sit near
-        the edge of ``tol``: it iterates on to ``tol`` x :data:`WARM_TOLERANCE_FACTOR`, or
-        to 10x the mismatch the first cold step reached where that is larger (the
-        accuracy of a cold solve), never above ``tol``."""
-        return min(tol, max(tol * WARM_TOLERANCE_FACTOR, self._floor))
+        """The fast path's tolerance [MVA]: :func:`~pp_islanded.recycle.warm_tolerance`
+        with the floor of this run's cold solves."""
+        return warm_tolerance(tol, self._floor)
 
     def reset(self) -> None:
         """Start the next step cold (``init="auto"``), e.g. after a failed step."""
@@ -228,18 +224,11 @@ class StepSolver:
                 return out
         elif self._warm:
             try:
-                runpp_droop(
-                    self.net,
-                    algorithm=self.algorithm,
-                    init="results",
-                    **{**self.options, "tolerance_mva": self._warm_tolerance(tol)},
-                )
+                # the recycled call tightens the tolerance itself (once)
+                runpp_droop(self.net, algorithm=self.algorithm, init="results", **self.options)
                 return self._read()
-            except IslandedNotConverged as err:
-                # solve this step cold, as on its own; where only the tighter tolerance
-                # was missed, it lies below what this net's arithmetic reaches: aim above
-                if err.max_mismatch_mva < tol:
-                    self._floor = 10.0 * err.max_mismatch_mva
+            except IslandedNotConverged:
+                pass  # solve this step cold, as on its own
         self._warm = False
         runpp_droop(self.net, algorithm=self.algorithm, init="auto", **self.options)
         history = self.net.get("res_droop_history")

@@ -8,6 +8,7 @@ import re
 import warnings
 
 import numpy as np
+import pandapower as pp
 import pandas as pd
 import pytest
 from conftest import input_tables_json
@@ -486,3 +487,32 @@ def test_every_feature_takes_the_fast_path_and_equals_runpp_droop(
             want = one[table][column]
             got = res[key].loc[step, want.index]
             np.testing.assert_allclose(got.values, want.values, atol=1e-8, err_msg=key)
+
+
+def test_a_warm_step_through_runpp_droop_tightens_its_tolerance_once(monkeypatch):
+    """Steps that go through runpp_droop (a motor: no fast result writer) are recycled
+    solves that iterate to tolerance_mva x 1e-3 or the cold solve's floor, whichever is
+    larger; the batch used to pass that tightened tolerance in and runpp_droop tightened it
+    again (to 3.4e-11 here instead of 1e-9)."""
+    import pp_islanded.run as run_mod
+    from pp_islanded.recycle import WARM_TOLERANCE_FACTOR
+
+    net = ppi.networks.cigre_lv_residential_island()
+    pp.create_motor(net, net.load.bus.iloc[0], pn_mech_mw=0.005, cos_phi=0.9)
+    index = pd.RangeIndex(6)
+    scale = np.linspace(0.8, 1.2, len(index))[:, None]
+    profiles = {"load.p_mw": pd.DataFrame(scale * net.load.p_mw.values, index, net.load.index)}
+    tolerances = []
+    real = run_mod.solve_newton
+    monkeypatch.setattr(
+        run_mod,
+        "solve_newton",
+        lambda model, **kw: tolerances.append(kw["tolerance_mva"]) or real(model, **kw),
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = ppi.run_batch(net, profiles, progress=False, tolerance_mva=1e-6)
+    assert res["converged"].all()
+    assert len(tolerances) == len(index)  # one solve per step: none failed and retried
+    assert tolerances[0] == 1e-6  # the first step, cold
+    np.testing.assert_allclose(tolerances[1:], 1e-6 * WARM_TOLERANCE_FACTOR, rtol=1e-12)
