@@ -18,8 +18,6 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.sparse import csr_matrix
 
-from pp_islanded.model.laws import frequency_factor
-
 #: Injection tables and their sign on pandapower's PD/QD (consumption positive).
 PQ_SIGN = {"load": 1.0, "sgen": -1.0, "storage": 1.0}
 
@@ -111,9 +109,7 @@ class BlockModel:
 
         self.kernel = bool(numba) and block_kernel.AVAILABLE and not len(self.tm)
         if self.kernel:
-            self.law = np.stack(
-                [self.x_pos[:, 0], self.xt_pos[:, 0], self.bf_pos[:, 0], self.bt_pos[:, 0]], axis=1
-            ).astype(np.int8)
+            self.law = model.network.growth_flags
 
     # ------------------------------------------------------------------ setup
     def _network(self, model) -> None:
@@ -124,22 +120,11 @@ class BlockModel:
         self.nbr = nbr
         self.br_island = net_.branch_island
 
-        # per branch: does the law scale with f (else 1/f)? the rule of frequency_factor;
-        # trafo leakage always with f, trafo magnetising always with 1/f
-        def grows(value):
-            return frequency_factor(value, 2.0) > 1.0
-
-        tr = br.is_trafo
-        self.x_pos = (tr | grows(br.x))[:, None]
-        self.xt_pos = (tr | grows(br.x_t))[:, None]
-        self.bf_pos = (~tr & grows(br.b_f))[:, None]
-        self.bt_pos = (~tr & grows(br.b_t))[:, None]
         self.tm = np.flatnonzero(br.t_model)
         tap = br.tap
         self.tap2 = ((tap * np.conj(tap)).real)[:, None]
         self.ctap = np.conj(tap)[:, None]
         self.tap_abs, self.tap_ang = np.abs(tap), np.angle(tap)
-        self.same_t = bool(np.array_equal(br.r, br.r_t) and np.array_equal(br.x, br.x_t))
         cols = np.arange(nbr)
         self.Af = csr_matrix((np.ones(nbr), (br.f_bus, cols)), shape=(nb, nbr))
         self.At = csr_matrix((np.ones(nbr), (br.t_bus, cols)), shape=(nb, nbr))
@@ -275,39 +260,9 @@ class BlockModel:
 
     # ------------------------------------------------------------------ residual
     def pi_sections(self, f: np.ndarray) -> tuple:
-        """The branches' pi sections at ``f`` [Hz]: series admittances seen from the from
-        and the to end and the shunt halves (y_sf, y_st, sh_f, sh_t) [pu], (n_branch x S);
-        the ideal tap sits at the from end."""
-        br = self.br
-        k = (f / self.f_nom)[self.br_island]
-        ik = 1.0 / k
-        r, x = br.r[:, None], br.x[:, None]
-        y_sf = 1.0 / (r + 1j * x * np.where(self.x_pos, k, ik))
-        if self.same_t:
-            y_st = y_sf
-        else:
-            kx_t = np.where(self.xt_pos, k, ik)
-            y_st = 1.0 / (br.r_t[:, None] + 1j * br.x_t[:, None] * kx_t)
-        sh_f = (br.g_f[:, None] + 1j * br.b_f[:, None] * np.where(self.bf_pos, k, ik)) / 2
-        sh_t = (br.g_t[:, None] + 1j * br.b_t[:, None] * np.where(self.bt_pos, k, ik)) / 2
-        if len(self.tm):
-            tm = self.tm
-            y_sf = y_sf.copy()
-            y_st = y_st.copy()
-            kt = k[tm]
-            rr, xr = br.r_ratio[tm, None], br.x_ratio[tm, None]
-            rt, xt = br.r[tm, None], br.x[tm, None]
-            za = rt * rr + 1j * xt * xr * kt
-            zb = rt * (1 - rr) + 1j * xt * (1 - xr) * kt
-            ym = br.g_f[tm, None] + 1j * br.b_f[tm, None] / kt
-            ya, yb = 1.0 / za, 1.0 / zb
-            s = ya + yb + ym
-            ys = ya * yb / s
-            y_sf[tm] = ys
-            y_st[tm] = ys
-            sh_f[tm] = ya * ym / s
-            sh_t[tm] = yb * ym / s
-        return y_sf, y_st, sh_f, sh_t
+        """The branches' pi sections at ``f`` [Hz] (n_island x S): (y_sf, y_st, sh_f, sh_t)
+        [pu], (n_branch x S), the model's :meth:`~pp_islanded.model.Network.pi_sections`."""
+        return self.model.network.pi_sections(f)
 
     def droop(self, vm: np.ndarray, f: np.ndarray, ch: Chunk) -> tuple:
         """P, Q [pu] (units x S) of the droop laws within the limits and the P-limit state

@@ -189,41 +189,67 @@ class Network(Part):
         k = np.asarray(f_island, dtype=float) / self.f_nom
         return k[self.branch_island], k[self.bus_island]
 
-    def branch_admittances(self, f_island: ArrayLike, derivative: bool = False) -> tuple:
-        """Branch admittance vectors (Yff, Yft, Ytf, Ytt) at the island frequencies [pu].
+    @cached_property
+    def growth_flags(self) -> np.ndarray:
+        """Per branch (n_branch x 4, int8): do x, x_t, b_f, b_t grow with f (1) or with
+        1/f (0)? The laws of :meth:`pi_sections` (:func:`frequency_factor`; trafo leakage
+        always with f, trafo magnetising always with 1/f), for the compiled kernels."""
+        br = self.branches
+        tr = br.is_trafo
 
-        With ``derivative=True`` also returns their derivatives d/df [pu/Hz] as a second
-        tuple. Series element y = 1/(r + j x k): dy/df = -j x dk/df y^2.
+        def grows(value: np.ndarray) -> np.ndarray:
+            return frequency_factor(value, 2.0) > 1.0
+
+        flags = [tr | grows(br.x), tr | grows(br.x_t), ~tr & grows(br.b_f), ~tr & grows(br.b_t)]
+        return np.stack(flags, axis=1).astype(np.int8)
+
+    def pi_sections(self, f_island: ArrayLike, derivative: bool = False) -> tuple:
+        """The branches' pi sections at the island frequencies [pu]: the series
+        admittances seen from the from and the to end and the shunt halves (y_sf, y_st,
+        sh_f, sh_t), the ideal tap apart (at the from end).
+
+        ``f_island``: one frequency per island [Hz], or (n_island x S) for S steps at once
+        (the results then have a trailing step axis). With ``derivative=True`` (one step)
+        also their derivatives d/df [pu/Hz] as a second tuple. Series element
+        y = 1/(r + j x k): dy/df = -j x dk/df y^2.
         """
         br = self.branches
         k, _ = self.ratios(f_island)
+        steps = k.ndim == 2
+
+        def c(a: np.ndarray) -> np.ndarray:  # a branch parameter against k's step axis
+            return a[:, None] if steps else a
+
         fn = self.f_nom
-        tr = br.is_trafo
+        tr = c(br.is_trafo)
+        x, x_t, b_f, b_t = c(br.x), c(br.x_t), c(br.b_f), c(br.b_t)
         # series reactance factor (trafo leakage always inductive) and shunt factor
-        kx_f = np.where(tr, k, frequency_factor(br.x, k))
-        kx_t = np.where(tr, k, frequency_factor(br.x_t, k))
-        kb_f = np.where(tr, 1.0 / k, frequency_factor(br.b_f, k))
-        kb_t = np.where(tr, 1.0 / k, frequency_factor(br.b_t, k))
-        y_sf = 1.0 / (br.r + 1j * br.x * kx_f)
-        y_st = 1.0 / (br.r_t + 1j * br.x_t * kx_t)
-        sh_f = (br.g_f + 1j * br.b_f * kb_f) / 2
-        sh_t = (br.g_t + 1j * br.b_t * kb_t) / 2
+        kx_f = np.where(tr, k, frequency_factor(x, k))
+        kx_t = np.where(tr, k, frequency_factor(x_t, k))
+        kb_f = np.where(tr, 1.0 / k, frequency_factor(b_f, k))
+        kb_t = np.where(tr, 1.0 / k, frequency_factor(b_t, k))
+        y_sf = 1.0 / (c(br.r) + 1j * x * kx_f)
+        y_st = 1.0 / (c(br.r_t) + 1j * x_t * kx_t)
+        sh_f = (c(br.g_f) + 1j * b_f * kb_f) / 2
+        sh_t = (c(br.g_t) + 1j * b_t * kb_t) / 2
         if derivative:
-            dkx_f = np.where(tr, 1.0 / fn, frequency_factor_derivative(br.x, k, fn))
-            dkx_t = np.where(tr, 1.0 / fn, frequency_factor_derivative(br.x_t, k, fn))
-            dkb_f = np.where(tr, -1.0 / (k * k * fn), frequency_factor_derivative(br.b_f, k, fn))
-            dkb_t = np.where(tr, -1.0 / (k * k * fn), frequency_factor_derivative(br.b_t, k, fn))
-            dy_sf = -1j * br.x * dkx_f * y_sf * y_sf
-            dy_st = -1j * br.x_t * dkx_t * y_st * y_st
-            dsh_f = 1j * br.b_f * dkb_f / 2
-            dsh_t = 1j * br.b_t * dkb_t / 2
+            dkx_f = np.where(tr, 1.0 / fn, frequency_factor_derivative(x, k, fn))
+            dkx_t = np.where(tr, 1.0 / fn, frequency_factor_derivative(x_t, k, fn))
+            dkb_f = np.where(tr, -1.0 / (k * k * fn), frequency_factor_derivative(b_f, k, fn))
+            dkb_t = np.where(tr, -1.0 / (k * k * fn), frequency_factor_derivative(b_t, k, fn))
+            dy_sf = -1j * x * dkx_f * y_sf * y_sf
+            dy_st = -1j * x_t * dkx_t * y_st * y_st
+            dsh_f = 1j * b_f * dkb_f / 2
+            dsh_t = 1j * b_t * dkb_t / 2
         tm = br.t_model
         if tm.any():
             # T circuit at f: z_a, z_b leakage halves, y_m magnetising; exact pi by Kron
             kt = k[tm]
-            za = br.r[tm] * br.r_ratio[tm] + 1j * br.x[tm] * br.x_ratio[tm] * kt
-            zb = br.r[tm] * (1 - br.r_ratio[tm]) + 1j * br.x[tm] * (1 - br.x_ratio[tm]) * kt
-            ym = br.g_f[tm] + 1j * br.b_f[tm] / kt
+            rt, xt, rr, xr = c(br.r[tm]), c(br.x[tm]), c(br.r_ratio[tm]), c(br.x_ratio[tm])
+            za = rt * rr + 1j * xt * xr * kt
+            zb = rt * (1 - rr) + 1j * xt * (1 - xr) * kt
+            bm = c(br.b_f[tm])
+            ym = c(br.g_f[tm]) + 1j * bm / kt
             ya, yb = 1.0 / za, 1.0 / zb
             s = ya + yb + ym
             ys = ya * yb / s
@@ -234,22 +260,33 @@ class Network(Part):
             sh_f[tm] = sa
             sh_t[tm] = sb
             if derivative:
-                dya = -ya * ya * 1j * br.x[tm] * br.x_ratio[tm] / fn
-                dyb = -yb * yb * 1j * br.x[tm] * (1 - br.x_ratio[tm]) / fn
-                dym = -1j * br.b_f[tm] / (kt * kt * fn)
+                dya = -ya * ya * 1j * xt * xr / fn
+                dyb = -yb * yb * 1j * xt * (1 - xr) / fn
+                dym = -1j * bm / (kt * kt * fn)
                 ds = dya + dyb + dym
                 dys = (dya * yb + ya * dyb - ys * ds) / s
                 dy_sf[tm] = dys
                 dy_st[tm] = dys
                 dsh_f[tm] = (dya * ym + ya * dym - sa * ds) / s
                 dsh_t[tm] = (dyb * ym + yb * dym - sb * ds) / s
-        tap = br.tap
-        tap2 = (tap * np.conj(tap)).real
-        Y = ((y_sf + sh_f) / tap2, -y_sf / np.conj(tap), -y_st / tap, y_st + sh_t)
         if not derivative:
-            return Y
-        dY = ((dy_sf + dsh_f) / tap2, -dy_sf / np.conj(tap), -dy_st / tap, dy_st + dsh_t)
-        return Y, dY
+            return y_sf, y_st, sh_f, sh_t
+        return (y_sf, y_st, sh_f, sh_t), (dy_sf, dy_st, dsh_f, dsh_t)
+
+    def branch_admittances(self, f_island: ArrayLike, derivative: bool = False) -> tuple:
+        """Branch admittance vectors (Yff, Yft, Ytf, Ytt) at the island frequencies [pu]
+        (:meth:`pi_sections` with the taps); with ``derivative=True`` also their
+        derivatives d/df [pu/Hz] as a second tuple."""
+        tap = self.branches.tap
+        tap2 = (tap * np.conj(tap)).real
+
+        def with_taps(y_sf, y_st, sh_f, sh_t) -> tuple:
+            return ((y_sf + sh_f) / tap2, -y_sf / np.conj(tap), -y_st / tap, y_st + sh_t)
+
+        if not derivative:
+            return with_taps(*self.pi_sections(f_island))
+        y, dy = self.pi_sections(f_island, derivative=True)
+        return with_taps(*y), with_taps(*dy)
 
     def bus_shunts(
         self, f_island: ArrayLike, derivative: bool = False

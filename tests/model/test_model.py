@@ -60,6 +60,26 @@ def test_line_admittance_follows_the_frequency_law(cigre):
         assert yff == pytest.approx(1 / (r + 1j * x * f / 50.0), rel=1e-12)
 
 
+@pytest.mark.parametrize("trafo_model", ["t", "pi"])
+def test_pi_sections_of_many_steps_are_those_of_each_step(trafo_model):
+    """The step axis (the block path's S frequencies at once) gives, column by column, the
+    pi sections of one step at that frequency; T-circuit trafos, a series capacitor (x < 0)
+    and a reactor (b < 0) included."""
+    net = meshed_mv_lv_net()
+    net.line.loc[0, "x_ohm_per_km"] = -0.05  # a series capacitor
+    pp.create_impedance(net, 5, 6, rft_pu=0.01, xft_pu=0.02, sn_mva=1.0, bf_pu=-0.001)
+    network = build_model(net, trafo_model).network
+    f = np.array([[47.5, 50.0, 51.3]])
+    many = network.pi_sections(f)
+    for s in range(f.shape[1]):
+        one = network.pi_sections(f[:, s])
+        for a, b in zip(many, one, strict=True):
+            np.testing.assert_array_equal(a[:, s], b)
+    # and the laws are what they say: x < 0 follows 1/f, the trafo leakage f
+    flags = network.growth_flags
+    assert flags[:, 0].min() == 0 and flags[network.branches.is_trafo, 0].all()
+
+
 def test_frequency_factor_signs():
     np.testing.assert_allclose(
         frequency_factor(np.array([2.0, -2.0, 0.0]), 1.1), [1.1, 1 / 1.1, 1.1]
