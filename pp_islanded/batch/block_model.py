@@ -26,8 +26,8 @@ def unsupported(model, options: dict, rows: bool = False) -> str | None:
     """Why the block residual does not model ``model`` (None: it does).
 
     Not covered: virtual impedances, secondary control, isochronous (mp = 0) and
-    voltage-holding (nq = 0) units, ext_grids and gens (slack, PV), dependent loads
-    (``net.load_dependency``), series R-L loads, an island without a droop unit.
+    voltage-holding (nq = 0) units, ext_grids and gens (slack, PV), series R-L loads, an
+    island without a droop unit.
     ``rows=True`` names the ``net.droop`` rows of the unit features (``droop rows 1, 2``).
     """
     units, top, loads = model.units, model.topology, model.loads
@@ -45,7 +45,6 @@ def unsupported(model, options: dict, rows: bool = False) -> str | None:
         "isochronous or base-load units (mp = 0)": bool(units.iso.any() or units.base_load.any()),
         "voltage-holding units (nq = 0)": bool(units.vfix.any()),
         "ext_grids or gens": bool(len(top.slack_bus) or len(top.pv_bus) or top.grid.any()),
-        "dependent loads": bool(len(loads.dep_bus)),
         "series R-L loads": bool(len(loads.rl_bus)),
         "no droop unit": len(units.bus) == 0,
         "an island without a droop unit": bool(
@@ -66,7 +65,8 @@ def unsupported(model, options: dict, rows: bool = False) -> str | None:
 
 @dataclass
 class Chunk:
-    """Injections of S steps: ZIP loads per bus [pu, generator sign] and set-points."""
+    """Injections of S steps: ZIP loads per bus [pu, generator sign], set-points and the
+    dependent loads' nominal draws (loads x S)."""
 
     s_const: np.ndarray
     s_i: np.ndarray | None
@@ -75,6 +75,8 @@ class Chunk:
     q_ref: np.ndarray
     f_ref: np.ndarray
     vm_ref: np.ndarray
+    dep_p0: np.ndarray | None = None  # the dependent loads' p0, q0 [pu] (None: the model's)
+    dep_q0: np.ndarray | None = None
 
     def take(self, cols: np.ndarray) -> Chunk:
         """The steps ``cols`` (positions) of this chunk."""
@@ -160,6 +162,7 @@ class BlockModel:
     def _injections(self, model, net, private) -> None:
         """Linear maps from the profiled p, q and scaling to the loads' ZIP shares."""
         loads = model.loads
+        self.loads, self.dep_load = loads, loads.dep_load
         self.s0 = (loads.s_const[:, None], loads.s_i[:, None], loads.s_z[:, None])
         self.zip = bool(np.any(loads.s_i) or np.any(loads.s_z))
         lookup = np.asarray(private["_pd2ppc_lookups"]["bus"])
@@ -170,6 +173,8 @@ class BlockModel:
             active = np.asarray(private["_is_elements"][table], dtype=bool)
             bus = lookup[df.bus.to_numpy(np.int64)]
             ok = active & (bus < self.nb)
+            if table == "load":  # dependent loads follow their own law (Loads.dependent_loads)
+                ok[self.dep_load] = False
             pos = np.flatnonzero(ok)
             b = bus[ok]
             n = len(df)
@@ -219,6 +224,7 @@ class BlockModel:
             cols[t.table, t.column] = (t, v)
         s = [a.copy() if a is not None else None for a in self.s0]
         s = [np.repeat(a, S, axis=1) for a in s]
+        dep: list[np.ndarray] = []  # the dependent loads' p0, q0 where a load profile moves them
         for table, spec in self.inj.items():
             base = spec["base"]
             new = {}
@@ -228,6 +234,9 @@ class BlockModel:
                     t, v = cols[table, c]
                     arr[t.rows] = v.T
                 new[c] = arr
+            if table == "load" and len(self.dep_load):
+                scale = new["scaling"][self.dep_load] / self.base
+                dep = [new["p_mw"][self.dep_load] * scale, new["q_mvar"][self.dep_load] * scale]
             du = new["p_mw"] * new["scaling"] - (base["p_mw"] * base["scaling"])[:, None]
             dw = new["q_mvar"] * new["scaling"] - (base["q_mvar"] * base["scaling"])[:, None]
             for k, (mp_, mq_) in spec["maps"].items():
@@ -242,7 +251,7 @@ class BlockModel:
                 on = unit >= 0
                 arr[unit[on]] = v.T[on] / scale
             sp.append(arr)
-        return Chunk(s[0], s[1] if self.zip else None, s[2] if self.zip else None, *sp)
+        return Chunk(s[0], s[1] if self.zip else None, s[2] if self.zip else None, *sp, *dep)
 
     def lossless_infeasible(self, ch: Chunk) -> np.ndarray:
         """Steps whose lossless demand (loads at 1 pu) lies outside an island's
@@ -250,7 +259,7 @@ class BlockModel:
         S = ch.s_const.shape[1]
         if not self.limited:
             return np.zeros(S, dtype=bool)
-        s1 = ch.s_const if ch.s_i is None else ch.s_const + ch.s_i + ch.s_z
+        s1 = self._load_injection(np.ones(ch.s_const.shape), None, ch)
         demand = -_island_sum(s1.real, self.bus_island, self.ni)
         hi = np.bincount(self.u.island, weights=self.u.limits.p_hi, minlength=self.ni)
         lo = np.bincount(self.u.island, weights=self.u.limits.p_lo, minlength=self.ni)
@@ -259,6 +268,12 @@ class BlockModel:
         return bad.any(axis=0)
 
     # ------------------------------------------------------------------ residual
+    def _load_injection(self, vm: np.ndarray, f: np.ndarray | None, ch: Chunk) -> np.ndarray:
+        """The loads' injection [pu, generator sign] of the steps (n_bus x S): the model's
+        :meth:`~pp_islanded.model.Loads.injection` with the chunk's shares and draws."""
+        shares = (ch.s_const, ch.s_i, ch.s_z)
+        return self.loads.injection(vm, f, shares, ch.dep_p0, ch.dep_q0)
+
     def pi_sections(self, f: np.ndarray) -> tuple:
         """The branches' pi sections at ``f`` [Hz] (n_island x S): (y_sf, y_st, sh_f, sh_t)
         [pu], (n_branch x S), the model's :meth:`~pp_islanded.model.Network.pi_sections`."""
@@ -301,9 +316,7 @@ class BlockModel:
             i_t = -y_st * dv + sh_t * vt
             s_bus = V * np.conj(self.Af @ i_f + self.At @ i_t + self._shunt(f) * V)
             branch = (vf * np.conj(i_f), vt * np.conj(i_t))
-        s_load = ch.s_const
-        if ch.s_i is not None:
-            s_load = s_load + ch.s_i * vm + ch.s_z * vm * vm
+        s_load = self._load_injection(vm, f, ch)
         p, q, at_p = self.droop(vm, f, ch)
         F = s_bus - s_load - self.C @ (p + 1j * q)
         if flows:

@@ -16,6 +16,7 @@ import pandas as pd
 from numpy.typing import ArrayLike
 from pandapower.auxiliary import pandapowerNet
 from pandapower.pypower.idx_bus import PD, QD
+from scipy.sparse import csr_matrix
 
 from pp_islanded.model.frozen import Part
 from pp_islanded.model.laws import frequency_factor, frequency_factor_derivative
@@ -67,43 +68,59 @@ class Loads(Part):
     rl_ci: np.ndarray = _no_complex()
 
     def dependent_loads(
-        self, vm: np.ndarray, f_island: ArrayLike | None = None, derivative: bool = False
+        self,
+        vm: np.ndarray,
+        f_island: ArrayLike | None = None,
+        derivative: bool = False,
+        p0: np.ndarray | None = None,
+        q0: np.ndarray | None = None,
     ) -> np.ndarray | tuple:
         """Draw [pu, consumption sign] of each dependent load at bus voltages ``vm`` [pu]
         and island frequencies ``f_island`` [Hz] (None: f_nom):
 
             P_l = p0_l vm_b^ep_l (1 + kpf_l (f_k - f_nom)/f_nom),  likewise Q_l with eq, kqf
 
-        With ``derivative`` also d(P + jQ)/d|V_b| and d(P + jQ)/df_k per load.
+        ``vm`` (n_bus x S) and ``f_island`` (n_island x S) with ``p0``, ``q0`` [pu]
+        (n_dependent x S; None: the model's) give the draws of S steps at once. With
+        ``derivative`` (one step) also d(P + jQ)/d|V_b| and d(P + jQ)/df_k per load.
         """
         v = vm[self.dep_bus]
+        steps = v.ndim == 2
+
+        def c(a: np.ndarray) -> np.ndarray:  # a load parameter against the step axis
+            return a[:, None] if steps else a
+
+        p0 = c(self.dep_p0) if p0 is None else p0
+        q0 = c(self.dep_q0) if q0 is None else q0
         if f_island is None:
-            df = np.zeros(len(v))
+            df = np.zeros(v.shape)
         else:
             df = (
                 np.asarray(f_island, dtype=float)[self.bus_island[self.dep_bus]] - self.f_nom
             ) / self.f_nom
-        vp = v**self.dep_ep
-        vq = v**self.dep_eq
-        fp = 1.0 + self.dep_kpf * df
-        fq = 1.0 + self.dep_kqf * df
-        s = self.dep_p0 * vp * fp + 1j * self.dep_q0 * vq * fq
+        ep, eq, kpf, kqf = c(self.dep_ep), c(self.dep_eq), c(self.dep_kpf), c(self.dep_kqf)
+        vp = v**ep
+        vq = v**eq
+        fp = 1.0 + kpf * df
+        fq = 1.0 + kqf * df
+        s = p0 * vp * fp + 1j * q0 * vq * fq
         if not derivative:
             return s
         with np.errstate(divide="ignore", invalid="ignore"):
-            dvp = np.where(self.dep_ep == 0, 0.0, self.dep_ep * vp / v)
-            dvq = np.where(self.dep_eq == 0, 0.0, self.dep_eq * vq / v)
-        ds_dvm = self.dep_p0 * dvp * fp + 1j * self.dep_q0 * dvq * fq
-        ds_df = (
-            self.dep_p0 * vp * self.dep_kpf + 1j * self.dep_q0 * vq * self.dep_kqf
-        ) / self.f_nom
+            dvp = np.where(ep == 0, 0.0, ep * vp / v)
+            dvq = np.where(eq == 0, 0.0, eq * vq / v)
+        ds_dvm = p0 * dvp * fp + 1j * q0 * dvq * fq
+        ds_df = (p0 * vp * kpf + 1j * q0 * vq * kqf) / self.f_nom
         return s, ds_dvm, ds_df
 
     def per_bus(self, values: np.ndarray, bus: np.ndarray | None = None) -> np.ndarray:
         """Sum per ppci bus of per-load complex ``values`` at ``bus`` (default: the
-        dependent loads' buses)."""
+        dependent loads' buses); ``values`` (loads x S) give (n_bus x S)."""
         nb = self.n_bus
         bus = self.dep_bus if bus is None else bus
+        if values.ndim == 2:
+            inc = csr_matrix((np.ones(len(bus)), (bus, np.arange(len(bus)))), (nb, len(bus)))
+            return inc @ values
         return np.bincount(bus, weights=values.real, minlength=nb) + 1j * np.bincount(
             bus, weights=values.imag, minlength=nb
         )
@@ -157,14 +174,27 @@ class Loads(Part):
             df_bus = df_bus - self.per_bus(dfk, self.rl_bus)
         return s_bus, dv_bus, df_bus
 
-    def injection(self, vm: np.ndarray, f_island: ArrayLike | None = None) -> np.ndarray:
+    def injection(
+        self,
+        vm: np.ndarray,
+        f_island: ArrayLike | None = None,
+        zip_shares: tuple | None = None,
+        dep_p0: np.ndarray | None = None,
+        dep_q0: np.ndarray | None = None,
+    ) -> np.ndarray:
         """Injection of loads and other PQ elements per bus [pu, generator sign] at bus
         voltages ``vm`` [pu] and island frequencies ``f_island`` [Hz] (None: f_nom):
         s_const + s_i |V| + s_z |V|^2 minus the dependent loads' and the series R-L load
-        shares' draw."""
-        s = self.s_const + self.s_i * vm + self.s_z * vm * vm
+        shares' draw.
+
+        For S steps at once (``vm`` n_bus x S, ``f_island`` n_island x S):
+        ``zip_shares`` = (s_const, s_i, s_z) per bus and step (s_i, s_z None: none) and
+        the dependent loads' ``dep_p0``, ``dep_q0`` per step (None: the model's).
+        """
+        s_const, s_i, s_z = (self.s_const, self.s_i, self.s_z) if zip_shares is None else zip_shares
+        s = s_const if s_i is None else s_const + s_i * vm + s_z * vm * vm
         if len(self.dep_bus):
-            s = s - self.per_bus(self.dependent_loads(vm, f_island))
+            s = s - self.per_bus(self.dependent_loads(vm, f_island, p0=dep_p0, q0=dep_q0))
         if len(self.rl_bus):
             s = s - self.per_bus(self.series_rl_loads(vm, f_island), self.rl_bus)
         return s

@@ -157,6 +157,25 @@ def test_a_failed_step_inside_a_block(cigre):
     assert info.value.time_step == infeasible
 
 
+def test_dependent_loads_take_the_block_path(cigre):
+    """Loads with a voltage and frequency law (net.load_dependency, the profiles moving
+    their p0 and q0): the block solves them through the model's law of the loads, every
+    step equal to a separate solve; a step whose load without losses exceeds the limits
+    (the dependent loads' p0 included) is refused and left to the per-step path."""
+    ppi.create_load_dependencies(
+        cigre, cigre.load.index[::2], vm_exponent_p=1.5, vm_exponent_q=2.0, kpf=1.2, kqf=-0.5
+    )
+    cigre.droop["p_max_mw"] = 0.05
+    profiles = load_profiles(cigre, STEPS, seed=4, spread=(0.5, 1.0))
+    infeasible = 15
+    profiles["load.p_mw"].loc[infeasible] *= 2.5  # beyond the units' 300 kW
+    with pytest.warns(UserWarning, match=r"1 of 12 time steps did not converge.*: 15\. "):
+        res = ppi.run_batch(cigre, profiles, progress=False)
+    assert paths(res) == {"block": STEPS - 2, "single": 2}
+    assert not res["converged"][infeasible]
+    assert_steps_equal(cigre, profiles, res, steps=[10, 12, 14, 16, 20, 21])
+
+
 def test_a_model_the_block_does_not_cover_takes_the_per_step_path(cigre):
     cigre.droop.loc[2, ["r_virtual_ohm", "x_virtual_ohm"]] = [0.01, 0.05]
     profiles = load_profiles(cigre, 4)
