@@ -144,7 +144,11 @@ class BlockSolver:
             solver.block_reason = ", ".join(reasons)
             return None
         numba = fast.options.get("numba", True)
-        bm = BlockModel(entry.model, solver.net, entry.private, solver.targets, fast, numba)
+        rl = entry.z_model == "series_rl"
+        bm = BlockModel(entry.model, solver.net, entry.private, solver.targets, fast, numba, rl)
+        if bm.uncovered:
+            solver.block_reason = bm.uncovered
+            return None
         tol = solver.options.get("tolerance_mva", 1e-8)
         try:
             block = cls(bm, entry.start, solver._warm_tolerance(tol), numba)

@@ -26,11 +26,11 @@ def unsupported(model, options: dict, rows: bool = False) -> str | None:
     """Why the block residual does not model ``model`` (None: it does).
 
     Not covered: virtual impedances, secondary control, isochronous (mp = 0) and
-    voltage-holding (nq = 0) units, ext_grids and gens (slack, PV), series R-L loads, an
-    island without a droop unit.
+    voltage-holding (nq = 0) units, ext_grids and gens (slack, PV), an island without a
+    droop unit.
     ``rows=True`` names the ``net.droop`` rows of the unit features (``droop rows 1, 2``).
     """
-    units, top, loads = model.units, model.topology, model.loads
+    units, top = model.units, model.topology
     virtual = np.zeros(len(units.index), dtype=bool)
     if units.virtual is not None:
         virtual[np.asarray(units.virtual.unit, dtype=np.int64)] = True
@@ -45,7 +45,6 @@ def unsupported(model, options: dict, rows: bool = False) -> str | None:
         "isochronous or base-load units (mp = 0)": bool(units.iso.any() or units.base_load.any()),
         "voltage-holding units (nq = 0)": bool(units.vfix.any()),
         "ext_grids or gens": bool(len(top.slack_bus) or len(top.pv_bus) or top.grid.any()),
-        "series R-L loads": bool(len(loads.rl_bus)),
         "no droop unit": len(units.bus) == 0,
         "an island without a droop unit": bool(
             np.bincount(units.island, minlength=model.n_island).min(initial=1) == 0
@@ -77,6 +76,7 @@ class Chunk:
     vm_ref: np.ndarray
     dep_p0: np.ndarray | None = None  # the dependent loads' p0, q0 [pu] (None: the model's)
     dep_q0: np.ndarray | None = None
+    rl_z: np.ndarray | None = None  # the R-L shares' impedances [pu] (None: the model's)
 
     def take(self, cols: np.ndarray) -> Chunk:
         """The steps ``cols`` (positions) of this chunk."""
@@ -98,11 +98,12 @@ class BlockModel:
         fast: the step solver's :class:`~pp_islanded.batch.fast.FastPath` (column maps).
     """
 
-    def __init__(self, model, net, private, targets, fast, numba: bool = True):
+    def __init__(self, model, net, private, targets, fast, numba: bool = True, series_rl=False):
         self.model = model
         self.fast = fast
         self.targets = list(targets)
         self.base = model.base_mva
+        self.series_rl = bool(series_rl)  # load_z_model="series_rl"
         self.nb, self.ni = model.n_bus, model.n_island
         self._network(model)
         self._units(model, net)
@@ -162,7 +163,12 @@ class BlockModel:
     def _injections(self, model, net, private) -> None:
         """Linear maps from the profiled p, q and scaling to the loads' ZIP shares."""
         loads = model.loads
-        self.loads, self.dep_load = loads, loads.dep_load
+        self.loads, self.dep_load, self.rl_load = loads, loads.dep_load, loads.rl_load
+        self.uncovered: str | None = None  # what the block cannot model after all
+        self.rl_cz = tuple(
+            net.load[c].to_numpy(np.float64)[self.rl_load] / 100.0
+            for c in ("const_z_p_percent", "const_z_q_percent")
+        )
         self.s0 = (loads.s_const[:, None], loads.s_i[:, None], loads.s_z[:, None])
         self.zip = bool(np.any(loads.s_i) or np.any(loads.s_z))
         lookup = np.asarray(private["_pd2ppc_lookups"]["bus"])
@@ -185,22 +191,7 @@ class BlockModel:
             sign = PQ_SIGN[table]
             maps = {"const": [-sign * np.ones(len(pos)), -sign * np.ones(len(pos))]}
             if table == "load" and vdl:
-                share = {}
-                for c in (
-                    "const_i_p_percent",
-                    "const_z_p_percent",
-                    "const_i_q_percent",
-                    "const_z_q_percent",
-                ):
-                    share[c] = df[c].to_numpy(np.float64)[ok] / 100.0
-                ci_p, cz_p = share["const_i_p_percent"], share["const_z_p_percent"]
-                ci_q, cz_q = share["const_i_q_percent"], share["const_z_q_percent"]
-                maps["const"][0] = maps["const"][0] + ci_p + cz_p
-                maps["const"][1] = maps["const"][1] + ci_q + cz_q
-                maps["i"] = [-ci_p, -ci_q]
-                maps["z"] = [-cz_p, -cz_q]
-                if np.any(ci_p) or np.any(cz_p) or np.any(ci_q) or np.any(cz_q):
-                    self.zip = True
+                maps = self._load_maps(df, ok, pos)
             base = {c: df[c].to_numpy(np.float64).copy() for c in ("p_mw", "q_mvar", "scaling")}
             self.inj[table] = {
                 "base": base,
@@ -215,6 +206,27 @@ class BlockModel:
             "vm_ref_pu": (self.u.vm_ref, 1.0),
         }
 
+    def _load_maps(self, df, ok: np.ndarray, pos: np.ndarray) -> dict:
+        """The maps of the loads at ``pos`` (rows ``ok`` of ``df``) to the ZIP shares; the
+        Z share of a series R-L load goes to its own law (the chunk's ``rl_z``)."""
+        share = {
+            c: df[c].to_numpy(np.float64)[ok] / 100.0
+            for c in ("const_i_p_percent", "const_z_p_percent", "const_i_q_percent",
+                      "const_z_q_percent")
+        }  # fmt: skip
+        ci_p, cz_p = share["const_i_p_percent"], share["const_z_p_percent"]
+        ci_q, cz_q = share["const_i_q_percent"], share["const_z_q_percent"]
+        rl = np.isin(pos, self.rl_load)
+        if self.series_rl and np.any(((cz_p != 0) | (cz_q != 0)) & ~rl):
+            self.uncovered = "series R-L loads without an impedance share at the first step"
+        if np.any(ci_p) or np.any(cz_p) or np.any(ci_q) or np.any(cz_q):
+            self.zip = True
+        return {
+            "const": [-1.0 + ci_p + cz_p, -1.0 + ci_q + cz_q],
+            "i": [-ci_p, -ci_q],
+            "z": [np.where(rl, 0.0, -cz_p), np.where(rl, 0.0, -cz_q)],
+        }
+
     # ------------------------------------------------------------------ injections
     def chunk(self, values: list[np.ndarray]) -> Chunk:
         """The injections of S steps; ``values``: one (S x elements) array per target."""
@@ -225,6 +237,7 @@ class BlockModel:
         s = [a.copy() if a is not None else None for a in self.s0]
         s = [np.repeat(a, S, axis=1) for a in s]
         dep: list[np.ndarray] = []  # the dependent loads' p0, q0 where a load profile moves them
+        rl_z = None  # the R-L shares' impedances where a load profile moves them
         for table, spec in self.inj.items():
             base = spec["base"]
             new = {}
@@ -237,6 +250,8 @@ class BlockModel:
             if table == "load" and len(self.dep_load):
                 scale = new["scaling"][self.dep_load] / self.base
                 dep = [new["p_mw"][self.dep_load] * scale, new["q_mvar"][self.dep_load] * scale]
+            if table == "load" and len(self.rl_load):
+                rl_z = self._rl_impedances(new)
             du = new["p_mw"] * new["scaling"] - (base["p_mw"] * base["scaling"])[:, None]
             dw = new["q_mvar"] * new["scaling"] - (base["q_mvar"] * base["scaling"])[:, None]
             for k, (mp_, mq_) in spec["maps"].items():
@@ -251,7 +266,20 @@ class BlockModel:
                 on = unit >= 0
                 arr[unit[on]] = v.T[on] / scale
             sp.append(arr)
-        return Chunk(s[0], s[1] if self.zip else None, s[2] if self.zip else None, *sp, *dep)
+        zi = s[1] if self.zip else None
+        zz = s[2] if self.zip else None
+        return Chunk(s[0], zi, zz, *sp, *(dep or (None, None)), rl_z)
+
+    def _rl_impedances(self, new: dict) -> np.ndarray:
+        """The series R-L shares' impedances R + jX = 1 / conj(S_z) [pu at f_nom] (R-L
+        loads x S) of the steps' load p, q and scaling (``new``), as the model's
+        ``rl_z``; infinite where a step's share is 0 (it then draws nothing)."""
+        rows, (cz_p, cz_q) = self.rl_load, self.rl_cz
+        p0 = new["p_mw"][rows] * new["scaling"][rows] / self.base
+        q0 = new["q_mvar"][rows] * new["scaling"][rows] / self.base
+        s_z = p0 * cz_p[:, None] + 1j * q0 * cz_q[:, None]  # as the model's build_loads
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(s_z != 0, 1.0 / np.conj(s_z), np.inf)
 
     def lossless_infeasible(self, ch: Chunk) -> np.ndarray:
         """Steps whose lossless demand (loads at 1 pu) lies outside an island's
@@ -272,7 +300,7 @@ class BlockModel:
         """The loads' injection [pu, generator sign] of the steps (n_bus x S): the model's
         :meth:`~pp_islanded.model.Loads.injection` with the chunk's shares and draws."""
         shares = (ch.s_const, ch.s_i, ch.s_z)
-        return self.loads.injection(vm, f, shares, ch.dep_p0, ch.dep_q0)
+        return self.loads.injection(vm, f, shares, ch.dep_p0, ch.dep_q0, ch.rl_z)
 
     def pi_sections(self, f: np.ndarray) -> tuple:
         """The branches' pi sections at ``f`` [Hz] (n_island x S): (y_sf, y_st, sh_f, sh_t)

@@ -126,7 +126,11 @@ class Loads(Part):
         )
 
     def series_rl_loads(
-        self, vm: np.ndarray, f_island: ArrayLike | None = None, derivative: bool = False
+        self,
+        vm: np.ndarray,
+        f_island: ArrayLike | None = None,
+        derivative: bool = False,
+        z: np.ndarray | None = None,
     ) -> np.ndarray | tuple:
         """Draw [pu, consumption sign] of the loads' constant-impedance shares modelled as
         a series R-L (``load_z_model="series_rl"``) at bus voltages ``vm`` [pu] and island
@@ -136,16 +140,22 @@ class Loads(Part):
 
         (R_l + j X_l = 1 / conj(S_z,l), S_z,l = p_mw cz_p + j q_mvar cz_q [pu, at 1 pu and
         f_nom]: an inductive share's reactance grows with f, a capacitive one's magnitude
-        falls). With ``derivative`` also dS/d|V_b| = 2 |V_b| / conj(Z) and
+        falls). ``vm`` (n_bus x S) and ``f_island`` (n_island x S) with ``z`` (R-L loads x
+        S; None: the model's ``rl_z``) give S steps at once; an infinite ``z`` draws 0.
+        With ``derivative`` (one step) also dS/d|V_b| = 2 |V_b| / conj(Z) and
         dS/df_k = -|V_b|^2 conj(j X dk/df) / conj(Z)^2.
         """
         v = vm[self.rl_bus]
+        if z is None:
+            z = self.rl_z[:, None] if v.ndim == 2 else self.rl_z
         if f_island is None:
-            k = np.ones(len(v))
+            k = np.ones(v.shape)
         else:
             k = np.asarray(f_island, dtype=float)[self.bus_island[self.rl_bus]] / self.f_nom
-        x = self.rl_z.imag
-        y = 1.0 / np.conj(self.rl_z.real + 1j * x * frequency_factor(x, k))
+        x = z.imag
+        with np.errstate(invalid="ignore"):
+            y = 1.0 / np.conj(z.real + 1j * x * frequency_factor(x, k))
+        y = np.where(np.isfinite(z), y, 0.0)
         s = v * v * y
         if not derivative:
             return s
@@ -181,6 +191,7 @@ class Loads(Part):
         zip_shares: tuple | None = None,
         dep_p0: np.ndarray | None = None,
         dep_q0: np.ndarray | None = None,
+        rl_z: np.ndarray | None = None,
     ) -> np.ndarray:
         """Injection of loads and other PQ elements per bus [pu, generator sign] at bus
         voltages ``vm`` [pu] and island frequencies ``f_island`` [Hz] (None: f_nom):
@@ -189,14 +200,15 @@ class Loads(Part):
 
         For S steps at once (``vm`` n_bus x S, ``f_island`` n_island x S):
         ``zip_shares`` = (s_const, s_i, s_z) per bus and step (s_i, s_z None: none) and
-        the dependent loads' ``dep_p0``, ``dep_q0`` per step (None: the model's).
+        the dependent loads' ``dep_p0``, ``dep_q0`` and the R-L shares' ``rl_z`` per step
+        (None: the model's).
         """
         s_const, s_i, s_z = (self.s_const, self.s_i, self.s_z) if zip_shares is None else zip_shares
         s = s_const if s_i is None else s_const + s_i * vm + s_z * vm * vm
         if len(self.dep_bus):
             s = s - self.per_bus(self.dependent_loads(vm, f_island, p0=dep_p0, q0=dep_q0))
         if len(self.rl_bus):
-            s = s - self.per_bus(self.series_rl_loads(vm, f_island), self.rl_bus)
+            s = s - self.per_bus(self.series_rl_loads(vm, f_island, z=rl_z), self.rl_bus)
         return s
 
     def derivatives(

@@ -477,7 +477,7 @@ def test_every_feature_takes_the_fast_path_and_equals_runpp_droop(
         res = ppi.run_batch(cigre, profiles, progress=False, **kwargs)
     monkeypatch.undo()
     assert res["converged"].all() and len(calls) == 1
-    if name == "dependent":  # the block path solves it through the model's law of loads
+    if name in ("dependent", "series_rl"):  # the block path, by the model's law of loads
         assert res["converged"].attrs["paths"] == {"block": STEPS - 1, "single": 1}
     options = {k: v for k, v in kwargs.items() if k != "output"}
     for step in profiles["load.p_mw"].index:

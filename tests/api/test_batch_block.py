@@ -176,6 +176,36 @@ def test_dependent_loads_take_the_block_path(cigre):
     assert_steps_equal(cigre, profiles, res, steps=[10, 12, 14, 16, 20, 21])
 
 
+def test_series_rl_loads_take_the_block_path(cigre):
+    """load_z_model="series_rl": the loads' impedance shares are series R-L branches whose
+    reactance follows f, their impedance set by each step's p and q; a step where a load
+    draws nothing (p = q = 0: no impedance) included. Every step equals a separate solve."""
+    cigre.load["const_z_p_percent"] = 50.0
+    cigre.load["const_z_q_percent"] = 60.0
+    cigre.load["const_i_p_percent"] = 20.0
+    profiles = load_profiles(cigre, STEPS, seed=5, spread=(0.5, 1.2))
+    first = cigre.load.index[0]
+    for key in ("load.p_mw", "load.q_mvar"):
+        profiles[key].loc[14, first] = 0.0
+    res = ppi.run_batch(cigre, profiles, progress=False, load_z_model="series_rl")
+    assert res["converged"].all()
+    assert paths(res) == {"block": STEPS - 1, "single": 1}
+    assert_steps_equal(cigre, profiles, res, load_z_model="series_rl")
+
+
+def test_a_series_rl_load_without_impedance_at_the_first_step_goes_step_by_step(cigre):
+    """A load that draws nothing at the first step has no R-L branch in the model: the
+    block does not take such a batch (the per-step path rebuilds nothing and stays exact)."""
+    cigre.load["const_z_p_percent"] = 50.0
+    profiles = load_profiles(cigre, 4, seed=6)
+    profiles["load.p_mw"].loc[10, cigre.load.index[1]] = 0.0
+    profiles["load.q_mvar"].loc[10, cigre.load.index[1]] = 0.0
+    with pytest.warns(UserWarning, match="without an impedance share at the first step"):
+        res = ppi.run_batch(cigre, profiles, progress=False, load_z_model="series_rl")
+    assert res["converged"].all() and paths(res) == {"block": 0, "single": 4}
+    assert_steps_equal(cigre, profiles, res, load_z_model="series_rl")
+
+
 def test_a_model_the_block_does_not_cover_takes_the_per_step_path(cigre):
     cigre.droop.loc[2, ["r_virtual_ohm", "x_virtual_ohm"]] = [0.01, 0.05]
     profiles = load_profiles(cigre, 4)
