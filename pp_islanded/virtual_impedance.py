@@ -140,17 +140,25 @@ def locate_in_ppci(ppci: dict, vi: VirtualImpedances) -> None:
 
 
 def terminal_power(
-    model: IslandModel, V: np.ndarray, f_island: np.ndarray, p: np.ndarray, q: np.ndarray
+    model: IslandModel,
+    V: np.ndarray,
+    f_island: np.ndarray,
+    p: np.ndarray,
+    q: np.ndarray,
+    s_to: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Injection (P, Q) [pu] of every droop unit at its terminal bus.
 
     ``p``, ``q`` are the units' internal powers (the droop laws'); for a unit with a
     virtual impedance S_t = -S_to of its series branch, i.e. V_t conj((E - V_t)/z_v(f)).
+    ``s_to``: the power entering each branch at its to end where known (branches x S with
+    ``p``, ``q`` units x S for S steps at once; None: from ``V`` and ``f_island``).
     """
     vi = model.units.virtual
     if vi is None:
         return p, q
-    _, s_to = model.branch_flows(V, f_island)
+    if s_to is None:
+        _, s_to = model.branch_flows(V, f_island)
     p, q = p.copy(), q.copy()
     p[vi.unit] = -s_to[vi.branch].real
     q[vi.unit] = -s_to[vi.branch].imag

@@ -25,22 +25,16 @@ PQ_SIGN = {"load": 1.0, "sgen": -1.0, "storage": 1.0}
 def unsupported(model, options: dict, rows: bool = False) -> str | None:
     """Why the block residual does not model ``model`` (None: it does).
 
-    Not covered: virtual impedances, secondary control, isochronous (mp = 0) and
-    voltage-holding (nq = 0) units, ext_grids and gens (slack, PV), an island without a
-    droop unit.
+    Not covered: secondary control, isochronous (mp = 0) and voltage-holding (nq = 0)
+    units, ext_grids and gens (slack, PV), an island without a droop unit.
     ``rows=True`` names the ``net.droop`` rows of the unit features (``droop rows 1, 2``).
     """
     units, top = model.units, model.topology
-    virtual = np.zeros(len(units.index), dtype=bool)
-    if units.virtual is not None:
-        virtual[np.asarray(units.virtual.unit, dtype=np.int64)] = True
     of_units = {
-        "virtual impedances": virtual,
         "isochronous or base-load units (mp = 0)": np.asarray(units.iso | units.base_load),
         "voltage-holding units (nq = 0)": np.asarray(units.vfix),
     }
     checks = {
-        "virtual impedances": units.virtual is not None,
         "secondary control": model.secondary.any,
         "isochronous or base-load units (mp = 0)": bool(units.iso.any() or units.base_load.any()),
         "voltage-holding units (nq = 0)": bool(units.vfix.any()),

@@ -15,6 +15,7 @@ from pandapower.pypower.idx_bus import BASE_KV, VM
 
 from pp_islanded.batch.block_model import BlockModel, Chunk
 from pp_islanded.batch.fast import loading_percent
+from pp_islanded.virtual_impedance import terminal_power
 
 
 class BlockResults:
@@ -57,7 +58,9 @@ class BlockResults:
             elif spec.table == "res_droop":
                 if "pq" not in cache:
                     _, p, q, _, flows = bm.residual(vm, va, f, ch, flows=True)
-                    cache["pq"], cache["flows"] = (p, q), flows
+                    # at the terminal bus (behind a virtual impedance: its branch's flow)
+                    cache["pq"] = terminal_power(bm.model, None, None, p, q, s_to=flows[1])
+                    cache["flows"] = flows
                 values = np.full((len(where), S), np.nan)
                 ok = where >= 0
                 values[ok] = cache["pq"][0 if spec.column == "p_mw" else 1][where[ok]] * base

@@ -380,7 +380,7 @@ def test_paths_count_every_step_the_failed_ones_too(cigre, profiles):
     "change, output, reason",
     [
         (None, ["res_bus.vm_pu", "res_load.p_mw"], "logged column res_load.p_mw"),
-        ("virtual", None, "virtual impedances on droop rows 2"),
+        ("nq0", None, r"voltage-holding units \(nq = 0\) on droop rows 2"),
         ("mp0", None, r"isochronous or base-load units \(mp = 0\) on droop rows 2"),
         ("q_lims", None, "because of: enforce_q_lims"),
         ("ext_grid", None, "profile 'ext_grid.vm_pu'"),
@@ -393,8 +393,8 @@ def test_one_warning_says_why_the_steps_go_one_by_one(cigre, profiles, change, o
     assert res["converged"].attrs["paths"] == {"block": STEPS - 1, "single": 1}
     assert slow_warnings(record) == []
     options = {"enforce_q_lims": True} if change == "q_lims" else {}
-    if change == "virtual":
-        cigre.droop.loc[2, ["r_virtual_ohm", "x_virtual_ohm"]] = [0.01, 0.05]
+    if change == "nq0":
+        cigre.droop.loc[2, "nq_pu_per_mvar"] = 0.0
     elif change == "mp0":
         cigre.droop.loc[2, "mp_hz_per_mw"] = 0.0
     elif change == "ext_grid":
@@ -417,12 +417,12 @@ def test_the_block_reason_names_the_droop_rows(cigre):
 
     cigre.droop.loc[[1, 3], "nq_pu_per_mvar"] = 0.0
     cigre.droop.loc[2, "mp_hz_per_mw"] = 0.0
-    cigre.droop.loc[4, ["r_virtual_ohm", "x_virtual_ohm"]] = [0.01, 0.05]
+    cigre.droop.loc[4, ["r_virtual_ohm", "x_virtual_ohm"]] = [0.01, 0.05]  # covered
     ppi.runpp_droop(cigre)
     model = cache_of(cigre).entry.model
     assert unsupported(model, {}, rows=True) == (
-        "virtual impedances on droop rows 4, isochronous or base-load units (mp = 0) on droop "
-        "rows 2, voltage-holding units (nq = 0) on droop rows 1, 3"
+        "isochronous or base-load units (mp = 0) on droop rows 2, voltage-holding units "
+        "(nq = 0) on droop rows 1, 3"
     )
 
 
@@ -477,7 +477,7 @@ def test_every_feature_takes_the_fast_path_and_equals_runpp_droop(
         res = ppi.run_batch(cigre, profiles, progress=False, **kwargs)
     monkeypatch.undo()
     assert res["converged"].all() and len(calls) == 1
-    if name in ("dependent", "series_rl"):  # the block path, by the model's law of loads
+    if name in ("dependent", "series_rl", "virtual"):  # the block path
         assert res["converged"].attrs["paths"] == {"block": STEPS - 1, "single": 1}
     options = {k: v for k, v in kwargs.items() if k != "output"}
     for step in profiles["load.p_mw"].index:

@@ -206,8 +206,23 @@ def test_a_series_rl_load_without_impedance_at_the_first_step_goes_step_by_step(
     assert_steps_equal(cigre, profiles, res, load_z_model="series_rl")
 
 
-def test_a_model_the_block_does_not_cover_takes_the_per_step_path(cigre):
+def test_virtual_impedances_take_the_block_path(cigre):
+    """Units behind a virtual impedance (its reactance at each step's f): the block's
+    res_droop P, Q are the power at the terminal bus, as runpp_droop writes them."""
     cigre.droop.loc[2, ["r_virtual_ohm", "x_virtual_ohm"]] = [0.01, 0.05]
+    cigre.droop.loc[4, ["r_virtual_ohm", "x_virtual_ohm"]] = [0.02, 0.08]
+    profiles = load_profiles(cigre, STEPS, seed=7)
+    res = ppi.run_batch(cigre, profiles, progress=False)
+    assert res["converged"].all()
+    assert paths(res) == {"block": STEPS - 1, "single": 1}
+    solved = assert_steps_equal(cigre, profiles, res)
+    internal = np.array([one.res_droop.p_internal_mw[2] for one in solved])
+    terminal = res["res_droop.p_mw"][2].to_numpy()
+    assert np.all(internal - terminal > 1e-6)  # the virtual impedance's losses
+
+
+def test_a_model_the_block_does_not_cover_takes_the_per_step_path(cigre):
+    cigre.droop.loc[2, "nq_pu_per_mvar"] = 0.0  # a voltage-holding unit
     profiles = load_profiles(cigre, 4)
     res = ppi.run_batch(cigre, profiles, progress=False)
     assert res["converged"].all()
