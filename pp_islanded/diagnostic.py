@@ -139,19 +139,24 @@ def _unit_rows(droop: pd.DataFrame, f_nom: float) -> list[dict]:
     return rows
 
 
+def _law_balance(gain: np.ndarray, ref: np.ndarray, offset: np.ndarray, demand: float) -> float:
+    """x at which the units' linear laws sum to ``demand``: sum_d (offset_d + (ref_d - x) /
+    gain_d) = demand; a unit with gain 0 holds its ``ref``."""
+    hold = gain == 0
+    if hold.any():
+        return float(ref[hold][0])
+    if not len(gain) or not np.isfinite(gain).all():
+        return float("nan")
+    inv = 1.0 / gain
+    return float((np.sum(offset + ref * inv) - demand) / np.sum(inv))
+
+
 def lossless_frequency(droop: pd.DataFrame, demand_mw: float) -> float:
     """The frequency [Hz] at which the units' laws sum to ``demand_mw``, without losses and
     limits: sum_d (p_ref_d + (f_ref_d - f) / mp_d) = demand; an isochronous unit (mp = 0)
     holds its f_ref_hz."""
-    mp = _num(droop, "mp_hz_per_mw")
-    f_ref, p_ref = _num(droop, "f_ref_hz"), _num(droop, "p_ref_mw")
-    iso = mp == 0
-    if iso.any():
-        return float(f_ref[iso][0])
-    if not len(mp) or not np.isfinite(mp).all():
-        return float("nan")
-    inv = 1.0 / mp
-    return float((np.sum(p_ref + f_ref * inv) - demand_mw) / np.sum(inv))
+    mp, f_ref, p_ref = (_num(droop, c) for c in ("mp_hz_per_mw", "f_ref_hz", "p_ref_mw"))
+    return _law_balance(mp, f_ref, p_ref, demand_mw)
 
 
 def lossless_voltage(droop: pd.DataFrame, demand_mvar: float) -> float:
@@ -159,15 +164,8 @@ def lossless_voltage(droop: pd.DataFrame, demand_mvar: float) -> float:
     voltage at every unit (network drops, losses and limits ignored): sum_d (q_ref_d +
     (vm_ref_d - V) / nq_d) = demand; a voltage-holding unit (nq = 0) holds its vm_ref_pu.
     A value <= 0 means the laws cannot supply the demand at any voltage."""
-    nq = _num(droop, "nq_pu_per_mvar")
-    vm_ref, q_ref = _num(droop, "vm_ref_pu"), _num(droop, "q_ref_mvar")
-    hold = nq == 0
-    if hold.any():
-        return float(vm_ref[hold][0])
-    if not len(nq) or not np.isfinite(nq).all():
-        return float("nan")
-    inv = 1.0 / nq
-    return float((np.sum(q_ref + vm_ref * inv) - demand_mvar) / np.sum(inv))
+    nq, vm_ref, q_ref = (_num(droop, c) for c in ("nq_pu_per_mvar", "vm_ref_pu", "q_ref_mvar"))
+    return _law_balance(nq, vm_ref, q_ref, demand_mvar)
 
 
 def _voltage_problems(units: pd.DataFrame, q_demand: float, v0: float) -> list[str]:
