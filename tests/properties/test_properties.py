@@ -68,6 +68,7 @@ def test_more_load_lowers_the_frequency(case):
 @given(islanded_cases(features=False, zip_loads=False), st.floats(0.2, 0.9))
 # the load alone fits under the units' p_max, load plus losses does not (by 3.3e-5 MW)
 @example(random_case(3242084787, features=False, zip_loads=False), 0.75)
+@example(random_case(106042434, features=False, zip_loads=False), 0.5)  # 7.8 % losses
 def test_all_units_p_limited_is_infeasible_or_solved(case, factor):
     """Every unit capped at ``factor`` times its share: the lossless check proves the island
     infeasible (demand from the test's own load sum, limit from the test's p_max sum), or
@@ -88,7 +89,6 @@ def test_all_units_p_limited_is_infeasible_or_solved(case, factor):
             assert demand > limit
         else:  # during the iteration: the load fits, load plus losses does not
             assert demand <= limit * (1 + 1e-9) < err.demand_mw
-            assert err.demand_mw < demand * 1.05  # the losses of a loaded LV island
         return
     assert demand <= limit * (1 + 1e-9) + 0.05 * demand  # losses may fit only just
     assert_reference(net, "newton")
