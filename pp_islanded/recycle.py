@@ -280,6 +280,15 @@ def _set_points(net, model, entry: Entry) -> dict:
     }
 
 
+def drop_if_changed(cache: RecycleCache, net) -> None:
+    """Drop the cached model where the net's tables no longer hold what it was built or
+    last updated from: another thread wrote into the net during the solve (a net belongs
+    to one thread at a time), so the next call must not reuse it."""
+    entry = cache.entry
+    if entry is not None and entry.snapshot is not None and entry.snapshot.changed(net) != set():
+        cache.entry = None
+
+
 def reuse(cache: RecycleCache, key: tuple, net) -> tuple[object | None, bool]:
     """The model of ``net`` from the cache where only injections changed, else None; and
     whether nothing changed at all since the cached model's solve.

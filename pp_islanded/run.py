@@ -340,6 +340,7 @@ def _run(net: pandapowerNet, options: dict, kwargs: dict) -> None:
         net["res_droop_history"] = sol.history
         raise not_converged(model, sol, options["algorithm"])
     _write(net, cache, model, sol)
+    recycle_mod.drop_if_changed(cache, net)
 
 
 def _write(net: pandapowerNet, cache, model: IslandModel, sol) -> None:

@@ -104,3 +104,33 @@ def test_two_threads_changing_and_solving_one_net_leave_it_intact(cigre):
     fresh = copy.deepcopy(cigre)
     ppi.runpp_droop(fresh, recycle=False)
     np.testing.assert_allclose(cigre.res_bus.vm_pu, fresh.res_bus.vm_pu, atol=1e-9)
+
+
+def test_a_write_from_another_thread_during_a_solve_leaves_no_stale_model(cigre, monkeypatch):
+    """Another thread scales the loads while a solve is between its model build and the
+    cache's store (the model holds the old loads, the cached injections the new ones):
+    the solve drops its cached model, so the next call solves the loads the net holds."""
+    import pp_islanded.recycle as recycle_mod
+
+    at_store, go = threading.Event(), threading.Event()
+    store = recycle_mod.store
+
+    def waiting_store(*args, **kwargs):
+        at_store.set()
+        assert go.wait(20)
+        return store(*args, **kwargs)
+
+    monkeypatch.setattr(recycle_mod, "store", waiting_store)
+    errors: list = []
+    first = _solve_in_thread(cigre, errors)
+    assert at_store.wait(20)
+    cigre.load["p_mw"] = cigre.load.p_mw * 1.2  # a write the guard cannot see
+    go.set()
+    first.join(60)
+    monkeypatch.undo()
+    assert not errors
+    ppi.runpp_droop(cigre)
+    fresh = copy.deepcopy(cigre)
+    ppi.runpp_droop(fresh, recycle=False)
+    np.testing.assert_allclose(cigre.res_bus.vm_pu, fresh.res_bus.vm_pu, atol=1e-10)
+    np.testing.assert_allclose(cigre.res_island.f_hz, fresh.res_island.f_hz, atol=1e-10)
