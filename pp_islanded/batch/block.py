@@ -29,8 +29,7 @@ import scipy.linalg
 from scipy.sparse.linalg import splu
 
 from pp_islanded.batch.block_model import BlockModel, Chunk, unsupported
-from pp_islanded.batch.block_results import BlockResults
-from pp_islanded.batch.fast import BLOCK_COLUMNS
+from pp_islanded.batch.block_results import BLOCK_COLUMNS, BlockResults
 
 #: The explicit (dense) inverse of J0 up to this many unknowns, SuperLU above.
 DENSE_MAX = 400

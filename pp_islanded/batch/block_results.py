@@ -1,21 +1,50 @@
 """The logged result columns of the block path, for a whole chunk of solved steps.
 
 :class:`BlockResults` computes ``res_island.f_hz``, ``res_bus.vm_pu`` / ``va_degree``,
-``res_droop.p_mw`` / ``q_mvar`` and ``res_line.loading_percent`` (steps x columns) as
-:meth:`pp_islanded.batch.fast.FastPath.extract` does for one step (the loading as
-pandapower's ``_get_line_results``), from the states of a
+``res_droop.p_mw`` / ``q_mvar`` (at the terminal bus) and ``res_line.loading_percent``
+(steps x columns) as ``runpp_droop`` writes them (the loading as pandapower's
+``_get_line_results``), from the states of a
 :class:`~pp_islanded.batch.block_model.BlockModel` chunk.
 """
 
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 from pandapower.pypower.idx_brch import F_BUS, T_BUS
 from pandapower.pypower.idx_bus import BASE_KV, VM
 
 from pp_islanded.batch.block_model import BlockModel, Chunk
-from pp_islanded.batch.fast import loading_percent
 from pp_islanded.virtual_impedance import terminal_power
+
+
+def loading_percent(s_f, s_t, kv_f, kv_t, i_max: np.ndarray) -> np.ndarray:
+    """Lines' loading_percent as pandapower's ``_get_line_results``: the larger end current
+    |S| / (sqrt(3) |V| V_base) over ``i_max`` [kA] (inf where i_max = 0). ``s_f``, ``s_t``:
+    |S| [MVA] at the from/to ends; ``kv_f``, ``kv_t``: |V| [pu] x base kV there (rows:
+    lines, optionally a trailing step axis)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        i_ka = np.maximum(s_f / kv_f / np.sqrt(3), s_t / kv_t / np.sqrt(3))
+    i_max = i_max.reshape(i_max.shape + (1,) * (i_ka.ndim - 1))
+    loading = np.full_like(i_ka, np.inf)
+    np.divide(i_ka, i_max, where=i_max != 0, out=loading)
+    return loading * 100
+
+
+def _positions(index: pd.Index, of: np.ndarray) -> np.ndarray:
+    """Positions of ``of`` in ``index`` (-1 where missing)."""
+    return pd.Index(of).get_indexer(index)
+
+
+#: The logged columns the block path computes.
+BLOCK_COLUMNS = {
+    "res_island.f_hz",
+    "res_bus.vm_pu",
+    "res_bus.va_degree",
+    "res_droop.p_mw",
+    "res_droop.q_mvar",
+    "res_line.loading_percent",
+}
 
 
 class BlockResults:
@@ -36,7 +65,24 @@ class BlockResults:
         self.br_idx = ppc_branch[:, (F_BUS, T_BUS)].real.astype(np.int64)
         self.kv = model.ppc["bus"][:, BASE_KV].real
         self.vm_out = model.ppc["bus"][nb:, VM].real
-        self.i_max = fast.i_max
+        net = fast.net
+        lookups = fast.cache.entry.private["_pd2ppc_lookups"]
+        self.line = lookups["branch"].get("line") if "branch" in lookups else None
+        line = net.line
+        self.i_max = (
+            line.max_i_ka.to_numpy(float) * line.df.to_numpy(float) * line.parallel.to_numpy(float)
+        )
+        self.where = {}  # each logged column's rows: ppci buses, units, lines, islands
+        for spec in fast.specs:
+            index = fast.columns[spec.key]
+            if spec.table == "res_bus":
+                self.where[spec.key] = fast.lookup[index.to_numpy(np.int64)]
+            elif spec.table == "res_droop":
+                self.where[spec.key] = _positions(index, model.units.index)
+            elif spec.table == "res_line":
+                self.where[spec.key] = net.line.index.get_indexer(index)
+            else:
+                self.where[spec.key] = index.to_numpy(np.int64)
 
     def results(self, vm, va, f, ch: Chunk) -> list[np.ndarray]:
         """The logged columns (steps x columns, as ``FastPath.extract``) of solved steps."""
@@ -46,7 +92,7 @@ class BlockResults:
         cache: dict = {}
         out = []
         for spec in fast.specs:
-            where = fast.where[spec.key]
+            where = self.where[spec.key]
             if spec.key == "res_island.f_hz":
                 out.append(f[where].T)
             elif spec.table == "res_bus":
@@ -74,11 +120,11 @@ class BlockResults:
         return out
 
     def _loading(self, vm: np.ndarray, flows: tuple) -> np.ndarray:
-        """loading_percent of every line (lines x S), as ``FastPath._loading``."""
+        """loading_percent of every line (lines x S), as pandapower's ``_get_line_results``."""
         S, bm = vm.shape[1], self.bm
-        if self.fast.line is None:  # no lines
+        if self.line is None:  # no lines
             return np.zeros((0, S))
-        f0, t0 = self.fast.line
+        f0, t0 = self.line
         rows = np.arange(f0, t0)
         pos = np.full(self.n_ppc_branch, -1, dtype=np.int64)
         pos[self.branch_is] = np.arange(len(self.branch_is))

@@ -15,40 +15,11 @@ solver keeps calling ``runpp_droop``.
 from __future__ import annotations
 
 import numpy as np
-import pandas as pd
 
 from pp_islanded import recycle
 from pp_islanded.newton import solve_newton
 from pp_islanded.results import solved_ppc
 from pp_islanded.solution import Solution
-
-#: The columns the block path computes (:mod:`pp_islanded.batch.block_results`).
-BLOCK_COLUMNS = {
-    "res_island.f_hz",
-    "res_bus.vm_pu",
-    "res_bus.va_degree",
-    "res_droop.p_mw",
-    "res_droop.q_mvar",
-    "res_line.loading_percent",
-}
-
-
-def loading_percent(s_f, s_t, kv_f, kv_t, i_max: np.ndarray) -> np.ndarray:
-    """Lines' loading_percent as pandapower's ``_get_line_results``: the larger end current
-    |S| / (sqrt(3) |V| V_base) over ``i_max`` [kA] (inf where i_max = 0). ``s_f``, ``s_t``:
-    |S| [MVA] at the from/to ends; ``kv_f``, ``kv_t``: |V| [pu] x base kV there (rows:
-    lines, optionally a trailing step axis)."""
-    with np.errstate(invalid="ignore", divide="ignore"):
-        i_ka = np.maximum(s_f / kv_f / np.sqrt(3), s_t / kv_t / np.sqrt(3))
-    i_max = i_max.reshape(i_max.shape + (1,) * (i_ka.ndim - 1))
-    loading = np.full_like(i_ka, np.inf)
-    np.divide(i_ka, i_max, where=i_max != 0, out=loading)
-    return loading * 100
-
-
-def _positions(index: pd.Index, of: np.ndarray) -> np.ndarray:
-    """Positions of ``of`` in ``index`` (-1 where missing)."""
-    return pd.Index(of).get_indexer(index)
 
 
 class FastPath:
@@ -73,6 +44,7 @@ class FastPath:
         self.writer = entry.writer
         model = entry.model
         self.options = options
+        self.columns = columns
         # each logged column's rows in its table as the writer returns it (-1: missing)
         self.rows = {}
         for spec in self.specs:
@@ -83,27 +55,11 @@ class FastPath:
         lookups = entry.private["_pd2ppc_lookups"]
         self.lookup = np.asarray(lookups["bus"])
         self.n_ppc = model.ppc["bus"].shape[0]
-        self.line = lookups["branch"].get("line") if "branch" in lookups else None
-        self.where = {}
-        for spec in self.specs:
-            index = columns[spec.key]
-            if spec.table == "res_bus":
-                self.where[spec.key] = self.lookup[index.to_numpy(np.int64)]
-            elif spec.table == "res_droop":
-                self.where[spec.key] = _positions(index, model.units.index)
-            elif spec.table == "res_line":
-                self.where[spec.key] = net.line.index.get_indexer(index)
-            else:
-                self.where[spec.key] = index.to_numpy(np.int64)
         droop = net.get("droop")
         self.droop_pos = (
             droop.index.get_indexer(model.units.index)
             if droop is not None and len(model.units.index)
             else np.zeros(0, dtype=np.int64)
-        )
-        line = net.line
-        self.i_max = (
-            line.max_i_ka.to_numpy(float) * line.df.to_numpy(float) * line.parallel.to_numpy(float)
         )
 
     def _model(self):
