@@ -145,19 +145,26 @@ def median_interval(values, level: float = 0.95) -> tuple[float, float]:
     return ordered[k - 1], ordered[n - k]
 
 
-def check_batch(net, profiles, res, steps) -> float:
-    """Largest difference of run_batch to separate runpp_droop solves (pu, deg, Hz, MW)."""
+def check_batch(net, profiles, res, steps, keys=None, **options) -> float:
+    """Largest difference of run_batch to separate runpp_droop solves (pu, deg, Hz, MW;
+    loading as a fraction) of ``keys`` (default: the default columns but the loading);
+    ``options``: the runpp_droop keywords of the batch."""
+    keys = DEFAULT_OUTPUT[:-1] if keys is None else keys
     worst = 0.0
     for step in steps:
         one = copy.deepcopy(net)
         for key, df in profiles.items():
             table, column = key.split(".")
             one[table].loc[df.columns, column] = df.loc[step].values
-        ppi.runpp_droop(one)
-        for key in DEFAULT_OUTPUT[:-1]:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            ppi.runpp_droop(one, **options)
+        for key in keys:
             table, column = key.split(".")
-            got = res[key].loc[step, one[table].index].values
-            worst = max(worst, float(np.nanmax(np.abs(got - one[table][column].values))))
+            got = res[key].loc[step, one[table].index].to_numpy(float)
+            scale = 1e-2 if column == "loading_percent" else 1.0
+            diff = np.abs(got - one[table][column].to_numpy(float))
+            worst = max(worst, float(np.nanmax(diff)) * scale)
     return worst
 
 

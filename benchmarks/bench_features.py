@@ -19,6 +19,7 @@ import warnings
 
 import numpy as np
 import pandas as pd
+from bench_batch import check_batch
 
 import pp_islanded as ppi
 from pp_islanded.batch import DEFAULT_OUTPUT
@@ -90,29 +91,6 @@ def _timed(net, profiles, kwargs, repeat: int) -> tuple[float, dict, dict]:
     return best, res, dict(res["converged"].attrs.get("paths", {}))
 
 
-def _check(net, profiles, res, kwargs, steps) -> float:
-    """Largest difference of the logged columns from separate runpp_droop solves."""
-    options = {k: v for k, v in kwargs.items() if k != "output"}
-    worst = 0.0
-    for step in steps:
-        one = copy.deepcopy(net)
-        for key, df in profiles.items():
-            table, column = key.split(".")
-            one[table].loc[df.columns, column] = df.loc[step].values
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            ppi.runpp_droop(one, **options)
-        for key in res:
-            if key == "converged":
-                continue
-            table, column = key.split(".")
-            want = one[table][column]
-            got = res[key].loc[step, want.index].to_numpy(float)
-            scale = 1e-2 if column == "loading_percent" else 1.0  # percent
-            worst = max(worst, float(np.nanmax(np.abs(got - want.to_numpy(float)))) * scale)
-    return worst
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=500)
@@ -127,7 +105,9 @@ def main() -> None:
     for name, make in FEATURES.items():
         net, kwargs = make(copy.deepcopy(base))
         t, res, paths = _timed(net, profiles, kwargs, args.repeat)
-        err = _check(net, profiles, res, kwargs, profiles["load.p_mw"].index[[1, -1]])
+        options = {k: v for k, v in kwargs.items() if k != "output"}
+        keys = [k for k in res if k != "converged"]
+        err = check_batch(net, profiles, res, profiles["load.p_mw"].index[[1, -1]], keys, **options)
         rate = args.steps / t
         print(
             f"{name:<24} {rate:>10.0f} steps/s {rate / rate0:>6.3f}x   paths {paths}   "

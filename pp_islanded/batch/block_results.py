@@ -15,6 +15,7 @@ from pandapower.pypower.idx_brch import F_BUS, T_BUS
 from pandapower.pypower.idx_bus import BASE_KV, VM
 
 from pp_islanded.batch.block_model import BlockModel, Chunk
+from pp_islanded.batch.solver import DEFAULT_OUTPUT
 from pp_islanded.virtual_impedance import terminal_power
 
 
@@ -36,15 +37,8 @@ def _positions(index: pd.Index, of: np.ndarray) -> np.ndarray:
     return pd.Index(of).get_indexer(index)
 
 
-#: The logged columns the block path computes.
-BLOCK_COLUMNS = {
-    "res_island.f_hz",
-    "res_bus.vm_pu",
-    "res_bus.va_degree",
-    "res_droop.p_mw",
-    "res_droop.q_mvar",
-    "res_line.loading_percent",
-}
+#: The logged columns the block path computes: the default ones.
+BLOCK_COLUMNS = frozenset(DEFAULT_OUTPUT)
 
 
 class BlockResults:
