@@ -58,7 +58,7 @@ def single_calls(name: str, island, grid, calls: int, repeat: int) -> None:
     )
     ppi.runpp_droop(island)
     warm = _median_ms(lambda i: (vary(island, i), ppi.runpp_droop(island)), calls, repeat)
-    assert ppi.recycle.cache_of(island).last_fast_write, "the recycle path was not taken"
+    assert ppi.engine.Engine.of(island).last_fast_write, "the recycle path was not taken"
     rec = {"trafo": False, "gen": False, "bus_pq": True}
     pp.runpp(grid)
     pp_cold = _median_ms(lambda i: (vary(grid, i), pp.runpp(grid)), calls // 4, repeat)

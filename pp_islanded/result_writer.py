@@ -1,6 +1,6 @@
 """The recycle path's result writer: every ``res_*`` table from the solution, vectorised.
 
-A recycled solve (:mod:`pp_islanded.recycle`: only injections and set-points changed) keeps
+A recycled solve (:mod:`pp_islanded.engine.cache`: only injections and set-points changed) keeps
 the net's index, topology and element parameters, so its result tables keep their index,
 columns and dtypes. :class:`FastWriter` computes every column of every table a cold
 :func:`~pp_islanded.results.write_results` writes with pandapower's own formulas (its

@@ -9,14 +9,14 @@ method over many steps at once).
 """
 
 from pp_islanded.batch.core import run_batch
-from pp_islanded.batch.fingerprint import (
+from pp_islanded.batch.profiles import PROFILE_KEYS, profiles_from_controllers
+from pp_islanded.batch.solver import DEFAULT_OUTPUT, StepSolver
+from pp_islanded.engine.fingerprint import (
     INJECTION_COLUMNS,
     Fingerprint,
     fingerprint,
     only_injections_changed,
 )
-from pp_islanded.batch.profiles import PROFILE_KEYS, profiles_from_controllers
-from pp_islanded.batch.solver import DEFAULT_OUTPUT, StepSolver
 
 __all__ = [
     "DEFAULT_OUTPUT",

@@ -1,22 +1,23 @@
 """The block path of ``run_batch``: many steps solved together by a chord Newton method.
 
 After the first step of a batch (or of a Dask chunk) is solved through the
-:class:`~pp_islanded.batch.solver.StepSolver` (``runpp_droop``, which caches the model, and
-the :class:`~pp_islanded.batch.fast.FastPath` confirmed on it), :meth:`BlockSolver.create`
-takes over where the model is a pure droop model (:func:`block_model.unsupported`) and the
-block reproduces that step's logged columns. A chunk of S steps is then one set of arrays
-with a trailing step axis (:class:`~pp_islanded.batch.block_model.BlockModel`); the Newton
-Jacobian of the slot map (:meth:`pp_islanded.newton.unknowns.Unknowns.jacobian`) is taken
-once at a solved state and factorised once (the explicit inverse for small nets, SuperLU
-else), and
-``x <- x - J0^-1 F(x)`` runs for all steps together, one triangular solve with S right-hand
-sides per iteration; J0 is refreshed at a representative state when the contraction is
-slow. Every step iterates below the mismatch a warm-started single solve reaches
-(:meth:`StepSolver._warm_tolerance`), so it equals a separate ``runpp_droop`` of it, and
-then takes one more step, so chunks of other composition agree to rounding. Steps
-that do not converge within the budget, are infeasible (an island with every unit at a P
-limit, lossless demand beyond the limits), leave the modelled range (f <= 0.2 f_nom, NaN)
-go back to the per-step path unchanged (:func:`~pp_islanded.batch.steps.run_steps`).
+:class:`~pp_islanded.batch.solver.StepSolver` (the engine's pipeline, which caches the
+model, and the :class:`~pp_islanded.batch.fast.FastPath` confirmed on it),
+:meth:`BlockSolver.create` takes over where the model is a pure droop model
+(:func:`block_model.unsupported`) and the block reproduces that step's logged columns. A
+chunk of S steps is then one set of arrays with a trailing step axis
+(:class:`~pp_islanded.batch.block_model.BlockModel`); the Newton Jacobian of the slot map
+(:meth:`pp_islanded.newton.unknowns.Unknowns.jacobian`) is taken once at a solved state
+and factorised once (the explicit inverse for small nets, SuperLU else), and
+``x <- x - J0^-1 F(x)`` runs for all steps together, one triangular solve with S
+right-hand sides per iteration; J0 is refreshed at a representative state when the
+contraction is slow. Every step iterates below the mismatch a warm-started single solve
+reaches (:meth:`~pp_islanded.engine.Engine.warm_tolerance`), so it equals a separate
+``runpp_droop`` of it, and then takes one more step, so chunks of other composition agree
+to rounding. Steps that do not converge within the budget, are infeasible (an island with
+every unit at a P limit, lossless demand beyond the limits), leave the modelled range
+(f <= 0.2 f_nom, NaN) go back to the per-step path unchanged
+(:func:`~pp_islanded.batch.steps.run_steps`).
 """
 
 from __future__ import annotations
@@ -122,13 +123,11 @@ class BlockSolver:
         """The block solver of ``solver`` right after it solved the step ``values`` (one
         array per target) with the columns ``written``; None where the block path does not
         apply (``solver.block_reason`` says why)."""
-        from pp_islanded.recycle import cache_of
-
         fast = solver._fast
         if not fast or solver.algorithm != "newton":
             solver.block_reason = "no fast path"
             return None
-        entry = cache_of(solver.net).entry
+        entry = solver.engine.entry
         if entry is None or entry.start is None:
             solver.block_reason = "no cached model"
             return None
@@ -150,7 +149,7 @@ class BlockSolver:
             return None
         tol = solver.options.get("tolerance_mva", 1e-8)
         try:
-            block = cls(bm, entry.start, solver._warm_tolerance(tol), numba)
+            block = cls(bm, entry.start, solver.engine.warm_tolerance(tol), numba)
         except (RuntimeError, ValueError, np.linalg.LinAlgError) as err:
             solver.block_reason = f"no Jacobian ({err})"
             return None

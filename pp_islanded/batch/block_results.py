@@ -60,7 +60,7 @@ class BlockResults:
         self.kv = model.ppc["bus"][:, BASE_KV].real
         self.vm_out = model.ppc["bus"][nb:, VM].real
         net = fast.net
-        lookups = fast.cache.entry.private["_pd2ppc_lookups"]
+        lookups = fast.engine.entry.private["_pd2ppc_lookups"]
         self.line = lookups["branch"].get("line") if "branch" in lookups else None
         line = net.line
         self.i_max = (

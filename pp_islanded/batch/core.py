@@ -27,7 +27,8 @@ from pp_islanded.batch.solver import (
     working_copy,
 )
 from pp_islanded.batch.steps import ChunkResult, progress_bar, run_steps
-from pp_islanded.exceptions import DroopInputError
+from pp_islanded.engine import merged_options
+from pp_islanded.validate import validate_options
 
 
 def _assemble(
@@ -151,16 +152,13 @@ def run_batch(
         like pandapower's ``OutputWriter.output``; rows of failed steps are NaN.
 
     Raises:
-        DroopInputError: invalid profiles, time steps or output, a profile of elements
+        DroopInputError: invalid profiles, time steps, output or options, a profile of elements
             replaced by droop units (before anything runs).
         IslandedNotConverged: with ``raise_on_divergence``, the first failed step (its
             message and ``time_step`` attribute name the step).
     """
-    if algorithm not in ("newton", "nested"):
-        raise DroopInputError(
-            f"option 'algorithm': must be 'newton' or 'nested', got {algorithm!r}",
-            column="algorithm",
-        )
+    # the options of every step, checked once (a step solves through the engine)
+    validate_options(merged_options(kwargs, algorithm=algorithm, init="auto"))
     steps, targets = validate_profiles(net, profiles, time_steps)
     outputs = parse_output(output)
     if client is not None:

@@ -26,7 +26,7 @@ import numpy as np
 import pandas as pd
 
 from pp_islanded.batch.profiles import ProfileTarget
-from pp_islanded.batch.solver import OutputSpec
+from pp_islanded.batch.solver import OutputSpec, StepSolver
 from pp_islanded.batch.steps import ChunkResult, progress_bar, run_steps
 
 #: chunks per worker: more chunks balance the load, one sends each worker one task and
@@ -153,8 +153,6 @@ def _run_chunk(
     over cold (:meth:`~pp_islanded.batch.solver.StepSolver.restart`); else a new one is
     built on the worker's own copy of the net (``net``: the net pickled). Returns the
     :class:`~pp_islanded.batch.steps.ChunkResult`'s fields as a tuple."""
-    from pp_islanded.batch.solver import StepSolver
-
     targets, steps = inputs
     last, solver = _WORKER_SOLVERS.pop(key, (None, None))
     _WORKER_SOLVERS.clear()  # another net's solver: its memory goes to this one

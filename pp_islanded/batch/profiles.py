@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 from pandapower.auxiliary import pandapowerNet
 
-from pp_islanded.batch.fingerprint import INJECTION_COLUMNS
+from pp_islanded.engine.fingerprint import INJECTION_COLUMNS
 from pp_islanded.exceptions import DroopInputError, input_error
 
 PROFILE_KEYS: tuple[str, ...] = tuple(

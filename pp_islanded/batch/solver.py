@@ -2,16 +2,15 @@
 
 ``StepSolver(net, targets, outputs, ...)`` owns a private working copy of the net;
 ``solve(step_values)`` writes one step's injections and set-points into it, solves and
-returns the requested result columns as float arrays. The first step (and any step after
-a failure) goes through :func:`~pp_islanded.runpp_droop`, which caches its model on the
-working copy (:mod:`pp_islanded.recycle`); the later steps take the
-:class:`~pp_islanded.batch.fast.FastPath` where it supports the outputs and profiles (it
-replaces only the injections and set-points in the cached model, warm-starts Newton from
-the previous step and computes the logged columns without writing ``res_*``), else
-``runpp_droop`` with ``init="results"``. Warm-started steps iterate to the accuracy of a
-cold solve (:meth:`StepSolver._warm_tolerance`); a failed warm step is retried cold, so a
-fault never leaks into the steps after it. The batch loop, the Dask chunks and the result
-assembly only call ``solve``, ``reset`` and read ``columns``.
+returns the requested result columns as float arrays. Every solve goes through the working
+copy's :class:`~pp_islanded.engine.Engine`: the first step (and any step after a failure)
+through its pipeline (:meth:`~pp_islanded.engine.Engine.run`, which caches the model), the
+later steps through the :class:`~pp_islanded.batch.fast.FastPath` where it supports the
+outputs and profiles (the engine's warm step on the cached model, the logged columns
+computed without writing ``res_*``), else the pipeline with ``init="results"``. A failed
+warm step is retried cold, so a fault never leaks into the steps after it. The batch loop,
+the Dask chunks and the result assembly only call ``solve``, ``reset`` and read
+``columns``.
 """
 
 from __future__ import annotations
@@ -23,9 +22,11 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from pp_islanded.batch.block_model import unsupported
+from pp_islanded.batch.fast import FastPath
 from pp_islanded.batch.profiles import ProfileTarget
+from pp_islanded.engine import Engine, default_options, merged_options
 from pp_islanded.exceptions import DroopInputError, IslandedNotConverged, input_error
-from pp_islanded.recycle import warm_tolerance
 
 #: Results logged by default, as pandapower's OutputWriter keys ("res_table.column").
 DEFAULT_OUTPUT: tuple[str, ...] = (
@@ -116,7 +117,8 @@ class StepSolver:
         targets: the validated profiles (their ``table``, ``column`` and ``rows``).
         outputs: the result columns to return.
         algorithm: ``"newton"`` or ``"nested"``.
-        options: further keywords of :func:`~pp_islanded.runpp_droop`.
+        options: further keywords of :func:`~pp_islanded.runpp_droop`, valid
+            (:func:`~pp_islanded.validate.validate_options`; ``init`` is the solver's).
     """
 
     def __init__(
@@ -131,8 +133,10 @@ class StepSolver:
         self.targets = list(targets)
         self.outputs = list(outputs)
         self.algorithm = algorithm
-        self.options = dict(options or {})
-        self.options.pop("init", None)
+        kwargs = {k: v for k, v in (options or {}).items() if k != "init"}
+        self.options = merged_options(kwargs, algorithm=algorithm)
+        self.kwargs = {k: v for k, v in kwargs.items() if k not in default_options}
+        self.engine = Engine.of(net)
         self._base = {}
         for t in self.targets:
             if (t.table, t.column) not in self._base:
@@ -144,16 +148,10 @@ class StepSolver:
         self.columns: dict[str, pd.Index] | None = None
         self._warm = False
         self._fast = None  # the FastPath after the first cold step (False: not usable)
-        self._floor = 0.0  # the mismatch [MVA] a cold solve reached, x10
         self.block_reason: str | None = None  # why the block path is not taken
         self.block = None  # the BlockSolver (batch.block) once made, False: not usable
         if self.algorithm != "newton":
             self.block_reason = f"algorithm={self.algorithm!r} (the block path is Newton's)"
-
-    def _warm_tolerance(self, tol: float) -> float:
-        """The fast path's tolerance [MVA]: :func:`~pp_islanded.recycle.warm_tolerance`
-        with the floor of this run's cold solves."""
-        return warm_tolerance(tol, self._floor)
 
     def reset(self) -> None:
         """Start the next step cold (``init="auto"``), e.g. after a failed step."""
@@ -161,16 +159,12 @@ class StepSolver:
 
     def restart(self, targets: Sequence[ProfileTarget]) -> None:
         """Start over on the same net as a new solver would, keeping the model
-        ``runpp_droop`` cached on it (a Dask worker's next batch of the same net): the
+        the engine cached on it (a Dask worker's next batch of the same net): the
         next step is solved cold, then the fast path and the block solver are made again
         from it. ``targets``: the new batch's profiles, laid out as the last ones (same
         tables, columns and rows)."""
-        from pp_islanded.recycle import cache_of
-
         self.targets = list(targets)
-        entry = cache_of(self.net).entry
-        if entry is not None:
-            entry.start = None  # no warm start from the last batch's last step
+        self.engine.forget_start()  # no warm start from the last batch's last step
         self._new_run()
 
     def _write(self, step_values: Sequence[np.ndarray]) -> None:
@@ -214,26 +208,19 @@ class StepSolver:
             IslandedNotConverged: the step did not converge or is infeasible (cold); the
                 next step then starts cold.
         """
-        from pp_islanded.run import runpp_droop
-
         self._write(step_values)
-        tol = self.options.get("tolerance_mva", 1e-8)
         if self._warm and self._fast:
-            out = self._fast.solve(self._warm_tolerance(tol))
+            out = self._fast.solve()
             if out is not None:
                 return out
         elif self._warm:
-            try:
-                # the recycled call tightens the tolerance itself (once)
-                runpp_droop(self.net, algorithm=self.algorithm, init="results", **self.options)
+            try:  # the engine's recycled solve (warm, to its warm tolerance)
+                self.engine.run(self.net, {**self.options, "init": "results"}, self.kwargs)
                 return self._read()
             except IslandedNotConverged:
                 pass  # solve this step cold, as on its own
         self._warm = False
-        runpp_droop(self.net, algorithm=self.algorithm, init="auto", **self.options)
-        history = self.net.get("res_droop_history")
-        if self._floor == 0.0 and history is not None and "max_mismatch_mva" in history:
-            self._floor = 10.0 * float(history["max_mismatch_mva"].iloc[-1])
+        self.engine.run(self.net, {**self.options, "init": "auto"}, self.kwargs)
         self._warm = True
         out = self._read()
         if self._fast is None and self.algorithm == "newton":
@@ -244,21 +231,19 @@ class StepSolver:
         """The :class:`~pp_islanded.batch.fast.FastPath` where it reproduces the columns
         ``runpp_droop`` just wrote (to :data:`REPRODUCE_ATOL`, NaNs alike), else False
         (never again; ``block_reason`` then says why)."""
-        from pp_islanded.batch.fast import FastPath
-        from pp_islanded.recycle import cache_of
-
-        entry = cache_of(self.net).entry
+        entry = self.engine.entry
         reason = None if entry is None else self._no_fast_reason()
         if entry is None or reason:
-            self.block_reason = reason or "runpp_droop cached no model of the net"
+            self.block_reason = reason or "the engine cached no model of the net"
             return False
         try:
-            fast = FastPath(self.net, self.outputs, self.columns, self.options)
+            fast = FastPath(self.engine, self.net, self.outputs, self.columns, self.options)
         except ValueError as err:  # no result writer, or none with a logged column
             self.block_reason = f"the fast path cannot log its columns ({err})"
             return False
         model = entry.model
-        sol = fast.solve_model(model, self._warm_tolerance(self.options.get("tolerance_mva", 1e-8)))
+        tol = self.engine.warm_tolerance(self.options["tolerance_mva"])
+        sol = self.engine.solve_warm(model, self.options, tol)
         if sol is None:
             self.block_reason = "the fast path did not converge on the first step"
             return False
@@ -267,8 +252,6 @@ class StepSolver:
             if a.shape != b.shape or not np.allclose(
                 a, b, rtol=0, atol=REPRODUCE_ATOL, equal_nan=True
             ):
-                from pp_islanded.batch.block_model import unsupported
-
                 features = unsupported(model, self.options, rows=True)
                 self.block_reason = (
                     f"the fast path does not reproduce {spec.key} of the first step"

@@ -99,7 +99,7 @@ class IslandModel:
         **set_points: np.ndarray,
     ) -> IslandModel:
         """A new model with other load/sgen/storage injections and droop set-points,
-        sharing topology and network with this one (:mod:`pp_islanded.recycle`).
+        sharing topology and network with this one (:mod:`pp_islanded.engine.cache`).
 
         Args:
             delta_mva: change of the consumption per ppc bus [MW + j Mvar, load sign]

@@ -18,6 +18,7 @@ from pandapower.timeseries import DFData, OutputWriter, run_timeseries
 
 import pp_islanded as ppi
 from pp_islanded.batch import DEFAULT_OUTPUT, StepSolver
+from pp_islanded.engine import Engine
 
 STEPS = 10
 #: absolute tolerance per logged column (pu, degree, Hz, MW, MVAr; percent for loading)
@@ -230,6 +231,17 @@ def test_invalid_time_steps_and_output(cigre, profiles, no_solve):
         ppi.run_batch(cigre, profiles, algorithm="fast", progress=False)
 
 
+@pytest.mark.parametrize(
+    ("option", "value"),
+    [("max_iteration", "auto"), ("tolerance_mva", -1.0), ("secondary", "voltage"), ("k", 0.5)],
+)
+def test_invalid_options_are_refused_before_any_step(cigre, profiles, no_solve, option, value):
+    """The options every step solves with are checked once, up front, with the message of
+    ``runpp_droop`` (naming the option), on the serial and the Dask path alike."""
+    with pytest.raises(ppi.DroopInputError, match=f"option '{option}'"):
+        ppi.run_batch(cigre, profiles, progress=False, **{option: value})
+
+
 def faulty(cigre, profiles, bad_step: int = 104):
     """Unit limits that cover every step but ``bad_step``, whose load is doubled."""
     cigre.droop["p_max_mw"] = 0.05  # 300 kW of units for at most 194 kW of load
@@ -413,13 +425,13 @@ def test_one_warning_says_why_the_steps_go_one_by_one(cigre, profiles, change, o
 
 def test_the_block_reason_names_the_droop_rows(cigre):
     from pp_islanded.batch.block_model import unsupported
-    from pp_islanded.recycle import cache_of
+    from pp_islanded.engine import Engine
 
     cigre.droop.loc[[1, 3], "nq_pu_per_mvar"] = 0.0
     cigre.droop.loc[2, "mp_hz_per_mw"] = 0.0
     cigre.droop.loc[4, ["r_virtual_ohm", "x_virtual_ohm"]] = [0.01, 0.05]  # covered
     ppi.runpp_droop(cigre)
-    model = cache_of(cigre).entry.model
+    model = Engine.of(cigre).entry.model
     assert unsupported(model, {}, rows=True) == (
         "isochronous or base-load units (mp = 0) on droop rows 2, voltage-holding units "
         "(nq = 0) on droop rows 1, 3"
@@ -464,14 +476,12 @@ def test_every_feature_takes_the_fast_path_and_equals_runpp_droop(
     cigre, profiles, monkeypatch, name
 ):
     """With any model feature or further logged column the steps after the first are
-    solved on the cached model (runpp_droop runs once, for the first step), and every
+    solved on the cached model (the pipeline runs once, for the first step), and every
     step equals a separate runpp_droop of it."""
-    import pp_islanded.run as run_mod
-
     kwargs = _feature(cigre, name)
     calls = []
-    real = run_mod.runpp_droop
-    monkeypatch.setattr(run_mod, "runpp_droop", lambda *a, **k: calls.append(1) or real(*a, **k))
+    real = Engine.run
+    monkeypatch.setattr(Engine, "run", lambda *a, **k: calls.append(1) or real(*a, **k))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the per-step path's warning
         res = ppi.run_batch(cigre, profiles, progress=False, **kwargs)
@@ -496,8 +506,8 @@ def test_a_warm_step_through_runpp_droop_tightens_its_tolerance_once(monkeypatch
     solves that iterate to tolerance_mva x 1e-3 or the cold solve's floor, whichever is
     larger; the batch used to pass that tightened tolerance in and runpp_droop tightened it
     again (to 3.4e-11 here instead of 1e-9)."""
-    import pp_islanded.run as run_mod
-    from pp_islanded.recycle import WARM_TOLERANCE_FACTOR
+    import pp_islanded.engine.engine as run_mod
+    from pp_islanded.engine.cache import WARM_TOLERANCE_FACTOR
 
     net = ppi.networks.cigre_lv_residential_island()
     pp.create_motor(net, net.load.bus.iloc[0], pn_mech_mw=0.005, cos_phi=0.9)

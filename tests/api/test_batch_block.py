@@ -232,12 +232,12 @@ def test_a_model_the_block_does_not_cover_takes_the_per_step_path(cigre):
 
 def test_block_reason_names_what_is_not_covered(cigre):
     from pp_islanded.batch.block_model import unsupported
-    from pp_islanded.recycle import cache_of
+    from pp_islanded.engine import Engine
 
     cigre.droop.loc[1, "nq_pu_per_mvar"] = 0.0
     cigre.droop.loc[2, "mp_hz_per_mw"] = 0.0
     ppi.runpp_droop(cigre)
-    model = cache_of(cigre).entry.model
+    model = Engine.of(cigre).entry.model
     assert unsupported(model, {}) == (
         "isochronous or base-load units (mp = 0), voltage-holding units (nq = 0)"
     )
@@ -251,14 +251,14 @@ def block_model_of(net, profiles, numba: bool):
     from pp_islanded.batch.fast import FastPath
     from pp_islanded.batch.profiles import validate_profiles
     from pp_islanded.batch.solver import parse_output
-    from pp_islanded.recycle import cache_of
+    from pp_islanded.engine import Engine
 
     steps, targets = validate_profiles(net, profiles, None)
     work = copy.deepcopy(net)
     ppi.runpp_droop(work)
-    entry = cache_of(work).entry
+    entry = Engine.of(work).entry
     specs = parse_output(None)
-    fast = FastPath(work, specs, {s.key: work[s.table].index for s in specs}, {})
+    fast = FastPath(Engine.of(work), work, specs, {s.key: work[s.table].index for s in specs}, {})
     bm = BlockModel(entry.model, work, entry.private, targets, fast, numba=numba)
     assert bm.kernel == (numba and block_kernel.AVAILABLE)
     return bm, steps, targets, entry.model.ppci_to_pp_bus()
@@ -338,17 +338,17 @@ def test_a_restarted_solver_equals_a_new_one(cigre):
     from pp_islanded.batch.profiles import validate_profiles
     from pp_islanded.batch.solver import StepSolver, parse_output, working_copy
     from pp_islanded.batch.steps import run_steps
-    from pp_islanded.recycle import cache_of
+    from pp_islanded.engine import Engine
 
     outputs = parse_output(None)
     steps, first = validate_profiles(cigre, load_profiles(cigre, seed=1), None)
     _, second = validate_profiles(cigre, load_profiles(cigre, seed=2, spread=(0.7, 1.1)), None)
     kept = StepSolver(working_copy(cigre), first, outputs)
     run_steps(kept, first, steps)
-    network = cache_of(kept.net).entry.model.network
+    network = Engine.of(kept.net).entry.model.network
     kept.restart(second)
     got = run_steps(kept, second, steps)
-    assert cache_of(kept.net).entry.model.network is network
+    assert Engine.of(kept.net).entry.model.network is network
     new = run_steps(StepSolver(working_copy(cigre), second, outputs), second, steps)
     assert got.paths == new.paths == {"block": STEPS - 1, "single": 1}
     for g, w in zip(got.values, new.values, strict=True):  # the model's loads are updated

@@ -15,8 +15,8 @@ from pandapower.control import ConstControl
 from pandapower.timeseries import DFData, OutputWriter, run_timeseries
 
 import pp_islanded as ppi
+from pp_islanded.engine import KEY, Engine
 from pp_islanded.exceptions import DroopInputError, IslandedNotConverged
-from pp_islanded.recycle import KEY, RecycleCache, cache_of
 
 #: columns compared with the cold solve (absolute tolerance; percent for loading)
 COLUMNS = {
@@ -33,9 +33,9 @@ COLUMNS = {
 def assert_cold_equal(net) -> None:
     """``net``'s results equal a cold solve of a deepcopy (whose cache is empty)."""
     cold = copy.deepcopy(net)
-    assert cache_of(cold).entry is None
+    assert Engine.of(cold).entry is None
     ppi.runpp_droop(cold)
-    assert not cache_of(cold).last_hit
+    assert not Engine.of(cold).last_hit
     for (table, column), atol in COLUMNS.items():
         np.testing.assert_allclose(
             net[table][column].values, cold[table][column].values, atol=atol, err_msg=column
@@ -51,7 +51,7 @@ def vary(net, rng) -> None:
 def test_fast_path_when_only_injections_change(meshed):
     rng = np.random.default_rng(0)
     ppi.runpp_droop(meshed)
-    cache = cache_of(meshed)
+    cache = Engine.of(meshed)
     assert cache.builds == 1 and not cache.last_hit
     for _ in range(3):
         vary(meshed, rng)
@@ -84,7 +84,7 @@ def test_never_a_stale_model(two_islands, change):
     else:  # a load p change alone: the fast path, still the cold answer
         net.load.loc[1, "p_mw"] *= 1.5
     ppi.runpp_droop(net)
-    assert cache_of(net).last_hit == (change == "ext_grid_free")
+    assert Engine.of(net).last_hit == (change == "ext_grid_free")
     assert_cold_equal(net)
 
 
@@ -105,7 +105,7 @@ def test_changes_between_steps_cigre(cigre):
         elif change == "gain":
             cigre.droop.loc[cigre.droop.index[1], "nq_pu_per_mvar"] *= 1.3
         ppi.runpp_droop(cigre)
-        assert cache_of(cigre).last_hit == (change == "load")
+        assert Engine.of(cigre).last_hit == (change == "load")
         assert_cold_equal(cigre)
 
 
@@ -125,25 +125,25 @@ def test_recycle_argument(meshed):
     ppi.runpp_droop(meshed)
     meshed.load["p_mw"] *= 1.1
     ppi.runpp_droop(meshed, recycle=False)
-    assert not cache_of(meshed).last_hit and cache_of(meshed).entry is None
+    assert not Engine.of(meshed).last_hit and Engine.of(meshed).entry is None
     ppi.runpp_droop(meshed)  # builds and keeps the model again
     meshed.load["p_mw"] *= 1.1
     ppi.runpp_droop(meshed, recycle={"trafo": False, "gen": False, "bus_pq": True})
-    assert cache_of(meshed).last_hit
+    assert Engine.of(meshed).last_hit
     assert_cold_equal(meshed)
     ppi.runpp_droop(meshed, recycle={"trafo": True, "gen": False, "bus_pq": True})
-    assert not cache_of(meshed).last_hit
+    assert not Engine.of(meshed).last_hit
     # a recycle dict does not skip the check: a changed line still rebuilds
     meshed.line.loc[0, "length_km"] *= 2
     ppi.runpp_droop(meshed, recycle={"trafo": False, "gen": False, "bus_pq": True})
-    assert not cache_of(meshed).last_hit
+    assert not Engine.of(meshed).last_hit
     assert_cold_equal(meshed)
 
 
 def test_option_change_rebuilds(meshed):
     ppi.runpp_droop(meshed)
     ppi.runpp_droop(meshed, trafo_model="pi")
-    assert not cache_of(meshed).last_hit
+    assert not Engine.of(meshed).last_hit
 
 
 def test_failed_solve_leaves_no_cache(two_islands):
@@ -153,20 +153,20 @@ def test_failed_solve_leaves_no_cache(two_islands):
     net.load["p_mw"] = p0 * 3
     with pytest.raises(IslandedNotConverged):
         ppi.runpp_droop(net, max_iteration=1, init="flat")
-    assert cache_of(net).entry is None and not net.converged
+    assert Engine.of(net).entry is None and not net.converged
     net.load["p_mw"] = p0 * 1.2
     ppi.runpp_droop(net)
-    assert not cache_of(net).last_hit
+    assert not Engine.of(net).last_hit
     assert_cold_equal(net)
 
 
 def test_cache_survives_copies_json_and_is_ignored(meshed):
     before = input_tables_json(meshed)
     ppi.runpp_droop(meshed)
-    assert isinstance(meshed[KEY], RecycleCache)
+    assert isinstance(meshed[KEY], Engine)
     assert input_tables_json(meshed) == before
-    assert cache_of(copy.deepcopy(meshed)).entry is None
-    assert cache_of(pickle.loads(pickle.dumps(meshed))).entry is None
+    assert Engine.of(copy.deepcopy(meshed)).entry is None
+    assert Engine.of(pickle.loads(pickle.dumps(meshed))).entry is None
     back = pp.from_json_string(pp.to_json(meshed))
     ppi.runpp_droop(back)
     np.testing.assert_allclose(back.res_bus.vm_pu, meshed.res_bus.vm_pu, atol=1e-9)
@@ -196,7 +196,7 @@ def test_const_control_on_droop_keeps_fast_path(meshed):
     )
     ow = OutputWriter(meshed, steps, output_path=None, log_variables=[("res_bus", "vm_pu")])
     run_timeseries(meshed, time_steps=steps, run=ppi.runpp_droop, verbose=False)
-    cache = cache_of(meshed)
+    cache = Engine.of(meshed)
     assert cache.builds == 1 and cache.hits >= 4
     # the last step equals a cold solve of the same inputs
     assert_cold_equal(meshed)
@@ -275,7 +275,7 @@ def test_snapshot_change_detection(meshed, change, hit):
     else:
         meshed.droop.loc[meshed.droop.index[2], "q_ref_mvar"] = 0.01
     ppi.runpp_droop(meshed)
-    assert cache_of(meshed).last_hit == hit
+    assert Engine.of(meshed).last_hit == hit
     assert_cold_equal(meshed)
 
 
@@ -305,7 +305,7 @@ def test_a_bad_option_is_refused_alike_on_a_fresh_and_a_solved_net(cigre, option
         ppi.runpp_droop(fresh, **{option: value})
     ppi.runpp_droop(cigre)
     ppi.runpp_droop(cigre)  # the model is cached and reused now
-    assert cache_of(cigre).last_hit
+    assert Engine.of(cigre).last_hit
     with pytest.raises(DroopInputError, match=match) as warm_err:
         ppi.runpp_droop(cigre, **{option: value})
     assert str(warm_err.value) == str(cold_err.value)

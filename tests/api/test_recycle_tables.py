@@ -17,8 +17,8 @@ from pandapower.control import ConstControl
 from pandapower.timeseries import DFData, OutputWriter, run_timeseries
 
 import pp_islanded as ppi
+from pp_islanded.engine import Engine
 from pp_islanded.exceptions import DroopInputError, IslandedNotConverged
-from pp_islanded.recycle import cache_of
 
 
 def rich_net() -> pp.pandapowerNet:
@@ -122,7 +122,7 @@ def assert_tables_equal(got: dict, want: dict) -> None:
 def assert_cold_tables(net) -> None:
     cold = copy.deepcopy(net)
     solve(cold)
-    assert not cache_of(cold).last_hit
+    assert not Engine.of(cold).last_hit
     assert_tables_equal(result_tables(net), result_tables(cold))
 
 
@@ -139,7 +139,7 @@ def vary(net, rng) -> None:
 def test_recycled_tables_equal_cold(trafo_model):
     net = rich_net()
     solve(net, trafo_model=trafo_model)
-    cache = cache_of(net)
+    cache = Engine.of(net)
     assert cache.entry.writer is not None, "no recycle writer for this net"
     rng = np.random.default_rng(5)
     for _ in range(3):
@@ -158,7 +158,7 @@ def test_recycled_tables_equal_cold_cigre(cigre):
     for _ in range(2):
         vary(cigre, rng)
         ppi.runpp_droop(cigre)
-        assert cache_of(cigre).last_fast_write
+        assert Engine.of(cigre).last_fast_write
         assert_cold_tables(cigre)
 
 
@@ -166,16 +166,16 @@ def test_uncovered_element_keeps_cold_writer(meshed):
     """A ward has no recycle writer: the recycle path still solves, writing cold."""
     pp.create_ward(meshed, meshed.bus.index[1], ps_mw=0.01, qs_mvar=0.0, pz_mw=0.0, qz_mvar=0.0)
     ppi.runpp_droop(meshed)
-    assert not cache_of(meshed).entry.writer
+    assert not Engine.of(meshed).entry.writer
     meshed.load["p_mw"] *= 1.1
     ppi.runpp_droop(meshed)
-    assert cache_of(meshed).last_hit and not cache_of(meshed).last_fast_write
+    assert Engine.of(meshed).last_hit and not Engine.of(meshed).last_fast_write
     assert_cold_tables(meshed)
 
 
 def test_writer_failure_falls_back_to_the_cold_writer(meshed, monkeypatch):
     ppi.runpp_droop(meshed)
-    assert cache_of(meshed).entry.writer
+    assert Engine.of(meshed).entry.writer
 
     def broken(*args, **kwargs):
         raise RuntimeError("broken writer")
@@ -183,7 +183,7 @@ def test_writer_failure_falls_back_to_the_cold_writer(meshed, monkeypatch):
     monkeypatch.setattr("pp_islanded.result_writer.FastWriter.values", broken)
     meshed.load["p_mw"] *= 1.1
     ppi.runpp_droop(meshed)
-    cache = cache_of(meshed)
+    cache = Engine.of(meshed)
     assert cache.last_hit and not cache.last_fast_write and cache.entry.writer is False
     monkeypatch.undo()
     assert_cold_tables(meshed)
@@ -195,10 +195,10 @@ def test_object_columns_with_arrays_never_hide_a_change(meshed):
     ppi.runpp_droop(meshed)
     meshed.load["p_mw"] *= 1.1
     ppi.runpp_droop(meshed)
-    assert cache_of(meshed).last_hit  # the same array objects: unchanged
+    assert Engine.of(meshed).last_hit  # the same array objects: unchanged
     meshed.line["extra"] = [np.ones(2) for _ in range(len(meshed.line))]
     ppi.runpp_droop(meshed)
-    assert not cache_of(meshed).last_hit
+    assert not Engine.of(meshed).last_hit
     assert_cold_tables(meshed)
 
 
@@ -215,7 +215,7 @@ def test_failed_recycled_solve_leaves_what_a_cold_failure_leaves():
     net.load["p_mw"] = net.load.p_mw.values * 1.8
     cold = copy.deepcopy(net)
     got = failed_tables(net, max_iteration=1)
-    assert cache_of(net).entry is None
+    assert Engine.of(net).entry is None
     want = failed_tables(cold, max_iteration=1)
     assert_tables_equal(got, want)
     assert len(net.res_island) == 0 and net.res_bus.vm_pu.isna().all()
@@ -225,7 +225,7 @@ def test_bad_input_on_recycle_path_clears_results(meshed):
     ppi.runpp_droop(meshed)
     meshed.load["p_mw"] *= 1.1
     ppi.runpp_droop(meshed)
-    assert cache_of(meshed).last_fast_write
+    assert Engine.of(meshed).last_fast_write
     meshed.droop.loc[meshed.droop.index[0], "vm_ref_pu"] = np.nan
     with pytest.raises(DroopInputError, match="vm_ref_pu"):
         ppi.runpp_droop(meshed)
@@ -240,12 +240,12 @@ def test_interrupt_on_recycle_path_clears_results(meshed, monkeypatch):
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr("pp_islanded.run.solve_newton", interrupted)
+    monkeypatch.setattr("pp_islanded.engine.engine.solve_newton", interrupted)
     with pytest.raises(KeyboardInterrupt):
         ppi.runpp_droop(meshed)
     assert not meshed.converged and len(meshed.res_island) == 0
     assert meshed.res_bus.vm_pu.isna().all()
-    assert cache_of(meshed).entry is None
+    assert Engine.of(meshed).entry is None
 
 
 def test_kept_column_views_are_not_overwritten(meshed):
@@ -257,7 +257,7 @@ def test_kept_column_views_are_not_overwritten(meshed):
     before = kept.copy()
     meshed.load["p_mw"] *= 1.2
     ppi.runpp_droop(meshed)
-    assert cache_of(meshed).last_fast_write
+    assert Engine.of(meshed).last_fast_write
     np.testing.assert_array_equal(kept, before)
     assert not np.allclose(meshed.res_bus.vm_pu.to_numpy(), before)
 
@@ -300,7 +300,7 @@ def test_run_timeseries_equals_cold_single_solves():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
         run_timeseries(net, time_steps=range(steps), run=ppi.runpp_droop, verbose=False)
-    cache = cache_of(net)
+    cache = Engine.of(net)
     assert cache.builds == 1 and cache.fast_writes == steps - 1
     for step in range(steps):
         cold = copy.deepcopy(base)

@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 
 import pp_islanded as ppi
-import pp_islanded.run as run_mod
+import pp_islanded.engine.engine as run_mod
 from pp_islanded.exceptions import NetInUseError
 
 
 @pytest.fixture
 def held(monkeypatch, cigre):
-    """Make the model build of ``cigre`` (inside runpp_droop) wait until released."""
+    """Make the model build of ``cigre`` (inside runpp_droop, by its engine) wait until released."""
     inside, go = threading.Event(), threading.Event()
     build = run_mod.build_model
 
@@ -110,7 +110,7 @@ def test_a_write_from_another_thread_during_a_solve_leaves_no_stale_model(cigre,
     """Another thread scales the loads while a solve is between its model build and the
     cache's store (the model holds the old loads, the cached injections the new ones):
     the solve drops its cached model, so the next call solves the loads the net holds."""
-    import pp_islanded.recycle as recycle_mod
+    import pp_islanded.engine.cache as recycle_mod
 
     at_store, go = threading.Event(), threading.Event()
     store = recycle_mod.store

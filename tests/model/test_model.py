@@ -8,8 +8,8 @@ import pytest
 from conftest import meshed_mv_lv_net
 
 import pp_islanded as ppi
+from pp_islanded.engine import build_island_model
 from pp_islanded.model import frequency_factor
-from pp_islanded.run import build_island_model
 from pp_islanded.validate import validate_net
 
 

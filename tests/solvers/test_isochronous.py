@@ -14,7 +14,7 @@ from conftest import meshed_mv_lv_net, two_island_net
 from helpers import assert_algorithms_agree, assert_reference
 
 import pp_islanded as ppi
-from pp_islanded.run import build_island_model, default_options
+from pp_islanded.engine import build_island_model, default_options
 from pp_islanded.validate import validate_net
 
 ALGORITHMS = ["newton", "nested"]

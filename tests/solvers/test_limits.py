@@ -19,8 +19,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import pp_islanded as ppi
+from pp_islanded.engine import build_island_model, default_options
 from pp_islanded.model import DroopLimits, IslandModel
-from pp_islanded.run import build_island_model, default_options
 from pp_islanded.validate import validate_net
 
 ALGORITHMS = ["newton", "nested"]

@@ -12,9 +12,9 @@ from conftest import input_tables_json, meshed_mv_lv_net, two_island_net
 from helpers import assert_reference
 
 import pp_islanded as ppi
+from pp_islanded.engine import build_island_model, default_options
 from pp_islanded.exceptions import DroopInputError
 from pp_islanded.nested import scale_net_to_frequency, solve_nested
-from pp_islanded.run import build_island_model, default_options
 from pp_islanded.validate import validate_net
 
 #: The study's tolerances (0.01 kW, 0.01 kVAr on the slack, 1e-4 pu between two passes).

@@ -19,7 +19,7 @@ from helpers import assert_reference
 
 import pp_islanded as ppi
 from pp_islanded.create import DROOP_COLUMNS
-from pp_islanded.run import build_island_model
+from pp_islanded.engine import build_island_model
 from pp_islanded.validate import validate_net
 
 ALGORITHMS = ["newton", "nested"]

@@ -119,9 +119,8 @@ def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
 
 def test_the_graph_sees_the_package():
     """The reader finds known imports (a broken reader would pass every rule below)."""
-    assert "pp_islanded.model.island" in GRAPH["pp_islanded.run"] or (
-        "pp_islanded.model" in GRAPH["pp_islanded.run"]
-    )
+    assert "pp_islanded.engine" in GRAPH["pp_islanded.run"]
+    assert "pp_islanded.model" in GRAPH["pp_islanded.engine.engine"]
     assert "pp_islanded.newton.start" in GRAPH["pp_islanded.newton.solve"]
     assert _cycles({"a": {"b"}, "b": {"a"}, "c": {"a"}}) == [["a", "b"]]
 
@@ -136,7 +135,7 @@ ABOVE_THE_MODEL = (
     "pp_islanded.nested",
     "pp_islanded.batch",
     "pp_islanded.run",
-    "pp_islanded.recycle",
+    "pp_islanded.engine",
     "pp_islanded.results",
     "pp_islanded.result_writer",
     "pp_islanded.droop_results",

@@ -1,32 +1,33 @@
-"""Reuse of the island model between :func:`~pp_islanded.runpp_droop` calls on one net.
+"""The engine's cache: the last model of a net, what it was built from, and its reuse.
 
-``runpp_droop`` keeps its last model of a net under the private key ``net["_ppi_recycle"]``
-(a :class:`RecycleCache`; pandapower's JSON skips ``_`` keys, a deepcopy or pickle of the
-net carries an empty cache). On the next call it compares the net's tables with copies
-taken when the model was built (:class:`~pp_islanded.batch.fingerprint.Snapshot`: the
-bytes of each pandas block, the block layout by identity) and the options with the cached
-ones: where only injections and set-points changed (load, sgen and storage p, q and
-scaling, the droop ``p_ref_mw``, ``q_ref_mvar``, ``f_ref_hz``, ``vm_ref_pu``) it builds the
-new model from the cached one (:meth:`~pp_islanded.model.IslandModel.with_injections`:
-topology and network shared) and warm-starts Newton from the previous solution; any other
-change (topology, parameters, in_service, switches, gains, f_hz, gen/ext_grid set-points,
-new rows or dtypes, options) rebuilds. The changed columns alone are validated (same
-messages as the build). A failed solve drops the cache. ``recycle=False`` turns the reuse
-off; a pandapower-style dict is honoured: ``trafo`` or ``gen`` True (they changed)
-rebuilds, otherwise the comparison decides (it is never skipped: a stale model is never
-used). Results of a recycled solve are written by :mod:`pp_islanded.result_writer`.
+An :class:`Entry` keeps the model with the net's tables as they were built from
+(:class:`~pp_islanded.engine.fingerprint.Snapshot`) and the options. :func:`reuse` gives
+the model of the net's current tables where only injections and set-points changed (load,
+sgen and storage p, q and scaling, the droop ``p_ref_mw``, ``q_ref_mvar``, ``f_ref_hz``,
+``vm_ref_pu``; :meth:`~pp_islanded.model.IslandModel.with_injections`: topology and
+network shared), validating the changed columns alone (same messages as the build); any
+other change (topology, parameters, in_service, switches, gains, f_hz, gen/ext_grid
+set-points, new rows or dtypes, options) asks for a rebuild. :func:`step_model` is the
+batch's update (profiles checked up front). The :class:`~pp_islanded.engine.Engine` owns
+the entry; nothing else writes it.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
 from pandapower.auxiliary import pandapowerNet
 
-from pp_islanded.batch.fingerprint import _SKIP_COLUMNS, Fingerprint, Snapshot
+from pp_islanded.engine.fingerprint import _SKIP_COLUMNS, Fingerprint, Snapshot
 from pp_islanded.exceptions import input_error
+from pp_islanded.validate.droop import (
+    F_REF_BAND,
+    VM_REF_BAND,
+    check_set_point_bands,
+    numeric_droop_columns,
+)
 
 #: A warm-started solve iterates to ``tolerance_mva`` times this, or to the floor its cold
 #: solve left where that is larger (see :func:`warm_tolerance`).
@@ -52,6 +53,8 @@ SET_POINTS = {
     "f_ref": "f_ref_hz",
     "vm_ref": "vm_ref_pu",
 }
+#: The set-points given in MW / MVAr (per unit in the model).
+PU_SET_POINTS = ("p_ref", "q_ref")
 #: Injection columns the fast path does not update: a change rebuilds.
 _FIXED = {"gen": ("p_mw", "vm_pu", "scaling"), "ext_grid": ("vm_pu", "va_degree")}
 #: Private keys a build leaves on the net (restored on the fast path).
@@ -75,41 +78,6 @@ class Entry:
         None  # result_writer.FastWriter of this topology (None: not tried, False: none)
     )
     snapshot: Snapshot | None = None  # the net's tables the model was last updated from
-
-
-@dataclass
-class RecycleCache:
-    """The cached :class:`Entry` of a net and counters (``builds``: cold model builds,
-    ``hits``: calls that reused the model; ``last_hit``: the last call reused it,
-    ``last_fast_write``: ... and wrote its results with the recycle path's writer,
-    :mod:`pp_islanded.result_writer`; ``fast_writes``: how many calls did). Copies and
-    pickles of it are empty."""
-
-    entry: Entry | None = None
-    builds: int = 0
-    hits: int = 0
-    last_hit: bool = False
-    last_fast_write: bool = False
-    fast_writes: int = 0
-    extra: dict = field(default_factory=dict)
-
-    def __deepcopy__(self, memo) -> RecycleCache:
-        return RecycleCache()
-
-    def __copy__(self) -> RecycleCache:
-        return RecycleCache()
-
-    def __reduce__(self):
-        return (RecycleCache, ())
-
-
-def cache_of(net: pandapowerNet) -> RecycleCache:
-    """The net's :class:`RecycleCache` (created empty where missing)."""
-    cache = net.get(KEY)
-    if not isinstance(cache, RecycleCache):
-        cache = RecycleCache()
-        net[KEY] = cache
-    return cache
 
 
 def option_key(options: dict, kwargs: dict) -> tuple:
@@ -140,7 +108,7 @@ def _fixed_columns(net) -> dict:
     return out
 
 
-def _pq_mw(net, is_elements: dict, lookup: np.ndarray, n: int) -> np.ndarray:
+def injections_mw(net, is_elements: dict, lookup: np.ndarray, n: int) -> np.ndarray:
     """Consumption [MW + j Mvar] of the in-service loads, sgens and storages per ppc bus,
     as pandapower puts it on PD/QD."""
     s = np.zeros(n, dtype=complex)
@@ -182,28 +150,26 @@ def check_injections(net: pandapowerNet) -> None:
 
 
 def store(
-    cache: RecycleCache,
     key: tuple,
     fp: Fingerprint,
     net,
     model,
     z_model: str,
     snapshot: Snapshot | None = None,
-) -> None:
-    """Keep a cold-built ``model`` of ``net`` (fingerprint ``fp``, options ``key``;
+) -> Entry:
+    """The entry of a cold-built ``model`` of ``net`` (fingerprint ``fp``, options ``key``;
     ``snapshot``: the net's tables as they were built from, for :func:`reuse`)."""
     lookup = np.asarray(net["_pd2ppc_lookups"]["bus"])
-    cache.entry = Entry(
+    return Entry(
         key=key,
         fp=fp,
         model=model,
         z_model=z_model,
         fixed=_fixed_columns(net),
-        pq={"s": _pq_mw(net, net["_is_elements"], lookup, model.ppc["bus"].shape[0])},
+        pq={"s": injections_mw(net, net["_is_elements"], lookup, model.ppc["bus"].shape[0])},
         private={k: net[k] for k in _PRIVATE if k in net},
         snapshot=snapshot,
     )
-    cache.builds += 1
 
 
 #: Columns :func:`reuse` updates on the cached model: {table: columns}.
@@ -245,13 +211,6 @@ def _check_pq(net, changed: set) -> None:
 def _set_points(net, model, entry: Entry) -> dict:
     """The units' set-points [pu, Hz] from ``net.droop``, checked as the build checks them
     (finite numbers, plausible f_ref_hz / vm_ref_pu bands; same messages)."""
-    from pp_islanded.validate.droop import (
-        F_REF_BAND,
-        VM_REF_BAND,
-        check_set_point_bands,
-        numeric_droop_columns,
-    )
-
     if not len(model.units.index):
         return {}
     droop = net.droop
@@ -280,23 +239,43 @@ def _set_points(net, model, entry: Entry) -> dict:
     }
 
 
-def drop_if_changed(cache: RecycleCache, net) -> None:
-    """Drop the cached model where the net's tables no longer hold what it was built or
-    last updated from: another thread wrote into the net during the solve (a net belongs
-    to one thread at a time), so the next call must not reuse it."""
-    entry = cache.entry
-    if entry is not None and entry.snapshot is not None and entry.snapshot.changed(net) != set():
-        cache.entry = None
+def step_model(entry: Entry, net) -> tuple[object, np.ndarray]:
+    """The cached model with the injections and set-points a batch step wrote into ``net``
+    (checked up front as profiles: no check and no comparison here) and the step's
+    consumption per ppc bus [MW + j Mvar] (:func:`injections_mw`)."""
+    model = entry.model
+    droop = net.get("droop")
+    set_points = {}
+    if droop is not None and len(model.units.index):
+        pos = droop.index.get_indexer(model.units.index)
+        base = model.base_mva
+        set_points = {
+            key: droop[column].to_numpy(np.float64)[pos] / (base if key in PU_SET_POINTS else 1.0)
+            for key, column in SET_POINTS.items()
+        }
+    lookup = np.asarray(entry.private["_pd2ppc_lookups"]["bus"])
+    s_new = injections_mw(net, entry.private["_is_elements"], lookup, model.ppc["bus"].shape[0])
+    new = model.with_injections(
+        s_new - entry.pq["s"], net=net, load_z_model=entry.z_model, **set_points
+    )
+    return new, s_new
 
 
-def reuse(cache: RecycleCache, key: tuple, net) -> tuple[object | None, bool]:
-    """The model of ``net`` from the cache where only injections changed, else None; and
-    whether nothing changed at all since the cached model's solve.
+def changed_since(entry: Entry | None, net) -> bool:
+    """Whether the net's tables no longer hold what ``entry``'s model was built or last
+    updated from (another thread wrote into the net during the solve: a net belongs to one
+    thread at a time), so the next call must not reuse it."""
+    return entry is not None and entry.snapshot is not None and entry.snapshot.changed(net) != set()
+
+
+def reuse(entry: Entry | None, key: tuple, net) -> tuple[object | None, bool]:
+    """The model of ``net`` from ``entry`` where only injections changed, else None; and
+    whether nothing changed at all since the cached model's solve (``entry`` then holds
+    the new model).
 
     Raises:
         DroopInputError: a changed injection or set-point is invalid.
     """
-    entry = cache.entry
     if entry is None or entry.key != key:
         return None, False
     changed = _changes(entry, net)
@@ -316,7 +295,7 @@ def reuse(cache: RecycleCache, key: tuple, net) -> tuple[object | None, bool]:
     delta = None
     if tables & set(PQ_TABLES):
         lookup = np.asarray(net["_pd2ppc_lookups"]["bus"])
-        s_new = _pq_mw(net, net["_is_elements"], lookup, model.ppc["bus"].shape[0])
+        s_new = injections_mw(net, net["_is_elements"], lookup, model.ppc["bus"].shape[0])
         delta = s_new - entry.pq["s"]
         entry.pq = {"s": s_new}
     new = model.with_injections(
