@@ -21,8 +21,8 @@ import pandas as pd
 from pandapower.auxiliary import pandapowerNet
 
 from pp_islanded.exceptions import DroopInputError
-from pp_islanded.islands import bus_sets
 from pp_islanded.plausibility import F_BAND_PERCENT
+from pp_islanded.ppc.islands import bus_sets
 
 #: Droop in percent of the rating outside which a unit is reported as unusual [%] (P-f and
 #: Q-V alike).

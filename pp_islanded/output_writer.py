@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from pp_islanded.islands import active_rows, bus_islands
+from pp_islanded.ppc.islands import active_rows, bus_islands
 
 _MARK = "_pp_islanded_nan_results"
 

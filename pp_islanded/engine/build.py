@@ -1,7 +1,7 @@
 """The build stage: the options of a solve, and a validated net's frozen island model.
 
 :func:`build_model` validates the net and converts it with pandapower's builders
-(:func:`~pp_islanded.conversion.pd2ppc_islanded`) into the immutable
+(:func:`~pp_islanded.ppc.pd2ppc.pd2ppc_islanded`) into the immutable
 :class:`~pp_islanded.model.IslandModel` every solve works on.
 """
 
@@ -13,9 +13,9 @@ import numpy as np
 import pandas as pd
 from pandapower.auxiliary import _init_runpp_options, pandapowerNet
 
-from pp_islanded.conversion import pd2ppc_islanded
 from pp_islanded.exclusive import exclusive
 from pp_islanded.model import IslandModel, build_from_ppc
+from pp_islanded.ppc.pd2ppc import pd2ppc_islanded
 from pp_islanded.validate import secondary_targets, validate_net, validate_options
 from pp_islanded.virtual_impedance import virtual_impedances
 

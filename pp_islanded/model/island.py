@@ -1,6 +1,6 @@
 """IslandModel: the immutable composition of the parts, and its builder.
 
-Built once per call from pandapower's own conversion (:mod:`pp_islanded.conversion`):
+Built once per call from pandapower's own conversion (:mod:`pp_islanded.ppc.pd2ppc`):
 :class:`Topology` (islands, references, slack and PV gens), :class:`Network` (Y(f), dY/df,
 branch flows), :class:`Loads` (S, dS/d|V|, dS/df), :class:`Units` (droop laws and the
 limit rule) and :class:`Secondary` (configuration). The model never changes once built:
@@ -322,7 +322,7 @@ def build_from_ppc(
     """Build the :class:`IslandModel` from pandapower's conversion of ``net``.
 
     Args:
-        net, ppc, ppci: the converted net (:func:`pp_islanded.conversion.pd2ppc_islanded`).
+        net, ppc, ppci: the converted net (:func:`pp_islanded.ppc.pd2ppc.pd2ppc_islanded`).
         droop: the validated in-service droop rows.
         trafo_model: "t" or "pi"; load_z_model: "admittance" or "series_rl".
         virtual: the units' virtual impedances (None: none).

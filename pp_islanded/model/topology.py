@@ -18,8 +18,8 @@ from pandapower.auxiliary import pandapowerNet
 from pandapower.pypower.idx_bus import BUS_TYPE, PV, REF, VA, VM
 from pandapower.pypower.idx_gen import GEN_BUS, GEN_STATUS, PG, QMAX, QMIN, VG
 
-from pp_islanded.conversion import connected_islands
 from pp_islanded.model.frozen import Part
+from pp_islanded.ppc.pd2ppc import connected_islands
 
 
 @dataclass(frozen=True, eq=False)

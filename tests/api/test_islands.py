@@ -1,4 +1,4 @@
-"""The one island finder on a net's tables (pp_islanded.islands) against pandapower's own
+"""The one island finder on a net's tables (pp_islanded.ppc.islands) against pandapower's own
 topology graph, and net.island before a solve against the solve's partition."""
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import pandapower.topology as top
 import pytest
 
 import pp_islanded as ppi
-from pp_islanded.islands import bus_islands, bus_sets
+from pp_islanded.ppc.islands import bus_islands, bus_sets
 
 
 def pandapower_sets(net) -> list[set]:

@@ -1,7 +1,7 @@
 """The one island finder on a pandapower net's tables: which in-service buses the in-service
 lines, transformers, impedances and closed bus-bus switches join, before any conversion
 (``net.island`` before a solve, the diagnostic). The solve's own partition is the model's,
-on pandapower's converted branches (:func:`pp_islanded.conversion.connected_islands`).
+on pandapower's converted branches (:func:`pp_islanded.ppc.pd2ppc.connected_islands`).
 """
 
 from __future__ import annotations
