@@ -164,7 +164,8 @@ def check_batch(net, profiles, res, steps, keys=None, **options) -> float:
             got = res[key].loc[step, one[table].index].to_numpy(float)
             scale = 1e-2 if column == "loading_percent" else 1.0
             diff = np.abs(got - one[table][column].to_numpy(float))
-            worst = max(worst, float(np.nanmax(diff)) * scale)
+            if diff.size:  # an empty table (e.g. res_trafo of a net without trafos)
+                worst = max(worst, float(np.nanmax(diff)) * scale)
     return worst
 
 

@@ -3,7 +3,8 @@
 Side by side in one process, one thread (issue 22): the steps/s of ``run_batch`` on the
 CIGRE island with one feature each (a virtual impedance, an isochronous unit, a
 voltage-holding unit, dependent loads, series R-L loads, secondary control, one more logged
-column), as a ratio to the plain island's steps/s measured in the same run (target >= 0.5x),
+column, seven more), as a ratio to the plain island's steps/s measured in the same run
+(target >= 0.5x),
 the paths the steps took, and every feature's steps checked against separate
 ``runpp_droop`` solves of a few of them (1e-8).
 
@@ -69,6 +70,24 @@ def _logged(net):
     return net, {"output": [*DEFAULT_OUTPUT, "res_load.p_mw"]}
 
 
+#: Further logged columns of every kind the writer covers: element injections, branch
+#: flows and currents, transformer loading (an empty table on the CIGRE island), bus
+#: power balance and the units' terminal voltage.
+MORE_COLUMNS = (
+    "res_load.p_mw",
+    "res_load.q_mvar",
+    "res_line.p_from_mw",
+    "res_line.i_ka",
+    "res_trafo.loading_percent",
+    "res_bus.p_mw",
+    "res_droop.vm_pu",
+)
+
+
+def _logged_more(net):
+    return net, {"output": [*DEFAULT_OUTPUT, *MORE_COLUMNS]}
+
+
 FEATURES = {
     "virtual impedance": _virtual,
     "isochronous unit": _isochronous,
@@ -77,6 +96,7 @@ FEATURES = {
     "series R-L loads": _series_rl,
     "secondary control": _secondary,
     "logged res_load.p_mw": _logged,
+    "logged 7 more columns": _logged_more,
 }
 
 
