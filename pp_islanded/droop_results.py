@@ -13,7 +13,7 @@ import pandas as pd
 from pandapower.auxiliary import pandapowerNet
 
 from pp_islanded.model import IslandModel
-from pp_islanded.solution import Solution
+from pp_islanded.sparse import group_sum
 from pp_islanded.totals import CONSUMERS, GENERATORS, island_totals
 
 if TYPE_CHECKING:
@@ -66,42 +66,55 @@ def droop_index_of(net: pandapowerNet) -> pd.Index:
     return droop.index if isinstance(droop, pd.DataFrame) else pd.Index([], dtype=np.int64)
 
 
-def droop_and_island_columns(
-    net: pandapowerNet,
-    solved: Solved,
-    sol: Solution,
-    results: dict | None = None,
-    droop_pos: np.ndarray | None = None,
-) -> tuple[dict, dict]:
-    """The columns of ``res_droop`` (one row per ``net.droop`` row) and ``res_island``
-    (``results``: element results for the island totals, as :func:`island_totals`;
-    ``droop_pos``: the units' rows in ``net.droop`` where known)."""
+def _rows(values: np.ndarray, tail: tuple) -> np.ndarray:
+    """``values`` (one per row) against the trailing step axis ``tail`` (() or (S,))."""
+    return np.asarray(values).reshape(np.shape(values)[:1] + (1,) * len(tail))
+
+
+def unit_shift(solved: Solved) -> np.ndarray:
+    """Each unit's secondary shift of its output [MW] (of the internal source's P, which its
+    droop law sets, behind a virtual impedance); units (x S)."""
+    model = solved.model
+    if not model.secondary.any:
+        return np.zeros(np.shape(solved.p_int))
+    p, f, base = solved.p_int / model.base_mva, solved.f, model.base_mva
+    if p.ndim == 1:
+        return model.secondary_unit_shift(p, f) * base
+    steps = [model.secondary_unit_shift(p[:, s], f[:, s]) for s in range(p.shape[1])]
+    return np.stack(steps, axis=1) * base
+
+
+def droop_columns(
+    net: pandapowerNet, solved: Solved, droop_pos: np.ndarray | None = None
+) -> dict[str, np.ndarray]:
+    """The columns of ``res_droop`` (one row per ``net.droop`` row; ``droop_pos``: the units'
+    rows in ``net.droop`` where known). ``solved``: one solve, or S steps (its arrays with a
+    trailing step axis: the columns are rows x S)."""
     model = solved.model
     V = solved.V
-    base = model.base_mva
-    nd = len(model.units.bus)
     droop_index = droop_index_of(net)
     pos = droop_index.get_indexer(model.units.index) if droop_pos is None else droop_pos
-    n = len(droop_index)
+    shape = (len(droop_index),) + np.shape(solved.p_mw)[1:]
+    tail = shape[1:]
     columns = {
-        "p_mw": np.zeros(n),
-        "q_mvar": np.zeros(n),
-        "vm_pu": np.full(n, np.nan),
-        "va_degree": np.full(n, np.nan),
-        "island": np.full(n, -1, dtype=np.int64),
+        "p_mw": np.zeros(shape),
+        "q_mvar": np.zeros(shape),
+        "vm_pu": np.full(shape, np.nan),
+        "va_degree": np.full(shape, np.nan),
+        "island": np.full(shape, -1, dtype=np.int64),
     }
     columns["p_mw"][pos] = solved.p_mw
     columns["q_mvar"][pos] = solved.q_mvar
     columns["vm_pu"][pos] = np.abs(V[model.units.term_bus])
     columns["va_degree"][pos] = np.rad2deg(np.angle(V[model.units.term_bus]))
-    columns["island"][pos] = model.units.island
+    columns["island"][pos] = _rows(model.units.island, tail)
     for name, st, side in (
         ("at_p_min", solved.p_state, -1),
         ("at_p_max", solved.p_state, 1),
         ("at_q_min", solved.q_state, -1),
         ("at_q_max", solved.q_state, 1),
     ):
-        columns[name] = np.zeros(n, dtype=bool)
+        columns[name] = np.zeros(shape, dtype=bool)
         columns[name][pos] = st == side
     # the internal source the droop laws act on (= the terminal without virtual impedance)
     for name, values in (
@@ -110,25 +123,45 @@ def droop_and_island_columns(
         ("vm_internal_pu", np.abs(V[model.units.bus])),
         ("va_internal_degree", np.rad2deg(np.angle(V[model.units.bus]))),
     ):
-        columns[name] = np.zeros(n) if name.startswith(("p_", "q_")) else np.full(n, np.nan)
+        columns[name] = np.zeros(shape) if name.startswith(("p_", "q_")) else np.full(shape, np.nan)
         columns[name][pos] = values
-    # secondary frequency control: each unit's shift of its output [MW] (of the internal
-    # source's P, which its droop law sets, behind a virtual impedance)
-    shift = (
-        model.secondary_unit_shift(solved.p_int / base, solved.f) * base
-        if model.secondary.any
-        else np.zeros(nd)
-    )
-    columns["p_shift_mw"] = np.zeros(n)
-    columns["p_shift_mw"][pos] = shift
+    columns["p_shift_mw"] = np.zeros(shape)
+    columns["p_shift_mw"][pos] = unit_shift(solved)
+    return columns
+
+
+def solved_island_columns(
+    net: pandapowerNet, solved: Solved, results: dict | None = None
+) -> dict[str, np.ndarray]:
+    """The columns of ``res_island`` of ``solved`` (one solve, or S steps: rows x S);
+    ``results``: element results for the island totals, as :func:`island_totals`."""
+    model = solved.model
     s_loss = solved.s_from + solved.s_to
     if model.units.virtual is not None:  # the virtual impedances are the units', not the net's
         s_loss = s_loss.copy()
         s_loss[model.units.virtual.branch] = 0.0
-    island = island_columns(
-        net, model, sol, solved.p_mw, solved.q_mvar, s_loss, shift, solved.p_grid, results
+    return island_columns(
+        net,
+        model,
+        solved.f,
+        solved.p_mw,
+        solved.q_mvar,
+        s_loss,
+        unit_shift(solved),
+        solved.p_grid,
+        results,
     )
-    return columns, island
+
+
+def droop_and_island_columns(
+    net: pandapowerNet,
+    solved: Solved,
+    results: dict | None = None,
+    droop_pos: np.ndarray | None = None,
+) -> tuple[dict, dict]:
+    """The columns of ``res_droop`` (:func:`droop_columns`) and ``res_island``
+    (:func:`solved_island_columns`)."""
+    return droop_columns(net, solved, droop_pos), solved_island_columns(net, solved, results)
 
 
 def island_frame(columns: dict, n_island: int) -> pd.DataFrame:
@@ -144,7 +177,7 @@ def island_frame(columns: dict, n_island: int) -> pd.DataFrame:
 def island_columns(
     net: pandapowerNet,
     model: IslandModel,
-    sol: Solution,
+    f: np.ndarray,
     p_d: np.ndarray,
     q_d: np.ndarray,
     s_loss: np.ndarray,
@@ -152,39 +185,45 @@ def island_columns(
     s_grid: np.ndarray | None = None,
     results: dict | None = None,
 ) -> dict:
-    """One row per energised island: frequency, size, droop output, load, losses, the
-    secondary control's target and shift (``shift`` [MW] per unit), and whether it is
-    grid-connected with the exchange of its slack elements [MW, MVAr]."""
-    if s_grid is None:
-        s_grid = np.zeros(model.n_island, dtype=complex)
+    """One row per energised island: frequency ``f`` [Hz], size, droop output, load,
+    losses, the secondary control's target and shift (``shift`` [MW] per unit), and whether
+    it is grid-connected with the exchange of its slack elements [MW, MVAr]. With a
+    trailing step axis on ``f``, ``p_d``, ... (S steps) every column is islands x S."""
     ni = model.n_island
+    tail = np.shape(f)[1:]
+    if s_grid is None:
+        s_grid = np.zeros((ni, *tail), dtype=complex)
     base = model.base_mva
     ref_pp = model.ppci_to_pp_bus()[model.topology.ref_bus]
-    load_isl = island_totals(net, model, CONSUMERS, results)
-    sgen_isl = island_totals(net, model, GENERATORS, results)
+    load_isl = island_totals(net, model, CONSUMERS, results, tail)
+    sgen_isl = island_totals(net, model, GENERATORS, results, tail)
     pp_lookup = model.topology.bus_lookup[net.bus.index.values]
     n_bus = np.bincount(model.topology.bus_island[pp_lookup[pp_lookup < model.n_bus]], minlength=ni)
+    uisl, bisl = model.units.island, model.topology.branch_island
+    f_target = np.asarray(model.secondary.f_target, dtype=np.float64)
+
+    def each(values):  # a per-island constant on every step
+        return np.broadcast_to(_rows(values, tail), (ni, *tail))
+
     columns = {
-        "f_hz": np.asarray(sol.f_island, dtype=np.float64),
-        "ref_bus": ref_pp.astype(np.int64),
-        "n_bus": n_bus.astype(np.int64),
-        "n_droop": np.bincount(model.units.island, minlength=ni).astype(np.int64),
-        "p_droop_mw": np.bincount(model.units.island, weights=p_d, minlength=ni),
-        "q_droop_mvar": np.bincount(model.units.island, weights=q_d, minlength=ni),
+        "f_hz": np.asarray(f, dtype=np.float64),
+        "ref_bus": each(ref_pp.astype(np.int64)),
+        "n_bus": each(n_bus.astype(np.int64)),
+        "n_droop": each(np.bincount(uisl, minlength=ni).astype(np.int64)),
+        "p_droop_mw": group_sum(uisl, p_d, ni),
+        "q_droop_mvar": group_sum(uisl, q_d, ni),
         "p_load_mw": load_isl.real,
         "q_load_mvar": load_isl.imag,
         "p_sgen_mw": sgen_isl.real,
         "q_sgen_mvar": sgen_isl.imag,
-        "p_loss_mw": np.bincount(model.topology.branch_island, weights=s_loss.real, minlength=ni)
-        * base,
-        "q_loss_mvar": np.bincount(model.topology.branch_island, weights=s_loss.imag, minlength=ni)
-        * base,
-        "f_target_hz": np.asarray(model.secondary.f_target, dtype=np.float64),
-        "p_shift_mw": np.bincount(model.units.island, weights=shift, minlength=ni),
-        "restored": np.isfinite(model.secondary.f_target)
-        & (np.abs(sol.f_island - model.secondary.f_target) <= RESTORED_TOL_HZ),
-        "grid_connected": np.asarray(model.topology.grid, dtype=bool),
+        "p_loss_mw": group_sum(bisl, s_loss.real, ni) * base,
+        "q_loss_mvar": group_sum(bisl, s_loss.imag, ni) * base,
+        "f_target_hz": each(f_target),
+        "p_shift_mw": group_sum(uisl, shift, ni),
+        "restored": _rows(np.isfinite(f_target), tail)
+        & (np.abs(f - _rows(f_target, tail)) <= RESTORED_TOL_HZ),
+        "grid_connected": each(np.asarray(model.topology.grid, dtype=bool)),
         "p_grid_mw": s_grid.real,
         "q_grid_mvar": s_grid.imag,
     }
-    return {c: np.asarray(v).astype(RES_ISLAND_COLUMNS[c], copy=False) for c, v in columns.items()}
+    return {c: np.asarray(v).astype(RES_ISLAND_COLUMNS[c], copy=True) for c, v in columns.items()}

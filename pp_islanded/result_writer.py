@@ -20,15 +20,23 @@ sgens with ``enforce_q_lims``) or whose tables differ keeps the cold writer.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import pandas as pd
 from pandapower.pypower.idx_brch import F_BUS, PF, PT, QF, QT, T_BUS
 from pandapower.pypower.idx_bus import BASE_KV, VA, VM
 from pandapower.pypower.idx_gen import PG, QG
 
-from pp_islanded.droop_results import droop_and_island_columns, droop_index_of
-from pp_islanded.results import BUS_ELEMENTS, load_draws, shunt_q_at_f
+from pp_islanded.droop_results import (
+    RES_ISLAND_COLUMNS,
+    droop_columns,
+    droop_index_of,
+    solved_island_columns,
+)
+from pp_islanded.results import BUS_ELEMENTS, shunt_q_at_f
 from pp_islanded.solution import frame_of_arrays
+from pp_islanded.sparse import group_sum
 
 #: Element tables the writer covers (their ``res_*`` tables).
 COVERED = (
@@ -50,6 +58,8 @@ COVERED = (
 #: The covered ones of the elements summed into res_bus p/q (consumption sign).
 _BUS_SUMS = tuple((t, sign) for t, sign in BUS_ELEMENTS if t in COVERED)
 _SQRT3 = np.sqrt(3)
+#: The ZIP shares of a load [percent].
+_ZIP = ("const_z_p_percent", "const_i_p_percent", "const_z_q_percent", "const_i_q_percent")
 
 
 def _finite(x: np.ndarray) -> np.ndarray:
@@ -111,6 +121,130 @@ def uncovered(net) -> list[str]:
     return out
 
 
+@dataclass
+class Steps:
+    """The solved state of S steps as the writer reads it: arrays with a trailing step axis
+    (one solve: S = 1, :func:`steps_of_solved`; a chunk of the block path:
+    :mod:`pp_islanded.batch.block_results`).
+
+    Attributes:
+        model: the island model (one solve: the step's own, shifted by its secondary
+            signals).
+        V: ppci bus voltages [pu] (n_bus x S); f: island frequencies [Hz] (n_island x S).
+        vm, va: |V| [pu] and angle [degree] of the result ppc's buses (NaN where
+            out of service); pf, qf, pt, qt: its branches' P, Q at both ends [MW, MVAr];
+            pg, qg: its gens' P, Q [MW, MVAr].
+        s_from, s_to: power entering each ppci branch at its ends [pu].
+        p_mw, q_mvar: the droop units' injection at their terminal bus; p_int, q_int: their
+            internal source's [MW, MVAr]; p_state, q_state: their limit states (int8).
+        p_grid: the slack elements' P + jQ per island [MW + j MVAr].
+        inputs: per element table (load, sgen, storage) its ``p_mw``, ``q_mvar`` and
+            ``scaling`` per step (rows x S; None or a missing table: the net's).
+        dep_p0, dep_q0, rl_z: the dependent loads' p0, q0 [pu] and the series R-L shares'
+            impedances [pu] per step (None: the model's).
+    """
+
+    model: object
+    V: np.ndarray
+    f: np.ndarray
+    vm: np.ndarray
+    va: np.ndarray
+    pf: np.ndarray
+    qf: np.ndarray
+    pt: np.ndarray
+    qt: np.ndarray
+    pg: np.ndarray
+    qg: np.ndarray
+    s_from: np.ndarray
+    s_to: np.ndarray
+    p_mw: np.ndarray
+    q_mvar: np.ndarray
+    p_int: np.ndarray
+    q_int: np.ndarray
+    p_state: np.ndarray
+    q_state: np.ndarray
+    p_grid: np.ndarray
+    inputs: dict | None = None
+    dep_p0: np.ndarray | None = None
+    dep_q0: np.ndarray | None = None
+    rl_z: np.ndarray | None = None
+
+
+def steps_of_solved(solved) -> Steps:
+    """The :class:`Steps` (S = 1) of one solve's :class:`~pp_islanded.results.Solved`."""
+    bus, br, gen = solved.ppc["bus"], solved.ppc["branch"], solved.ppc["gen"]
+
+    def col(a):
+        return np.asarray(a)[:, None]
+
+    return Steps(
+        model=solved.model,
+        V=col(solved.V),
+        f=col(solved.f),
+        vm=col(bus[:, VM].real),
+        va=col(bus[:, VA].real),
+        pf=col(br[:, PF].real),
+        qf=col(br[:, QF].real),
+        pt=col(br[:, PT].real),
+        qt=col(br[:, QT].real),
+        pg=col(gen[:, PG].real),
+        qg=col(gen[:, QG].real),
+        s_from=col(solved.s_from),
+        s_to=col(solved.s_to),
+        p_mw=col(solved.p_mw),
+        q_mvar=col(solved.q_mvar),
+        p_int=col(solved.p_int),
+        q_int=col(solved.q_int),
+        p_state=col(solved.p_state),
+        q_state=col(solved.q_state),
+        p_grid=col(solved.p_grid),
+    )
+
+
+#: The order the tables are computed in (res_switch reads res_line and res_trafo, res_bus
+#: and res_island sum the element tables).
+ORDER = (
+    "res_line",
+    "res_trafo",
+    "res_trafo3w",
+    "res_impedance",
+    "res_switch",
+    "res_load",
+    "res_sgen",
+    "res_storage",
+    "res_gen",
+    "res_ext_grid",
+    "res_shunt",
+    "res_bus",
+    "res_droop",
+    "res_island",
+)
+_BRANCHES = ("res_line", "res_trafo", "res_trafo3w", "res_impedance", "res_switch")
+
+
+def _wants(want: dict | None, table: str, columns: set[str]) -> bool:
+    """Whether ``want`` ({table: columns, None: all of it}; None: everything) asks for one
+    of ``columns`` of ``table``."""
+    if want is None or table not in want:
+        return want is None
+    return want[table] is None or bool(columns & set(want[table]))
+
+
+def tables_for(want: dict[str, set | None] | None) -> set[str]:
+    """The tables to compute for the columns ``want`` ({table: columns, None: all}; None:
+    every table): those and the ones they are computed from."""
+    if want is None:
+        return set(ORDER)
+    need = set(want) & set(ORDER)
+    if "res_switch" in need:
+        need |= {"res_line", "res_trafo"}
+    if _wants(want, "res_bus", {"p_mw", "q_mvar"}):  # the elements at each bus
+        need |= {f"res_{t}" for t, _ in _BUS_SUMS}
+    if _wants(want, "res_island", set(RES_ISLAND_COLUMNS) - {"f_hz"}):  # island totals
+        need |= {"res_load", "res_sgen", "res_storage"}
+    return need
+
+
 class FastWriter:
     """Static maps of one net and model topology (see the module docstring)."""
 
@@ -135,128 +269,118 @@ class FastWriter:
                 idx = net[element].index.to_numpy(np.int64)[on]
                 self.gen_ppc[element] = (on, np.asarray(lookups[element])[idx])
         self.bb_switches = net.get("_impedance_bb_switches")
-        self._line_static: tuple | None = None
+        ppc = model.ppc  # its buses and branches are the result ppc's
+        self.br_ends = ppc["branch"][:, (F_BUS, T_BUS)].real.astype(np.int64)
+        self.kv = ppc["bus"][:, BASE_KV].real
+        self._line_static: np.ndarray | None = None
         self.unit_pos = self.bus_pos.get_indexer(model.units.bus_pp)
         self.droop_pos = droop_index_of(net).get_indexer(model.units.index)
         self.tables: dict[str, tuple[pd.Index, pd.Index]] = {}
 
     # ------------------------------------------------------------------ branches
-    def _flows(self, ppc) -> tuple[np.ndarray, np.ndarray]:
-        br = ppc["branch"]
-        idx = br[:, (F_BUS, T_BUS)].real.astype(np.int64)
-        vm_ft = ppc["bus"][idx, VM] * ppc["bus"][idx, BASE_KV]
-        s_ft = np.sqrt(br[:, (PF, PT)].real ** 2 + br[:, (QF, QT)].real ** 2)
+    def _flows(self, st: Steps) -> tuple[np.ndarray, np.ndarray]:
+        """End currents [kA] and |S| [MVA] of every ppc branch (branches x 2 x S)."""
+        idx = self.br_ends
+        vm_ft = st.vm[idx] * self.kv[idx][..., None]
+        p = np.stack([st.pf, st.pt], axis=1)
+        q = np.stack([st.qf, st.qt], axis=1)
+        s_ft = np.sqrt(p**2 + q**2)
         return s_ft / vm_ft / _SQRT3, s_ft
 
-    def _two_ends(self, ppc, f: int, t: int) -> dict:
-        br = ppc["branch"]
-        pf, qf = br[f:t, PF].real, br[f:t, QF].real
-        pt, qt = br[f:t, PT].real, br[f:t, QT].real
+    def _two_ends(self, st: Steps, f: int, t: int) -> dict:
+        pf, qf, pt, qt = st.pf[f:t], st.qf[f:t], st.pt[f:t], st.qt[f:t]
         return {"pf": pf, "qf": qf, "pt": pt, "qt": qt, "pl": pf + pt, "ql": qf + qt}
 
-    def _bus_v(self, ppc, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return ppc["bus"][rows, VM].real, ppc["bus"][rows, VA].real
+    def _bus_v(self, st: Steps, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return st.vm[rows], st.va[rows]
 
-    def _line(self, net, ppc, i_ft, out: dict) -> None:
+    def _line(self, net, st: Steps, i_ft, out: dict) -> None:
         f, t = self.ranges["line"]
-        e = self._two_ends(ppc, f, t)
+        e = self._two_ends(st, f, t)
         with np.errstate(invalid="ignore"):
             i_ka = np.max(i_ft[f:t], axis=1)
-        if self._line_static is None:  # parameters and buses: fixed while recycling
+        if self._line_static is None:  # parameters: fixed while recycling
             line = net.line
             i_max = line.max_i_ka.to_numpy(float) * line.df.to_numpy(float)
-            self._line_static = (
-                i_max * line.parallel.to_numpy(float),
-                ppc["branch"][f:t, F_BUS].real.astype(np.int64),
-                ppc["branch"][f:t, T_BUS].real.astype(np.int64),
-            )
-        i_max, fb, tb = self._line_static
+            self._line_static = (i_max * line.parallel.to_numpy(float))[:, None]
+        i_max = self._line_static
+        fb, tb = self.br_ends[f:t, 0], self.br_ends[f:t, 1]
         loading = np.full_like(i_ka, np.inf, dtype=np.float64)
         np.divide(i_ka, i_max, where=i_max != 0, out=loading, dtype=np.float64)
         out["res_line"] = {
             **_end_columns(e, i_ft[f:t], "from", "to"),
             "i_ka": i_ka,
-            **_voltage_columns(self._bus_v(ppc, fb), self._bus_v(ppc, tb), "from", "to"),
+            **_voltage_columns(self._bus_v(st, fb), self._bus_v(st, tb), "from", "to"),
             "loading_percent": loading * 100,
         }
 
-    def _trafo(self, net, ppc, i_ft, s_ft, out: dict) -> None:
+    def _trafo(self, net, st: Steps, i_ft, s_ft, out: dict) -> None:
         f, t = self.ranges["trafo"]
-        e = self._two_ends(ppc, f, t)
+        e = self._two_ends(st, f, t)
         tr = net.trafo
-        sn = tr.sn_mva.to_numpy(float)[:, None]
+        sn = tr.sn_mva.to_numpy(float)[:, None, None]
         if self.options["trafo_loading"] == "current":
             vns = np.vstack([tr.vn_hv_kv.to_numpy(float), tr.vn_lv_kv.to_numpy(float)]).T
             with np.errstate(invalid="ignore"):
-                ld = np.max(i_ft[f:t] * vns * _SQRT3 / sn * 100.0, axis=1)
+                ld = np.max(i_ft[f:t] * vns[..., None] * _SQRT3 / sn * 100.0, axis=1)
         else:
             ld = np.max(s_ft[f:t] / sn * 100.0, axis=1)
-        loading = ld / tr.parallel.to_numpy(float) / tr.df.to_numpy(float)
-        hv = ppc["branch"][f:t, F_BUS].real.astype(np.int64)
-        lv = ppc["branch"][f:t, T_BUS].real.astype(np.int64)
+        loading = ld / tr.parallel.to_numpy(float)[:, None] / tr.df.to_numpy(float)[:, None]
+        hv, lv = self.br_ends[f:t, 0], self.br_ends[f:t, 1]
         out["res_trafo"] = {
             **_end_columns(e, i_ft[f:t], "hv", "lv"),
-            **_voltage_columns(self._bus_v(ppc, hv), self._bus_v(ppc, lv), "hv", "lv"),
+            **_voltage_columns(self._bus_v(st, hv), self._bus_v(st, lv), "hv", "lv"),
             "loading_percent": loading,
         }
 
-    def _trafo3w(self, net, ppc, i_ft, s_ft, out: dict) -> None:
+    def _trafo3w(self, net, st: Steps, i_ft, s_ft, out: dict) -> None:
         f, t = self.ranges["trafo3w"]
         hv, mv = int(f + (t - f) / 3), int(f + 2 * (t - f) / 3)
-        br = ppc["branch"]
-        p = (br[f:hv, PF].real, br[hv:mv, PT].real, br[mv:t, PT].real)
-        q = (br[f:hv, QF].real, br[hv:mv, QT].real, br[mv:t, QT].real)
+        p = (st.pf[f:hv], st.pt[hv:mv], st.pt[mv:t])
+        q = (st.qf[f:hv], st.qt[hv:mv], st.qt[mv:t])
         i = (i_ft[f:hv, 0], i_ft[hv:mv, 1], i_ft[mv:t, 1])
         t3 = net.trafo3w
+        sides = ("hv", "mv", "lv")
+        sn = [t3[f"sn_{s}_mva"].to_numpy(float)[:, None] for s in sides]
         if self.options["trafo_loading"] == "current":
-            ld = [
-                i[k] * t3[f"vn_{s}_kv"].to_numpy(float) * _SQRT3 / t3[f"sn_{s}_mva"].to_numpy(float)
-                for k, s in enumerate(("hv", "mv", "lv"))
-            ]
-            ld = [x * 100 for x in ld]
+            vn = [t3[f"vn_{s}_kv"].to_numpy(float)[:, None] for s in sides]
+            ld = [i[k] * vn[k] * _SQRT3 / sn[k] * 100 for k in range(3)]
         else:
             s3 = (s_ft[f:hv, 0], s_ft[hv:mv, 1], s_ft[mv:t, 1])
-            ld = [
-                s3[k] / t3[f"sn_{s}_mva"].to_numpy(float) * 100.0
-                for k, s in enumerate(("hv", "mv", "lv"))
-            ]
+            ld = [s3[k] / sn[k] * 100.0 for k in range(3)]
         with np.errstate(invalid="ignore"):
-            loading = np.max(np.vstack(ld), axis=0)
-        buses = (
-            br[f:hv, F_BUS].real.astype(np.int64),
-            br[hv:mv, T_BUS].real.astype(np.int64),
-            br[mv:t, T_BUS].real.astype(np.int64),
-        )
-        aux = br[f:hv, T_BUS].real.astype(np.int64)
+            loading = np.max(np.stack(ld), axis=0)
+        ends = self.br_ends
+        buses = (ends[f:hv, 0], ends[hv:mv, 1], ends[mv:t, 1])
         cols = {}
-        for k, s in enumerate(("hv", "mv", "lv")):
+        for k, s in enumerate(sides):
             cols[f"p_{s}_mw"] = p[k]
             cols[f"q_{s}_mvar"] = q[k]
         cols["pl_mw"] = p[0] + p[1] + p[2]
         cols["ql_mvar"] = q[0] + q[1] + q[2]
-        for k, s in enumerate(("hv", "mv", "lv")):
+        for k, s in enumerate(sides):
             cols[f"i_{s}_ka"] = i[k]
-        for k, s in enumerate(("hv", "mv", "lv")):
-            cols[f"vm_{s}_pu"], cols[f"va_{s}_degree"] = self._bus_v(ppc, buses[k])
-        vm_aux, va_aux = self._bus_v(ppc, aux)
+        for k, s in enumerate(sides):
+            cols[f"vm_{s}_pu"], cols[f"va_{s}_degree"] = self._bus_v(st, buses[k])
+        vm_aux, va_aux = self._bus_v(st, ends[f:hv, 1])
         cols["va_internal_degree"] = va_aux
         cols["vm_internal_pu"] = vm_aux
         cols["loading_percent"] = loading
         out["res_trafo3w"] = cols
 
-    def _impedance(self, ppc, i_ft, out: dict) -> None:
+    def _impedance(self, st: Steps, i_ft, out: dict) -> None:
         f, t = self.ranges["impedance"]
-        e = self._two_ends(ppc, f, t)
+        e = self._two_ends(st, f, t)
         out["res_impedance"] = _end_columns(e, i_ft[f:t], "from", "to")
 
-    def _switch(self, net, ppc, i_ft, out: dict) -> None:
+    def _switch(self, net, st: Steps, i_ft, out: dict) -> None:
         sw = net.switch
-        n = len(sw)
-        cols = {c: np.full(n, np.nan) for c in net.res_switch.columns}
+        shape = (len(sw), st.vm.shape[1])
+        cols = {c: np.full(shape, np.nan) for c in net.res_switch.columns}
         if "switch" in self.ranges and self.bb_switches is not None:
             f, t = self.ranges["switch"]
             rows = np.asarray(self.bb_switches, dtype=bool)
-            e = self._two_ends(ppc, f, t)
+            e = self._two_ends(st, f, t)
             with np.errstate(invalid="ignore"):
                 cols["i_ka"][rows] = np.max(i_ft[f:t], axis=1)
             for c, k in (("p_from_mw", "pf"), ("q_from_mvar", "qf")):
@@ -279,107 +403,156 @@ class FastWriter:
                 cols["i_ka"][rows] = out["res_trafo"][f"i_{side}_ka"][pos[sel]]
         cols["i_ka"][~sw.closed.to_numpy(bool)] = 0.0
         if "in_ka" in sw.columns:
-            cols["loading_percent"] = cols["i_ka"] / sw.in_ka.to_numpy(float) * 100
+            cols["loading_percent"] = cols["i_ka"] / sw.in_ka.to_numpy(float)[:, None] * 100
         out["res_switch"] = cols
 
     # ------------------------------------------------------------------ injections
-    def _pq(self, net, ppc, out: dict) -> None:
-        for element in ("load", "sgen", "storage"):
-            if not _nonempty(net, element):
-                continue
-            df = net[element]
-            scale = df.scaling.to_numpy(float) * self.is_el[element]
-            p0, q0 = df.p_mw.to_numpy(float) * scale, df.q_mvar.to_numpy(float) * scale
-            if element == "load" and self.options["voltage_depend_loads"]:
-                vm = ppc["bus"][self.lookup[df.bus.to_numpy(np.int64)], VM].real
-                cz_p = df.const_z_p_percent.to_numpy(float) / 100.0
-                ci_p = df.const_i_p_percent.to_numpy(float) / 100.0
-                cz_q = df.const_z_q_percent.to_numpy(float) / 100.0
-                ci_q = df.const_i_q_percent.to_numpy(float) / 100.0
-                p = p0 * (1.0 - (cz_p + ci_p)) + p0 * (ci_p * vm + cz_p * vm**2)
-                q = q0 * (1.0 - (cz_q + ci_q)) + q0 * (ci_q * vm + cz_q * vm**2)
-            else:
-                p, q = p0, q0
-            out[f"res_{element}"] = {"p_mw": p, "q_mvar": q}
+    def _pq(self, net, st: Steps, element: str, out: dict) -> None:
+        """P, Q [MW, MVAr] of a load, sgen or storage table (loads: pandapower's ZIP model
+        at the bus's |V|, the dependent and series R-L loads' own laws)."""
+        df = net[element]
+        given = (st.inputs or {}).get(element, {})
+        p_mw, q_mvar, scaling = (
+            given[c] if c in given else df[c].to_numpy(float)[:, None]
+            for c in ("p_mw", "q_mvar", "scaling")
+        )
+        scale = scaling * np.asarray(self.is_el[element], dtype=float)[:, None]
+        p0, q0 = p_mw * scale, q_mvar * scale
+        if element == "load" and self.options["voltage_depend_loads"]:
+            vm = st.vm[self.lookup[df.bus.to_numpy(np.int64)]]
+            share = {c: df[c].to_numpy(float)[:, None] / 100.0 for c in _ZIP}
+            cz_p, ci_p = share["const_z_p_percent"], share["const_i_p_percent"]
+            cz_q, ci_q = share["const_z_q_percent"], share["const_i_q_percent"]
+            p = p0 * (1.0 - (cz_p + ci_p)) + p0 * (ci_p * vm + cz_p * vm**2)
+            q = q0 * (1.0 - (cz_q + ci_q)) + q0 * (ci_q * vm + cz_q * vm**2)
+            rl = st.model.loads.rl_load
+            if len(rl):  # the Z share a series R-L branch (Loads.series_rl_loads)
+                s_rl = st.model.loads.series_rl_loads(np.abs(st.V), st.f, z=st.rl_z)
+                s_rl = s_rl * st.model.base_mva
+                p[rl] = p0[rl] * (1.0 - (cz_p[rl] + ci_p[rl])) + p0[rl] * ci_p[rl] * vm[rl]
+                q[rl] = q0[rl] * (1.0 - (cz_q[rl] + ci_q[rl])) + q0[rl] * ci_q[rl] * vm[rl]
+                p[rl] += s_rl.real
+                q[rl] += s_rl.imag
+        else:
+            p, q = p0, q0
+        if element == "load":
+            self._dependent(st, p, q)
+            p, q = (np.where(np.isnan(a), 0.0, a) for a in (p, q))  # unsupplied: 0
+        out[f"res_{element}"] = {"p_mw": p, "q_mvar": q}
 
-    def _gens(self, net, ppc, out: dict) -> None:
-        gen = ppc["gen"]
-        for element, (on, rows) in self.gen_ppc.items():
-            n = len(on)
-            p, q = np.zeros(n), np.zeros(n)
-            p[on] = gen[rows, PG].real
-            q[on] = gen[rows, QG].real
-            if element == "ext_grid" and not on.any():  # pandapower leaves them NaN
-                p[:], q[:] = np.nan, np.nan
-            cols = {"p_mw": p, "q_mvar": q}
-            if element == "gen":
-                b = self.lookup[net.gen.bus.to_numpy(np.int64)[on]]
-                vm, va = np.zeros(n), np.zeros(n)
-                vm[on], va[on] = self._bus_v(ppc, b)
-                cols["va_degree"], cols["vm_pu"] = va, vm
-            out[f"res_{element}"] = cols
+    @staticmethod
+    def _dependent(st: Steps, p: np.ndarray, q: np.ndarray) -> None:
+        """What the dependent loads (net.load_dependency) draw, in place of ``p``, ``q``."""
+        loads = st.model.loads
+        if len(loads.dep_load):
+            vm = np.abs(st.V)
+            s = loads.dependent_loads(vm, st.f, p0=st.dep_p0, q0=st.dep_q0) * st.model.base_mva
+            p[loads.dep_load] = s.real
+            q[loads.dep_load] = s.imag
 
-    def _shunt(self, net, model, ppc, f_island, out: dict) -> None:
+    def _gens(self, net, st: Steps, element: str, out: dict) -> None:
+        on, rows = self.gen_ppc[element]
+        shape = (len(on), st.vm.shape[1])
+        p, q = np.zeros(shape), np.zeros(shape)
+        p[on] = st.pg[rows]
+        q[on] = st.qg[rows]
+        if element == "ext_grid" and not on.any():  # pandapower leaves them NaN
+            p[:], q[:] = np.nan, np.nan
+        cols = {"p_mw": p, "q_mvar": q}
+        if element == "gen":
+            b = self.lookup[net.gen.bus.to_numpy(np.int64)[on]]
+            vm, va = np.zeros(shape), np.zeros(shape)
+            vm[on], va[on] = self._bus_v(st, b)
+            cols["va_degree"], cols["vm_pu"] = va, vm
+        out[f"res_{element}"] = cols
+
+    def _shunt(self, net, st: Steps, out: dict) -> None:
         s = net.shunt
         sidx = self.lookup[s.bus.to_numpy(np.int64)]
-        u = np.nan_to_num(ppc["bus"][sidx, VM].real)
-        v_ratio = (ppc["bus"][sidx, BASE_KV].real / s.vn_kv.to_numpy(float)) ** 2
-        k0 = self.is_el["shunt"] * v_ratio * s.step.to_numpy(float)
-        p = u**2 * s.p_mw.to_numpy(float) * k0
-        q_nom = u**2 * s.q_mvar.to_numpy(float) * k0
+        u = np.nan_to_num(st.vm[sidx])
+        v_ratio = (self.kv[sidx] / s.vn_kv.to_numpy(float)) ** 2
+        k0 = (self.is_el["shunt"] * v_ratio * s.step.to_numpy(float))[:, None]
+        p = u**2 * s.p_mw.to_numpy(float)[:, None] * k0
+        q_nom = u**2 * s.q_mvar.to_numpy(float)[:, None] * k0
         out["res_shunt"] = {
             "p_mw": p,
-            "q_mvar": shunt_q_at_f(model, sidx, q_nom, f_island),
+            "q_mvar": shunt_q_at_f(st.model, sidx, q_nom, st.f),
             "vm_pu": u,
         }
 
     # ------------------------------------------------------------------ all tables
-    def values(self, net, solved, sol) -> dict[str, dict[str, np.ndarray]]:
-        """Every covered table's columns from ``solved`` (:func:`~pp_islanded.results.
-        solved_ppc` of the solution ``sol``)."""
-        ppc = solved.ppc
-        model = solved.model
+    def values(self, net, solved) -> dict[str, dict[str, np.ndarray]]:
+        """Every covered table's columns of one solve ``solved`` (:func:`~pp_islanded.
+        results.solved_ppc`), one value per row."""
+        cols = self.step_values(net, steps_of_solved(solved))
+        return {t: {c: a[:, 0] for c, a in v.items()} for t, v in cols.items()}
+
+    def step_values(
+        self, net, st: Steps, want: dict[str, set | None] | None = None
+    ) -> dict[str, dict[str, np.ndarray]]:
+        """The columns (rows x S) of the covered tables of the steps ``st``: those of
+        ``want`` ({table: columns, None: all of it}; None: every table) and the tables
+        they are computed from (:func:`tables_for`)."""
+        need = tables_for(want)
         out: dict[str, dict[str, np.ndarray]] = {}
-        vm, va = self._bus_v(ppc, self.bus_ppc)
-        vm, va = vm.copy(), va.copy()
-        vm[self.bus_oos] = np.nan
-        va[self.bus_oos] = np.nan
-        i_ft, s_ft = self._flows(ppc)
-        if "line" in self.ranges:
-            self._line(net, ppc, i_ft, out)
-        if "trafo" in self.ranges:
-            self._trafo(net, ppc, i_ft, s_ft, out)
-        if "trafo3w" in self.ranges:
-            self._trafo3w(net, ppc, i_ft, s_ft, out)
-        if "impedance" in self.ranges:
-            self._impedance(ppc, i_ft, out)
-        if _nonempty(net, "switch"):
-            self._switch(net, ppc, i_ft, out)
-        self._pq(net, ppc, out)
-        self._gens(net, ppc, out)
-        if _nonempty(net, "shunt"):
-            self._shunt(net, model, ppc, solved.f, out)
-        solved_load_draws(model, solved, out.get("res_load"))
-        p_bus, q_bus = self._bus_sums(out)
-        n = len(p_bus)
-        p_bus -= np.bincount(solved.unit_pos, weights=solved.p_mw, minlength=n)
-        q_bus -= np.bincount(solved.unit_pos, weights=solved.q_mvar, minlength=n)
-        out["res_bus"] = {"vm_pu": vm, "va_degree": va, "p_mw": p_bus, "q_mvar": q_bus}
-        out["res_droop"], out["res_island"] = droop_and_island_columns(
-            net, solved, sol, out, self.droop_pos
-        )
+        if need & set(_BRANCHES):
+            self._branches(net, st, need, out)
+        for element in ("load", "sgen", "storage"):
+            if f"res_{element}" in need and _nonempty(net, element):
+                self._pq(net, st, element, out)
+        for element in self.gen_ppc:
+            if f"res_{element}" in need:
+                self._gens(net, st, element, out)
+        if "res_shunt" in need and _nonempty(net, "shunt"):
+            self._shunt(net, st, out)
+        if "res_bus" in need:
+            self._bus(st, out, _wants(want, "res_bus", {"p_mw", "q_mvar"}))
+        if "res_droop" in need:
+            out["res_droop"] = droop_columns(net, st, self.droop_pos)
+        if "res_island" in need:
+            if _wants(want, "res_island", set(RES_ISLAND_COLUMNS) - {"f_hz"}):
+                out["res_island"] = solved_island_columns(net, st, out)
+            else:  # only the frequencies: the solved state's
+                out["res_island"] = {"f_hz": st.f}
         return out
 
-    def _bus_sums(self, out: dict) -> tuple[np.ndarray, np.ndarray]:
+    def _branches(self, net, st: Steps, need: set[str], out: dict) -> None:
+        """The branch tables of ``need`` (res_switch after res_line and res_trafo)."""
+        i_ft, s_ft = self._flows(st)
+        if "res_line" in need and "line" in self.ranges:
+            self._line(net, st, i_ft, out)
+        if "res_trafo" in need and "trafo" in self.ranges:
+            self._trafo(net, st, i_ft, s_ft, out)
+        if "res_trafo3w" in need and "trafo3w" in self.ranges:
+            self._trafo3w(net, st, i_ft, s_ft, out)
+        if "res_impedance" in need and "impedance" in self.ranges:
+            self._impedance(st, i_ft, out)
+        if "res_switch" in need and _nonempty(net, "switch"):
+            self._switch(net, st, i_ft, out)
+
+    def _bus(self, st: Steps, out: dict, powers: bool) -> None:
+        vm, va = self._bus_v(st, self.bus_ppc)
+        vm[self.bus_oos] = np.nan
+        va[self.bus_oos] = np.nan
+        cols = {"vm_pu": vm, "va_degree": va}
+        if powers:
+            n = len(self.bus_pos)
+            p_bus, q_bus = self._bus_sums(out, st.vm.shape[1])
+            p_bus -= group_sum(self.unit_pos, st.p_mw, n)
+            q_bus -= group_sum(self.unit_pos, st.q_mvar, n)
+            cols["p_mw"], cols["q_mvar"] = p_bus, q_bus
+        out["res_bus"] = cols
+
+    def _bus_sums(self, out: dict, S: int) -> tuple[np.ndarray, np.ndarray]:
         n = len(self.bus_pos)
-        p, q = np.zeros(n), np.zeros(n)
+        p, q = np.zeros((n, S)), np.zeros((n, S))
         for element, sign in _BUS_SUMS:
             pos = self.element_pos.get(element)
             if pos is None:
                 continue
             res = out[f"res_{element}"]
-            p += np.bincount(pos, weights=sign * _finite(res["p_mw"]), minlength=n)
-            q += np.bincount(pos, weights=sign * _finite(res["q_mvar"]), minlength=n)
+            p += group_sum(pos, sign * _finite(res["p_mw"]), n)
+            q += group_sum(pos, sign * _finite(res["q_mvar"]), n)
         return p, q
 
     # ------------------------------------------------------------------ tables
@@ -441,20 +614,6 @@ def _refill(old: pd.DataFrame, cols: dict) -> pd.DataFrame | None:
         return None
 
 
-def solved_load_draws(model, solved, res_load: dict | None) -> None:
-    """What dependent and series R-L loads draw (results.write_results' override), then
-    unsupplied loads draw 0 (``fillna``), in place of ``res_load``'s columns."""
-    if res_load is None:
-        return
-    for rows, draw in load_draws(model, solved.V, solved.f):
-        res_load["p_mw"] = res_load["p_mw"].copy()
-        res_load["q_mvar"] = res_load["q_mvar"].copy()
-        res_load["p_mw"][rows] = draw.real
-        res_load["q_mvar"][rows] = draw.imag
-    for c in ("p_mw", "q_mvar"):
-        res_load[c] = np.where(np.isnan(res_load[c]), 0.0, res_load[c])
-
-
 def setup_writer(net, solved, sol) -> FastWriter | None:
     """A :class:`FastWriter` for the net just written cold from ``sol`` where it reproduces
     every table that write left (else None: the recycle path keeps the cold writer)."""
@@ -462,7 +621,7 @@ def setup_writer(net, solved, sol) -> FastWriter | None:
         return None
     writer = FastWriter(net, solved.model)
     try:
-        values = writer.values(net, solved, sol)
+        values = writer.values(net, solved)
     except (KeyError, IndexError, ValueError, AttributeError, TypeError):
         return None
     return writer if writer.matches(net, values) else None
@@ -471,7 +630,7 @@ def setup_writer(net, solved, sol) -> FastWriter | None:
 def write_fast(net, writer: FastWriter, solved, sol) -> None:
     """Write every result table of a recycled solve with ``writer`` (see the module
     docstring), ``net._ppc``, ``res_droop_history`` and ``net.converged``."""
-    values = writer.values(net, solved, sol)
+    values = writer.values(net, solved)
     net["_ppc"] = solved.ppc
     writer.write(net, values)
     net["res_droop_history"] = sol.history

@@ -195,10 +195,12 @@ def shunt_q_at_f(
 ) -> np.ndarray:
     """Q [MVAr] of shunts drawing ``q_nom`` at f_nom (pandapower's result) at their island's
     frequency ``f`` [Hz] (:func:`~pp_islanded.model.frequency_factor`; ``ppci_bus``: their
-    ppci buses, dead ones keep ``q_nom``)."""
-    live = (ppci_bus < model.n_bus) & (q_nom != 0)
-    k = np.ones(len(q_nom))
-    k[live] = f[model.topology.bus_island[ppci_bus[live]]] / model.f_nom
+    ppci buses, dead ones keep ``q_nom``). ``q_nom`` (shunts x S) with ``f`` (islands x S)
+    give S steps at once."""
+    live = ppci_bus < model.n_bus
+    k = np.ones(np.shape(q_nom))
+    k[live] = np.asarray(f)[model.topology.bus_island[ppci_bus[live]]] / model.f_nom
+    k = np.where(q_nom != 0, k, 1.0)
     return q_nom * frequency_factor(-q_nom, k)
 
 
@@ -248,7 +250,7 @@ def write_results(net: pandapowerNet, model: IslandModel, sol: Solution) -> Solv
     np.subtract.at(res_bus_q, solved.unit_pos, solved.q_mvar)
     net.res_bus["p_mw"] = res_bus_p
     net.res_bus["q_mvar"] = res_bus_q
-    droop, island = droop_and_island_columns(net, solved, sol)
+    droop, island = droop_and_island_columns(net, solved)
     net["res_droop"] = pd.DataFrame(droop, index=droop_index_of(net))
     net["res_island"] = island_frame(island, model.n_island)
     net["island"] = island_element_table(net.res_island)  # OutputWriter's index source

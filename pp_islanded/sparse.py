@@ -1,6 +1,7 @@
 """Small sparse matrices at low cost: a new matrix from a template's index arrays and new
 values, without scipy's format check (the template was checked once when it was built),
-and the csr matrix-vector product without scipy's operator overhead."""
+the csr matrix-vector product without scipy's operator overhead, and sums of rows per
+group with a trailing step axis."""
 
 from __future__ import annotations
 
@@ -40,3 +41,17 @@ def matvec(m: csr_matrix, x: np.ndarray) -> np.ndarray:
         out = np.zeros(m.shape[0], np.result_type(m.dtype, x.dtype))
         return _csr_matvec(m.data, m.indices, m.indptr, x, out)
     return m @ x
+
+
+def group_sum(group: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
+    """Sums of the rows of real ``values`` per ``group`` (``np.bincount(group, values,
+    minlength=n)``); ``values`` rows x S (a trailing step axis) give n x S, each step's
+    column summed in the order of the rows, as ``np.bincount`` of that column."""
+    values = np.asarray(values, dtype=np.float64)
+    if values.ndim == 1:
+        return np.bincount(group, weights=values, minlength=n)
+    S = values.shape[1]
+    if S == 1:
+        return np.bincount(group, weights=values[:, 0], minlength=n)[:, None]
+    flat = (np.asarray(group, dtype=np.int64)[:, None] * S + np.arange(S)).ravel()
+    return np.bincount(flat, weights=values.ravel(), minlength=n * S).reshape(n, S)

@@ -29,7 +29,7 @@ import scipy.linalg
 from scipy.sparse.linalg import splu
 
 from pp_islanded.batch.block_model import BlockModel, Chunk, unsupported
-from pp_islanded.batch.block_results import BLOCK_COLUMNS, BlockResults
+from pp_islanded.batch.block_results import BlockColumns
 
 #: The explicit (dense) inverse of J0 up to this many unknowns, SuperLU above.
 DENSE_MAX = 400
@@ -97,7 +97,7 @@ class BlockSolver:
 
     def __init__(self, bm: BlockModel, start: dict, target_mva: float, numba: bool):
         self.bm = bm
-        self.out = BlockResults(bm)
+        self.out = BlockColumns(bm)
         self.model = bm.model
         self.vm0 = np.asarray(start["vm"], float)
         self.va0 = np.asarray(start["va"], float)
@@ -132,15 +132,9 @@ class BlockSolver:
         if entry is None or entry.start is None:
             solver.block_reason = "no cached model"
             return None
-        reasons = []
-        other = [s.key for s in fast.specs if s.key not in BLOCK_COLUMNS]
-        if other:
-            reasons.append(f"logged column{'s' * (len(other) > 1)} {', '.join(other)}")
         features = unsupported(entry.model, solver.options, rows=True)
         if features:
-            reasons.append(features)
-        if reasons:
-            solver.block_reason = ", ".join(reasons)
+            solver.block_reason = features
             return None
         numba = fast.options.get("numba", True)
         rl = entry.z_model == "series_rl"
@@ -237,7 +231,8 @@ class BlockSolver:
             sat = bm.saturated(at_p)
             ok[np.flatnonzero(ok)[sat]] = False
         cols = np.flatnonzero(ok)
-        got = self.out.results(vm[:, cols], va[:, cols], f[:, cols], ch.take(cols))
+        taken = [v[cols] for v in values]
+        got = self.out.results(vm[:, cols], va[:, cols], f[:, cols], ch.take(cols), taken)
         out = []
         for g in got:
             full = np.full((S, g.shape[1]), np.nan)

@@ -1,136 +1,141 @@
-"""The logged result columns of the block path, for a whole chunk of solved steps.
+"""The logged result columns of the block path: the one result writer on a chunk of steps.
 
-:class:`BlockResults` computes ``res_island.f_hz``, ``res_bus.vm_pu`` / ``va_degree``,
-``res_droop.p_mw`` / ``q_mvar`` (at the terminal bus) and ``res_line.loading_percent``
-(steps x columns) as ``runpp_droop`` writes them (the loading as pandapower's
-``_get_line_results``), from the states of a
-:class:`~pp_islanded.batch.block_model.BlockModel` chunk.
+:class:`BlockColumns` turns the states of a chunk of solved steps of a
+:class:`~pp_islanded.batch.block_model.BlockModel` (|V|, angle, f with a trailing step
+axis) into the writer's solved state (:class:`~pp_islanded.result_writer.Steps`: the
+result ppc's rows, the branch flows and the units' powers from the block's residual, the
+terminal powers of :func:`~pp_islanded.virtual_impedance.terminal_power`, the steps' element
+inputs from the profiles), lets the recycle path's writer
+(:class:`~pp_islanded.result_writer.FastWriter`) compute the logged tables only, and maps
+their rows to the logged columns (steps x columns, as
+:meth:`~pp_islanded.batch.fast.FastPath.extract`).
 """
 
 from __future__ import annotations
 
 import numpy as np
-import pandas as pd
-from pandapower.pypower.idx_brch import F_BUS, T_BUS
-from pandapower.pypower.idx_bus import BASE_KV, VM
+from pandapower.pypower.idx_brch import PF, PT, QF, QT
+from pandapower.pypower.idx_bus import VA, VM
+from pandapower.pypower.idx_gen import PG, QG
+from pandapower.results_bus import _set_buses_out_of_service
 
-from pp_islanded.batch.block_model import BlockModel, Chunk
-from pp_islanded.batch.solver import DEFAULT_OUTPUT
+from pp_islanded.batch.block_model import PQ_SIGN, BlockModel, Chunk
+from pp_islanded.result_writer import Steps
 from pp_islanded.virtual_impedance import terminal_power
 
 
-def loading_percent(s_f, s_t, kv_f, kv_t, i_max: np.ndarray) -> np.ndarray:
-    """Lines' loading_percent as pandapower's ``_get_line_results``: the larger end current
-    |S| / (sqrt(3) |V| V_base) over ``i_max`` [kA] (inf where i_max = 0). ``s_f``, ``s_t``:
-    |S| [MVA] at the from/to ends; ``kv_f``, ``kv_t``: |V| [pu] x base kV there (rows:
-    lines, optionally a trailing step axis)."""
-    with np.errstate(invalid="ignore", divide="ignore"):
-        i_ka = np.maximum(s_f / kv_f / np.sqrt(3), s_t / kv_t / np.sqrt(3))
-    i_max = i_max.reshape(i_max.shape + (1,) * (i_ka.ndim - 1))
-    loading = np.full_like(i_ka, np.inf)
-    np.divide(i_ka, i_max, where=i_max != 0, out=loading)
-    return loading * 100
+def _indices(mask_or_rows) -> np.ndarray:
+    """Positions of a boolean mask, or the positions themselves."""
+    a = np.asarray(mask_or_rows)
+    return np.flatnonzero(a) if a.dtype == bool else a.astype(np.int64)
 
 
-def _positions(index: pd.Index, of: np.ndarray) -> np.ndarray:
-    """Positions of ``of`` in ``index`` (-1 where missing)."""
-    return pd.Index(of).get_indexer(index)
-
-
-#: The logged columns the block path computes: the default ones.
-BLOCK_COLUMNS = frozenset(DEFAULT_OUTPUT)
-
-
-class BlockResults:
-    """The column maps of the step solver's :class:`~pp_islanded.batch.fast.FastPath`
-    applied to the block model ``bm``."""
+class BlockColumns:
+    """The logged columns of the step solver's :class:`~pp_islanded.batch.fast.FastPath`
+    for chunks of the block model ``bm`` (its writer, its column rows)."""
 
     def __init__(self, bm: BlockModel):
         self.bm = bm
         self.fast = fast = bm.fast
         model = bm.model
-        nb = bm.nb
-        ppc_branch = model.ppc["branch"]
-        self.n_ppc_branch = ppc_branch.shape[0]
-        branch_is = np.asarray(model.ppci["internal"]["branch_is"])
-        if branch_is.dtype == bool:
-            branch_is = np.flatnonzero(branch_is)
-        self.branch_is = branch_is
-        self.br_idx = ppc_branch[:, (F_BUS, T_BUS)].real.astype(np.int64)
-        self.kv = model.ppc["bus"][:, BASE_KV].real
-        self.vm_out = model.ppc["bus"][nb:, VM].real
+        internal = model.ppci["internal"]
+        if len(_indices(internal.get("gen_is", []))):
+            raise ValueError("gens in service (the block solves no gen)")
+        self.branch_is = _indices(internal["branch_is"])
+        ppc = {"bus": model.ppc["bus"].copy()}
+        _set_buses_out_of_service(ppc)  # as the single solve's result ppc
+        # the result ppc's rows outside the ppci keep the model's values (pandapower's
+        # _copy_results_ppci_to_ppc): fixed while the model's topology is
+        self.bus_rest = ppc["bus"][bm.nb :, (VM, VA)].real
+        self.branch = model.ppc["branch"][:, (PF, QF, PT, QT)].real
+        self.gen = model.ppc["gen"][:, (PG, QG)].real
+        self.want: dict[str, set] = {}
+        for spec in fast.specs:
+            self.want.setdefault(spec.table, set()).add(spec.column)
         net = fast.net
-        lookups = fast.cache.entry.private["_pd2ppc_lookups"]
-        self.line = lookups["branch"].get("line") if "branch" in lookups else None
-        line = net.line
-        self.i_max = (
-            line.max_i_ka.to_numpy(float) * line.df.to_numpy(float) * line.parallel.to_numpy(float)
-        )
-        self.where = {}  # each logged column's rows: ppci buses, units, lines, islands
-        for spec in fast.specs:
-            index = fast.columns[spec.key]
-            if spec.table == "res_bus":
-                self.where[spec.key] = fast.lookup[index.to_numpy(np.int64)]
-            elif spec.table == "res_droop":
-                self.where[spec.key] = _positions(index, model.units.index)
-            elif spec.table == "res_line":
-                self.where[spec.key] = net.line.index.get_indexer(index)
-            else:
-                self.where[spec.key] = index.to_numpy(np.int64)
+        # the element inputs the writer reads, the profiled rows replaced per step
+        self.inputs = {
+            table: {
+                c: net[table][c].to_numpy(np.float64).copy() for c in ("p_mw", "q_mvar", "scaling")
+            }
+            for table in {t.table for t in bm.targets if t.table in PQ_SIGN}
+        }
 
-    def results(self, vm, va, f, ch: Chunk) -> list[np.ndarray]:
-        """The logged columns (steps x columns, as ``FastPath.extract``) of solved steps."""
-        fast, bm = self.fast, self.bm
-        nb, base = bm.nb, bm.base
-        S = vm.shape[1]
-        cache: dict = {}
-        out = []
-        for spec in fast.specs:
-            where = self.where[spec.key]
-            if spec.key == "res_island.f_hz":
-                out.append(f[where].T)
-            elif spec.table == "res_bus":
-                inside = where < nb
-                values = np.full((len(where), S), np.nan)
-                src = vm if spec.column == "vm_pu" else np.rad2deg(va)
-                values[inside] = src[where[inside]]
-                out.append(values.T)
-            elif spec.table == "res_droop":
-                if "pq" not in cache:
-                    _, p, q, _, flows = bm.residual(vm, va, f, ch, flows=True)
-                    # at the terminal bus (behind a virtual impedance: its branch's flow)
-                    cache["pq"] = terminal_power(bm.model, None, None, p, q, s_to=flows[1])
-                    cache["flows"] = flows
-                values = np.full((len(where), S), np.nan)
-                ok = where >= 0
-                values[ok] = cache["pq"][0 if spec.column == "p_mw" else 1][where[ok]] * base
-                out.append(values.T)
-            else:
-                if "loading" not in cache:
-                    if "flows" not in cache:
-                        cache["flows"] = bm.residual(vm, va, f, ch, flows=True)[4]
-                    cache["loading"] = self._loading(vm, cache["flows"])
-                out.append(cache["loading"][where].T)
+    def _inputs(self, values: list[np.ndarray]) -> dict:
+        """Each profiled element table's p_mw, q_mvar, scaling per step (rows x S)."""
+        S = values[0].shape[0] if values else 0
+        out = {
+            table: {c: np.repeat(v[:, None], S, axis=1) for c, v in cols.items()}
+            for table, cols in self.inputs.items()
+        }
+        for t, v in zip(self.bm.targets, values, strict=True):
+            if t.table in out:
+                out[t.table][t.column][t.rows] = v.T
         return out
 
-    def _loading(self, vm: np.ndarray, flows: tuple) -> np.ndarray:
-        """loading_percent of every line (lines x S), as pandapower's ``_get_line_results``."""
-        S, bm = vm.shape[1], self.bm
-        if self.line is None:  # no lines
-            return np.zeros((0, S))
-        f0, t0 = self.line
-        rows = np.arange(f0, t0)
-        pos = np.full(self.n_ppc_branch, -1, dtype=np.int64)
-        pos[self.branch_is] = np.arange(len(self.branch_is))
-        p = pos[rows]
-        inside = p >= 0
-        s_f = np.zeros((len(rows), S))
-        s_t = np.zeros((len(rows), S))
-        s_f[inside] = np.abs(flows[0][p[inside]]) * bm.base
-        s_t[inside] = np.abs(flows[1][p[inside]]) * bm.base
-        vm_all = np.empty((len(self.kv), S))
-        vm_all[: bm.nb] = vm
-        vm_all[bm.nb :] = self.vm_out[:, None]
-        fb, tb = self.br_idx[rows, 0], self.br_idx[rows, 1]
-        kv_f, kv_t = vm_all[fb] * self.kv[fb, None], vm_all[tb] * self.kv[tb, None]
-        return loading_percent(s_f, s_t, kv_f, kv_t, self.i_max)
+    def steps(self, vm, va, f, ch: Chunk, values: list[np.ndarray]) -> Steps:
+        """The writer's solved state of the chunk's steps (``vm``, ``va`` [rad]: n_bus x S,
+        ``f``: n_island x S; ``values``: the steps' profile values, S x elements each)."""
+        bm = self.bm
+        model, base, nb = bm.model, bm.base, bm.nb
+        S = vm.shape[1]
+        _, p, q, at_p, (s_f, s_t) = bm.residual(vm, va, f, ch, flows=True)
+        V = vm * np.exp(1j * va)
+        bus = np.empty((2, len(self.bus_rest) + nb, S))
+        bus[0, :nb], bus[1, :nb] = vm, np.rad2deg(np.angle(V))
+        bus[:, nb:] = self.bus_rest.T[:, :, None]
+        branch = np.repeat(self.branch.T[:, :, None], S, axis=2)
+        for k, s in enumerate((s_f.real, s_f.imag, s_t.real, s_t.imag)):
+            branch[k, self.branch_is] = s * base
+        gen = np.repeat(self.gen.T[:, :, None], S, axis=2)
+        p_t, q_t = terminal_power(model, None, None, p, q, s_to=s_t)
+        nd = len(model.units.bus)
+        return Steps(
+            model=model,
+            V=V,
+            f=f,
+            vm=bus[0],
+            va=bus[1],
+            pf=branch[0],
+            qf=branch[1],
+            pt=branch[2],
+            qt=branch[3],
+            pg=gen[0],
+            qg=gen[1],
+            s_from=s_f,
+            s_to=s_t,
+            p_mw=p_t * base,
+            q_mvar=q_t * base,
+            p_int=p * base,
+            q_int=q * base,
+            p_state=np.zeros((nd, S), np.int8) if at_p is None else at_p.astype(np.int8),
+            q_state=self._q_state(vm, q, ch),
+            p_grid=np.zeros((model.n_island, S), dtype=complex),
+            inputs=self._inputs(values),
+            dep_p0=ch.dep_p0,
+            dep_q0=ch.dep_q0,
+            rl_z=ch.rl_z,
+        )
+
+    def _q_state(self, vm: np.ndarray, q: np.ndarray, ch: Chunk) -> np.ndarray:
+        """Each unit's Q limit state (units x S): +1 / -1 where the block's limit rule
+        holds its Q below / above its Q law, else 0."""
+        if not self.bm.limited:
+            return np.zeros(q.shape, np.int8)
+        u = self.bm.u
+        q_law = ch.q_ref + (ch.vm_ref - vm[u.bus]) * self.bm.inv_nq
+        return np.sign(q_law - q).astype(np.int8)
+
+    def results(self, vm, va, f, ch: Chunk, values: list[np.ndarray]) -> list[np.ndarray]:
+        """The logged columns (steps x columns, as ``FastPath.extract``) of solved steps."""
+        fast = self.fast
+        st = self.steps(vm, va, f, ch, values)
+        tables = fast.writer.step_values(fast.net, st, self.want)
+        out = []
+        for spec in fast.specs:
+            column = np.asarray(tables[spec.table][spec.column], dtype=np.float64)
+            rows = fast.rows[spec.key]
+            got = column[np.maximum(rows, 0)]
+            got[rows < 0] = np.nan
+            out.append(got.T)
+        return out

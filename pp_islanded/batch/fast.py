@@ -119,7 +119,7 @@ class FastPath:
     def extract(self, model, sol: Solution) -> list[np.ndarray]:
         """The logged columns of ``sol``, as ``runpp_droop`` writes them (the writer's)."""
         solved = solved_ppc(self.net, model, sol, self.writer.unit_pos)
-        values = self.writer.values(self.net, solved, sol)
+        values = self.writer.values(self.net, solved)
         out = []
         for spec in self.specs:
             column = np.asarray(values[spec.table][spec.column], dtype=np.float64)

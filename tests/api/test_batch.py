@@ -379,7 +379,7 @@ def test_paths_count_every_step_the_failed_ones_too(cigre, profiles):
 @pytest.mark.parametrize(
     "change, output, reason",
     [
-        (None, ["res_bus.vm_pu", "res_load.p_mw"], "logged column res_load.p_mw"),
+        ("ward", ["res_bus.vm_pu", "res_load.p_mw"], r"\(no result writer covers the net\)"),
         ("nq0", None, r"voltage-holding units \(nq = 0\) on droop rows 2"),
         ("mp0", None, r"isochronous or base-load units \(mp = 0\) on droop rows 2"),
         ("q_lims", None, "because of: enforce_q_lims"),
@@ -397,6 +397,10 @@ def test_one_warning_says_why_the_steps_go_one_by_one(cigre, profiles, change, o
         cigre.droop.loc[2, "nq_pu_per_mvar"] = 0.0
     elif change == "mp0":
         cigre.droop.loc[2, "mp_hz_per_mw"] = 0.0
+    elif change == "ward":  # a table the result writer does not compute
+        pp.create_ward(
+            cigre, cigre.load.bus.iloc[1], ps_mw=0.005, qs_mvar=0.001, pz_mw=0.001, qz_mvar=0
+        )
     elif change == "ext_grid":
         cigre = ppi.networks.cigre_lv_residential_grid_connected()
         index = profiles["load.p_mw"].index

@@ -365,3 +365,178 @@ def test_rotation_minus_one_is_exact_to_rounding_on_both_sides_of_the_series():
     got = np.array([rotation_minus_one(x) for x in d])
     want = np.stack([-2.0 * np.sin(0.5 * d) ** 2, np.sin(d)], axis=1)
     np.testing.assert_allclose(got, want, rtol=4.5e-16, atol=0)
+
+
+# --------------------------------------------------------------------- logged columns
+#: The result tables the writer computes on the block path (every column of each is logged)
+LOGGED_TABLES = (
+    "res_bus",
+    "res_line",
+    "res_trafo",
+    "res_trafo3w",
+    "res_switch",
+    "res_load",
+    "res_sgen",
+    "res_shunt",
+    "res_droop",
+    "res_island",
+)
+
+
+def every_column(net, **kwargs) -> list[str]:
+    """Every column of every non-empty result table of LOGGED_TABLES after a runpp_droop of
+    a deepcopy of ``net``."""
+    one = copy.deepcopy(net)
+    ppi.runpp_droop(one, **kwargs)
+    return [
+        f"{t}.{c}"
+        for t in LOGGED_TABLES
+        if isinstance(one.get(t), pd.DataFrame) and len(one[t])
+        for c in one[t].columns
+    ]
+
+
+def varied_profiles(net, steps: int, seed: int) -> dict:
+    """Loads (50 ... 130 %), droop p_ref and vm_ref of two units, sgens' p (0 ... 0.1 MW)."""
+    profiles = load_profiles(net, steps, seed=seed)
+    index = profiles["load.p_mw"].index
+    rng = np.random.default_rng(seed)
+    units = net.droop.index[:2]
+    profiles["droop.p_ref_mw"] = pd.DataFrame(0.02 * rng.random((steps, 2)), index, units)
+    profiles["droop.vm_ref_pu"] = pd.DataFrame(
+        1.0 + 0.01 * rng.random((steps, 1)), index, units[1:]
+    )
+    if len(net.sgen):
+        profiles["sgen.p_mw"] = pd.DataFrame(
+            0.1 * rng.random((steps, len(net.sgen))), index, net.sgen.index
+        )
+    return profiles
+
+
+def trafo3w_net() -> pp.pandapowerNet:
+    """A 20/10/0.4 kV three-winding transformer feeding a 10 kV and a 0.4 kV feeder (a
+    closed line switch on each), loads on all three levels, a unit on each level."""
+    net = pp.create_empty_network(sn_mva=1.0, f_hz=50.0)
+    hv = [pp.create_bus(net, 20.0) for _ in range(2)]
+    mv = [pp.create_bus(net, 10.0) for _ in range(2)]
+    lv = [pp.create_bus(net, 0.4) for _ in range(3)]
+    pp.create_transformer3w_from_parameters(
+        net, hv[1], mv[0], lv[0], vn_hv_kv=20.0, vn_mv_kv=10.0, vn_lv_kv=0.4, sn_hv_mva=1.0,
+        sn_mv_mva=0.6, sn_lv_mva=0.4, vk_hv_percent=6.0, vk_mv_percent=5.0, vk_lv_percent=5.5,
+        vkr_hv_percent=0.5, vkr_mv_percent=0.4, vkr_lv_percent=0.6, pfe_kw=1.0, i0_percent=0.2,
+    )  # fmt: skip
+    for buses, r, x, c, i_max in (
+        (hv, 0.161, 0.117, 273.0, 0.36),
+        (mv, 0.206, 0.1, 250.0, 0.3),
+        (lv[:2], 0.206, 0.08, 210.0, 0.27),
+        (lv[1:], 0.206, 0.08, 210.0, 0.27),
+    ):
+        line = pp.create_line_from_parameters(net, buses[0], buses[1], 0.5, r, x, c, i_max)
+        if buses is mv or buses[0] == lv[1]:
+            pp.create_switch(net, buses[1], line, et="l", closed=True)
+    for bus, p in ((hv[0], 0.2), (mv[1], 0.15), (lv[1], 0.05), (lv[2], 0.04)):
+        pp.create_load(net, bus, p_mw=p, q_mvar=0.3 * p, const_z_p_percent=30.0)
+    pp.create_sgen(net, lv[2], p_mw=0.02)
+    ppi.create_droops(
+        net, [hv[0], mv[1], lv[2]], mp_hz_per_mw=[0.5, 1.0, 4.0], nq_pu_per_mvar=[0.05, 0.1, 0.5]
+    )
+    return net
+
+
+def cigre_with_limits_and_a_virtual_impedance(cigre) -> pp.pandapowerNet:
+    """The CIGRE island with P, Q and rating limits that bind in some steps, a unit behind a
+    virtual impedance and an sgen."""
+    cigre.droop.loc[0, "p_max_mw"] = 0.035
+    cigre.droop.loc[1, "q_max_mvar"] = 0.008
+    cigre.droop.loc[2, "sn_mva"] = 0.036
+    cigre.droop.loc[4, ["r_virtual_ohm", "x_virtual_ohm"]] = [0.02, 0.08]
+    pp.create_sgen(cigre, cigre.load.bus.iloc[2], p_mw=0.01, q_mvar=0.002)
+    return cigre
+
+
+def assert_every_column_equal(net, profiles, res, keys, **kwargs) -> None:
+    """Every logged column of every step equals a separate runpp_droop of the step (1e-8;
+    loading 1e-6 percent), NaNs alike."""
+    for step in res["converged"].index:
+        one = solve_step(net, profiles, step, **kwargs)
+        for key in keys:
+            table, column = key.split(".")
+            want = one[table][column].astype(float)
+            got = res[key].loc[step, want.index].to_numpy(float)
+            atol = 1e-6 if column == "loading_percent" else 1e-8
+            np.testing.assert_allclose(
+                got, want.to_numpy(), rtol=0, atol=atol, equal_nan=True, err_msg=f"{key} {step}"
+            )
+
+
+@pytest.mark.parametrize(
+    ("name", "options"),
+    [
+        ("cigre", {}),
+        ("meshed", {}),
+        ("trafo3w", {}),
+        ("series_rl", {"load_z_model": "series_rl"}),
+        ("dependent", {}),
+    ],
+)
+def test_every_logged_column_takes_the_block_path(cigre, name, options):
+    """Every column of every covered result table logged over 30 varied steps: the block
+    solves all but the first and each equals a separate runpp_droop of its step (limits
+    binding in some steps, a virtual impedance, a trafo with shunts, a trafo3w with line
+    switches, series R-L and dependent loads)."""
+    if name in ("series_rl", "dependent"):
+        cigre.load["const_z_p_percent"] = 50.0
+        cigre.load["const_i_q_percent"] = 30.0
+        if name == "dependent":
+            ppi.create_load_dependencies(
+                cigre, cigre.load.index[::2], vm_exponent_p=1.5, vm_exponent_q=2.0, kpf=1.2
+            )
+    net = {
+        "cigre": lambda: cigre_with_limits_and_a_virtual_impedance(cigre),
+        "meshed": meshed_mv_lv_net,
+        "trafo3w": trafo3w_net,
+        "series_rl": lambda: cigre,
+        "dependent": lambda: cigre,
+    }[name]()
+    steps = 30
+    profiles = varied_profiles(net, steps, seed=11)
+    if name == "cigre":  # the limits bind in some steps and not in others
+        profiles = {**profiles, **load_profiles(net, steps, seed=2, spread=(0.4, 1.7))}
+    keys = every_column(net, **TOL, **options)
+    res = ppi.run_batch(net, profiles, output=keys, progress=False, **TOL, **options)
+    assert res["converged"].all()
+    assert paths(res) == {"block": steps - 1, "single": 1}
+    assert_every_column_equal(net, profiles, res, keys, **TOL, **options)
+    if name == "cigre":  # the limit states and the virtual impedance's losses showed
+        for column in ("at_p_max", "at_q_max"):
+            assert 0 < res[f"res_droop.{column}"].to_numpy().sum() < steps * len(net.droop)
+        loss = res["res_droop.p_internal_mw"][4] - res["res_droop.p_mw"][4]
+        assert (loss > 1e-6).all()
+
+
+def test_a_chunk_computes_only_the_logged_tables(meshed, monkeypatch):
+    """The block's writer computes the tables of the logged columns (and what they are
+    summed from), never every table."""
+    from pp_islanded.result_writer import FastWriter
+
+    computed = []
+    step_values = FastWriter.step_values
+
+    def spy(self, net, st, want=None):
+        out = step_values(self, net, st, want)
+        computed.append((st.vm.shape[1], set(out)))
+        return out
+
+    monkeypatch.setattr(FastWriter, "step_values", spy)
+    profiles = load_profiles(meshed, 8)
+    res = ppi.run_batch(meshed, profiles, progress=False)
+    assert paths(res) == {"block": 7, "single": 1}
+    chunks = [tables for s, tables in computed if s > 1]
+    assert chunks and all(t == {"res_bus", "res_line", "res_droop", "res_island"} for t in chunks)
+    computed.clear()
+    output = ["res_bus.p_mw", "res_trafo.loading_percent", "res_island.p_load_mw"]
+    res = ppi.run_batch(meshed, profiles, output=output, progress=False)
+    assert paths(res) == {"block": 7, "single": 1}
+    chunks = [tables for s, tables in computed if s > 1]
+    summed = {"res_load", "res_sgen", "res_shunt"}  # res_bus and res_island sum these
+    assert chunks and all(t == {"res_bus", "res_trafo", "res_island"} | summed for t in chunks)
