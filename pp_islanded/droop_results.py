@@ -1,7 +1,9 @@
 """The columns of ``res_droop`` and ``res_island``: what pandapower's result tables do not
 hold (each unit's injection, limit states and internal source; each island's frequency,
-totals and secondary control), from a :class:`~pp_islanded.results.Solved` solution, for
-both result writers (:mod:`pp_islanded.results`, :mod:`pp_islanded.result_writer`).
+totals and secondary control), from a :class:`~pp_islanded.results.Solved` solution or
+the :class:`~pp_islanded.result_steps.Steps` of S solved steps (every column rows x S), for
+the cold write (:mod:`pp_islanded.results`) and the result writer
+(:mod:`pp_islanded.result_writer`).
 """
 
 from __future__ import annotations

@@ -1,32 +1,34 @@
-"""The recycle path's result writer: every ``res_*`` table from the solution, vectorised.
+"""The one result writer: every covered ``res_*`` table from a solved state, vectorised.
+
+:class:`FastWriter` computes every column of every table a cold
+:func:`~pp_islanded.results.write_results` writes with pandapower's own formulas (its
+``_extract_results``: lines, trafos, 3-winding trafos, impedances, switches, loads, sgens,
+storages, gens, ext_grids, shunts) from the result ppc's rows, plus ``res_droop`` and
+``res_island`` (:mod:`pp_islanded.droop_results`), for S steps at once
+(:class:`~pp_islanded.result_steps.Steps`, a trailing step axis; only the tables asked
+for and those they are summed from, :meth:`FastWriter.step_values`): one recycled solve
+(S = 1, :meth:`FastWriter.values`) or a chunk of the block path of ``run_batch``
+(:mod:`pp_islanded.batch.block_results`).
 
 A recycled solve (:mod:`pp_islanded.recycle`: only injections and set-points changed) keeps
 the net's index, topology and element parameters, so its result tables keep their index,
-columns and dtypes. :class:`FastWriter` computes every column of every table a cold
-:func:`~pp_islanded.results.write_results` writes with pandapower's own formulas (its
-``_extract_results``: lines, trafos, 3-winding trafos, impedances, switches, loads, sgens,
-storages, gens, ext_grids, shunts) from the same result ppc, plus ``res_droop`` and
-``res_island`` (:func:`~pp_islanded.droop_results.droop_and_island_columns`), and puts each table
-back as one numpy block per dtype, with the same index and columns: no ``init_results``, no
-``.loc`` writes, no per-column Series. Each table gets fresh arrays (a view a caller kept
-of an earlier step's column is never overwritten).
-
-A writer is only used where it reproduces what the cold write left (:meth:`FastWriter.matches`
-compares every column of every table, 1e-10, NaNs alike, dtypes exact, right after the
-cold solve); a net with an element it does not cover (ward, xward, motor, asymmetric
-elements, dcline, svc, tcsc, ssc, vsc, DC buses, a shunt step table, line temperature,
-sgens with ``enforce_q_lims``) or whose tables differ keeps the cold writer.
+columns and dtypes: :meth:`FastWriter.write` puts each table back as one numpy block per
+dtype, with the same index and columns (no ``init_results``, no ``.loc`` writes, no
+per-column Series; fresh arrays, so a view a caller kept of an earlier step's column is
+never overwritten). A writer is only used where it reproduces what the cold write left
+(:meth:`FastWriter.matches` compares every column of every table, 1e-10, NaNs alike,
+dtypes exact, right after the cold solve); a net with an element it does not cover (ward,
+xward, motor, asymmetric elements, dcline, svc, tcsc, ssc, vsc, DC buses, a shunt step
+table, line temperature, sgens with ``enforce_q_lims``) or whose tables differ keeps the
+cold writer.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import pandas as pd
-from pandapower.pypower.idx_brch import F_BUS, PF, PT, QF, QT, T_BUS
-from pandapower.pypower.idx_bus import BASE_KV, VA, VM
-from pandapower.pypower.idx_gen import PG, QG
+from pandapower.pypower.idx_brch import F_BUS, T_BUS
+from pandapower.pypower.idx_bus import BASE_KV
 
 from pp_islanded.droop_results import (
     RES_ISLAND_COLUMNS,
@@ -34,29 +36,19 @@ from pp_islanded.droop_results import (
     droop_index_of,
     solved_island_columns,
 )
-from pp_islanded.results import BUS_ELEMENTS, shunt_q_at_f
+from pp_islanded.result_steps import (
+    BRANCH_TABLES,
+    BUS_SUMS,
+    COVERED,
+    Steps,
+    steps_of_solved,
+    tables_for,
+    wants,
+)
+from pp_islanded.results import shunt_q_at_f
 from pp_islanded.solution import frame_of_arrays
 from pp_islanded.sparse import group_sum
 
-#: Element tables the writer covers (their ``res_*`` tables).
-COVERED = (
-    "bus",
-    "line",
-    "trafo",
-    "trafo3w",
-    "impedance",
-    "switch",
-    "load",
-    "sgen",
-    "storage",
-    "gen",
-    "ext_grid",
-    "shunt",
-    "droop",
-    "island",
-)
-#: The covered ones of the elements summed into res_bus p/q (consumption sign).
-_BUS_SUMS = tuple((t, sign) for t, sign in BUS_ELEMENTS if t in COVERED)
 _SQRT3 = np.sqrt(3)
 #: The ZIP shares of a load [percent].
 _ZIP = ("const_z_p_percent", "const_i_p_percent", "const_z_q_percent", "const_i_q_percent")
@@ -121,130 +113,6 @@ def uncovered(net) -> list[str]:
     return out
 
 
-@dataclass
-class Steps:
-    """The solved state of S steps as the writer reads it: arrays with a trailing step axis
-    (one solve: S = 1, :func:`steps_of_solved`; a chunk of the block path:
-    :mod:`pp_islanded.batch.block_results`).
-
-    Attributes:
-        model: the island model (one solve: the step's own, shifted by its secondary
-            signals).
-        V: ppci bus voltages [pu] (n_bus x S); f: island frequencies [Hz] (n_island x S).
-        vm, va: |V| [pu] and angle [degree] of the result ppc's buses (NaN where
-            out of service); pf, qf, pt, qt: its branches' P, Q at both ends [MW, MVAr];
-            pg, qg: its gens' P, Q [MW, MVAr].
-        s_from, s_to: power entering each ppci branch at its ends [pu].
-        p_mw, q_mvar: the droop units' injection at their terminal bus; p_int, q_int: their
-            internal source's [MW, MVAr]; p_state, q_state: their limit states (int8).
-        p_grid: the slack elements' P + jQ per island [MW + j MVAr].
-        inputs: per element table (load, sgen, storage) its ``p_mw``, ``q_mvar`` and
-            ``scaling`` per step (rows x S; None or a missing table: the net's).
-        dep_p0, dep_q0, rl_z: the dependent loads' p0, q0 [pu] and the series R-L shares'
-            impedances [pu] per step (None: the model's).
-    """
-
-    model: object
-    V: np.ndarray
-    f: np.ndarray
-    vm: np.ndarray
-    va: np.ndarray
-    pf: np.ndarray
-    qf: np.ndarray
-    pt: np.ndarray
-    qt: np.ndarray
-    pg: np.ndarray
-    qg: np.ndarray
-    s_from: np.ndarray
-    s_to: np.ndarray
-    p_mw: np.ndarray
-    q_mvar: np.ndarray
-    p_int: np.ndarray
-    q_int: np.ndarray
-    p_state: np.ndarray
-    q_state: np.ndarray
-    p_grid: np.ndarray
-    inputs: dict | None = None
-    dep_p0: np.ndarray | None = None
-    dep_q0: np.ndarray | None = None
-    rl_z: np.ndarray | None = None
-
-
-def steps_of_solved(solved) -> Steps:
-    """The :class:`Steps` (S = 1) of one solve's :class:`~pp_islanded.results.Solved`."""
-    bus, br, gen = solved.ppc["bus"], solved.ppc["branch"], solved.ppc["gen"]
-
-    def col(a):
-        return np.asarray(a)[:, None]
-
-    return Steps(
-        model=solved.model,
-        V=col(solved.V),
-        f=col(solved.f),
-        vm=col(bus[:, VM].real),
-        va=col(bus[:, VA].real),
-        pf=col(br[:, PF].real),
-        qf=col(br[:, QF].real),
-        pt=col(br[:, PT].real),
-        qt=col(br[:, QT].real),
-        pg=col(gen[:, PG].real),
-        qg=col(gen[:, QG].real),
-        s_from=col(solved.s_from),
-        s_to=col(solved.s_to),
-        p_mw=col(solved.p_mw),
-        q_mvar=col(solved.q_mvar),
-        p_int=col(solved.p_int),
-        q_int=col(solved.q_int),
-        p_state=col(solved.p_state),
-        q_state=col(solved.q_state),
-        p_grid=col(solved.p_grid),
-    )
-
-
-#: The order the tables are computed in (res_switch reads res_line and res_trafo, res_bus
-#: and res_island sum the element tables).
-ORDER = (
-    "res_line",
-    "res_trafo",
-    "res_trafo3w",
-    "res_impedance",
-    "res_switch",
-    "res_load",
-    "res_sgen",
-    "res_storage",
-    "res_gen",
-    "res_ext_grid",
-    "res_shunt",
-    "res_bus",
-    "res_droop",
-    "res_island",
-)
-_BRANCHES = ("res_line", "res_trafo", "res_trafo3w", "res_impedance", "res_switch")
-
-
-def _wants(want: dict | None, table: str, columns: set[str]) -> bool:
-    """Whether ``want`` ({table: columns, None: all of it}; None: everything) asks for one
-    of ``columns`` of ``table``."""
-    if want is None or table not in want:
-        return want is None
-    return want[table] is None or bool(columns & set(want[table]))
-
-
-def tables_for(want: dict[str, set | None] | None) -> set[str]:
-    """The tables to compute for the columns ``want`` ({table: columns, None: all}; None:
-    every table): those and the ones they are computed from."""
-    if want is None:
-        return set(ORDER)
-    need = set(want) & set(ORDER)
-    if "res_switch" in need:
-        need |= {"res_line", "res_trafo"}
-    if _wants(want, "res_bus", {"p_mw", "q_mvar"}):  # the elements at each bus
-        need |= {f"res_{t}" for t, _ in _BUS_SUMS}
-    if _wants(want, "res_island", set(RES_ISLAND_COLUMNS) - {"f_hz"}):  # island totals
-        need |= {"res_load", "res_sgen", "res_storage"}
-    return need
-
-
 class FastWriter:
     """Static maps of one net and model topology (see the module docstring)."""
 
@@ -259,7 +127,7 @@ class FastWriter:
         self.is_el = net["_is_elements"]
         self.element_pos = {
             t: self.bus_pos.get_indexer(net[t].bus.to_numpy())
-            for t, _ in _BUS_SUMS
+            for t, _ in BUS_SUMS
             if _nonempty(net, t)
         }
         self.gen_ppc = {}
@@ -495,7 +363,7 @@ class FastWriter:
         they are computed from (:func:`tables_for`)."""
         need = tables_for(want)
         out: dict[str, dict[str, np.ndarray]] = {}
-        if need & set(_BRANCHES):
+        if need & set(BRANCH_TABLES):
             self._branches(net, st, need, out)
         for element in ("load", "sgen", "storage"):
             if f"res_{element}" in need and _nonempty(net, element):
@@ -506,11 +374,11 @@ class FastWriter:
         if "res_shunt" in need and _nonempty(net, "shunt"):
             self._shunt(net, st, out)
         if "res_bus" in need:
-            self._bus(st, out, _wants(want, "res_bus", {"p_mw", "q_mvar"}))
+            self._bus(st, out, wants(want, "res_bus", {"p_mw", "q_mvar"}))
         if "res_droop" in need:
             out["res_droop"] = droop_columns(net, st, self.droop_pos)
         if "res_island" in need:
-            if _wants(want, "res_island", set(RES_ISLAND_COLUMNS) - {"f_hz"}):
+            if wants(want, "res_island", set(RES_ISLAND_COLUMNS) - {"f_hz"}):
                 out["res_island"] = solved_island_columns(net, st, out)
             else:  # only the frequencies: the solved state's
                 out["res_island"] = {"f_hz": st.f}
@@ -546,7 +414,7 @@ class FastWriter:
     def _bus_sums(self, out: dict, S: int) -> tuple[np.ndarray, np.ndarray]:
         n = len(self.bus_pos)
         p, q = np.zeros((n, S)), np.zeros((n, S))
-        for element, sign in _BUS_SUMS:
+        for element, sign in BUS_SUMS:
             pos = self.element_pos.get(element)
             if pos is None:
                 continue

@@ -20,7 +20,7 @@ from pandapower.pypower.idx_gen import PG, QG
 from pandapower.results_bus import _set_buses_out_of_service
 
 from pp_islanded.batch.block_model import PQ_SIGN, BlockModel, Chunk
-from pp_islanded.result_writer import Steps
+from pp_islanded.result_steps import Steps, tables_for
 from pp_islanded.virtual_impedance import terminal_power
 
 
@@ -49,16 +49,17 @@ class BlockColumns:
         self.bus_rest = ppc["bus"][bm.nb :, (VM, VA)].real
         self.branch = model.ppc["branch"][:, (PF, QF, PT, QT)].real
         self.gen = model.ppc["gen"][:, (PG, QG)].real
-        self.want: dict[str, set] = {}
-        for spec in fast.specs:
-            self.want.setdefault(spec.table, set()).add(spec.column)
+        self.want = fast.want
         net = fast.net
-        # the element inputs the writer reads, the profiled rows replaced per step
+        # the element inputs the writer reads (where it computes their tables), the
+        # profiled rows replaced per step
+        need = tables_for(self.want)
         self.inputs = {
             table: {
                 c: net[table][c].to_numpy(np.float64).copy() for c in ("p_mw", "q_mvar", "scaling")
             }
             for table in {t.table for t in bm.targets if t.table in PQ_SIGN}
+            if f"res_{table}" in need
         }
 
     def _inputs(self, values: list[np.ndarray]) -> dict:
@@ -82,9 +83,13 @@ class BlockColumns:
         _, p, q, at_p, (s_f, s_t) = bm.residual(vm, va, f, ch, flows=True)
         V = vm * np.exp(1j * va)
         bus = np.empty((2, len(self.bus_rest) + nb, S))
-        bus[0, :nb], bus[1, :nb] = vm, np.rad2deg(np.angle(V))
+        if np.abs(va).max(initial=0.0) > np.pi:  # angles as np.angle(V): within +-180 deg
+            va = np.angle(V)
+        bus[0, :nb], bus[1, :nb] = vm, np.rad2deg(va)
         bus[:, nb:] = self.bus_rest.T[:, :, None]
-        branch = np.repeat(self.branch.T[:, :, None], S, axis=2)
+        branch = np.empty((4, len(self.branch), S))
+        if len(self.branch_is) < len(self.branch):  # out of service: the model's values
+            branch[:] = self.branch.T[:, :, None]
         for k, s in enumerate((s_f.real, s_f.imag, s_t.real, s_t.imag)):
             branch[k, self.branch_is] = s * base
         gen = np.repeat(self.gen.T[:, :, None], S, axis=2)
@@ -111,7 +116,7 @@ class BlockColumns:
             p_state=np.zeros((nd, S), np.int8) if at_p is None else at_p.astype(np.int8),
             q_state=self._q_state(vm, q, ch),
             p_grid=np.zeros((model.n_island, S), dtype=complex),
-            inputs=self._inputs(values),
+            inputs=self._inputs(values) if self.inputs else None,
             dep_p0=ch.dep_p0,
             dep_q0=ch.dep_q0,
             rl_z=ch.rl_z,
@@ -127,15 +132,8 @@ class BlockColumns:
         return np.sign(q_law - q).astype(np.int8)
 
     def results(self, vm, va, f, ch: Chunk, values: list[np.ndarray]) -> list[np.ndarray]:
-        """The logged columns (steps x columns, as ``FastPath.extract``) of solved steps."""
+        """The logged columns (steps x columns, as ``FastPath.extract``) of solved steps
+        (``values``: their profile values, S x elements per target)."""
         fast = self.fast
         st = self.steps(vm, va, f, ch, values)
-        tables = fast.writer.step_values(fast.net, st, self.want)
-        out = []
-        for spec in fast.specs:
-            column = np.asarray(tables[spec.table][spec.column], dtype=np.float64)
-            rows = fast.rows[spec.key]
-            got = column[np.maximum(rows, 0)]
-            got[rows < 0] = np.nan
-            out.append(got.T)
-        return out
+        return fast.logged(fast.writer.step_values(fast.net, st, self.want), vm.shape[1])

@@ -18,6 +18,7 @@ import numpy as np
 
 from pp_islanded import recycle
 from pp_islanded.newton import solve_newton
+from pp_islanded.result_steps import steps_of_solved
 from pp_islanded.results import solved_ppc
 from pp_islanded.solution import Solution
 
@@ -49,9 +50,10 @@ class FastPath:
         self.rows = {}
         for spec in self.specs:
             index, names = self.writer.tables.get(spec.table, (None, ()))
-            if spec.column not in names:
+            if spec.column in names:
+                self.rows[spec.key] = index.get_indexer(columns[spec.key])
+            elif len(columns[spec.key]):  # (an empty table logs nothing)
                 raise ValueError(f"the result writer has no {spec.key}")
-            self.rows[spec.key] = index.get_indexer(columns[spec.key])
         lookups = entry.private["_pd2ppc_lookups"]
         self.lookup = np.asarray(lookups["bus"])
         self.n_ppc = model.ppc["bus"].shape[0]
@@ -117,12 +119,32 @@ class FastPath:
         return self.extract(model, sol)
 
     def extract(self, model, sol: Solution) -> list[np.ndarray]:
-        """The logged columns of ``sol``, as ``runpp_droop`` writes them (the writer's)."""
+        """The logged columns of ``sol``, as ``runpp_droop`` writes them (the writer's,
+        only the tables logged)."""
         solved = solved_ppc(self.net, model, sol, self.writer.unit_pos)
-        values = self.writer.values(self.net, solved)
+        tables = self.writer.step_values(self.net, steps_of_solved(solved), self.want)
+        return [column[0] for column in self.logged(tables, 1)]
+
+    @property
+    def want(self) -> dict[str, set[str]]:
+        """The logged columns per result table."""
+        out: dict[str, set[str]] = {}
+        for spec in self.specs:
+            out.setdefault(spec.table, set()).add(spec.column)
+        return out
+
+    def logged(self, tables: dict, steps: int) -> list[np.ndarray]:
+        """The logged columns (steps x columns each, NaN at rows the tables lack) of the
+        writer's ``tables`` (:meth:`~pp_islanded.result_writer.FastWriter.step_values`,
+        rows x steps)."""
         out = []
         for spec in self.specs:
-            column = np.asarray(values[spec.table][spec.column], dtype=np.float64)
+            if spec.key not in self.rows:  # an empty table
+                out.append(np.empty((steps, 0)))
+                continue
+            column = np.asarray(tables[spec.table][spec.column], dtype=np.float64)
             rows = self.rows[spec.key]
-            out.append(np.where(rows >= 0, column[np.maximum(rows, 0)], np.nan))
+            got = column[np.maximum(rows, 0)]
+            got[rows < 0] = np.nan
+            out.append(got.T)
         return out

@@ -503,6 +503,8 @@ def test_every_logged_column_takes_the_block_path(cigre, name, options):
     if name == "cigre":  # the limits bind in some steps and not in others
         profiles = {**profiles, **load_profiles(net, steps, seed=2, spread=(0.4, 1.7))}
     keys = every_column(net, **TOL, **options)
+    if not len(net.trafo):  # a logged column of an empty table logs nothing
+        keys.append("res_trafo.loading_percent")
     res = ppi.run_batch(net, profiles, output=keys, progress=False, **TOL, **options)
     assert res["converged"].all()
     assert paths(res) == {"block": steps - 1, "single": 1}
