@@ -19,6 +19,7 @@ from pp_islanded.sparse import group_sum
 from pp_islanded.totals import CONSUMERS, GENERATORS, island_totals
 
 if TYPE_CHECKING:
+    from pp_islanded.result_steps import Steps
     from pp_islanded.results import Solved
 
 RES_DROOP_COLUMNS = {
@@ -73,7 +74,7 @@ def _rows(values: np.ndarray, tail: tuple) -> np.ndarray:
     return np.asarray(values).reshape(np.shape(values)[:1] + (1,) * len(tail))
 
 
-def unit_shift(solved: Solved) -> np.ndarray:
+def unit_shift(solved: Solved | Steps) -> np.ndarray:
     """Each unit's secondary shift of its output [MW] (of the internal source's P, which its
     droop law sets, behind a virtual impedance); units (x S)."""
     model = solved.model
@@ -87,7 +88,7 @@ def unit_shift(solved: Solved) -> np.ndarray:
 
 
 def droop_columns(
-    net: pandapowerNet, solved: Solved, droop_pos: np.ndarray | None = None
+    net: pandapowerNet, solved: Solved | Steps, droop_pos: np.ndarray | None = None
 ) -> dict[str, np.ndarray]:
     """The columns of ``res_droop`` (one row per ``net.droop`` row; ``droop_pos``: the units'
     rows in ``net.droop`` where known). ``solved``: one solve, or S steps (its arrays with a
@@ -133,7 +134,7 @@ def droop_columns(
 
 
 def solved_island_columns(
-    net: pandapowerNet, solved: Solved, results: dict | None = None
+    net: pandapowerNet, solved: Solved | Steps, results: dict | None = None
 ) -> dict[str, np.ndarray]:
     """The columns of ``res_island`` of ``solved`` (one solve, or S steps: rows x S);
     ``results``: element results for the island totals, as :func:`island_totals`."""
@@ -157,7 +158,7 @@ def solved_island_columns(
 
 def droop_and_island_columns(
     net: pandapowerNet,
-    solved: Solved,
+    solved: Solved | Steps,
     results: dict | None = None,
     droop_pos: np.ndarray | None = None,
 ) -> tuple[dict, dict]:

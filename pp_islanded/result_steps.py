@@ -9,6 +9,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from pandapower.pypower.idx_brch import PF, PT, QF, QT
@@ -17,6 +18,10 @@ from pandapower.pypower.idx_gen import PG, QG
 
 from pp_islanded.droop_results import RES_ISLAND_COLUMNS
 from pp_islanded.results import BUS_ELEMENTS
+
+if TYPE_CHECKING:
+    from pp_islanded.model import IslandModel
+    from pp_islanded.results import Solved
 
 #: Element tables the writer covers (their ``res_*`` tables).
 COVERED = (
@@ -62,7 +67,7 @@ class Steps:
             impedances [pu] per step (None: the model's).
     """
 
-    model: object
+    model: IslandModel
     V: np.ndarray
     f: np.ndarray
     vm: np.ndarray
@@ -88,7 +93,7 @@ class Steps:
     rl_z: np.ndarray | None = None
 
 
-def steps_of_solved(solved) -> Steps:
+def steps_of_solved(solved: Solved) -> Steps:
     """The :class:`Steps` (S = 1) of one solve's :class:`~pp_islanded.results.Solved`."""
     bus, br, gen = solved.ppc["bus"], solved.ppc["branch"], solved.ppc["gen"]
 

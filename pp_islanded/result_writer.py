@@ -25,6 +25,8 @@ cold writer.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import pandas as pd
 from pandapower.pypower.idx_brch import F_BUS, T_BUS
@@ -48,6 +50,12 @@ from pp_islanded.result_steps import (
 from pp_islanded.results import shunt_q_at_f
 from pp_islanded.solution import frame_of_arrays
 from pp_islanded.sparse import group_sum
+
+if TYPE_CHECKING:
+    from pandapower.auxiliary import pandapowerNet
+
+    from pp_islanded.model import IslandModel
+    from pp_islanded.results import Solved
 
 _SQRT3 = np.sqrt(3)
 #: The ZIP shares of a load [percent].
@@ -116,7 +124,7 @@ def uncovered(net) -> list[str]:
 class FastWriter:
     """Static maps of one net and model topology (see the module docstring)."""
 
-    def __init__(self, net, model):
+    def __init__(self, net: pandapowerNet, model: IslandModel):
         lookups = net["_pd2ppc_lookups"]
         self.lookup = np.asarray(lookups["bus"])
         self.ranges = dict(lookups.get("branch", {}))
@@ -349,14 +357,14 @@ class FastWriter:
         }
 
     # ------------------------------------------------------------------ all tables
-    def values(self, net, solved) -> dict[str, dict[str, np.ndarray]]:
+    def values(self, net: pandapowerNet, solved: Solved) -> dict[str, dict[str, np.ndarray]]:
         """Every covered table's columns of one solve ``solved`` (:func:`~pp_islanded.
         results.solved_ppc`), one value per row."""
         cols = self.step_values(net, steps_of_solved(solved))
         return {t: {c: a[:, 0] for c, a in v.items()} for t, v in cols.items()}
 
     def step_values(
-        self, net, st: Steps, want: dict[str, set | None] | None = None
+        self, net: pandapowerNet, st: Steps, want: dict[str, set | None] | None = None
     ) -> dict[str, dict[str, np.ndarray]]:
         """The columns (rows x S) of the covered tables of the steps ``st``: those of
         ``want`` ({table: columns, None: all of it}; None: every table) and the tables

@@ -74,7 +74,9 @@ class BlockColumns:
                 out[t.table][t.column][t.rows] = v.T
         return out
 
-    def steps(self, vm, va, f, ch: Chunk, values: list[np.ndarray]) -> Steps:
+    def steps(
+        self, vm: np.ndarray, va: np.ndarray, f: np.ndarray, ch: Chunk, values: list[np.ndarray]
+    ) -> Steps:
         """The writer's solved state of the chunk's steps (``vm``, ``va`` [rad]: n_bus x S,
         ``f``: n_island x S; ``values``: the steps' profile values, S x elements each)."""
         bm = self.bm
@@ -131,7 +133,9 @@ class BlockColumns:
         q_law = ch.q_ref + (ch.vm_ref - vm[u.bus]) * self.bm.inv_nq
         return np.sign(q_law - q).astype(np.int8)
 
-    def results(self, vm, va, f, ch: Chunk, values: list[np.ndarray]) -> list[np.ndarray]:
+    def results(
+        self, vm: np.ndarray, va: np.ndarray, f: np.ndarray, ch: Chunk, values: list[np.ndarray]
+    ) -> list[np.ndarray]:
         """The logged columns (steps x columns, as ``FastPath.extract``) of solved steps
         (``values``: their profile values, S x elements per target)."""
         fast = self.fast
