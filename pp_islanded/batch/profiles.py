@@ -2,7 +2,7 @@
 
 A profile set is a dict ``{"table.column": DataFrame}``: rows are the time steps, columns
 are element indices of ``net[table]``, values the column's value at each step. Only the
-injection and set-point columns of :data:`~pp_islanded.batch.fingerprint.INJECTION_COLUMNS`
+injection and set-point columns of :data:`~pp_islanded.engine.fingerprint.INJECTION_COLUMNS`
 may vary (anything else changes the model). :func:`validate_profiles` checks keys,
 elements, steps and values before anything runs and returns :class:`ProfileTarget` s with
 the positional rows to write and one float array (steps x elements) each.
