@@ -143,7 +143,7 @@ class Engine:
         model = build_model(net, **{**kwargs, **options})
         if options["algorithm"] == "newton":
             start = start_from_previous(model, prev)
-            return model, _newton(model, options, options["init"], start, net)
+            return model, _newton(model, options, options["init"], start)
         return model, solve_nested(net, model, options)
 
     def _solve_recycled(self, net, options: dict, kwargs: dict, prev, deferred: bool) -> tuple:
@@ -165,11 +165,11 @@ class Engine:
         # nothing changed: the same solve as the first call (bit-identical results)
         if init != "flat" and entry.start is not None and not unchanged:
             tol = self.warm_tolerance(options["tolerance_mva"])
-            sol = _newton(model, options, "results", entry.start, net, tol=tol)
+            sol = _newton(model, options, "results", entry.start, tol=tol)
             if sol.converged:
                 self._started(sol)
                 return model, sol
-        sol = _newton(model, options, init, start_from_previous(model, prev), net)
+        sol = _newton(model, options, init, start_from_previous(model, prev))
         if sol.converged:
             self._started(sol)
         return model, sol
@@ -181,7 +181,7 @@ class Engine:
             clear_results(net)
         fp, snapshot = fingerprint(net), Snapshot(net)
         model = build_model(net, **{**kwargs, **options})
-        sol = _newton(model, options, options["init"], start_from_previous(model, prev), net)
+        sol = _newton(model, options, options["init"], start_from_previous(model, prev))
         if sol.converged:
             self.entry = cache_mod.store(key, fp, net, model, options["load_z_model"], snapshot)
             self.builds += 1
@@ -215,6 +215,8 @@ class Engine:
         """The batch's warm step: the cached model with the injections and set-points
         written into ``net`` (:func:`~pp_islanded.engine.cache.step_model`), solved by
         Newton from the last state to :meth:`warm_tolerance`; no table is written.
+        ``options``: the merged options of ``runpp_droop``
+        (:func:`~pp_islanded.engine.build.merged_options`).
 
         Returns:
             (model, solution), the model now the cached one; None where there is no warm
@@ -224,7 +226,7 @@ class Engine:
         if entry is None or entry.start is None:
             return None
         model, s_new = cache_mod.step_model(entry, net)
-        tol = self.warm_tolerance(options.get("tolerance_mva", 1e-8))
+        tol = self.warm_tolerance(options["tolerance_mva"])
         sol = self.solve_warm(model, options, tol)
         if sol is None:
             return None
@@ -240,27 +242,27 @@ class Engine:
         entry = self.entry
         if entry is None or entry.start is None:
             return None
-        sol = solve_newton(
-            model,
-            tolerance_mva=tol,
-            max_iteration=options.get("max_iteration", 30),
-            init="results",
-            start=entry.start,
-            numba=options.get("numba", True),
-            enforce_q_lims=bool(options.get("enforce_q_lims", False)),
-            history=False,
-        )
+        sol = _newton(model, options, "results", entry.start, tol=tol, history=False)
         return sol if sol.converged else None
 
 
-def _newton(model: IslandModel, options: dict, init: str, start: dict | None, net, tol=None):
-    """``solve_newton`` of ``model`` with the options of ``runpp_droop``."""
+def _newton(
+    model: IslandModel,
+    options: dict,
+    init: str,
+    start: dict | None,
+    tol: float | None = None,
+    history: bool = True,
+) -> Solution:
+    """``solve_newton`` of ``model`` with the options of ``runpp_droop`` (``tol``: in place
+    of ``tolerance_mva``; ``history``: record the iterations)."""
     return solve_newton(
         model,
         tolerance_mva=options["tolerance_mva"] if tol is None else tol,
         max_iteration=options["max_iteration"],
         init=init,
         start=start,
-        numba=net._options["numba"],
+        numba=bool(options["numba"]),
         enforce_q_lims=bool(options["enforce_q_lims"]),
+        history=history,
     )
