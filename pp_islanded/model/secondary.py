@@ -17,7 +17,7 @@ from numpy.typing import ArrayLike
 
 from pp_islanded.model.balance import Law, solve_clipped_sum
 from pp_islanded.model.frozen import Part
-from pp_islanded.model.units import Units
+from pp_islanded.model.units import Units, per_step
 from pp_islanded.validate.islands import check_participation, check_secondary_targets
 
 
@@ -41,13 +41,19 @@ class Secondary(Part):
     any: bool
 
     def signal(self, s_island: ArrayLike) -> np.ndarray:
-        """The signals s_k [pu] that apply: 0 outside :attr:`island`."""
-        return np.where(self.island, np.asarray(s_island, dtype=float), 0.0)
+        """The signals s_k [pu] that apply: 0 outside :attr:`island` (per island, or
+        islands x S)."""
+        s = np.asarray(s_island, dtype=float)
+        return np.where(per_step(self.island, s), s, 0.0)
 
     def shifted_p_ref(self, units: Units, s_island: ArrayLike) -> np.ndarray:
-        """p_ref0_d + alpha_d s_k [pu] of each unit for the signals ``s_island``."""
+        """p_ref0_d + alpha_d s_k [pu] of each unit for the signals ``s_island`` (per
+        island, or islands x S: then units x S; ``p_ref0`` may carry the step axis too)."""
         s = self.signal(s_island)
-        return self.p_ref0 + self.alpha * s[units.island] if len(s) else self.p_ref0
+        if not len(s):
+            return self.p_ref0
+        shift = s[units.island]
+        return per_step(self.p_ref0, shift) + per_step(self.alpha, shift) * shift
 
     def balance(self, units: Units, p_demand: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Signals s_k [pu] that balance ``p_demand`` [pu] at f_k = f_t,k, per island:
@@ -73,11 +79,16 @@ class Secondary(Part):
         return s, self.island & (shortfall == 0)
 
     def holding(self, units: Units, p_state: np.ndarray) -> np.ndarray:
-        """Islands whose f is held at the target (bool per island): secondary islands with
-        at least one participating unit on its P law (``p_state == 0``)."""
-        on = (self.alpha > 0) & (p_state == 0)
+        """Islands whose f is held at the target (bool per island; islands x S for a
+        ``p_state`` of units x S): secondary islands with at least one participating unit
+        on its P law (``p_state == 0``)."""
+        on = per_step(self.alpha > 0, p_state) & (p_state == 0)
         n = len(self.island)
-        return self.island & (np.bincount(units.island, weights=on, minlength=n) > 0)
+        if on.ndim == 1:
+            return self.island & (np.bincount(units.island, weights=on, minlength=n) > 0)
+        count = np.zeros((n, *on.shape[1:]))  # islands x S
+        np.add.at(count, units.island, on)
+        return per_step(self.island, count) & (count > 0)
 
     def unit_shift(self, units: Units, p: np.ndarray, f_island: np.ndarray) -> np.ndarray:
         """Shift [pu] of each unit's output at injections ``p`` [pu] and island

@@ -29,6 +29,15 @@ from pp_islanded.validate.islands import check_isochronous_units, check_voltage_
 from pp_islanded.virtual_impedance import VirtualImpedances
 
 
+def per_step(values: np.ndarray, like: np.ndarray) -> np.ndarray:
+    """``values`` (one per unit, bus or island) broadcastable against ``like``: a trailing
+    step axis added where ``like`` has one (S steps: ``like`` is rows x S) and ``values``
+    not; unchanged otherwise (one step: the same array, so S = 1 stays bit-identical)."""
+    values = np.asarray(values)
+    extra = np.ndim(like) - values.ndim
+    return values if extra <= 0 else values.reshape(values.shape + (1,) * extra)
+
+
 @dataclass(frozen=True, eq=False)
 class DroopLimits(Part):
     """Limits of the droop units [pu of ``net.sn_mva``]; no limit is -inf / +inf.
@@ -87,6 +96,7 @@ def _next_state(
     least the limit (within ``tol``), and returns to its law otherwise, even where its law
     is past the other limit; a unit on its law goes to the limit its law exceeds by more
     than ``tol``."""
+    lo, hi = per_step(lo, law), per_step(hi, law)
     out = np.where(law > hi + tol, 1, np.where(law < lo - tol, -1, 0)).astype(np.int8)
     keep_hi = (state == 1) & (law >= hi - tol)
     keep_lo = (state == -1) & (law <= lo + tol)
@@ -156,20 +166,18 @@ class Units(Part):
         """
         f_d = np.asarray(f_island, dtype=float)[self.island]
         v_d = vm[self.bus]
-        p = self.p_ref + (self.f_ref - f_d) * self.inv_mp
-        q = self.q_ref + (self.vm_ref - v_d) * self.inv_nq
+        p_ref, f_ref = per_step(self.p_ref, f_d), per_step(self.f_ref, f_d)
+        q_ref, vm_ref = per_step(self.q_ref, v_d), per_step(self.vm_ref, v_d)
+        p = p_ref + (f_ref - f_d) * per_step(self.inv_mp, f_d)
+        q = q_ref + (vm_ref - v_d) * per_step(self.inv_nq, v_d)
         if self.iso.any():
-            edge = np.where(
-                f_d < self.f_ref, np.inf, np.where(f_d > self.f_ref, -np.inf, self.p_ref)
-            )
-            fix = np.full(len(p), np.nan) if p_fix is None else np.asarray(p_fix, float)
-            p = np.where(self.iso, np.where(np.isfinite(fix), fix, edge), p)
+            edge = np.where(f_d < f_ref, np.inf, np.where(f_d > f_ref, -np.inf, p_ref))
+            fix = np.full(p.shape, np.nan) if p_fix is None else np.asarray(p_fix, float)
+            p = np.where(per_step(self.iso, p), np.where(np.isfinite(fix), fix, edge), p)
         if self.vfix.any():
-            edge = np.where(
-                v_d < self.vm_ref, np.inf, np.where(v_d > self.vm_ref, -np.inf, self.q_ref)
-            )
-            fix = np.full(len(q), np.nan) if q_fix is None else np.asarray(q_fix, float)
-            q = np.where(self.vfix, np.where(np.isfinite(fix), fix, edge), q)
+            edge = np.where(v_d < vm_ref, np.inf, np.where(v_d > vm_ref, -np.inf, q_ref))
+            fix = np.full(q.shape, np.nan) if q_fix is None else np.asarray(q_fix, float)
+            q = np.where(per_step(self.vfix, q), np.where(np.isfinite(fix), fix, edge), q)
         return p, q
 
     # ------------------------------------------------------------------ limits
@@ -182,14 +190,15 @@ class Units(Part):
         rating's circle is the binding bound.
         """
         lim = self.limits
-        cap = np.sqrt(np.maximum(lim.sn * lim.sn - p * p, 0.0))
-        on_hi = cap < lim.q_max
-        on_lo = -cap > lim.q_min
+        sn, q_min, q_max = (per_step(a, p) for a in (lim.sn, lim.q_min, lim.q_max))
+        cap = np.sqrt(np.maximum(sn * sn - p * p, 0.0))
+        on_hi = cap < q_max
+        on_lo = -cap > q_min
         with np.errstate(divide="ignore", invalid="ignore"):
             dcap = np.where(np.isfinite(cap) & (cap > 0), -p / cap, 0.0)
         return (
-            np.where(on_lo, -cap, lim.q_min),
-            np.where(on_hi, cap, lim.q_max),
+            np.where(on_lo, -cap, q_min),
+            np.where(on_hi, cap, q_max),
             np.where(on_lo, -dcap, 0.0),
             np.where(on_hi, dcap, 0.0),
         )
@@ -200,13 +209,14 @@ class Units(Part):
         """Injections for a given active set: P, Q at the limit the state names, else on
         the law; also d Q/d P of the units whose Q is held at the rating's circle."""
         lim = self.limits
-        p = np.where(p_state > 0, lim.p_hi, np.where(p_state < 0, lim.p_lo, p_law))
+        p_lo, p_hi = per_step(lim.p_lo, p_law), per_step(lim.p_hi, p_law)
+        p = np.where(p_state > 0, p_hi, np.where(p_state < 0, p_lo, p_law))
         # an isochronous / voltage-holding unit without its unknown P / Q has an infinite
         # law (droop_pq): inject p_ref / q_ref rather than an infinite power
-        p = np.where(np.isfinite(p), p, self.p_ref)
+        p = np.where(np.isfinite(p), p, per_step(self.p_ref, p))
         q_lo, q_hi, dlo, dhi = self.q_bounds(p)
         q = np.where(q_state > 0, q_hi, np.where(q_state < 0, q_lo, q_law))
-        q = np.where(np.isfinite(q), q, self.q_ref)
+        q = np.where(np.isfinite(q), q, per_step(self.q_ref, q))
         dq_dp = np.where(q_state > 0, dhi, np.where(q_state < 0, dlo, 0.0))
         return p, q, dq_dp
 
@@ -217,6 +227,7 @@ class Units(Part):
         p_state: np.ndarray | None = None,
         q_state: np.ndarray | None = None,
         tol: float = 0.0,
+        keep: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> DroopState:
         """The limit rule of the droop units, given their law values ``p_law``, ``q_law``
         [pu] (:meth:`droop_pq`); the one place both algorithms take it from.
@@ -232,23 +243,32 @@ class Units(Part):
         a unit on its law moves to a limit only when its law exceeds it by more than
         ``tol``. An active-set iteration ends when this stops changing the state; every
         unit then follows the rule without states, within ``tol``.
+
+        ``keep`` (P, Q masks per unit): units that stay in the given state (the held slots
+        of a Newton iterate, :mod:`pp_islanded.newton.unknowns`: an isochronous unit in
+        state 0 injects its unknown P, unclipped). Laws and states may carry a trailing
+        step axis (units x S; masks and limits per unit).
         """
-        nd = len(p_law)
-        zero = np.zeros(nd, dtype=np.int8)
+        zero = np.zeros(np.shape(p_law), dtype=np.int8)
         lim = self.limits
-        ps = _next_state(p_law, lim.p_lo, lim.p_hi, zero if p_state is None else p_state, tol)
+        old_p = zero if p_state is None else p_state
+        old_q = zero if q_state is None else q_state
+        ps = _next_state(p_law, lim.p_lo, lim.p_hi, old_p, tol)
+        if keep is not None:
+            ps = np.where(per_step(keep[0], ps), old_p, ps).astype(np.int8)
+        p_lo, p_hi = per_step(lim.p_lo, p_law), per_step(lim.p_hi, p_law)
         # an isochronous / voltage-holding unit back from a limit (infinite law, see
         # droop_pq) keeps that limit's value until its P / Q becomes the unknown again
-        old_p = zero if p_state is None else p_state
         p_law = np.where(
             np.isinf(p_law) & (ps == 0),
-            np.where(old_p > 0, lim.p_hi, np.where(old_p < 0, lim.p_lo, p_law)),
+            np.where(old_p > 0, p_hi, np.where(old_p < 0, p_lo, p_law)),
             p_law,
         )
-        p = np.where(ps > 0, lim.p_hi, np.where(ps < 0, lim.p_lo, p_law))
-        q_lo, q_hi, _, _ = self.q_bounds(np.where(np.isfinite(p), p, self.p_ref))
-        qs = _next_state(q_law, q_lo, q_hi, zero if q_state is None else q_state, tol)
-        old_q = zero if q_state is None else q_state
+        p = np.where(ps > 0, p_hi, np.where(ps < 0, p_lo, p_law))
+        q_lo, q_hi, _, _ = self.q_bounds(np.where(np.isfinite(p), p, per_step(self.p_ref, p)))
+        qs = _next_state(q_law, q_lo, q_hi, old_q, tol)
+        if keep is not None:
+            qs = np.where(per_step(keep[1], qs), old_q, qs).astype(np.int8)
         q_law = np.where(
             np.isinf(q_law) & (qs == 0),
             np.where(old_q > 0, q_hi, np.where(old_q < 0, q_lo, q_law)),
@@ -283,8 +303,8 @@ class Units(Part):
             st = self.limit_droop(p_law, q_law)
             p_state, q_state = st.p_state, st.q_state
         p, q, dq_dp = self.apply_states(p_law, q_law, p_state, q_state)
-        dp_df = np.where(p_state == 0, -self.inv_mp, 0.0)
-        dq_dvm = np.where(q_state == 0, -self.inv_nq, 0.0)
+        dp_df = np.where(p_state == 0, -per_step(self.inv_mp, p_state), 0.0)
+        dq_dvm = np.where(q_state == 0, -per_step(self.inv_nq, q_state), 0.0)
         return p, q, dp_df, dq_dvm, dq_dp * dp_df, dq_dp
 
 

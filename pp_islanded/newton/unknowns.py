@@ -24,6 +24,7 @@ import numpy as np
 from scipy.sparse import csc_matrix, csr_matrix
 
 from pp_islanded.model import IslandModel
+from pp_islanded.model.units import per_step
 from pp_islanded.sparse import matvec, with_data
 
 
@@ -102,23 +103,29 @@ class Unknowns:
     def hold(self, st: NewtonState, p_now: np.ndarray, q_now: np.ndarray) -> None:
         """Fix f / |V| where an isochronous / voltage-holding unit is off its limits; its P
         / Q (from ``p_now`` / ``q_now`` where not yet known) takes the slot. Likewise at
-        slack buses (always), PV buses holding their voltage and secondary islands."""
+        slack buses (always), PV buses holding their voltage and secondary islands.
+
+        The iterate may carry a trailing step axis (vm, va: buses x S, f, sig: islands x S,
+        p_fix, q_fix, ``p_now``, ``q_now``: units x S; the model's set-points per unit or
+        units x S): the active set and the hold masks stay one per call (all its steps)."""
         model = st.model
         units, top = model.units, model.topology
         on_p = units.iso & (st.p_state == 0)
         on_q = units.vfix & (st.q_state == 0)
-        st.p_fix = np.where(on_p, np.where(np.isfinite(st.p_fix), st.p_fix, p_now), np.nan)
-        st.q_fix = np.where(on_q, np.where(np.isfinite(st.q_fix), st.q_fix, q_now), np.nan)
+        fix_p = np.where(np.isfinite(st.p_fix), st.p_fix, per_step(p_now, st.p_fix))
+        fix_q = np.where(np.isfinite(st.q_fix), st.q_fix, per_step(q_now, st.q_fix))
+        st.p_fix = np.where(per_step(on_p, fix_p), fix_p, np.nan)
+        st.q_fix = np.where(per_step(on_q, fix_q), fix_q, np.nan)
         st.hold_isl[:] = False
         st.hold_isl[units.island[on_p]] = True
-        st.f[units.island[on_p]] = units.f_ref[on_p]
+        st.f[units.island[on_p]] = per_step(units.f_ref, st.f)[on_p]
         st.hold_bus[:] = False
         st.hold_bus[units.bus[on_q]] = True
-        st.vm[units.bus[on_q]] = units.vm_ref[on_q]
+        st.vm[units.bus[on_q]] = per_step(units.vm_ref, st.vm)[on_q]
         if self.sec:  # f_k = f_t while a participant is on its law; s_k takes the slot
             st.sec_hold[:] = model.secondary_holding(st.p_state)
             st.hold_isl[st.sec_hold] = True
-            st.f[st.sec_hold] = model.secondary.f_target[st.sec_hold]
+            st.f[st.sec_hold] = per_step(model.secondary.f_target, st.f)[st.sec_hold]
         st.hold_isl[self.grid_isl] = True
         st.f[self.grid_isl] = model.f_nom
         holding = top.pv_bus[st.pv_state == 0]
@@ -126,7 +133,7 @@ class Unknowns:
         st.gen_bus_held[top.slack_bus] = True
         st.gen_bus_held[holding] = True
         st.hold_bus[st.gen_bus_held] = True
-        st.vm[holding] = top.pv_vm[st.pv_state == 0]
+        st.vm[holding] = per_step(top.pv_vm, st.vm)[st.pv_state == 0]
 
     def s_gen(self, st: NewtonState) -> np.ndarray | None:
         """Injection of the ext_grids and gens per bus [pu] (None without any)."""
@@ -290,18 +297,22 @@ class Unknowns:
 
     # ------------------------------------------------------------------ the step
     def apply(self, st: NewtonState, dx: np.ndarray) -> None:
-        """Apply the Newton step ``dx`` to each slot's unknown."""
+        """Apply the Newton step ``dx`` to each slot's unknown (``dx``: slots, or slots x S
+        for an iterate with a trailing step axis, see :meth:`hold`)."""
         n, nb = self.npvpq, self.nb
         units, top = self.base.units, self.base.topology
         d_va = dx[:n]
-        st.va[self.pvpq] += np.where(self.free_va, d_va, 0.0) if len(self.extra_bus) else d_va
+        if len(self.extra_bus):
+            d_va = np.where(per_step(self.free_va, d_va), d_va, 0.0)
+        st.va[self.pvpq] += d_va
         d_vm = dx[n : n + nb]
         d_f = dx[n + nb :]
-        st.vm += np.where(st.hold_bus, 0.0, d_vm)
-        st.f = st.f + np.where(st.hold_isl, 0.0, d_f)
+        st.vm += np.where(per_step(st.hold_bus, d_vm), 0.0, d_vm)
+        st.f = st.f + np.where(per_step(st.hold_isl, d_f), 0.0, d_f)
         st.p_fix[self.iso_u] += d_f[units.island[self.iso_u]]  # NaN stays NaN (not held)
         if self.sec and st.sec_hold.any():
-            st.sig = self.base.secondary.signal(st.sig + np.where(st.sec_hold, d_f, 0.0))
+            d_s = np.where(per_step(st.sec_hold, d_f), d_f, 0.0)
+            st.sig = self.base.secondary.signal(st.sig + d_s)
             st.model = self.base.with_secondary_signal(st.sig)
         st.q_fix[self.vfix_u] += d_vm[units.bus[self.vfix_u]]
         if self.has_gens:
