@@ -5,8 +5,9 @@ chunk of S steps :class:`BlockModel` gives the injections of every step (loads' 
 from the profiles' p, q and scaling, the droop set-points), the bus mismatch of all steps
 (branch admittances at each step's island frequency by the laws of
 :meth:`pp_islanded.model.Network.branch_admittances`, bus currents through the branch
-incidence, bus shunts, ZIP loads, the droop laws with the limit rule of
-:meth:`pp_islanded.model.Units.limit_droop` at ``tol = 0``). Only a pure droop model is
+incidence, bus shunts, ZIP loads, the units' laws and limit rule of
+:class:`pp_islanded.model.Units` at ``tol = 0``, isochronous and voltage-holding units and
+secondary control through their held unknowns). Islands without ext_grids or gens are
 covered (:func:`unsupported` says why not); the logged columns:
 :mod:`pp_islanded.batch.block_results`.
 """
@@ -25,19 +26,14 @@ PQ_SIGN = {"load": 1.0, "sgen": -1.0, "storage": 1.0}
 def unsupported(model, options: dict, rows: bool = False) -> str | None:
     """Why the block residual does not model ``model`` (None: it does).
 
-    Not covered: secondary control, isochronous (mp = 0) and voltage-holding (nq = 0)
-    units, ext_grids and gens (slack, PV), an island without a droop unit.
-    ``rows=True`` names the ``net.droop`` rows of the unit features (``droop rows 1, 2``).
+    Not covered: ext_grids and gens (slack, PV; and so base-load units, mp = 0 in a
+    grid-connected island), an island without a droop unit, ``enforce_q_lims``.
+    Isochronous (mp = 0) and voltage-holding (nq = 0) units and secondary control are: their
+    P, Q and signals are the unknowns of held slots (:mod:`pp_islanded.newton.unknowns`).
+    ``rows`` is kept for the callers' signature (no unit feature is refused by row).
     """
     units, top = model.units, model.topology
-    of_units = {
-        "isochronous or base-load units (mp = 0)": np.asarray(units.iso | units.base_load),
-        "voltage-holding units (nq = 0)": np.asarray(units.vfix),
-    }
     checks = {
-        "secondary control": model.secondary.any,
-        "isochronous or base-load units (mp = 0)": bool(units.iso.any() or units.base_load.any()),
-        "voltage-holding units (nq = 0)": bool(units.vfix.any()),
         "ext_grids or gens": bool(len(top.slack_bus) or len(top.pv_bus) or top.grid.any()),
         "no droop unit": len(units.bus) == 0,
         "an island without a droop unit": bool(
@@ -45,21 +41,16 @@ def unsupported(model, options: dict, rows: bool = False) -> str | None:
         ),
         "enforce_q_lims": bool(options.get("enforce_q_lims", False)),
     }
-    reasons = []
-    for key, on in checks.items():
-        if not on:
-            continue
-        if rows and key in of_units and of_units[key].any():
-            which = ", ".join(str(int(i)) for i in np.asarray(units.index)[of_units[key]])
-            key = f"{key} on droop rows {which}"
-        reasons.append(key)
-    return ", ".join(reasons) or None
+    return ", ".join(key for key, on in checks.items() if on) or None
 
 
 @dataclass
 class Chunk:
     """Injections of S steps: ZIP loads per bus [pu, generator sign], set-points and the
-    dependent loads' nominal draws (loads x S)."""
+    dependent loads' nominal draws (loads x S); with the held unknowns of an iterate (see
+    :meth:`BlockModel.droop`): the P of isochronous and the Q of voltage-holding units
+    [pu] (units x S, NaN where not held), the secondary signals [pu] (islands x S) and the
+    states those units keep (units x S, int8; 0 for the others)."""
 
     s_const: np.ndarray
     s_i: np.ndarray | None
@@ -71,6 +62,11 @@ class Chunk:
     dep_p0: np.ndarray | None = None  # the dependent loads' p0, q0 [pu] (None: the model's)
     dep_q0: np.ndarray | None = None
     rl_z: np.ndarray | None = None  # the R-L shares' impedances [pu] (None: the model's)
+    p_fix: np.ndarray | None = None  # the held unknowns (None: none held)
+    q_fix: np.ndarray | None = None
+    sig: np.ndarray | None = None
+    p_state: np.ndarray | None = None
+    q_state: np.ndarray | None = None
 
     def take(self, cols: np.ndarray) -> Chunk:
         """The steps ``cols`` (positions) of this chunk."""
@@ -137,16 +133,7 @@ class BlockModel:
     def _units(self, model, net) -> None:
         u = model.units
         self.u = u
-        lim = u.limits
-        self.limited = bool(lim.any)
-        self.p_lo, self.p_hi = lim.p_lo[:, None], lim.p_hi[:, None]
-        self.q_min, self.q_max, self.sn2 = (
-            lim.q_min[:, None],
-            lim.q_max[:, None],
-            (lim.sn * lim.sn)[:, None],
-        )
-        self.rated = bool(np.isfinite(lim.sn).any())
-        self.inv_mp, self.inv_nq = u.inv_mp[:, None], u.inv_nq[:, None]
+        self.limited = bool(u.limits.any)
         self.C = u.C.tocsr()
         # per droop row position: the unit it is (-1: out of service)
         n_rows = len(net.droop) if "droop" in net else 0
@@ -301,23 +288,51 @@ class BlockModel:
         [pu], (n_branch x S), the model's :meth:`~pp_islanded.model.Network.pi_sections`."""
         return self.model.network.pi_sections(f)
 
+    def steps_model(self, ch: Chunk):
+        """The model with the chunk's set-points and secondary signals (units x S): the
+        laws of :class:`~pp_islanded.model.Units` evaluated for all steps at once."""
+        model = self.model.with_set_points(
+            p_ref=ch.p_ref, q_ref=ch.q_ref, f_ref=ch.f_ref, vm_ref=ch.vm_ref
+        )
+        if ch.sig is not None and model.secondary.any:
+            model = model.with_secondary_signal(ch.sig)
+        return model
+
+    def unit_states(self, vm: np.ndarray, f: np.ndarray, ch: Chunk) -> tuple:
+        """The units' laws and active set of the steps: (model, p_law, q_law,
+        :class:`~pp_islanded.model.DroopState`). The limit rule of
+        :meth:`~pp_islanded.model.Units.limit_droop` at ``tol = 0`` without states for the
+        drooping units, the chunk's states for isochronous and voltage-holding units (state
+        0: their held P / Q, ``ch.p_fix`` / ``ch.q_fix``)."""
+        model = self.steps_model(ch)
+        u = model.units
+        p_law, q_law = u.droop_pq(vm, f, ch.p_fix, ch.q_fix)
+        if ch.p_state is None:
+            return model, p_law, q_law, u.limit_droop(p_law, q_law)
+        keep = (u.iso, u.vfix)
+        return model, p_law, q_law, u.limit_droop(p_law, q_law, ch.p_state, ch.q_state, keep=keep)
+
     def droop(self, vm: np.ndarray, f: np.ndarray, ch: Chunk) -> tuple:
-        """P, Q [pu] (units x S) of the droop laws within the limits and the P-limit state
-        (the rule of :meth:`~pp_islanded.model.Units.limit_droop` with ``tol = 0``)."""
-        u = self.u
-        p = ch.p_ref + (ch.f_ref - f[u.island]) * self.inv_mp
-        q = ch.q_ref + (ch.vm_ref - vm[u.bus]) * self.inv_nq
-        if not self.limited:
-            return p, q, None
-        at_p = np.where(p > self.p_hi, 1, np.where(p < self.p_lo, -1, 0))
-        p = np.clip(p, self.p_lo, self.p_hi)
-        q_lo, q_hi = self.q_min, self.q_max
-        if self.rated:
-            cap = np.sqrt(np.maximum(self.sn2 - p * p, 0.0))
-            q_hi = np.minimum(cap, self.q_max)
-            q_lo = np.maximum(-cap, self.q_min)
-        q = np.minimum(np.maximum(q, q_lo), q_hi)
-        return p, q, at_p
+        """P, Q [pu] (units x S) of the units and their P-limit state (units x S): see
+        :meth:`unit_states`."""
+        st = self.unit_states(vm, f, ch)[3]
+        return st.p, st.q, st.p_state
+
+    def moved(self, vm: np.ndarray, f: np.ndarray, ch: Chunk, sec_hold: np.ndarray) -> tuple:
+        """Steps whose held slots the limit rule moves at their solved state, and the next
+        active set: (moved (S,), :class:`~pp_islanded.model.DroopState` of the rule from
+        the steps' set at ``tol = 0``, islands held by secondary control then (islands x
+        S)). ``sec_hold``: the islands held in the iterate (one set for the chunk)."""
+        model, p_law, q_law, cur = self.unit_states(vm, f, ch)
+        u = model.units
+        new = u.limit_droop(p_law, q_law, cur.p_state, cur.q_state)
+        moved = ((new.p_state != cur.p_state) & u.iso[:, None]).any(axis=0)
+        moved |= ((new.q_state != cur.q_state) & u.vfix[:, None]).any(axis=0)
+        holding = np.zeros((len(sec_hold), len(moved)), dtype=bool)
+        if model.secondary.any:
+            holding = model.secondary_holding(new.p_state)
+            moved |= (holding != sec_hold[:, None]).any(axis=0)
+        return moved, new, holding
 
     def residual(self, vm, va, f, ch: Chunk, flows: bool = False) -> tuple:
         """Bus mismatch F [pu] (n_bus x S, complex) of the steps, P and Q of the units;
@@ -380,10 +395,8 @@ class BlockModel:
         k = (f / self.f_nom)[self.bus_island]
         return self.gs + 1j * (self.bs_fixed + self.bs_cap * k + self.bs_ind / k)
 
-    def saturated(self, at_p: np.ndarray | None) -> np.ndarray:
+    def saturated(self, at_p: np.ndarray) -> np.ndarray:
         """Steps where every unit of an island sits at a P limit (infeasible)."""
-        if at_p is None:
-            return np.zeros(0, dtype=bool)
         free = _island_sum((at_p == 0).astype(float), self.u.island, self.ni)
         return (free == 0).any(axis=0)
 

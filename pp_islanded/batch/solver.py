@@ -44,6 +44,8 @@ FAST_TABLES = ("load", "sgen", "storage", "droop")
 #: ``runpp_droop`` wrote to this (pu, degree, MW, MVAr, Hz, percent): its columns come from
 #: the same writer, so what differs is the cold solve's own accuracy (its last iterate
 #: within tolerance_mva, e.g. 1.6e-10 degree with an isochronous unit) against the warm one.
+#: Percent columns (line loading) 100 times that: 1.3e-8 percent on the CIGRE island with an
+#: isochronous unit, whose cold solve stops at a mismatch of 6e-11 MVA.
 REPRODUCE_ATOL = 1e-9
 
 
@@ -264,9 +266,8 @@ class StepSolver:
             return False
         got = fast.extract(model, sol)
         for spec, a, b in zip(self.outputs, got, written, strict=True):
-            if a.shape != b.shape or not np.allclose(
-                a, b, rtol=0, atol=REPRODUCE_ATOL, equal_nan=True
-            ):
+            atol = REPRODUCE_ATOL * (100.0 if spec.column.endswith("_percent") else 1.0)
+            if a.shape != b.shape or not np.allclose(a, b, rtol=0, atol=atol, equal_nan=True):
                 from pp_islanded.batch.block_model import unsupported
 
                 features = unsupported(model, self.options, rows=True)

@@ -222,9 +222,8 @@ def test_virtual_impedances_take_the_block_path(cigre):
 
 
 def test_a_model_the_block_does_not_cover_takes_the_per_step_path(cigre):
-    cigre.droop.loc[2, "nq_pu_per_mvar"] = 0.0  # a voltage-holding unit
     profiles = load_profiles(cigre, 4)
-    res = ppi.run_batch(cigre, profiles, progress=False)
+    res = ppi.run_batch(cigre, profiles, progress=False, enforce_q_lims=True)
     assert res["converged"].all()
     assert paths(res) == {"block": 0, "single": 4}
     assert_steps_equal(cigre, profiles, res)
@@ -238,10 +237,11 @@ def test_block_reason_names_what_is_not_covered(cigre):
     cigre.droop.loc[2, "mp_hz_per_mw"] = 0.0
     ppi.runpp_droop(cigre)
     model = cache_of(cigre).entry.model
-    assert unsupported(model, {}) == (
-        "isochronous or base-load units (mp = 0), voltage-holding units (nq = 0)"
-    )
-    assert "enforce_q_lims" in unsupported(model, {"enforce_q_lims": True})
+    assert unsupported(model, {}) is None  # held slots are covered
+    assert unsupported(model, {"enforce_q_lims": True}) == "enforce_q_lims"
+    pp.create_gen(cigre, cigre.droop.bus[4], p_mw=0.01, vm_pu=1.0)
+    ppi.runpp_droop(cigre)
+    assert unsupported(cache_of(cigre).entry.model, {}) == "ext_grids or gens"
 
 
 def block_model_of(net, profiles, numba: bool):
