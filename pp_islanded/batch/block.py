@@ -3,12 +3,15 @@
 After the first step of a batch (or of a Dask chunk) is solved through the
 :class:`~pp_islanded.batch.solver.StepSolver` (``runpp_droop``, which caches the model, and
 the :class:`~pp_islanded.batch.fast.FastPath` confirmed on it), :meth:`BlockSolver.create`
-takes over where the model is a pure droop model (:func:`block_model.unsupported`) and the
-block reproduces that step's logged columns. A chunk of S steps is then one set of arrays
-with a trailing step axis (:class:`~pp_islanded.batch.block_model.BlockModel`); the Newton
-Jacobian of the slot map (:meth:`pp_islanded.newton.unknowns.Unknowns.jacobian`) is taken
-once at a solved state and factorised once (the explicit inverse for small nets, SuperLU
-else), and
+takes over where the model allows it (:func:`block_model.unsupported`) and the block
+reproduces that step's logged columns. A chunk of S steps is then one set of arrays with a
+trailing step axis (:class:`~pp_islanded.batch.block_model.BlockModel`), the iterate the
+slot map of :class:`~pp_islanded.newton.unknowns.Unknowns` with a step axis
+(:mod:`pp_islanded.batch.block_state`: held slots carry an isochronous unit's P, a
+voltage-holding unit's Q, a secondary signal); the Newton Jacobian of the slot map
+(:meth:`pp_islanded.newton.unknowns.Unknowns.jacobian`) is taken once per active set of
+the held slots at a solved state and factorised once (the explicit inverse for small nets,
+SuperLU else), and
 ``x <- x - J0^-1 F(x)`` runs for all steps together, one triangular solve with S right-hand
 sides per iteration; J0 is refreshed at a representative state when the contraction is
 slow. Every step iterates below the mismatch a warm-started single solve reaches

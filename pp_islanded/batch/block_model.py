@@ -19,6 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.sparse import csr_matrix
 
+from pp_islanded.model import DroopState
+
 #: Injection tables and their sign on pandapower's PD/QD (consumption positive).
 PQ_SIGN = {"load": 1.0, "sgen": -1.0, "storage": 1.0}
 
@@ -134,6 +136,9 @@ class BlockModel:
         u = model.units
         self.u = u
         self.limited = bool(u.limits.any)
+        # slots held by units or secondary control (their unknowns ride in the chunk)
+        self.holds = bool(u.iso.any() or u.vfix.any() or model.secondary.any)
+        self._steps_model = None  # (set-points, model) of the last chunk seen
         self.C = u.C.tocsr()
         # per droop row position: the unit it is (-1: out of service)
         n_rows = len(net.droop) if "droop" in net else 0
@@ -291,9 +296,15 @@ class BlockModel:
     def steps_model(self, ch: Chunk):
         """The model with the chunk's set-points and secondary signals (units x S): the
         laws of :class:`~pp_islanded.model.Units` evaluated for all steps at once."""
-        model = self.model.with_set_points(
-            p_ref=ch.p_ref, q_ref=ch.q_ref, f_ref=ch.f_ref, vm_ref=ch.vm_ref
-        )
+        points = (ch.p_ref, ch.q_ref, ch.f_ref, ch.vm_ref)
+        cached = self._steps_model
+        if cached is not None and all(a is b for a, b in zip(cached[0], points, strict=True)):
+            model = cached[1]  # the same chunk's set-points: its model (iterations)
+        else:
+            model = self.model.with_set_points(
+                p_ref=ch.p_ref, q_ref=ch.q_ref, f_ref=ch.f_ref, vm_ref=ch.vm_ref
+            )
+            self._steps_model = (points, model)
         if ch.sig is not None and model.secondary.any:
             model = model.with_secondary_signal(ch.sig)
         return model
@@ -307,6 +318,9 @@ class BlockModel:
         model = self.steps_model(ch)
         u = model.units
         p_law, q_law = u.droop_pq(vm, f, ch.p_fix, ch.q_fix)
+        if not self.limited and not self.holds:  # every unit on its laws
+            zero = np.zeros(p_law.shape, dtype=np.int8)
+            return model, p_law, q_law, DroopState(p_law, q_law, zero, zero)
         if ch.p_state is None:
             return model, p_law, q_law, u.limit_droop(p_law, q_law)
         keep = (u.iso, u.vfix)
@@ -323,6 +337,8 @@ class BlockModel:
         active set: (moved (S,), :class:`~pp_islanded.model.DroopState` of the rule from
         the steps' set at ``tol = 0``, islands held by secondary control then (islands x
         S)). ``sec_hold``: the islands held in the iterate (one set for the chunk)."""
+        if not self.holds:  # no held slot to move
+            return np.zeros(vm.shape[1], dtype=bool), None, np.zeros((len(sec_hold), 0), bool)
         model, p_law, q_law, cur = self.unit_states(vm, f, ch)
         u = model.units
         new = u.limit_droop(p_law, q_law, cur.p_state, cur.q_state)

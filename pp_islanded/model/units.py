@@ -191,6 +191,10 @@ class Units(Part):
         """
         lim = self.limits
         sn, q_min, q_max = (per_step(a, p) for a in (lim.sn, lim.q_min, lim.q_max))
+        if not np.isfinite(lim.sn).any():  # no rating: the Q limits (what follows gives)
+            shape = np.shape(p)
+            lo, hi = np.broadcast_to(q_min, shape).copy(), np.broadcast_to(q_max, shape).copy()
+            return lo, hi, np.zeros(shape), np.zeros(shape)
         cap = np.sqrt(np.maximum(sn * sn - p * p, 0.0))
         on_hi = cap < q_max
         on_lo = -cap > q_min

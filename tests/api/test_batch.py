@@ -380,8 +380,6 @@ def test_paths_count_every_step_the_failed_ones_too(cigre, profiles):
     "change, output, reason",
     [
         (None, ["res_bus.vm_pu", "res_load.p_mw"], "logged column res_load.p_mw"),
-        ("nq0", None, r"voltage-holding units \(nq = 0\) on droop rows 2"),
-        ("mp0", None, r"isochronous or base-load units \(mp = 0\) on droop rows 2"),
         ("q_lims", None, "because of: enforce_q_lims"),
         ("ext_grid", None, "profile 'ext_grid.vm_pu'"),
     ],
@@ -393,11 +391,7 @@ def test_one_warning_says_why_the_steps_go_one_by_one(cigre, profiles, change, o
     assert res["converged"].attrs["paths"] == {"block": STEPS - 1, "single": 1}
     assert slow_warnings(record) == []
     options = {"enforce_q_lims": True} if change == "q_lims" else {}
-    if change == "nq0":
-        cigre.droop.loc[2, "nq_pu_per_mvar"] = 0.0
-    elif change == "mp0":
-        cigre.droop.loc[2, "mp_hz_per_mw"] = 0.0
-    elif change == "ext_grid":
+    if change == "ext_grid":
         cigre = ppi.networks.cigre_lv_residential_grid_connected()
         index = profiles["load.p_mw"].index
         vm = 1.0 + 0.01 * np.linspace(-1, 1, STEPS)
@@ -411,19 +405,15 @@ def test_one_warning_says_why_the_steps_go_one_by_one(cigre, profiles, change, o
     assert re.search(rf"{STEPS} of {STEPS} time steps were solved one by one.*{reason}", said[0])
 
 
-def test_the_block_reason_names_the_droop_rows(cigre):
+def test_the_block_covers_held_slots_and_virtual_impedances(cigre):
     from pp_islanded.batch.block_model import unsupported
     from pp_islanded.recycle import cache_of
 
     cigre.droop.loc[[1, 3], "nq_pu_per_mvar"] = 0.0
     cigre.droop.loc[2, "mp_hz_per_mw"] = 0.0
-    cigre.droop.loc[4, ["r_virtual_ohm", "x_virtual_ohm"]] = [0.01, 0.05]  # covered
+    cigre.droop.loc[4, ["r_virtual_ohm", "x_virtual_ohm"]] = [0.01, 0.05]
     ppi.runpp_droop(cigre)
-    model = cache_of(cigre).entry.model
-    assert unsupported(model, {}, rows=True) == (
-        "isochronous or base-load units (mp = 0) on droop rows 2, voltage-holding units "
-        "(nq = 0) on droop rows 1, 3"
-    )
+    assert unsupported(cache_of(cigre).entry.model, {}, rows=True) is None
 
 
 def test_secondary_control_every_step_equals_a_separate_runpp_droop(cigre, profiles):
