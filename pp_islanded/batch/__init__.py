@@ -3,9 +3,9 @@
 :func:`run_batch` (profiles in, OutputWriter-like DataFrames out; serial or on Dask),
 :func:`profiles_from_controllers` (a pandapower ConstControl/DFData setup as profiles),
 :func:`fingerprint` (topology vs injections of a net, for the recycle path). The per-step
-solve goes through one seam, :class:`StepSolver`; chunks of steps of islands without
-ext_grids or gens go through the block path beside it (:mod:`pp_islanded.batch.block`, a
-chord Newton method over many steps at once).
+solve goes through one seam, :class:`StepSolver`; chunks of steps go through
+the block path beside it (:mod:`pp_islanded.batch.block`, a chord Newton method over many
+steps at once).
 """
 
 from pp_islanded.batch.core import run_batch

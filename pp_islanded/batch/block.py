@@ -155,8 +155,8 @@ class BlockSolver:
             p_state=pat.p_state,
             q_state=pat.q_state,
             pv_state=np.zeros(0, dtype=np.int8),
-            q_gen=np.zeros(0),
-            p_slack=np.zeros(0),
+            q_gen=np.zeros((model.n_bus, 1)),  # the gens' Q and the slacks' P: settled
+            p_slack=np.zeros((len(model.topology.slack_bus), 1)),
             sig=sig[:, None].copy(),
             hold_isl=np.zeros(0, dtype=bool),
             hold_bus=np.zeros(0, dtype=bool),
@@ -238,9 +238,9 @@ class BlockSolver:
             q_fix=one.q_fix[:, 0].copy(),
             p_state=pat.p_state.copy(),
             q_state=pat.q_state.copy(),
-            pv_state=np.zeros(0, dtype=np.int8),
-            q_gen=np.zeros(nb),
-            p_slack=np.zeros(0),
+            pv_state=np.zeros(len(model.topology.pv_bus), dtype=np.int8),
+            q_gen=one.q_gen[:, 0].copy(),
+            p_slack=one.p_slack[:, 0].copy(),
             sig=sig,
             hold_isl=np.zeros(ni, dtype=bool),
             hold_bus=np.zeros(nb, dtype=bool),
@@ -412,6 +412,8 @@ class BlockSolver:
         refresh = 0
         for it in range(MAX_ITERATION + 1):
             F = bm.residual(cur.vm, cur.va, cur.f, held(cha, cur, pat, self.iso, self.vfix))[0]
+            if self.slots.has_gens:  # ext_grids and PV gens: their P, Q are slot unknowns
+                F = F - self.slots.s_gen(cur)
             mis = np.maximum(np.abs(F.real), np.abs(F.imag)).max(axis=0)
             finite = np.isfinite(mis)
             conv = finite & (mis < self.target)

@@ -7,8 +7,9 @@ from the profiles' p, q and scaling, the droop set-points), the bus mismatch of 
 :meth:`pp_islanded.model.Network.branch_admittances`, bus currents through the branch
 incidence, bus shunts, ZIP loads, the units' laws and limit rule of
 :class:`pp_islanded.model.Units` at ``tol = 0``, isochronous and voltage-holding units and
-secondary control through their held unknowns). Islands without ext_grids or gens are
-covered (:func:`unsupported` says why not); the logged columns:
+secondary control through their held unknowns; ext_grids and PV gens through theirs, in
+:class:`~pp_islanded.batch.block.BlockSolver`). What is not covered:
+:func:`unsupported`; the logged columns:
 :mod:`pp_islanded.batch.block_results`.
 """
 
@@ -28,19 +29,17 @@ PQ_SIGN = {"load": 1.0, "sgen": -1.0, "storage": 1.0}
 def unsupported(model, options: dict, rows: bool = False) -> str | None:
     """Why the block residual does not model ``model`` (None: it does).
 
-    Not covered: ext_grids and gens (slack, PV; and so base-load units, mp = 0 in a
-    grid-connected island), an island without a droop unit, ``enforce_q_lims``.
-    Isochronous (mp = 0) and voltage-holding (nq = 0) units and secondary control are: their
-    P, Q and signals are the unknowns of held slots (:mod:`pp_islanded.newton.unknowns`).
-    ``rows`` is kept for the callers' signature (no unit feature is refused by row).
+    Not covered: a net without droop units, an island without a droop unit or a slack,
+    ``enforce_q_lims``. Isochronous (mp = 0) and voltage-holding (nq = 0) units, secondary
+    control, ext_grids and PV gens are: their P, Q and signals are the unknowns of held
+    slots (:mod:`pp_islanded.newton.unknowns`). ``rows`` is kept for the callers'
+    signature (no unit feature is refused by row).
     """
     units, top = model.units, model.topology
+    count = np.bincount(units.island, minlength=model.n_island)
     checks = {
-        "ext_grids or gens": bool(len(top.slack_bus) or len(top.pv_bus) or top.grid.any()),
         "no droop unit": len(units.bus) == 0,
-        "an island without a droop unit": bool(
-            np.bincount(units.island, minlength=model.n_island).min(initial=1) == 0
-        ),
+        "an island without a droop unit": bool(np.any((count == 0) & ~top.grid)),
         "enforce_q_lims": bool(options.get("enforce_q_lims", False)),
     }
     return ", ".join(key for key, on in checks.items() if on) or None
@@ -275,11 +274,14 @@ class BlockModel:
             return np.zeros(S, dtype=bool)
         s1 = self._load_injection(np.ones(ch.s_const.shape), None, ch)
         demand = -_island_sum(s1.real, self.bus_island, self.ni)
+        top = self.model.topology
+        if len(top.pv_bus):  # the PV gens' fixed P covers part of it
+            demand -= np.bincount(top.pv_island, weights=top.pv_p, minlength=self.ni)[:, None]
         hi = np.bincount(self.u.island, weights=self.u.limits.p_hi, minlength=self.ni)
         lo = np.bincount(self.u.island, weights=self.u.limits.p_lo, minlength=self.ni)
         tol = 1e-12 * np.maximum(np.abs(demand), 1.0)
         bad = (demand - hi[:, None] > tol) | (demand - lo[:, None] < -tol)
-        return bad.any(axis=0)
+        return (bad & ~top.grid[:, None]).any(axis=0)  # a slack balances grid islands
 
     # ------------------------------------------------------------------ residual
     def _load_injection(self, vm: np.ndarray, f: np.ndarray | None, ch: Chunk) -> np.ndarray:
@@ -414,7 +416,7 @@ class BlockModel:
     def saturated(self, at_p: np.ndarray) -> np.ndarray:
         """Steps where every unit of an island sits at a P limit (infeasible)."""
         free = _island_sum((at_p == 0).astype(float), self.u.island, self.ni)
-        return (free == 0).any(axis=0)
+        return ((free == 0) & ~self.model.topology.grid[:, None]).any(axis=0)
 
 
 def _island_sum(values: np.ndarray, group: np.ndarray, n: int) -> np.ndarray:

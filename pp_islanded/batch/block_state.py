@@ -1,9 +1,10 @@
 """The iterate of the block path: the Newton slot map's unknowns with a trailing step axis.
 
 A block iterate is a :class:`~pp_islanded.newton.unknowns.NewtonState` whose arrays carry a
-step axis (|V|, angle: buses x S; f and the secondary signals: islands x S; the held P and Q
-of isochronous and voltage-holding units: units x S) and whose active set and hold masks
-are one :class:`Pattern` for all its steps, the one of the Jacobian J0 that steps it
+step axis (|V|, angle, the gens' Q: buses x S; f and the secondary signals: islands x S;
+the held P and Q of isochronous and voltage-holding units: units x S; the slacks' P:
+slacks x S) and whose active set and hold masks are one :class:`Pattern` for all its
+steps, the one of the Jacobian J0 that steps it
 (:meth:`~pp_islanded.newton.unknowns.Unknowns.hold` sets the masks,
 :meth:`~pp_islanded.newton.unknowns.Unknowns.apply` takes the chord step).
 """
@@ -18,7 +19,7 @@ from pp_islanded.batch.block_model import Chunk
 from pp_islanded.newton.unknowns import NewtonState
 
 #: The step-axis arrays of an iterate.
-STEP_FIELDS = ("vm", "va", "f", "p_fix", "q_fix", "sig")
+STEP_FIELDS = ("vm", "va", "f", "p_fix", "q_fix", "sig", "q_gen", "p_slack")
 
 
 @dataclass(frozen=True)
@@ -81,9 +82,7 @@ def iterate_of(model, x0: NewtonState, pat: Pattern, steps: int) -> NewtonState:
         model=model,
         p_state=pat.p_state.copy(),
         q_state=pat.q_state.copy(),
-        pv_state=np.zeros(0, dtype=np.int8),
-        q_gen=np.zeros((nb, steps)),
-        p_slack=np.zeros((0, steps)),
+        pv_state=np.zeros(len(model.topology.pv_bus), dtype=np.int8),  # PV buses hold |V|
         hold_isl=np.zeros(ni, dtype=bool),
         hold_bus=np.zeros(nb, dtype=bool),
         sec_hold=np.zeros(ni, dtype=bool),

@@ -117,8 +117,8 @@ def run_batch(
     nor its ``res_*`` tables); its controllers are ignored (see
     :func:`profiles_from_controllers`).
 
-    After the first step, where the model allows it (no ext_grids or gens, no
-    ``enforce_q_lims``; Newton; the default columns or some of them), chunks of
+    After the first step, where the model allows it (no ``enforce_q_lims``; Newton; the
+    default columns or some of them), chunks of
     steps are solved together by the block path (:mod:`pp_islanded.batch.block`), each
     step to the accuracy of a warm single solve; steps it does not solve go through the
     per-step path. ``result["converged"].attrs["paths"]`` counts the steps of each path (a

@@ -136,17 +136,20 @@ class Unknowns:
         st.vm[holding] = per_step(top.pv_vm, st.vm)[st.pv_state == 0]
 
     def s_gen(self, st: NewtonState) -> np.ndarray | None:
-        """Injection of the ext_grids and gens per bus [pu] (None without any)."""
+        """Injection of the ext_grids and gens per bus [pu] (None without any; buses x S
+        for an iterate with a step axis, see :meth:`hold`)."""
         if not self.has_gens:
             return None
         top = st.model.topology
-        out = np.zeros(self.nb, dtype=complex)
+        out = np.zeros(np.shape(st.q_gen), dtype=complex)  # buses (x S)
+        q_held = st.q_gen[top.pv_bus]
+        state = per_step(st.pv_state, q_held)
         q_pv = np.where(
-            st.pv_state > 0,
-            top.pv_qmax,
-            np.where(st.pv_state < 0, top.pv_qmin, st.q_gen[top.pv_bus]),
+            state > 0,
+            per_step(top.pv_qmax, q_held),
+            np.where(state < 0, per_step(top.pv_qmin, q_held), q_held),
         )
-        out[top.pv_bus] = top.pv_p + 1j * q_pv
+        out[top.pv_bus] = per_step(top.pv_p, q_pv) + 1j * q_pv
         out[top.slack_bus] += st.p_slack + 1j * st.q_gen[top.slack_bus]
         return out
 

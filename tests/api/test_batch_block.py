@@ -239,9 +239,6 @@ def test_block_reason_names_what_is_not_covered(cigre):
     model = cache_of(cigre).entry.model
     assert unsupported(model, {}) is None  # held slots are covered
     assert unsupported(model, {"enforce_q_lims": True}) == "enforce_q_lims"
-    pp.create_gen(cigre, cigre.droop.bus[4], p_mw=0.01, vm_pu=1.0)
-    ppi.runpp_droop(cigre)
-    assert unsupported(cache_of(cigre).entry.model, {}) == "ext_grids or gens"
 
 
 def block_model_of(net, profiles, numba: bool):

@@ -1,11 +1,13 @@
 """The block path of run_batch with held slots: isochronous units (their P the unknown of the
-island's f slot), voltage-holding units (their Q that of the bus's |V| slot) and secondary
-control (the signal that of f), on and off their limits. Every step equals a separate cold
+island's f slot), voltage-holding units (their Q that of the bus's |V| slot), secondary
+control (the signal that of f), on and off their limits, and ext_grids and PV gens (their
+P and Q those of the slack's and gens' slots). Every step equals a separate cold
 runpp_droop of it on a deepcopy of the net (expected values from runpp_droop only)."""
 
 from __future__ import annotations
 
 import numpy as np
+import pandapower as pp
 import pandas as pd
 from test_batch_block import TOL, assert_steps_equal, load_profiles, paths
 
@@ -110,3 +112,30 @@ def test_held_slots_in_two_islands(two_islands):
     res = run(net, profiles, secondary="frequency")
     assert paths(res) == {"block": STEPS - 1, "single": 1}
     assert_steps_equal(net, profiles, res, secondary="frequency", **TOL)
+
+
+def test_a_grid_connected_island_takes_the_block_path():
+    """The CIGRE feeder behind its ext_grid (f held at f_nom, the slack's P the f slot's
+    unknown), DG4 on base load (mp = 0 in a grid-connected island: P = p_ref)."""
+    net = ppi.networks.cigre_lv_residential_grid_connected()
+    net.droop.loc[DG4, ["mp_hz_per_mw", "p_ref_mw"]] = [0.0, 0.02]
+    profiles = load_profiles(net, STEPS, seed=17)
+    res = run(net, profiles)
+    assert paths(res) == {"block": STEPS - 1, "single": 1}
+    solved = assert_steps_equal(net, profiles, res, **TOL)
+    p_grid = np.array([one.res_ext_grid.p_mw.sum() for one in solved])
+    assert np.ptp(p_grid) > 0.05  # the grid takes the load changes
+    np.testing.assert_allclose(res["res_droop.p_mw"][DG4], 0.02, rtol=0, atol=1e-9)
+
+
+def test_a_pv_gen_in_a_droop_island_takes_the_block_path(cigre):
+    """A PV gen holds |V| at its bus (its Q the |V| slot's unknown) beside the droop units;
+    an isochronous unit holds f."""
+    pp.create_gen(cigre, cigre.droop.bus[4], p_mw=0.02, vm_pu=0.97)
+    cigre.droop.loc[DG4, "mp_hz_per_mw"] = 0.0
+    profiles = load_profiles(cigre, STEPS, seed=18)
+    res = run(cigre, profiles)
+    assert paths(res) == {"block": STEPS - 1, "single": 1}
+    assert_steps_equal(cigre, profiles, res, **TOL)
+    bus = cigre.droop.bus[4]
+    np.testing.assert_allclose(res["res_bus.vm_pu"][bus], 0.97, rtol=0, atol=1e-12)
