@@ -305,9 +305,10 @@ class Unknowns:
         n, nb = self.npvpq, self.nb
         units, top = self.base.units, self.base.topology
         d_va = dx[:n]
-        if len(self.extra_bus):
-            d_va = np.where(per_step(self.free_va, d_va), d_va, 0.0)
-        st.va[self.pvpq] += d_va
+        if len(self.extra_bus):  # a further slack's angle slot holds its P
+            st.va[self.pvpq] += np.where(per_step(self.free_va, d_va), d_va, 0.0)
+        else:
+            st.va[self.pvpq] += d_va
         d_vm = dx[n : n + nb]
         d_f = dx[n + nb :]
         st.vm += np.where(per_step(st.hold_bus, d_vm), 0.0, d_vm)
