@@ -328,18 +328,28 @@ def _gen_results(
     Returns:
         The slack elements' P + jQ [MVA] summed per island (generator sign).
     """
-    ni = model.n_island
-    gen = ppci["gen"]  # a copy of the model's, written here
     on = model.topology.gen_on
     if not len(on):
-        return np.zeros(ni, dtype=complex)
-    base = model.base_mva
+        return np.zeros(model.n_island, dtype=complex)
     s_res = model.bus_residual(V, f, p_d, q_d, Ybus)
+    return split_gen_injection(model, ppci, ppci["gen"], s_res)
+
+
+def split_gen_injection(model: IslandModel, ppci: dict, gen: np.ndarray, s_res) -> np.ndarray:
+    """Fill ``PG``, ``QG`` of ``gen`` (the ppci gen table or a copy of it, written here)
+    from the gens' injection ``s_res`` [pu per ppci bus] as ``pandapower.runpp`` splits
+    it: pandapower's own ``_update_q`` / ``_update_p`` (Q equally / by Q range among the
+    gens at one bus, P of a slack bus to its ext_grid(s) after the PV gens' fixed P).
+
+    Returns:
+        The slack elements' P + jQ [MVA] summed per island (generator sign).
+    """
+    ni, base = model.n_island, model.base_mva
     bus = ppci["bus"].copy()
     bus[:, PD] = 0.0  # s_res already holds the loads (with their V and f dependence)
     bus[:, QD] = 0.0
     gbus = model.topology.gen_bus
-    _update_q(base, bus, gen, gbus, s_res[gbus], on)
+    _update_q(base, bus, gen, gbus, s_res[gbus], model.topology.gen_on)
     ref_gens = np.asarray(ppci["internal"]["ref_gens"], dtype=np.int64)
     _update_p(base, bus, gen, model.topology.slack_bus, gbus, s_res, ref_gens)
     s_ref = gen[ref_gens, PG] + 1j * gen[ref_gens, QG]

@@ -21,6 +21,7 @@ from pandapower.results_bus import _set_buses_out_of_service
 
 from pp_islanded.batch.block_model import PQ_SIGN, BlockModel, Chunk
 from pp_islanded.result_steps import Steps, tables_for
+from pp_islanded.results import split_gen_injection
 from pp_islanded.virtual_impedance import terminal_power
 
 
@@ -39,8 +40,7 @@ class BlockColumns:
         self.fast = fast = bm.fast
         model = bm.model
         internal = model.ppci["internal"]
-        if len(_indices(internal.get("gen_is", []))):
-            raise ValueError("gens in service (the block solves no gen)")
+        self.gen_is = _indices(internal.get("gen_is", []))  # the ppc rows of the ppci gens
         self.branch_is = _indices(internal["branch_is"])
         ppc = {"bus": model.ppc["bus"].copy()}
         _set_buses_out_of_service(ppc)  # as the single solve's result ppc
@@ -82,7 +82,8 @@ class BlockColumns:
         bm = self.bm
         model, base, nb = bm.model, bm.base, bm.nb
         S = vm.shape[1]
-        _, p, q, at_p, (s_f, s_t) = bm.residual(vm, va, f, ch, flows=True)
+        s_res, p, q, _, (s_f, s_t) = bm.residual(vm, va, f, ch, flows=True)
+        states = bm.unit_states(vm, f, ch)[3]  # the units' limit states
         V = vm * np.exp(1j * va)
         bus = np.empty((2, len(self.bus_rest) + nb, S))
         if np.abs(va).max(initial=0.0) > np.pi:  # angles as np.angle(V): within +-180 deg
@@ -95,8 +96,10 @@ class BlockColumns:
         for k, s in enumerate((s_f.real, s_f.imag, s_t.real, s_t.imag)):
             branch[k, self.branch_is] = s * base
         gen = np.repeat(self.gen.T[:, :, None], S, axis=2)
+        s_grid = np.zeros((model.n_island, S), dtype=complex)
+        if len(self.gen_is):  # what balances each bus beside the loads and units: the gens'
+            s_grid = self._gens(s_res, gen)
         p_t, q_t = terminal_power(model, None, None, p, q, s_to=s_t)
-        nd = len(model.units.bus)
         return Steps(
             model=model,
             V=V,
@@ -115,23 +118,28 @@ class BlockColumns:
             q_mvar=q_t * base,
             p_int=p * base,
             q_int=q * base,
-            p_state=np.zeros((nd, S), np.int8) if at_p is None else at_p.astype(np.int8),
-            q_state=self._q_state(vm, q, ch),
-            p_grid=np.zeros((model.n_island, S), dtype=complex),
+            p_state=states.p_state.astype(np.int8),
+            q_state=states.q_state.astype(np.int8),
+            p_grid=s_grid,
             inputs=self._inputs(values) if self.inputs else None,
             dep_p0=ch.dep_p0,
             dep_q0=ch.dep_q0,
             rl_z=ch.rl_z,
         )
 
-    def _q_state(self, vm: np.ndarray, q: np.ndarray, ch: Chunk) -> np.ndarray:
-        """Each unit's Q limit state (units x S): +1 / -1 where the block's limit rule
-        holds its Q below / above its Q law, else 0."""
-        if not self.bm.limited:
-            return np.zeros(q.shape, np.int8)
-        u = self.bm.u
-        q_law = ch.q_ref + (ch.vm_ref - vm[u.bus]) * self.bm.inv_nq
-        return np.sign(q_law - q).astype(np.int8)
+    def _gens(self, s_res: np.ndarray, gen: np.ndarray) -> np.ndarray:
+        """The ext_grids' and gens' PG, QG [MW, MVAr] of each step into ``gen`` (2 x ppc
+        gens x S) from their injection ``s_res`` [pu] (ppci buses x S), split per step as
+        the single solve splits it (:func:`~pp_islanded.results.split_gen_injection`);
+        returns the slack elements' P + jQ [MVA] per island and step."""
+        model = self.bm.model
+        out = np.empty((model.n_island, s_res.shape[1]), dtype=complex)
+        for s in range(s_res.shape[1]):
+            g = model.ppci["gen"].copy()
+            out[:, s] = split_gen_injection(model, model.ppci, g, s_res[:, s])
+            gen[0, self.gen_is, s] = g[:, PG].real
+            gen[1, self.gen_is, s] = g[:, QG].real
+        return out
 
     def results(
         self, vm: np.ndarray, va: np.ndarray, f: np.ndarray, ch: Chunk, values: list[np.ndarray]

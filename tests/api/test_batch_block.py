@@ -222,9 +222,8 @@ def test_virtual_impedances_take_the_block_path(cigre):
 
 
 def test_a_model_the_block_does_not_cover_takes_the_per_step_path(cigre):
-    cigre.droop.loc[2, "nq_pu_per_mvar"] = 0.0  # a voltage-holding unit
     profiles = load_profiles(cigre, 4)
-    res = ppi.run_batch(cigre, profiles, progress=False)
+    res = ppi.run_batch(cigre, profiles, progress=False, enforce_q_lims=True)
     assert res["converged"].all()
     assert paths(res) == {"block": 0, "single": 4}
     assert_steps_equal(cigre, profiles, res)
@@ -238,10 +237,8 @@ def test_block_reason_names_what_is_not_covered(cigre):
     cigre.droop.loc[2, "mp_hz_per_mw"] = 0.0
     ppi.runpp_droop(cigre)
     model = Engine.of(cigre).entry.model
-    assert unsupported(model, {}) == (
-        "isochronous or base-load units (mp = 0), voltage-holding units (nq = 0)"
-    )
-    assert "enforce_q_lims" in unsupported(model, {"enforce_q_lims": True})
+    assert unsupported(model, {}) is None  # held slots are covered
+    assert unsupported(model, {"enforce_q_lims": True}) == "enforce_q_lims"
 
 
 def block_model_of(net, profiles, numba: bool):
@@ -378,6 +375,10 @@ LOGGED_TABLES = (
     "res_load",
     "res_sgen",
     "res_shunt",
+    "res_storage",
+    "res_impedance",
+    "res_gen",
+    "res_ext_grid",
     "res_droop",
     "res_island",
 )
@@ -477,13 +478,15 @@ def assert_every_column_equal(net, profiles, res, keys, **kwargs) -> None:
         ("trafo3w", {}),
         ("series_rl", {"load_z_model": "series_rl"}),
         ("dependent", {}),
+        ("grid", {}),
+        ("pv_gen", {}),
     ],
 )
 def test_every_logged_column_takes_the_block_path(cigre, name, options):
     """Every column of every covered result table logged over 30 varied steps: the block
     solves all but the first and each equals a separate runpp_droop of its step (limits
     binding in some steps, a virtual impedance, a trafo with shunts, a trafo3w with line
-    switches, series R-L and dependent loads)."""
+    switches, series R-L and dependent loads, an ext_grid, a PV gen)."""
     if name in ("series_rl", "dependent"):
         cigre.load["const_z_p_percent"] = 50.0
         cigre.load["const_i_q_percent"] = 30.0
@@ -497,7 +500,12 @@ def test_every_logged_column_takes_the_block_path(cigre, name, options):
         "trafo3w": trafo3w_net,
         "series_rl": lambda: cigre,
         "dependent": lambda: cigre,
+        "grid": ppi.networks.cigre_lv_residential_grid_connected,  # res_ext_grid, p_grid_mw
+        "pv_gen": lambda: cigre,
     }[name]()
+    if name == "pv_gen":  # res_gen: a PV gen beside the droop units, one isochronous
+        pp.create_gen(net, net.droop.bus[4], p_mw=0.02, vm_pu=0.97)
+        net.droop.loc[net.droop.index[0], "mp_hz_per_mw"] = 0.0
     steps = 30
     profiles = varied_profiles(net, steps, seed=11)
     if name == "cigre":  # the limits bind in some steps and not in others
