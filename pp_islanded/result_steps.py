@@ -3,7 +3,8 @@
 :class:`Steps` holds arrays with a trailing step axis: one solve is S = 1
 (:func:`steps_of_solved`), a chunk of the block path of ``run_batch`` S steps
 (:mod:`pp_islanded.batch.block_results`). :func:`tables_for` names the tables
-:meth:`~pp_islanded.result_writer.FastWriter.step_values` computes for some logged columns.
+:meth:`~pp_islanded.result_writer.FastWriter.step_values` computes for some logged columns,
+:func:`uncovered` what of a net the writer does not cover.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
+import pandas as pd
 from pandapower.pypower.idx_brch import PF, PT, QF, QT
 from pandapower.pypower.idx_bus import VA, VM
 from pandapower.pypower.idx_gen import PG, QG
@@ -42,6 +44,36 @@ COVERED = (
 )
 #: The covered ones of the elements summed into res_bus p/q (consumption sign).
 BUS_SUMS = tuple((t, sign) for t, sign in BUS_ELEMENTS if t in COVERED)
+
+
+def nonempty(net, table: str) -> bool:
+    """Whether ``net[table]`` is a table with rows."""
+    df = net.get(table)
+    return isinstance(df, pd.DataFrame) and len(df) > 0
+
+
+def uncovered(net) -> list[str]:
+    """Non-empty element tables with a ``res_*`` table the writer does not compute."""
+    out = []
+    for key in net.keys():
+        if key.startswith("res_") and not key.startswith("res_droop_history"):
+            element = key[4:]
+            if element not in COVERED and nonempty(net, element):
+                out.append(element)
+    opt = net["_options"]
+    if opt.get("consider_line_temperature") or opt.get("tdpf") or not opt.get("ac", True):
+        out.append("_options")
+    if opt.get("enforce_q_lims") and nonempty(net, "sgen"):
+        out.append("sgen (enforce_q_lims)")
+    if opt.get("enforce_p_lims") and nonempty(net, "sgen"):
+        out.append("sgen (enforce_p_lims)")
+    for element in ("load", "sgen", "storage"):
+        if f"{element}_controllable" in net["_is_elements"]:
+            out.append(f"{element}_controllable")
+    sh = net.get("shunt")
+    if nonempty(net, "shunt") and "step_dependency_table" in sh and sh.step_dependency_table.any():
+        out.append("shunt step table")
+    return out
 
 
 @dataclass

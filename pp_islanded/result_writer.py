@@ -43,13 +43,17 @@ from pp_islanded.result_steps import (
     BUS_SUMS,
     COVERED,
     Steps,
+    nonempty,
     steps_of_solved,
     tables_for,
+    uncovered,
     wants,
 )
 from pp_islanded.results import shunt_q_at_f
 from pp_islanded.solution import frame_of_arrays
 from pp_islanded.sparse import group_sum
+
+__all__ = ["COVERED", "FastWriter", "Steps", "setup_writer", "uncovered", "write_fast"]
 
 if TYPE_CHECKING:
     from pandapower.auxiliary import pandapowerNet
@@ -65,11 +69,6 @@ _ZIP = ("const_z_p_percent", "const_i_p_percent", "const_z_q_percent", "const_i_
 def _finite(x: np.ndarray) -> np.ndarray:
     """``np.nan_to_num(x)`` (``x`` itself where it is all finite: the usual case)."""
     return x if np.isfinite(x).all() else np.nan_to_num(x)
-
-
-def _nonempty(net, table: str) -> bool:
-    df = net.get(table)
-    return isinstance(df, pd.DataFrame) and len(df) > 0
 
 
 def _end_columns(e: dict, i_ft: np.ndarray, a: str, b: str) -> dict:
@@ -97,30 +96,6 @@ def _voltage_columns(v_a: tuple, v_b: tuple, a: str, b: str) -> dict:
     }
 
 
-def uncovered(net) -> list[str]:
-    """Non-empty element tables with a ``res_*`` table the writer does not compute."""
-    out = []
-    for key in net.keys():
-        if key.startswith("res_") and not key.startswith("res_droop_history"):
-            element = key[4:]
-            if element not in COVERED and _nonempty(net, element):
-                out.append(element)
-    opt = net["_options"]
-    if opt.get("consider_line_temperature") or opt.get("tdpf") or not opt.get("ac", True):
-        out.append("_options")
-    if opt.get("enforce_q_lims") and _nonempty(net, "sgen"):
-        out.append("sgen (enforce_q_lims)")
-    if opt.get("enforce_p_lims") and _nonempty(net, "sgen"):
-        out.append("sgen (enforce_p_lims)")
-    for element in ("load", "sgen", "storage"):
-        if f"{element}_controllable" in net["_is_elements"]:
-            out.append(f"{element}_controllable")
-    sh = net.get("shunt")
-    if _nonempty(net, "shunt") and "step_dependency_table" in sh and sh.step_dependency_table.any():
-        out.append("shunt step table")
-    return out
-
-
 class FastWriter:
     """Static maps of one net and model topology (see the module docstring)."""
 
@@ -136,11 +111,11 @@ class FastWriter:
         self.element_pos = {
             t: self.bus_pos.get_indexer(net[t].bus.to_numpy())
             for t, _ in BUS_SUMS
-            if _nonempty(net, t)
+            if nonempty(net, t)
         }
         self.gen_ppc = {}
         for element in ("gen", "ext_grid"):
-            if _nonempty(net, element):
+            if nonempty(net, element):
                 on = np.asarray(self.is_el[element], dtype=bool)
                 idx = net[element].index.to_numpy(np.int64)[on]
                 self.gen_ppc[element] = (on, np.asarray(lookups[element])[idx])
@@ -374,12 +349,12 @@ class FastWriter:
         if need & set(BRANCH_TABLES):
             self._branches(net, st, need, out)
         for element in ("load", "sgen", "storage"):
-            if f"res_{element}" in need and _nonempty(net, element):
+            if f"res_{element}" in need and nonempty(net, element):
                 self._pq(net, st, element, out)
         for element in self.gen_ppc:
             if f"res_{element}" in need:
                 self._gens(net, st, element, out)
-        if "res_shunt" in need and _nonempty(net, "shunt"):
+        if "res_shunt" in need and nonempty(net, "shunt"):
             self._shunt(net, st, out)
         if "res_bus" in need:
             self._bus(st, out, wants(want, "res_bus", {"p_mw", "q_mvar"}))
@@ -403,7 +378,7 @@ class FastWriter:
             self._trafo3w(net, st, i_ft, s_ft, out)
         if "res_impedance" in need and "impedance" in self.ranges:
             self._impedance(st, i_ft, out)
-        if "res_switch" in need and _nonempty(net, "switch"):
+        if "res_switch" in need and nonempty(net, "switch"):
             self._switch(net, st, i_ft, out)
 
     def _bus(self, st: Steps, out: dict, powers: bool) -> None:
@@ -490,9 +465,10 @@ def _refill(old: pd.DataFrame, cols: dict) -> pd.DataFrame | None:
         return None
 
 
-def setup_writer(net, solved, sol) -> FastWriter | None:
-    """A :class:`FastWriter` for the net just written cold from ``sol`` where it reproduces
-    every table that write left (else None: the recycle path keeps the cold writer)."""
+def setup_writer(net: pandapowerNet, solved: Solved, sol=None) -> FastWriter | None:
+    """A :class:`FastWriter` for the net just written cold from ``solved`` (the solution
+    ``sol``'s, which it holds) where it reproduces every table that write left (else None:
+    the recycle path keeps the cold writer)."""
     if uncovered(net) or pd.options.mode.copy_on_write is True:
         return None
     writer = FastWriter(net, solved.model)
