@@ -375,8 +375,10 @@ LOGGED_TABLES = (
     "res_trafo",
     "res_trafo3w",
     "res_switch",
+    "res_impedance",
     "res_load",
     "res_sgen",
+    "res_storage",
     "res_shunt",
     "res_droop",
     "res_island",
@@ -397,7 +399,8 @@ def every_column(net, **kwargs) -> list[str]:
 
 
 def varied_profiles(net, steps: int, seed: int) -> dict:
-    """Loads (50 ... 130 %), droop p_ref and vm_ref of two units, sgens' p (0 ... 0.1 MW)."""
+    """Loads (50 ... 130 %), droop p_ref and vm_ref of two units, sgens' p (0 ... 0.1 MW)
+    and storages' p (-5 ... 5 kW)."""
     profiles = load_profiles(net, steps, seed=seed)
     index = profiles["load.p_mw"].index
     rng = np.random.default_rng(seed)
@@ -410,12 +413,17 @@ def varied_profiles(net, steps: int, seed: int) -> dict:
         profiles["sgen.p_mw"] = pd.DataFrame(
             0.1 * rng.random((steps, len(net.sgen))), index, net.sgen.index
         )
+    if len(net.storage):  # charging (+) and discharging (-) [MW]
+        profiles["storage.p_mw"] = pd.DataFrame(
+            0.01 * (rng.random((steps, len(net.storage))) - 0.5), index, net.storage.index
+        )
     return profiles
 
 
 def trafo3w_net() -> pp.pandapowerNet:
     """A 20/10/0.4 kV three-winding transformer feeding a 10 kV and a 0.4 kV feeder (a
-    closed line switch on each), loads on all three levels, a unit on each level."""
+    closed line switch on each, a load behind an impedance element), loads on all three
+    levels, a unit on each level."""
     net = pp.create_empty_network(sn_mva=1.0, f_hz=50.0)
     hv = [pp.create_bus(net, 20.0) for _ in range(2)]
     mv = [pp.create_bus(net, 10.0) for _ in range(2)]
@@ -437,6 +445,9 @@ def trafo3w_net() -> pp.pandapowerNet:
     for bus, p in ((hv[0], 0.2), (mv[1], 0.15), (lv[1], 0.05), (lv[2], 0.04)):
         pp.create_load(net, bus, p_mw=p, q_mvar=0.3 * p, const_z_p_percent=30.0)
     pp.create_sgen(net, lv[2], p_mw=0.02)
+    far = pp.create_bus(net, 10.0)  # behind an impedance element
+    pp.create_impedance(net, mv[1], far, rft_pu=0.01, xft_pu=0.03, sn_mva=1.0)
+    pp.create_load(net, far, p_mw=0.05, q_mvar=0.01)
     ppi.create_droops(
         net, [hv[0], mv[1], lv[2]], mp_hz_per_mw=[0.5, 1.0, 4.0], nq_pu_per_mvar=[0.05, 0.1, 0.5]
     )
@@ -451,6 +462,7 @@ def cigre_with_limits_and_a_virtual_impedance(cigre) -> pp.pandapowerNet:
     cigre.droop.loc[2, "sn_mva"] = 0.036
     cigre.droop.loc[4, ["r_virtual_ohm", "x_virtual_ohm"]] = [0.02, 0.08]
     pp.create_sgen(cigre, cigre.load.bus.iloc[2], p_mw=0.01, q_mvar=0.002)
+    pp.create_storage(cigre, cigre.load.bus.iloc[3], p_mw=0.005, max_e_mwh=0.1, q_mvar=0.001)
     return cigre
 
 
@@ -474,7 +486,9 @@ def assert_every_column_equal(net, profiles, res, keys, **kwargs) -> None:
     [
         ("cigre", {}),
         ("meshed", {}),
-        ("trafo3w", {}),
+        # the angle behind its impedance element moves 1e-8 degree per 1e-10 MVA of
+        # mismatch: the separate solves iterate to 1e-12 MVA (the block far below it)
+        ("trafo3w", {"tolerance_mva": 1e-12}),
         ("series_rl", {"load_z_model": "series_rl"}),
         ("dependent", {}),
     ],
@@ -482,8 +496,8 @@ def assert_every_column_equal(net, profiles, res, keys, **kwargs) -> None:
 def test_every_logged_column_takes_the_block_path(cigre, name, options):
     """Every column of every covered result table logged over 30 varied steps: the block
     solves all but the first and each equals a separate runpp_droop of its step (limits
-    binding in some steps, a virtual impedance, a trafo with shunts, a trafo3w with line
-    switches, series R-L and dependent loads)."""
+    binding in some steps, a virtual impedance, sgens and a storage, a trafo with shunts, a
+    trafo3w with line switches and an impedance element, series R-L and dependent loads)."""
     if name in ("series_rl", "dependent"):
         cigre.load["const_z_p_percent"] = 50.0
         cigre.load["const_i_q_percent"] = 30.0
@@ -502,13 +516,14 @@ def test_every_logged_column_takes_the_block_path(cigre, name, options):
     profiles = varied_profiles(net, steps, seed=11)
     if name == "cigre":  # the limits bind in some steps and not in others
         profiles = {**profiles, **load_profiles(net, steps, seed=2, spread=(0.4, 1.7))}
-    keys = every_column(net, **TOL, **options)
+    options = {**TOL, **options}
+    keys = every_column(net, **options)
     if not len(net.trafo):  # a logged column of an empty table logs nothing
         keys.append("res_trafo.loading_percent")
-    res = ppi.run_batch(net, profiles, output=keys, progress=False, **TOL, **options)
+    res = ppi.run_batch(net, profiles, output=keys, progress=False, **options)
     assert res["converged"].all()
     assert paths(res) == {"block": steps - 1, "single": 1}
-    assert_every_column_equal(net, profiles, res, keys, **TOL, **options)
+    assert_every_column_equal(net, profiles, res, keys, **options)
     if name == "cigre":  # the limit states and the virtual impedance's losses showed
         for column in ("at_p_max", "at_q_max"):
             assert 0 < res[f"res_droop.{column}"].to_numpy().sum() < steps * len(net.droop)
