@@ -122,14 +122,7 @@ class BlockModel:
         cols = np.arange(nbr)
         self.Af = csr_matrix((np.ones(nbr), (br.f_bus, cols)), shape=(nb, nbr))
         self.At = csr_matrix((np.ones(nbr), (br.t_bus, cols)), shape=(nb, nbr))
-        self.gs = net_.gs[:, None]
-        self.bs_fixed, self.bs_cap, self.bs_ind = (
-            net_.bs_fixed[:, None],
-            net_.bs_cap[:, None],
-            net_.bs_ind[:, None],
-        )
         self.bus_island = net_.bus_island
-        self.shunt_f = bool(np.any(net_.bs_cap) or np.any(net_.bs_ind))
 
     def _units(self, model, net) -> None:
         u = model.units
@@ -369,7 +362,8 @@ class BlockModel:
             dv = E[tb] * ((m - vm[tb]) - 2.0 * m * np.sin(0.5 * d) ** 2 + 1j * m * np.sin(d))
             i_f = y_sf / self.ctap * dv + sh_f / self.tap2 * vf
             i_t = -y_st * dv + sh_t * vt
-            s_bus = V * np.conj(self.Af @ i_f + self.At @ i_t + self._shunt(f) * V)
+            y_sh = self.model.network.bus_shunts(f)
+            s_bus = V * np.conj(self.Af @ i_f + self.At @ i_t + y_sh * V)
             branch = (vf * np.conj(i_f), vt * np.conj(i_t))
         s_load = self._load_injection(vm, f, ch)
         p, q, at_p = self.droop(vm, f, ch)
@@ -406,12 +400,6 @@ class BlockModel:
             self.bus_island,
             flows,
         )
-
-    def _shunt(self, f: np.ndarray) -> np.ndarray:
-        if not self.shunt_f:
-            return self.gs + 1j * (self.bs_fixed + self.bs_cap + self.bs_ind)
-        k = (f / self.f_nom)[self.bus_island]
-        return self.gs + 1j * (self.bs_fixed + self.bs_cap * k + self.bs_ind / k)
 
     def saturated(self, at_p: np.ndarray) -> np.ndarray:
         """Steps where every unit of an island sits at a P limit (infeasible)."""

@@ -291,12 +291,18 @@ class Network(Part):
     def bus_shunts(
         self, f_island: ArrayLike, derivative: bool = False
     ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
-        """Bus shunt admittance [pu] at the island frequencies (and d/df [pu/Hz])."""
+        """Bus shunt admittance [pu] at the island frequencies (and d/df [pu/Hz]);
+        ``f_island`` may carry a trailing step axis (then n_bus x S)."""
         _, k = self.ratios(f_island)
-        y = self.gs + 1j * (self.bs_fixed + self.bs_cap * k + self.bs_ind / k)
+
+        def c(a: np.ndarray) -> np.ndarray:  # a bus parameter against k's step axis
+            return a.reshape(a.shape + (1,) * (k.ndim - 1))
+
+        cap, ind = c(self.bs_cap), c(self.bs_ind)
+        y = c(self.gs) + 1j * (c(self.bs_fixed) + cap * k + ind / k)
         if not derivative:
             return y
-        return y, 1j * (self.bs_cap - self.bs_ind / (k * k)) / self.f_nom
+        return y, 1j * (cap - ind / (k * k)) / self.f_nom
 
     def _assemble(self, y_branch, y_shunt) -> csr_matrix:
         values = np.concatenate([*y_branch, y_shunt])
