@@ -8,6 +8,7 @@ import os
 
 import pandapower as pp
 import pytest
+from helpers import empty_network, fresh
 from hypothesis import HealthCheck, settings
 
 import pp_islanded as ppi
@@ -29,7 +30,12 @@ settings.register_profile(
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 
-def meshed_mv_lv_net(trafo_model_ratio: bool = False) -> pp.pandapowerNet:
+def meshed_mv_lv_net() -> pp.pandapowerNet:
+    """A fresh copy of :func:`_meshed_mv_lv_net` (built once per process)."""
+    return fresh(_meshed_mv_lv_net)
+
+
+def _meshed_mv_lv_net() -> pp.pandapowerNet:
     """A meshed 20 kV ring with cable capacitance, a 20/0.4 kV transformer with
     magnetising current, an LV feeder, a capacitor bank and a reactor (``net.shunt``), mixed
     ZIP loads and three droop units with different f_ref, p_ref, q_ref, vm_ref."""
@@ -99,6 +105,11 @@ def meshed_mv_lv_net(trafo_model_ratio: bool = False) -> pp.pandapowerNet:
 
 
 def two_island_net() -> pp.pandapowerNet:
+    """A fresh copy of :func:`_two_island_net` (built once per process)."""
+    return fresh(_two_island_net)
+
+
+def _two_island_net() -> pp.pandapowerNet:
     """Two LV feeders joined by an open switch, each with its own droop units."""
     net = pp.create_empty_network(sn_mva=1.0, f_hz=50.0)
     b = [pp.create_bus(net, 0.4, name=f"B{i}") for i in range(8)]
@@ -128,7 +139,7 @@ def solve_each_algorithm(base, prepare, **kwargs) -> dict:
 
 def input_tables_json(net) -> str:
     """The net without results and private keys, as pandapower JSON (for 'unchanged')."""
-    clean = pp.create_empty_network()
+    clean = empty_network()
     for key in net.keys():
         # net.island: written by every converged solve (the rows pandapower's OutputWriter
         # logs res_island by), a result like res_island

@@ -19,6 +19,7 @@ e5ecce9); each is 10-100x the largest measured value, written next to it.
 from __future__ import annotations
 
 import copy
+import functools
 import warnings
 from dataclasses import astuple, dataclass
 
@@ -28,6 +29,25 @@ import pandapower.topology as top
 import pandas as pd
 
 import pp_islanded as ppi
+
+
+# --- nets built once per process ----------------------------------------------------------
+@functools.cache
+def _built(make, args: tuple, kwargs: tuple):
+    return make(*args, **dict(kwargs))
+
+
+def fresh(make, *args, **kwargs):
+    """A deep copy of ``make(*args, **kwargs)``, built once per process: pandapower's
+    constructors cost 0.2 s (``create_empty_network``) to 10 s (``mv_oberrhein``), a deep
+    copy 0.01-0.04 s. Every caller gets its own copy, so a test may change it freely."""
+    return copy.deepcopy(_built(make, args, tuple(sorted(kwargs.items()))))
+
+
+def empty_network(**kwargs) -> pp.pandapowerNet:
+    """A fresh ``pp.create_empty_network(**kwargs)`` (built once per process)."""
+    return fresh(pp.create_empty_network, **kwargs)
+
 
 # --- tolerances, one per comparison kind --------------------------------------------------
 #: runpp_droop tolerance of the reference and property tests [MVA] (nested: its defaults)

@@ -8,13 +8,14 @@ import pandapower as pp
 import pandapower.networks as pn
 import pandas as pd
 import pytest
+from helpers import empty_network, fresh
 
 import pp_islanded as ppi
 
 
 def small_net() -> pp.pandapowerNet:
     """A 20 kV feeder (cable capacitance) with an sgen, a gen, a storage and two loads."""
-    net = pp.create_empty_network(f_hz=50.0)
+    net = empty_network(f_hz=50.0)
     b = [pp.create_bus(net, 20.0) for _ in range(4)]
     for i in range(3):
         pp.create_line_from_parameters(
@@ -109,7 +110,7 @@ def test_ext_grid_without_results_starts_at_zero():
 def test_ext_grid_says_what_it_assumed():
     """MATPOWER's case9: the ext_grid's max_p_mw (250 MW, a generator's Pmax in the case
     file) becomes the rating, and p_ref_mw is 0 without a previous runpp."""
-    net = pn.case9()
+    net = fresh(pn.case9)
     with pytest.warns(UserWarning) as record:
         ppi.convert_to_droop(net, "ext_grid")
     said = [str(w.message) for w in record if "convert_to_droop" in str(w.message)]
@@ -118,7 +119,7 @@ def test_ext_grid_says_what_it_assumed():
     assert "p_ref_mw = 0 for row 0" in said[0]
     assert net.droop.mp_hz_per_mw.iloc[0] == pytest.approx(0.04 * 60.0 / 250.0)
     # with a rating and a previous runpp nothing is assumed
-    net = pn.case9()
+    net = fresh(pn.case9)
     pp.runpp(net)
     with warnings.catch_warnings():
         warnings.simplefilter("error")

@@ -5,6 +5,7 @@ import copy
 import numpy as np
 import pandapower as pp
 import pytest
+from helpers import empty_network
 
 import pp_islanded as ppi
 from pp_islanded.create import DROOP_COLUMNS
@@ -12,7 +13,7 @@ from pp_islanded.create import DROOP_COLUMNS
 
 @pytest.fixture
 def net():
-    net = pp.create_empty_network(f_hz=60.0)
+    net = empty_network(f_hz=60.0)
     for _ in range(3):
         pp.create_bus(net, 0.4)
     return net

@@ -5,6 +5,7 @@ import copy
 import numpy as np
 import pandapower as pp
 import pytest
+from helpers import empty_network
 
 import pp_islanded as ppi
 
@@ -64,7 +65,7 @@ def test_create_droops_names_the_bad_row_and_adds_none():
 
 
 def test_first_create_on_a_net_without_droop_table_leaves_none():
-    net = pp.create_empty_network()
+    net = empty_network()
     pp.create_bus(net, 0.4)
     with pytest.raises(ppi.DroopInputError):
         ppi.create_droop(net, 0, mp_hz_per_mw=-1.0, nq_pu_per_mvar=0.1)

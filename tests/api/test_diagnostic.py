@@ -5,6 +5,7 @@ import copy
 import numpy as np
 import pandapower as pp
 import pytest
+from helpers import empty_network
 
 import pp_islanded as ppi
 
@@ -40,7 +41,7 @@ def test_gains_x30_reported_before_solving():
 
 
 def test_droop_percent_limits_and_sgens():
-    net = pp.create_empty_network()
+    net = empty_network()
     b = [pp.create_bus(net, 0.4) for _ in range(3)]
     for i in range(2):
         pp.create_line(net, b[i], b[i + 1], 0.1, "NAYY 4x150 SE")
@@ -123,7 +124,7 @@ def test_negative_q_max_reported_against_reactive_demand():
 
 
 def test_droop_percent_problem_names_expected_range():
-    net = pp.create_empty_network()
+    net = empty_network()
     b = [pp.create_bus(net, 0.4) for _ in range(2)]
     pp.create_line(net, b[0], b[1], 0.1, "NAYY 4x150 SE")
     pp.create_load(net, b[1], p_mw=0.05, q_mvar=0.01)

@@ -4,11 +4,13 @@ topology graph, and net.island before a solve against the solve's partition."""
 from __future__ import annotations
 
 import copy
+import functools
 
 import pandapower as pp
 import pandapower.networks as pn
 import pandapower.topology as top
 import pytest
+from helpers import empty_network, fresh
 
 import pp_islanded as ppi
 from pp_islanded.ppc.islands import bus_islands, bus_sets
@@ -27,7 +29,7 @@ def pandapower_sets(net) -> list[set]:
 def trafo3w_net():
     """An MV ring, a 3-winding transformer to two LV feeders, a trafo with an open switch
     on its LV side, an out-of-service bus, an open line switch and a closed bus-bus switch."""
-    net = pp.create_empty_network()
+    net = empty_network()
     hv, mv, lv = pp.create_bus(net, 110.0), pp.create_bus(net, 20.0), pp.create_bus(net, 0.4)
     pp.create_transformer3w(net, hv, mv, lv, "63/25/38 MVA 110/20/10 kV")
     a, b, c = (pp.create_bus(net, 20.0) for _ in range(3))
@@ -45,7 +47,11 @@ def trafo3w_net():
     return net
 
 
-@pytest.mark.parametrize("make", [trafo3w_net, pn.mv_oberrhein, pn.case33bw])
+@pytest.mark.parametrize(
+    "make",
+    [trafo3w_net, functools.partial(fresh, pn.mv_oberrhein), functools.partial(fresh, pn.case33bw)],
+    ids=["trafo3w_net", "mv_oberrhein", "case33bw"],
+)
 def test_the_islands_are_pandapowers_connected_components(make):
     net = make()
     assert bus_sets(net) == pandapower_sets(net)

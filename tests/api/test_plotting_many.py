@@ -12,6 +12,7 @@ import numpy as np
 import pandapower as pp
 import pandapower.networks as pn
 import pytest
+from helpers import fresh
 
 matplotlib.use("Agg")
 
@@ -27,7 +28,7 @@ ROWS = 24  # the sharing chart's rows: the 23 largest units by |S| and one "othe
 
 @pytest.fixture(scope="module")
 def oberrhein():
-    net = pn.mv_oberrhein()
+    net = fresh(pn.mv_oberrhein)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         pp.runpp(net)

@@ -11,6 +11,7 @@ import matplotlib
 import numpy as np
 import pandapower.networks as pn
 import pytest
+from helpers import fresh
 
 matplotlib.use("Agg")
 
@@ -122,7 +123,7 @@ def test_plot_island_unknown_island_names_the_existing(cigre):
 
 
 def test_plot_island_without_droop_table():
-    net = pn.example_simple()
+    net = fresh(pn.example_simple)
     assert "droop" not in net
     ppi.runpp_droop(net)
     fig = plotting.plot_island(net)

@@ -19,6 +19,7 @@ import pandapower.toolbox as pp_toolbox
 import pandas as pd
 import pytest
 from conftest import input_tables_json, meshed_mv_lv_net, two_island_net
+from helpers import empty_network
 
 import pp_islanded as ppi
 import pp_islanded.toolbox as ptb
@@ -328,7 +329,7 @@ def test_plain_merge_nets_puts_net2_units_on_net1_buses():
 
 
 def test_merge_nets_with_a_net_without_droop_table():
-    net1 = pp.create_empty_network(sn_mva=1.0, f_hz=50.0)
+    net1 = empty_network(sn_mva=1.0, f_hz=50.0)
     pp.create_buses(net1, 3, 0.4)
     merged, lookups = ptb.merge_nets(net1, two_island_net(), return_net2_reindex_lookup=True)
     # pandapower renumbers only net2's clashing buses 0, 1, 2 (to 8, 9, 10)

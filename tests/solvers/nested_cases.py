@@ -10,6 +10,7 @@ import functools
 import numpy as np
 import pandapower as pp
 import pandapower.networks as pn
+from helpers import empty_network
 
 import pp_islanded as ppi
 
@@ -157,7 +158,7 @@ def random_island_net(seed: int) -> pp.pandapowerNet:
     """A random net of 1-3 islands (seeded): radial or meshed LV/MV feeders, 1-8 droop
     units per island, P and Q limits on some units, dependent loads in some islands."""
     rng = np.random.default_rng(seed)
-    net = pp.create_empty_network(sn_mva=1.0, f_hz=50.0)
+    net = empty_network(sn_mva=1.0, f_hz=50.0)
     options = {"q_limit": 0.2, "p_limit": 0.1, "dependent": 0.3}
     for k in range(int(rng.choice([1, 1, 2, 3]))):
         _island(net, rng, k, options)

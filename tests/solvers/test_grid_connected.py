@@ -10,6 +10,7 @@ voltages; newton and nested agree.
 from __future__ import annotations
 
 import copy
+import functools
 import warnings
 
 import numpy as np
@@ -18,7 +19,7 @@ import pandapower.networks as pn
 import pandas as pd
 import pytest
 from conftest import input_tables_json, two_island_net
-from helpers import assert_reference
+from helpers import assert_reference, fresh
 
 import pp_islanded as ppi
 
@@ -66,7 +67,7 @@ def assert_same_as_pandapower(ref, got, atol=1e-8):
 
 
 def q_limited_case30():
-    net = pn.case30()
+    net = fresh(pn.case30)
     net.gen["max_q_mvar"] = np.minimum(net.gen.max_q_mvar, 10.0)  # binds at every gen
     return net
 
@@ -74,7 +75,7 @@ def q_limited_case30():
 def zip_case9():
     """ZIP loads at a gen bus and at the ext_grid bus (the gens' Q must count them at their
     real voltage, as pandapower does)."""
-    net = pn.case9()
+    net = fresh(pn.case9)
     pp.create_load(
         net, net.gen.bus.iloc[0], p_mw=20, q_mvar=10, const_z_p_percent=50, const_z_q_percent=50
     )
@@ -90,11 +91,11 @@ def zip_case9():
 
 
 PLAIN_NETS = {
-    "example_simple": pn.example_simple,
-    "case9": pn.case9,
-    "case14": pn.case14,
+    "example_simple": functools.partial(fresh, pn.example_simple),
+    "case9": functools.partial(fresh, pn.case9),
+    "case14": functools.partial(fresh, pn.case14),
     "case30_q_limited": q_limited_case30,
-    "mv_oberrhein": pn.mv_oberrhein,
+    "mv_oberrhein": functools.partial(fresh, pn.mv_oberrhein),
     "case9_zip": zip_case9,
 }
 
@@ -132,7 +133,7 @@ def test_q_limits_bind_in_the_reference_case():
 
 @pytest.mark.parametrize("algorithm", ALGORITHMS)
 def test_slack_gen_and_two_ext_grids_in_one_island(algorithm):
-    net = pn.case9()  # its ext_grid -> a slack gen
+    net = fresh(pn.case9)  # its ext_grid -> a slack gen
     eg = net.ext_grid.iloc[0]
     net.ext_grid.in_service = False
     pp.create_gen(net, eg.bus, p_mw=0.0, vm_pu=eg.vm_pu, slack=True)
@@ -145,7 +146,7 @@ def test_slack_gen_and_two_ext_grids_in_one_island(algorithm):
 
 
 def test_no_droop_unit_and_no_slack_is_still_refused():
-    net = pn.example_simple()
+    net = fresh(pn.example_simple)
     net.ext_grid.in_service = False
     with pytest.raises(ppi.DroopInputError, match=r"net\.droop: the net has no droop table"):
         ppi.runpp_droop(net)

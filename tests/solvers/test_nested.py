@@ -9,7 +9,7 @@ import pandapower as pp
 import pandas as pd
 import pytest
 from conftest import input_tables_json, meshed_mv_lv_net, two_island_net
-from helpers import assert_reference
+from helpers import assert_reference, empty_network
 
 import pp_islanded as ppi
 from pp_islanded.engine import build_island_model, default_options
@@ -26,7 +26,7 @@ def feature_net() -> pp.pandapowerNet:
     three-winding 20/6/0.4 kV transformer with magnetising current, a 2-winding transformer,
     an asymmetric impedance element with shunt terms, a capacitor and a reactor, and three
     droop units with different f_ref, p_ref, q_ref, vm_ref (net.sn_mva = 2 MVA)."""
-    net = pp.create_empty_network(sn_mva=2.0, f_hz=50.0)
+    net = empty_network(sn_mva=2.0, f_hz=50.0)
     hv = [pp.create_bus(net, 20.0, name=f"HV{i}") for i in range(4)]
     mv = pp.create_bus(net, 6.0, name="MV")
     lv = pp.create_bus(net, 0.4, name="LV")
@@ -392,7 +392,7 @@ def test_bad_search_interval_is_refused():
 def test_voltage_dependent_load_at_the_slack_bus():
     """pandapower's res_ext_grid counts a ZIP load at the slack bus at its 1 pu power; the
     nested loops read the slack's power from the model instead (found by hypothesis)."""
-    net = pp.create_empty_network()
+    net = empty_network()
     buses = [pp.create_bus(net, 0.4) for _ in range(4)]
     dead = pp.create_bus(net, 0.4)  # no unit in its island: de-energised
     for a, b in [(0, 1), (1, 2), (1, 3)]:

@@ -16,6 +16,7 @@ import numpy as np
 import pandapower as pp
 import pandapower.networks as pn
 import pytest
+from helpers import fresh
 from nested_cases import baran_wu_38_microgrid, case33bw_island, random_island_net
 from strategies import random_case
 
@@ -134,7 +135,7 @@ def test_random_islands_large_draw(seed):
 def _mv_oberrhein_islanded() -> ppi.pandapowerNet:
     """pandapower's mv_oberrhein islanded as in examples/convert_existing_nets.ipynb: its two
     ext_grids (rated at twice their grid-connected P) and its sgens as droop units."""
-    net = pn.mv_oberrhein()
+    net = fresh(pn.mv_oberrhein)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         pp.runpp(net)

@@ -15,7 +15,7 @@ import numpy as np
 import pandapower as pp
 import pytest
 from conftest import input_tables_json, two_island_net
-from helpers import assert_reference, control_load_p
+from helpers import assert_reference, control_load_p, empty_network
 
 import pp_islanded as ppi
 
@@ -480,7 +480,7 @@ def test_old_net_without_participation_column():
 
 
 def test_create_droop_participation_keyword():
-    net = pp.create_empty_network()
+    net = empty_network()
     b = pp.create_bus(net, 0.4)
     i = ppi.create_droop(net, b, 50.0, 4.0, participation=2.5)
     j = ppi.create_droop_from_limits(net, b, 0.04, 0.02, 51.0, 49.0, 1.05, 0.95, participation=0.0)
