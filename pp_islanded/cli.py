@@ -24,7 +24,14 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-from pp_islanded import safe_load
+import pandapower as pp
+import pandas as pd
+from pandapower.auxiliary import LoadflowNotConverged
+
+from pp_islanded import networks, safe_load
+from pp_islanded.exceptions import DroopInputError
+from pp_islanded.plotting import iteration_count
+from pp_islanded.run import runpp_droop
 from pp_islanded.safe_load import ALLOWED_MODULES, MAX_BYTES, NetFileError
 
 #: Exit codes of ``solve``: 0 solved; 2 usage or unreadable file; 3 refused input; 4 no
@@ -62,10 +69,8 @@ def load_net(path: str | Path, max_bytes: int = MAX_BYTES) -> Any:
 
 def warm_up() -> float:
     """Solve the bundled CIGRE island once (compiles numba code); returns the time [s]."""
-    import pp_islanded as ppi
-
     t0 = time.perf_counter()
-    ppi.runpp_droop(ppi.networks.cigre_lv_residential_island())
+    runpp_droop(networks.cigre_lv_residential_island())
     return time.perf_counter() - t0
 
 
@@ -74,22 +79,16 @@ def iterations(net: Any) -> int:
 
     Same count as :func:`pp_islanded.plotting.iteration_count`.
     """
-    from pp_islanded.plotting import iteration_count
-
     return iteration_count(net)
 
 
 def _solve(net: Any, algorithm: str, k: float | None = None) -> float:
     """``runpp_droop`` with the solver's errors turned into :class:`CliError`; time [s]."""
-    from pandapower.auxiliary import LoadflowNotConverged
-
-    import pp_islanded as ppi
-
     kwargs = {} if k is None else {"k": k}
     t0 = time.perf_counter()
     try:
-        ppi.runpp_droop(net, algorithm=algorithm, **kwargs)
-    except ppi.DroopInputError as err:
+        runpp_droop(net, algorithm=algorithm, **kwargs)
+    except DroopInputError as err:
         raise CliError(f"input refused: {_one_line(err)}", EXIT_CODES["input"]) from None
     except LoadflowNotConverged as err:
         raise CliError(f"not converged: {_one_line(err)}", EXIT_CODES["convergence"]) from None
@@ -113,9 +112,6 @@ def write_results(net: Any, out: str | Path) -> None:
     Raises:
         CliError: another suffix, or the file cannot be written (exit code 5).
     """
-    import pandapower as pp
-    import pandas as pd
-
     out = Path(out)
     _check_out(out)
     try:
@@ -170,10 +166,8 @@ def run_solve(args: argparse.Namespace) -> int:
 
 def run_demo(args: argparse.Namespace) -> int:
     """The demo: the CIGRE island against the published PSIM table."""
-    import pp_islanded as ppi
-
-    net = ppi.networks.cigre_lv_residential_island()
-    ref = ppi.networks.cigre_lv_psim_reference()
+    net = networks.cigre_lv_residential_island()
+    ref = networks.cigre_lv_psim_reference()
     t_first = _solve(copy.deepcopy(net), args.algorithm, args.k)  # compiles numba code
     elapsed = _solve(net, args.algorithm, args.k)  # warm
     f = float(net.res_island.f_hz.iloc[0])

@@ -20,9 +20,11 @@ import numpy as np
 import pandas as pd
 from pandapower.auxiliary import pandapowerNet
 
+from pp_islanded.engine import build_model
 from pp_islanded.exceptions import DroopInputError
 from pp_islanded.plausibility import F_BAND_PERCENT
 from pp_islanded.ppc.islands import bus_sets
+from pp_islanded.validate import check_isochronous_units, validation_refusals
 
 #: Droop in percent of the rating outside which a unit is reported as unusual [%] (P-f and
 #: Q-V alike).
@@ -268,9 +270,6 @@ def refusals(net: pandapowerNet) -> list[DroopInputError]:
         The errors, in the order ``runpp_droop`` would meet them (the first is the one it
         raises); empty: ``runpp_droop`` refuses nothing.
     """
-    from pp_islanded.run import build_model
-    from pp_islanded.validate import check_isochronous_units, validation_refusals
-
     found = validation_refusals(net)
     if found:
         return found

@@ -34,6 +34,7 @@ from pandapower.auxiliary import pandapowerNet
 from pandapower.groups import detach_from_groups
 
 from pp_islanded.exceptions import input_error
+from pp_islanded.run import runpp_droop
 from pp_islanded.schema import DROOP_COLUMNS, empty_droop_table
 
 __all__ = [
@@ -327,8 +328,6 @@ def _validate_merge(
 ) -> None:
     """Raise UserWarning (pandapower's exception for this check) if the merged net's
     islanded solution differs from the inputs'."""
-    from pp_islanded.run import runpp_droop
-
     solved = []
     for net in (net1, net2):
         work = copy.deepcopy(net)

@@ -12,11 +12,6 @@ own bus), so |V_b| is the internal |E| (:mod:`pp_islanded.virtual_impedance`).
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
-if TYPE_CHECKING:
-    from pp_islanded.model.topology import Topology
-
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,6 +19,7 @@ import pandas as pd
 from scipy.sparse import csr_matrix
 
 from pp_islanded.model.frozen import Part
+from pp_islanded.model.topology import Topology
 from pp_islanded.schema import LIMIT_COLUMNS
 from pp_islanded.validate.islands import check_isochronous_units, check_voltage_holding
 from pp_islanded.virtual_impedance import VirtualImpedances

@@ -1,6 +1,7 @@
 """The package's layers, read from its source: no import cycles (function-level imports
-counted), the model imports no solver, writer, batch or entry point, the two solvers never
-import each other, validation reads only the schema and the exceptions."""
+counted), no package module imported inside a function (but those listed to be lifted), the
+model imports no solver, writer, batch or entry point, the two solvers never import each
+other, validation reads only the schema and the exceptions."""
 
 from __future__ import annotations
 
@@ -30,43 +31,50 @@ def _type_checking(node: ast.If) -> bool:
     )
 
 
-def _imports(path: Path, name: str, is_pkg: bool, modules: set[str]) -> set[str]:
-    """The package modules ``name`` imports anywhere in its code (not under TYPE_CHECKING)."""
+def _targets(node: ast.AST, package: str, modules: set[str]) -> list[str]:
+    """The package names an ``import`` / ``from ... import`` statement imports (relative
+    ones resolved against ``package``); none for any other node."""
+    if isinstance(node, ast.Import):
+        return [alias.name for alias in node.names if alias.name.split(".")[0] == PKG]
+    if not isinstance(node, ast.ImportFrom):
+        return []
+    base = node.module or ""
+    if node.level:
+        up = package.split(".")[: len(package.split(".")) - node.level + 1]
+        base = ".".join(up + ([base] if base else []))
+    if base.split(".")[0] != PKG:
+        return []
+    # `from pkg import module` names a module
+    return [f"{base}.{a.name}" if f"{base}.{a.name}" in modules else base for a in node.names]
+
+
+def _imports(path: Path, name: str, is_pkg: bool, modules: set[str]) -> set[tuple[str, bool]]:
+    """The package modules ``name`` imports anywhere in its code (not under TYPE_CHECKING),
+    each with whether the import sits inside a function or method body."""
     package = name if is_pkg else name.rpartition(".")[0]
-    found: set[str] = set()
+    found: set[tuple[str, bool]] = set()
 
-    def resolve(target: str) -> None:
-        while target and target not in modules:
-            target = target.rpartition(".")[0]
-        if target and target != name:
-            found.add(target)
-
-    def visit(node: ast.AST) -> None:
+    def visit(node: ast.AST, in_function: bool) -> None:
         if isinstance(node, ast.If) and _type_checking(node):
             for child in node.orelse:
-                visit(child)
+                visit(child, in_function)
             return
-        if isinstance(node, ast.Import):
-            for alias in node.names:
-                if alias.name.split(".")[0] == PKG:
-                    resolve(alias.name)
-        elif isinstance(node, ast.ImportFrom):
-            base = node.module or ""
-            if node.level:
-                up = package.split(".")[: len(package.split(".")) - node.level + 1]
-                base = ".".join(up + ([base] if base else []))
-            if base.split(".")[0] == PKG:
-                for alias in node.names:  # `from pkg import module` names a module
-                    full = f"{base}.{alias.name}"
-                    resolve(full if full in modules else base)
+        in_function = in_function or isinstance(
+            node, ast.FunctionDef | ast.AsyncFunctionDef | ast.Lambda
+        )
+        for target in _targets(node, package, modules):
+            while target and target not in modules:
+                target = target.rpartition(".")[0]
+            if target and target != name:
+                found.add((target, in_function))
         for child in ast.iter_child_nodes(node):
-            visit(child)
+            visit(child, in_function)
 
-    visit(ast.parse(path.read_text(encoding="utf-8")))
+    visit(ast.parse(path.read_text(encoding="utf-8")), False)
     return found
 
 
-def _graph() -> dict[str, set[str]]:
+def _read() -> dict[str, set[tuple[str, bool]]]:
     paths = {_module_name(p): p for p in ROOT.rglob("*.py")}
     modules = set(paths)
     return {
@@ -75,7 +83,13 @@ def _graph() -> dict[str, set[str]]:
     }
 
 
-GRAPH = _graph()
+IMPORTS = _read()
+#: module -> the package modules it imports (module level and function level)
+GRAPH = {name: {target for target, _ in found} for name, found in IMPORTS.items()}
+#: (module, imported package module) of every import inside a function or method body
+FUNCTION_LEVEL = {
+    (name, target) for name, found in IMPORTS.items() for target, inner in found if inner
+}
 
 
 def _within(prefix: str) -> list[str]:
@@ -125,8 +139,55 @@ def test_the_graph_sees_the_package():
     assert _cycles({"a": {"b"}, "b": {"a"}, "c": {"a"}}) == [["a", "b"]]
 
 
+def test_the_reader_tells_function_level_imports(tmp_path):
+    source = tmp_path / "mod.py"
+    source.write_text(
+        "from typing import TYPE_CHECKING\n"
+        "import pp_islanded.a\n"
+        "if TYPE_CHECKING:\n"
+        "    from pp_islanded import b\n"
+        "def f():\n"
+        "    from pp_islanded.c import x\n"
+        "    import numba\n"
+        "    if TYPE_CHECKING:\n"
+        "        from pp_islanded import d\n"
+        "class K:\n"
+        "    def m(self):\n"
+        "        from . import e\n"
+    )
+    modules = {PKG, *(f"{PKG}.{m}" for m in ("a", "b", "c", "d", "e", "mod"))}
+    assert _imports(source, f"{PKG}.mod", False, modules) == {
+        (f"{PKG}.a", False),
+        (f"{PKG}.c", True),
+        (f"{PKG}.e", True),
+    }
+
+
 def test_no_import_cycles():
     assert _cycles(GRAPH) == []
+
+
+#: Function-level package imports still to be lifted to module level (issue 22), as
+#: (importing module, imported module): they sit in batch/, which other work is changing
+#: now. To be removed: take an entry out with its import (the stale-entry test insists).
+FUNCTION_LEVEL_TO_LIFT = {
+    ("pp_islanded.batch.block", "pp_islanded.newton.solve"),
+    ("pp_islanded.batch.block", "pp_islanded.newton.unknowns"),
+    ("pp_islanded.batch.block_model", "pp_islanded.batch.block_kernel"),
+}
+
+
+def test_no_function_level_package_imports():
+    """Package modules are imported at module level (or under ``TYPE_CHECKING``): an import
+    inside a function hides a dependency, and a cycle, from the module's header. Optional
+    third-party dependencies (numba, dask, matplotlib, opendssdirect) may be imported
+    inside a function; the package's own modules may not."""
+    assert sorted(FUNCTION_LEVEL - FUNCTION_LEVEL_TO_LIFT) == []
+
+
+def test_the_imports_to_lift_are_still_there():
+    """No stale entry: a lifted import leaves the list, so it can only shrink."""
+    assert sorted(FUNCTION_LEVEL_TO_LIFT - FUNCTION_LEVEL) == []
 
 
 #: what the model may not import: solvers, writers, batch, engine and entry points
