@@ -7,9 +7,11 @@ import json
 import os
 
 import pandapower as pp
+import pandas as pd
 import pytest
-from helpers import empty_network, fresh
+from helpers import fresh
 from hypothesis import HealthCheck, settings
+from pandapower.io_utils import PPJSONEncoder, to_serializable
 
 import pp_islanded as ppi
 
@@ -138,9 +140,11 @@ def solve_each_algorithm(base, prepare, **kwargs) -> dict:
 
 
 def input_tables_json(net) -> str:
-    """The net without results and private keys, as pandapower JSON (for 'unchanged')."""
-    clean = empty_network()
-    for key in net.keys():
+    """The net without results and private keys, as JSON (for 'unchanged'): every table
+    as pandapower's JSON writer encodes it (values to 15 digits, dtypes, index), the other
+    entries (``std_types``, ``f_hz``, ...) by the standard encoder where it can."""
+    parts = {}
+    for key in sorted(net.keys()):
         # net.island: written by every converged solve (the rows pandapower's OutputWriter
         # logs res_island by), a result like res_island
         if (
@@ -149,8 +153,14 @@ def input_tables_json(net) -> str:
             or key in ("converged", "OPF_converged", "island")
         ):
             continue
-        clean[key] = net[key]
-    return json.dumps(json.loads(pp.to_json(clean)), sort_keys=True)
+        value = net[key]
+        if isinstance(value, pd.DataFrame):
+            value = to_serializable(value)
+        try:  # the C encoder: 50x faster than pandapower's on the std_types dicts
+            parts[key] = json.dumps(value, sort_keys=True)
+        except TypeError:
+            parts[key] = json.dumps(value, sort_keys=True, cls=PPJSONEncoder)
+    return json.dumps(parts, sort_keys=True)
 
 
 @pytest.fixture(scope="session")

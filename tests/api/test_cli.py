@@ -1,4 +1,5 @@
-"""``python -m pp_islanded`` (demo) and ``python -m pp_islanded solve`` in subprocesses.
+"""``python -m pp_islanded`` (demo) and ``python -m pp_islanded solve`` in subprocesses
+(most marked slow: a fresh interpreter costs seconds) and in this process (``cli.main``).
 
 Expected values come from the published PSIM table (``cigre_lv_psim_reference``) and from
 the files the command writes, read back with pandapower / pandas.
@@ -17,6 +18,7 @@ import pandas as pd
 import pytest
 
 import pp_islanded as ppi
+from pp_islanded import cli
 
 ROOT = Path(__file__).resolve().parents[2]
 PSIM = ppi.networks.cigre_lv_psim_reference()
@@ -121,14 +123,29 @@ def test_bad_out_suffix(cigre_json, tmp_path):
     assert ".xlsx" in line and ".json" in line
 
 
-def test_validation_refusal_names_the_column(tmp_path):
+def _negative_mp_json(tmp_path: Path) -> Path:
     net = ppi.networks.cigre_lv_residential_island()
     net.droop.loc[net.droop.index[2], "mp_hz_per_mw"] = -1.0
     path = tmp_path / "negative_mp.json"
     pp.to_json(net, str(path))
-    proc = _run("solve", str(path))
+    return path
+
+
+@pytest.mark.slow  # a subprocess with a fresh interpreter and its numba warm-up (~5-15 s)
+def test_validation_refusal_names_the_column(tmp_path):
+    proc = _run("solve", str(_negative_mp_json(tmp_path)))
     line = _one_line_error(proc)
     assert proc.returncode == 3
+    assert "net.droop" in line and "mp_hz_per_mw" in line
+
+
+def test_validation_refusal_names_the_column_in_process(tmp_path, capsys):
+    """The same refusal through ``cli.main`` (the subprocess test above is slow)."""
+    code = cli.main(["solve", str(_negative_mp_json(tmp_path))])
+    err = capsys.readouterr().err
+    proc = subprocess.CompletedProcess([], code, stderr=err)
+    line = _one_line_error(proc)
+    assert code == 3
     assert "net.droop" in line and "mp_hz_per_mw" in line
 
 

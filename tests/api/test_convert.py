@@ -1,6 +1,7 @@
 """convert_to_droop: the generators a pandapower net has become droop units."""
 
 import copy
+import functools
 import warnings
 
 import numpy as np
@@ -253,11 +254,12 @@ def assert_reverted(original, net) -> None:
 @pytest.mark.parametrize(
     "make, element",
     [
-        (pn.case9, "ext_grid"),
-        (pn.case9, "gen"),
-        (pn.mv_oberrhein, "sgen"),
+        (functools.partial(fresh, pn.case9), "ext_grid"),
+        (functools.partial(fresh, pn.case9), "gen"),
+        (functools.partial(fresh, pn.mv_oberrhein), "sgen"),
         (grid_connected, "storage"),
     ],
+    ids=["case9-ext_grid", "case9-gen", "mv_oberrhein-sgen", "grid_connected-storage"],
 )
 def test_revert_gives_the_original_net_and_result(make, element):
     net = make()
