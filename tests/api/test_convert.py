@@ -256,7 +256,8 @@ def assert_reverted(original, net) -> None:
     [
         (functools.partial(fresh, pn.case9), "ext_grid"),
         (functools.partial(fresh, pn.case9), "gen"),
-        (functools.partial(fresh, pn.mv_oberrhein), "sgen"),
+        # 153 sgens: the case9 rows on a large net, in the full suite
+        pytest.param(functools.partial(fresh, pn.mv_oberrhein), "sgen", marks=pytest.mark.slow),
         (grid_connected, "storage"),
     ],
     ids=["case9-ext_grid", "case9-gen", "mv_oberrhein-sgen", "grid_connected-storage"],

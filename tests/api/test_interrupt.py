@@ -76,7 +76,11 @@ def check_interrupted(net, make, algorithm, monkeypatch, target, name, n):
     assert input_tables_json(net) == before
 
 
-@pytest.mark.parametrize("name", list(NETS))
+@pytest.mark.parametrize(
+    # meshed: three nested solves of ~3 s; two_islands takes the same path
+    "name",
+    [pytest.param("meshed", marks=pytest.mark.slow), "two_islands"],
+)
 def test_keyboard_interrupt_in_nested_inner_power_flow(name, monkeypatch):
     # the nested working copy calls pandapower.runpp as ``pp.runpp`` (``import pandapower
     # as pp`` in pp_islanded/nested/working.py)

@@ -94,6 +94,7 @@ def test_all_units_p_limited_is_infeasible_or_solved(case, factor):
     assert_reference(net, "newton")
 
 
+@pytest.mark.slow  # 40 nets drawn (~6 s); it checks the generator, not the package
 def test_generators_draw_every_feature():
     """The generator is not just easy cases: over 40 seeds each feature appears."""
     seen = {}

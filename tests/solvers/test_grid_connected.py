@@ -103,7 +103,11 @@ PLAIN_NETS = {
 # ---------------------------------------------------------------- plain pandapower nets
 @pytest.mark.parametrize("algorithm", ALGORITHMS)
 @pytest.mark.parametrize("enforce_q_lims", [False, True])
-@pytest.mark.parametrize("name", list(PLAIN_NETS))
+@pytest.mark.parametrize(
+    "name",
+    # mv_oberrhein: the same check on a larger net (179 buses), in the full suite
+    [pytest.param(n, marks=pytest.mark.slow) if n == "mv_oberrhein" else n for n in PLAIN_NETS],
+)
 def test_plain_pandapower_net_equals_runpp(name, enforce_q_lims, algorithm):
     """No droop table at all: the net is grid-connected and runpp_droop is pp.runpp."""
     net = PLAIN_NETS[name]()

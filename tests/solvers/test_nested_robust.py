@@ -95,7 +95,7 @@ def _check_seed(seed: int) -> None:
 
 @pytest.mark.parametrize(
     "seed",
-    [0, 1, pytest.param(2, marks=pytest.mark.slow), 4, pytest.param(5, marks=pytest.mark.slow)],
+    [0, 1] + [pytest.param(s, marks=pytest.mark.slow) for s in (2, 4, 5)],
 )
 def test_random_islands(seed):
     _check_seed(seed)
@@ -119,7 +119,12 @@ def test_random_islands(seed):
 FORMERLY_FAILING = (9, 60, 66, 75)
 
 
-@pytest.mark.parametrize("seed", FORMERLY_FAILING)
+@pytest.mark.parametrize(
+    "seed",
+    # 75 (~4 s): its secant steps on P are also taken on draw 546, in
+    # test_isochronous_and_voltage_holding_island
+    [pytest.param(s, marks=pytest.mark.slow) if s == 75 else s for s in FORMERLY_FAILING],
+)
 def test_random_islands_formerly_failing(seed):
     _check_seed(seed)
 
@@ -144,6 +149,7 @@ def _mv_oberrhein_islanded() -> ppi.pandapowerNet:
     return net
 
 
+@pytest.mark.slow  # 155 units, two islands: ~4-9 s of nested inner flows
 def test_mv_oberrhein_converted():
     ref = assert_nested_equals_newton(_mv_oberrhein_islanded)
     assert len(ref.res_island) == 2 and len(ref.droop) == 155

@@ -144,8 +144,16 @@ def two_islands_vi():
 NETS = {"cigre": None, "meshed": meshed_vi, "two_islands": two_islands_vi}
 
 
-@pytest.mark.parametrize("algorithm", ALGORITHMS)
-@pytest.mark.parametrize("case", list(NETS))
+@pytest.mark.parametrize(
+    "case, algorithm",
+    [
+        # meshed by nested: two nested solves of the meshed net (~2 s each), in the full
+        # suite; the meshed net by Newton and nested on the other two stay
+        pytest.param(c, a, marks=pytest.mark.slow) if (c, a) == ("meshed", "nested") else (c, a)
+        for c in NETS
+        for a in ALGORITHMS
+    ],
+)
 def test_matches_explicit_model(cigre, case, algorithm):
     net = cigre_vi(cigre) if case == "cigre" else NETS[case]()
     ex, where = explicit(net)
