@@ -3,8 +3,9 @@
 Reference: the Newton solver (a different algorithm on the same model, no pandapower inner
 flows); tolerances 1e-6 pu, 1e-5 Hz, 1e-5 MW / MVAr (issue 10). Cases: case33bw cut from
 its grid, a 38-bus Baran-Wu microgrid (dependent loads, a Q limit), pandapower's
-mv_oberrhein converted to 155 droop units in 2 islands, and seeded random islands (the
-large draw is marked slow). A failed solve fails the test.
+mv_oberrhein converted to 155 droop units in 2 islands, and seeded random islands
+(mv_oberrhein, the large draw and a few single draws are marked slow). A failed solve fails
+the test.
 """
 
 from __future__ import annotations
