@@ -172,7 +172,6 @@ def test_no_import_cycles():
 #: now. To be removed: take an entry out with its import (the stale-entry test insists).
 FUNCTION_LEVEL_TO_LIFT = {
     ("pp_islanded.batch.block", "pp_islanded.newton.solve"),
-    ("pp_islanded.batch.block", "pp_islanded.newton.unknowns"),
     ("pp_islanded.batch.block_model", "pp_islanded.batch.block_kernel"),
 }
 
