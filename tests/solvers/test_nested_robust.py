@@ -3,8 +3,9 @@
 Reference: the Newton solver (a different algorithm on the same model, no pandapower inner
 flows); tolerances 1e-6 pu, 1e-5 Hz, 1e-5 MW / MVAr (issue 10). Cases: case33bw cut from
 its grid, a 38-bus Baran-Wu microgrid (dependent loads, a Q limit), pandapower's
-mv_oberrhein converted to 155 droop units in 2 islands, and seeded random islands (the
-large draw is marked slow). A failed solve fails the test.
+mv_oberrhein converted to 155 droop units in 2 islands, and seeded random islands
+(mv_oberrhein, the large draw and a few single draws are marked slow). A failed solve fails
+the test.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import numpy as np
 import pandapower as pp
 import pandapower.networks as pn
 import pytest
+from helpers import fresh
 from nested_cases import baran_wu_38_microgrid, case33bw_island, random_island_net
 from strategies import random_case
 
@@ -94,7 +96,7 @@ def _check_seed(seed: int) -> None:
 
 @pytest.mark.parametrize(
     "seed",
-    [0, 1, pytest.param(2, marks=pytest.mark.slow), 4, pytest.param(5, marks=pytest.mark.slow)],
+    [0, 1] + [pytest.param(s, marks=pytest.mark.slow) for s in (2, 4, 5)],
 )
 def test_random_islands(seed):
     _check_seed(seed)
@@ -118,7 +120,12 @@ def test_random_islands(seed):
 FORMERLY_FAILING = (9, 60, 66, 75)
 
 
-@pytest.mark.parametrize("seed", FORMERLY_FAILING)
+@pytest.mark.parametrize(
+    "seed",
+    # 75 (~4 s): its secant steps on P are also taken on draw 546, in
+    # test_isochronous_and_voltage_holding_island
+    [pytest.param(s, marks=pytest.mark.slow) if s == 75 else s for s in FORMERLY_FAILING],
+)
 def test_random_islands_formerly_failing(seed):
     _check_seed(seed)
 
@@ -134,7 +141,7 @@ def test_random_islands_large_draw(seed):
 def _mv_oberrhein_islanded() -> ppi.pandapowerNet:
     """pandapower's mv_oberrhein islanded as in examples/convert_existing_nets.ipynb: its two
     ext_grids (rated at twice their grid-connected P) and its sgens as droop units."""
-    net = pn.mv_oberrhein()
+    net = fresh(pn.mv_oberrhein)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         pp.runpp(net)
@@ -143,6 +150,7 @@ def _mv_oberrhein_islanded() -> ppi.pandapowerNet:
     return net
 
 
+@pytest.mark.slow  # 155 units, two islands: ~4-9 s of nested inner flows
 def test_mv_oberrhein_converted():
     ref = assert_nested_equals_newton(_mv_oberrhein_islanded)
     assert len(ref.res_island) == 2 and len(ref.droop) == 155
