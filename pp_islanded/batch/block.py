@@ -36,6 +36,7 @@ from scipy.sparse.linalg import splu
 from pp_islanded.batch.block_model import BlockModel, Chunk, unsupported
 from pp_islanded.batch.block_results import BlockColumns
 from pp_islanded.batch.block_state import Pattern, held, iterate_of, store, take
+from pp_islanded.newton.solve import dsbus_dv_of
 from pp_islanded.newton.unknowns import NewtonState, Unknowns
 
 #: The explicit (dense) inverse of J0 up to this many unknowns, SuperLU above.
@@ -91,12 +92,6 @@ def one_blas_thread():
     if controller is None:  # pragma: no cover - optional
         return contextlib.nullcontext()
     return controller.limit(limits=1, user_api="blas")
-
-
-def _dsbus_dv(numba: bool):
-    from pp_islanded.newton.solve import _dsbus_dv as pick
-
-    return pick(numba)
 
 
 class BlockSolver:
@@ -245,7 +240,7 @@ class BlockSolver:
         inj = model.droop_injection(
             state.vm, state.f, state.p_state, state.q_state, state.p_fix, state.q_fix
         )
-        J = self.slots.jacobian(state, state.voltage, Ybus, dY, inj, _dsbus_dv(self.numba))
+        J = self.slots.jacobian(state, state.voltage, Ybus, dY, inj, dsbus_dv_of(self.numba))
         if len(self._lus) >= MAX_PATTERNS and pat.key not in self._lus:
             self._lus = {k: v for k, v in self._lus.items() if k == self.pat0.key}
         if J.shape[0] <= DENSE_MAX:  # small: the explicit inverse, one matrix product

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.sparse import csr_matrix
 
+from pp_islanded.batch import block_kernel
 from pp_islanded.model import DroopState
 
 #: Injection tables and their sign on pandapower's PD/QD (consumption positive).
@@ -99,8 +100,6 @@ class BlockModel:
         self._network(model)
         self._units(model, net)
         self._injections(model, net, private)
-        from pp_islanded.batch import block_kernel
-
         self.kernel = bool(numba) and block_kernel.AVAILABLE and not len(self.tm)
         if self.kernel:
             self.law = model.network.growth_flags
@@ -373,10 +372,8 @@ class BlockModel:
         return F, p, q, at_p
 
     def _kernel(self, vm, va, f, flows: bool) -> tuple:
-        from pp_islanded.batch.block_kernel import bus_powers
-
         br, n = self.br, self.model.network
-        return bus_powers(
+        return block_kernel.bus_powers(
             np.ascontiguousarray(vm),
             np.ascontiguousarray(va),
             np.ascontiguousarray(f / self.f_nom),

@@ -15,7 +15,7 @@ from pp_islanded.newton.unknowns import NewtonState, Unknowns
 from pp_islanded.solution import Solution, numeric_history_frame
 
 
-def _dsbus_dv(use_numba: bool):
+def dsbus_dv_of(use_numba: bool):
     if use_numba:
         try:
             from pandapower.pf.dSbus_dV_numba import dSbus_dV
@@ -149,7 +149,7 @@ def solve_newton(
     gen_lims = bool(enforce_q_lims) and len(model.topology.pv_bus) > 0
     loop = ActiveSetLoop(max_passes=2 * len(model.units.bus) + 10, tol=tol, gen_lims=gen_lims)
     pr = Progress()
-    dsbus_dv = _dsbus_dv(numba)
+    dsbus_dv = dsbus_dv_of(numba)
     while True:  # active-set loop over Newton solves
         converged, message = newton_pass(
             st,

@@ -167,26 +167,12 @@ def test_no_import_cycles():
     assert _cycles(GRAPH) == []
 
 
-#: Function-level package imports still to be lifted to module level (issue 22), as
-#: (importing module, imported module): they sit in batch/, which other work is changing
-#: now. To be removed: take an entry out with its import (the stale-entry test insists).
-FUNCTION_LEVEL_TO_LIFT = {
-    ("pp_islanded.batch.block", "pp_islanded.newton.solve"),
-    ("pp_islanded.batch.block_model", "pp_islanded.batch.block_kernel"),
-}
-
-
 def test_no_function_level_package_imports():
     """Package modules are imported at module level (or under ``TYPE_CHECKING``): an import
     inside a function hides a dependency, and a cycle, from the module's header. Optional
     third-party dependencies (numba, dask, matplotlib, opendssdirect) may be imported
     inside a function; the package's own modules may not."""
-    assert sorted(FUNCTION_LEVEL - FUNCTION_LEVEL_TO_LIFT) == []
-
-
-def test_the_imports_to_lift_are_still_there():
-    """No stale entry: a lifted import leaves the list, so it can only shrink."""
-    assert sorted(FUNCTION_LEVEL_TO_LIFT - FUNCTION_LEVEL) == []
+    assert sorted(FUNCTION_LEVEL) == []
 
 
 #: what the model may not import: solvers, writers, batch, engine and entry points
