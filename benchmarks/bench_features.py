@@ -2,10 +2,9 @@
 
 Side by side in one process, one thread (issue 22): the steps/s of ``run_batch`` on the
 CIGRE island with one feature each (a virtual impedance, an isochronous unit, a
-voltage-holding unit, dependent loads, series R-L loads, secondary control, one more logged
-column, seven more), as a ratio to the plain island's steps/s measured in the same run
-(target >= 0.5x),
-the paths the steps took, and every feature's steps checked against separate
+voltage-holding unit, dependent loads, series R-L loads, secondary control, an ext_grid, a
+PV gen, one more logged column, seven more), as a ratio to the plain island's steps/s
+measured in the same run (target >= 0.5x), the paths the steps took, and every feature's steps checked against separate
 ``runpp_droop`` solves of a few of them (1e-8).
 
 Run: ``python benchmarks/bench_features.py [--steps N] [--repeat R]``.
@@ -19,6 +18,7 @@ import time
 import warnings
 
 import numpy as np
+import pandapower as pp
 import pandas as pd
 from bench_batch import check_batch
 
@@ -62,6 +62,16 @@ def _series_rl(net):
     return net, {"load_z_model": "series_rl"}
 
 
+def _ext_grid(net):
+    pp.create_ext_grid(net, net.droop.bus.iloc[0], vm_pu=1.0)  # grid-connected: f = f_nom
+    return net, {}
+
+
+def _pv_gen(net):
+    pp.create_gen(net, net.load.bus.iloc[2], p_mw=0.01, vm_pu=0.99)  # holds |V| at its bus
+    return net, {}
+
+
 def _secondary(net):
     return net, {"secondary": "frequency"}
 
@@ -95,6 +105,8 @@ FEATURES = {
     "dependent loads": _dependent,
     "series R-L loads": _series_rl,
     "secondary control": _secondary,
+    "ext_grid (grid-connected)": _ext_grid,
+    "PV gen": _pv_gen,
     "logged res_load.p_mw": _logged,
     "logged 7 more columns": _logged_more,
 }
@@ -121,7 +133,7 @@ def main() -> None:
     ppi.run_batch(base, {k: v.iloc[:20] for k, v in profiles.items()}, progress=False)  # jit
     plain, _, paths = _timed(base, profiles, {}, args.repeat)
     rate0 = args.steps / plain
-    print(f"{'plain island':<24} {rate0:>10.0f} steps/s   1.00x   paths {paths}")
+    print(f"{'plain island':<26} {rate0:>10.0f} steps/s   1.00x   paths {paths}")
     for name, make in FEATURES.items():
         net, kwargs = make(copy.deepcopy(base))
         t, res, paths = _timed(net, profiles, kwargs, args.repeat)
@@ -130,7 +142,7 @@ def main() -> None:
         err = check_batch(net, profiles, res, profiles["load.p_mw"].index[[1, -1]], keys, **options)
         rate = args.steps / t
         print(
-            f"{name:<24} {rate:>10.0f} steps/s {rate / rate0:>6.3f}x   paths {paths}   "
+            f"{name:<26} {rate:>10.0f} steps/s {rate / rate0:>6.3f}x   paths {paths}   "
             f"max |diff| vs runpp_droop {err:.1e}"
         )
 
