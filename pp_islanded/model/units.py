@@ -13,6 +13,7 @@ own bus), so |V_b| is the internal |E| (:mod:`pp_islanded.virtual_impedance`).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import pandas as pd
@@ -29,9 +30,8 @@ def per_step(values: np.ndarray, like: np.ndarray) -> np.ndarray:
     """``values`` (one per unit, bus or island) broadcastable against ``like``: a trailing
     step axis added where ``like`` has one (S steps: ``like`` is rows x S) and ``values``
     not; unchanged otherwise (one step: the same array, so S = 1 stays bit-identical)."""
-    values = np.asarray(values)
-    extra = np.ndim(like) - values.ndim
-    return values if extra <= 0 else values.reshape(values.shape + (1,) * extra)
+    extra = np.ndim(like) - np.ndim(values)
+    return values if extra <= 0 else np.reshape(values, np.shape(values) + (1,) * extra)
 
 
 @dataclass(frozen=True, eq=False)
@@ -142,6 +142,21 @@ class Units(Part):
     C: csr_matrix
     virtual: VirtualImpedances | None = None
 
+    @cached_property
+    def rated(self) -> bool:
+        """Whether any unit has an apparent power rating (sn_mva)."""
+        return bool(np.isfinite(self.limits.sn).any())
+
+    @cached_property
+    def has_iso(self) -> bool:
+        """Whether any unit is isochronous (mp = 0)."""
+        return bool(self.iso.any())
+
+    @cached_property
+    def has_vfix(self) -> bool:
+        """Whether any unit holds its voltage (nq = 0)."""
+        return bool(self.vfix.any())
+
     def droop_pq(
         self,
         vm: np.ndarray,
@@ -166,11 +181,11 @@ class Units(Part):
         q_ref, vm_ref = per_step(self.q_ref, v_d), per_step(self.vm_ref, v_d)
         p = p_ref + (f_ref - f_d) * per_step(self.inv_mp, f_d)
         q = q_ref + (vm_ref - v_d) * per_step(self.inv_nq, v_d)
-        if self.iso.any():
+        if self.has_iso:
             edge = np.where(f_d < f_ref, np.inf, np.where(f_d > f_ref, -np.inf, p_ref))
             fix = np.full(p.shape, np.nan) if p_fix is None else np.asarray(p_fix, float)
             p = np.where(per_step(self.iso, p), np.where(np.isfinite(fix), fix, edge), p)
-        if self.vfix.any():
+        if self.has_vfix:
             edge = np.where(v_d < vm_ref, np.inf, np.where(v_d > vm_ref, -np.inf, q_ref))
             fix = np.full(q.shape, np.nan) if q_fix is None else np.asarray(q_fix, float)
             q = np.where(per_step(self.vfix, q), np.where(np.isfinite(fix), fix, edge), q)
@@ -186,11 +201,12 @@ class Units(Part):
         rating's circle is the binding bound.
         """
         lim = self.limits
-        sn, q_min, q_max = (per_step(a, p) for a in (lim.sn, lim.q_min, lim.q_max))
-        if not np.isfinite(lim.sn).any():  # no rating: the Q limits (what follows gives)
+        if not self.rated:  # no rating: the Q limits (what follows gives)
             shape = np.shape(p)
-            lo, hi = np.broadcast_to(q_min, shape).copy(), np.broadcast_to(q_max, shape).copy()
+            lo = np.broadcast_to(per_step(lim.q_min, p), shape).copy()
+            hi = np.broadcast_to(per_step(lim.q_max, p), shape).copy()
             return lo, hi, np.zeros(shape), np.zeros(shape)
+        sn, q_min, q_max = (per_step(a, p) for a in (lim.sn, lim.q_min, lim.q_max))
         cap = np.sqrt(np.maximum(sn * sn - p * p, 0.0))
         on_hi = cap < q_max
         on_lo = -cap > q_min
@@ -213,10 +229,12 @@ class Units(Part):
         p = np.where(p_state > 0, p_hi, np.where(p_state < 0, p_lo, p_law))
         # an isochronous / voltage-holding unit without its unknown P / Q has an infinite
         # law (droop_pq): inject p_ref / q_ref rather than an infinite power
-        p = np.where(np.isfinite(p), p, per_step(self.p_ref, p))
+        if self.has_iso:
+            p = np.where(np.isfinite(p), p, per_step(self.p_ref, p))
         q_lo, q_hi, dlo, dhi = self.q_bounds(p)
         q = np.where(q_state > 0, q_hi, np.where(q_state < 0, q_lo, q_law))
-        q = np.where(np.isfinite(q), q, per_step(self.q_ref, q))
+        if self.has_vfix:
+            q = np.where(np.isfinite(q), q, per_step(self.q_ref, q))
         dq_dp = np.where(q_state > 0, dhi, np.where(q_state < 0, dlo, 0.0))
         return p, q, dq_dp
 
