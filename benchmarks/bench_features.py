@@ -4,8 +4,8 @@ Side by side in one process, one thread (issue 22): the steps/s of ``run_batch``
 CIGRE island with one feature each (a virtual impedance, an isochronous unit, a
 voltage-holding unit, dependent loads, series R-L loads, secondary control, an ext_grid, a
 PV gen, one more logged column, seven more), as a ratio to the plain island's steps/s
-measured in the same run (target >= 0.5x), the paths the steps took, and every feature's steps checked against separate
-``runpp_droop`` solves of a few of them (1e-8).
+measured in the same run (target >= 0.5x), the paths the steps took, and every feature's
+steps checked against separate ``runpp_droop`` solves of a few of them (1e-8).
 
 Run: ``python benchmarks/bench_features.py [--steps N] [--repeat R]``.
 """

@@ -18,7 +18,7 @@ from pandapower.auxiliary import pandapowerNet
 
 from pp_islanded.create import create_droops
 from pp_islanded.exceptions import DroopInputError, input_error
-from pp_islanded.output_writer import island_table_from_topology
+from pp_islanded.results.output_writer import island_table_from_topology
 
 #: Elements :func:`convert_to_droop` converts.
 CONVERTIBLE = ("sgen", "gen", "storage", "ext_grid")

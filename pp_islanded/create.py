@@ -30,7 +30,7 @@ from numpy.typing import ArrayLike
 from pandapower.auxiliary import pandapowerNet
 
 from pp_islanded.exceptions import input_error
-from pp_islanded.output_writer import island_table_from_topology
+from pp_islanded.results.output_writer import island_table_from_topology
 from pp_islanded.schema import (  # noqa: F401 - the column names, importable from here too
     DROOP_COLUMNS,
     LIMIT_COLUMNS,

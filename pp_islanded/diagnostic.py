@@ -22,8 +22,8 @@ from pandapower.auxiliary import pandapowerNet
 
 from pp_islanded.engine import build_model
 from pp_islanded.exceptions import DroopInputError
-from pp_islanded.plausibility import F_BAND_PERCENT
 from pp_islanded.ppc.islands import bus_sets
+from pp_islanded.results.plausibility import F_BAND_PERCENT
 from pp_islanded.validate import check_isochronous_units, validation_refusals
 
 #: Droop in percent of the rating outside which a unit is reported as unusual [%] (P-f and

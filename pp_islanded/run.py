@@ -14,8 +14,8 @@ from pandapower.auxiliary import pandapowerNet
 from pp_islanded.engine import Engine, build_model, default_options, merged_options
 from pp_islanded.exceptions import DroopInputError
 from pp_islanded.exclusive import exclusive
-from pp_islanded.plausibility import warn_implausible
-from pp_islanded.results import clear_results
+from pp_islanded.results.plausibility import warn_implausible
+from pp_islanded.results.solved import clear_results
 from pp_islanded.validate import validate_options
 
 __all__ = ["build_model", "default_options", "runpp_droop"]

@@ -2,11 +2,11 @@
 
 :class:`BlockColumns` turns the states of a chunk of solved steps of a
 :class:`~pp_islanded.batch.block_model.BlockModel` (|V|, angle, f with a trailing step
-axis) into the writer's solved state (:class:`~pp_islanded.result_writer.Steps`: the
+axis) into the writer's solved state (:class:`~pp_islanded.results.writer.Steps`: the
 result ppc's rows, the branch flows and the units' powers from the block's residual, the
 terminal powers of :func:`~pp_islanded.virtual_impedance.terminal_power`, the steps' element
 inputs from the profiles), lets the recycle path's writer
-(:class:`~pp_islanded.result_writer.FastWriter`) compute the logged tables only, and maps
+(:class:`~pp_islanded.results.writer.FastWriter`) compute the logged tables only, and maps
 their rows to the logged columns (steps x columns, as
 :meth:`~pp_islanded.batch.fast.FastPath.extract`).
 """
@@ -20,8 +20,8 @@ from pandapower.pypower.idx_gen import PG, QG
 from pandapower.results_bus import _set_buses_out_of_service
 
 from pp_islanded.batch.block_model import PQ_SIGN, BlockModel, Chunk
-from pp_islanded.result_steps import Steps, tables_for
-from pp_islanded.results import split_gen_injection
+from pp_islanded.results.solved import split_gen_injection
+from pp_islanded.results.steps import Steps, tables_for
 from pp_islanded.virtual_impedance import terminal_power
 
 

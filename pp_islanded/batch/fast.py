@@ -4,7 +4,7 @@
 is the engine's warm step on its cached model
 (:meth:`~pp_islanded.engine.Engine.solve_step`: no validation, conversion or build, the
 profiles were validated up front), and the logged columns come from the recycle path's
-writer (:mod:`pp_islanded.result_writer`, the tables ``runpp_droop`` writes, computed from
+writer (:mod:`pp_islanded.results.writer`, the tables ``runpp_droop`` writes, computed from
 the solution) without writing any ``res_*`` table. It is only used where that writer
 covers the net and its columns equal what ``runpp_droop`` wrote for the first step;
 otherwise the solver keeps running the engine's pipeline.
@@ -15,8 +15,8 @@ from __future__ import annotations
 import numpy as np
 
 from pp_islanded.engine import Engine
-from pp_islanded.result_steps import steps_of_solved
-from pp_islanded.results import solved_ppc
+from pp_islanded.results.solved import solved_ppc
+from pp_islanded.results.steps import steps_of_solved
 from pp_islanded.solution import Solution
 
 
@@ -85,7 +85,7 @@ class FastPath:
 
     def logged(self, tables: dict, steps: int) -> list[np.ndarray]:
         """The logged columns (steps x columns each, NaN at rows the tables lack) of the
-        writer's ``tables`` (:meth:`~pp_islanded.result_writer.FastWriter.step_values`,
+        writer's ``tables`` (:meth:`~pp_islanded.results.writer.FastWriter.step_values`,
         rows x steps)."""
         out = []
         for spec in self.specs:

@@ -23,15 +23,15 @@ from pp_islanded.exceptions import not_converged
 from pp_islanded.model import IslandModel
 from pp_islanded.nested import solve_nested
 from pp_islanded.newton import solve_newton
-from pp_islanded.output_writer import nan_unsolved_steps
-from pp_islanded.result_writer import setup_writer, write_fast
-from pp_islanded.results import (
+from pp_islanded.results.output_writer import nan_unsolved_steps
+from pp_islanded.results.solved import (
     clear_results,
     previous_state,
     solved_ppc,
     start_from_previous,
     write_results,
 )
+from pp_islanded.results.writer import setup_writer, write_fast
 from pp_islanded.solution import Solution
 
 logger = logging.getLogger(__name__)

@@ -541,7 +541,7 @@ def test_every_logged_column_takes_the_block_path(cigre, name, options):
 def test_a_chunk_computes_only_the_logged_tables(meshed, monkeypatch):
     """The block's writer computes the tables of the logged columns (and what they are
     summed from), never every table."""
-    from pp_islanded.result_writer import FastWriter
+    from pp_islanded.results.writer import FastWriter
 
     computed = []
     step_values = FastWriter.step_values

@@ -1,4 +1,4 @@
-"""The recycle path's result writer (pp_islanded.result_writer): after a recycled solve
+"""The recycle path's result writer (pp_islanded.results.writer): after a recycled solve
 every res_* table is exactly what a cold solve of a deepcopy writes (values, index, columns,
 dtypes), a failed recycled solve leaves what a cold failure leaves, and a time series with
 ConstControls on loads and droop set-points equals cold single solves step by step."""
@@ -180,7 +180,7 @@ def test_writer_failure_falls_back_to_the_cold_writer(meshed, monkeypatch):
     def broken(*args, **kwargs):
         raise RuntimeError("broken writer")
 
-    monkeypatch.setattr("pp_islanded.result_writer.FastWriter.values", broken)
+    monkeypatch.setattr("pp_islanded.results.writer.FastWriter.values", broken)
     meshed.load["p_mw"] *= 1.1
     ppi.runpp_droop(meshed)
     cache = Engine.of(meshed)

@@ -8,7 +8,7 @@ from scipy.sparse import spmatrix
 
 import pp_islanded as ppi
 from pp_islanded.newton import solve_newton
-from pp_islanded.results import write_results
+from pp_islanded.results.solved import write_results
 
 PARTS = ("topology", "network", "loads", "units", "secondary")
 

@@ -183,8 +183,6 @@ ABOVE_THE_MODEL = (
     "pp_islanded.run",
     "pp_islanded.engine",
     "pp_islanded.results",
-    "pp_islanded.result_writer",
-    "pp_islanded.droop_results",
     "pp_islanded.cli",
     "pp_islanded.diagnostic",
     "pp_islanded.plotting",

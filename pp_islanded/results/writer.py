@@ -4,8 +4,8 @@
 :func:`~pp_islanded.results.write_results` writes with pandapower's own formulas (its
 ``_extract_results``: lines, trafos, 3-winding trafos, impedances, switches, loads, sgens,
 storages, gens, ext_grids, shunts) from the result ppc's rows, plus ``res_droop`` and
-``res_island`` (:mod:`pp_islanded.droop_results`), for S steps at once
-(:class:`~pp_islanded.result_steps.Steps`, a trailing step axis; only the tables asked
+``res_island`` (:mod:`pp_islanded.results.droop`), for S steps at once
+(:class:`~pp_islanded.results.steps.Steps`, a trailing step axis; only the tables asked
 for and those they are summed from, :meth:`FastWriter.step_values`): one recycled solve
 (S = 1, :meth:`FastWriter.values`) or a chunk of the block path of ``run_batch``
 (:mod:`pp_islanded.batch.block_results`).
@@ -32,13 +32,14 @@ import pandas as pd
 from pandapower.pypower.idx_brch import F_BUS, T_BUS
 from pandapower.pypower.idx_bus import BASE_KV
 
-from pp_islanded.droop_results import (
+from pp_islanded.results.droop import (
     RES_ISLAND_COLUMNS,
     droop_columns,
     droop_index_of,
     solved_island_columns,
 )
-from pp_islanded.result_steps import (
+from pp_islanded.results.solved import shunt_q_at_f
+from pp_islanded.results.steps import (
     BRANCH_TABLES,
     BUS_SUMS,
     COVERED,
@@ -49,7 +50,6 @@ from pp_islanded.result_steps import (
     uncovered,
     wants,
 )
-from pp_islanded.results import shunt_q_at_f
 from pp_islanded.solution import frame_of_arrays
 from pp_islanded.sparse import group_sum
 
@@ -59,7 +59,7 @@ if TYPE_CHECKING:
     from pandapower.auxiliary import pandapowerNet
 
     from pp_islanded.model import IslandModel
-    from pp_islanded.results import Solved
+    from pp_islanded.results.solved import Solved
 
 _SQRT3 = np.sqrt(3)
 #: The ZIP shares of a load [percent].

@@ -5,9 +5,9 @@ Goes through pandapower's own result extraction (``_extract_results``) so that `
 flows come from the frequency-scaled admittances. Then adds what pandapower does not know:
 the droop units' injections in ``res_bus`` (like an sgen's), the frequency law of shunts in
 ``res_shunt``, and the tables ``res_droop``, ``res_island`` and ``res_droop_history``.
-A recycled solve writes the same tables vectorised (:mod:`pp_islanded.result_writer`,
+A recycled solve writes the same tables vectorised (:mod:`pp_islanded.results.writer`,
 from :func:`solved_ppc` and
-:func:`~pp_islanded.droop_results.droop_and_island_columns`).
+:func:`~pp_islanded.results.droop.droop_and_island_columns`).
 """
 
 from __future__ import annotations
@@ -24,15 +24,15 @@ from pandapower.pypower.pfsoln import _update_p, _update_q
 from pandapower.results import _copy_results_ppci_to_ppc, _extract_results, init_results
 from pandapower.results_bus import _set_buses_out_of_service
 
-from pp_islanded.droop_results import (
+from pp_islanded.model import IslandModel, frequency_factor
+from pp_islanded.results.droop import (
     RES_DROOP_COLUMNS,
     RES_ISLAND_COLUMNS,
     droop_and_island_columns,
     droop_index_of,
     island_frame,
 )
-from pp_islanded.model import IslandModel, frequency_factor
-from pp_islanded.output_writer import island_element_table, nan_unsolved_steps
+from pp_islanded.results.output_writer import island_element_table, nan_unsolved_steps
 from pp_islanded.solution import Solution
 from pp_islanded.virtual_impedance import terminal_power
 

@@ -3,7 +3,7 @@
 :class:`Steps` holds arrays with a trailing step axis: one solve is S = 1
 (:func:`steps_of_solved`), a chunk of the block path of ``run_batch`` S steps
 (:mod:`pp_islanded.batch.block_results`). :func:`tables_for` names the tables
-:meth:`~pp_islanded.result_writer.FastWriter.step_values` computes for some logged columns,
+:meth:`~pp_islanded.results.writer.FastWriter.step_values` computes for some logged columns,
 :func:`uncovered` what of a net the writer does not cover.
 """
 
@@ -18,12 +18,12 @@ from pandapower.pypower.idx_brch import PF, PT, QF, QT
 from pandapower.pypower.idx_bus import VA, VM
 from pandapower.pypower.idx_gen import PG, QG
 
-from pp_islanded.droop_results import RES_ISLAND_COLUMNS
-from pp_islanded.results import BUS_ELEMENTS
+from pp_islanded.results.droop import RES_ISLAND_COLUMNS
+from pp_islanded.results.solved import BUS_ELEMENTS
 
 if TYPE_CHECKING:
     from pp_islanded.model import IslandModel
-    from pp_islanded.results import Solved
+    from pp_islanded.results.solved import Solved
 
 #: Element tables the writer covers (their ``res_*`` tables).
 COVERED = (

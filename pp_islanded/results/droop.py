@@ -1,9 +1,9 @@
 """The columns of ``res_droop`` and ``res_island``: what pandapower's result tables do not
 hold (each unit's injection, limit states and internal source; each island's frequency,
 totals and secondary control), from a :class:`~pp_islanded.results.Solved` solution or
-the :class:`~pp_islanded.result_steps.Steps` of S solved steps (every column rows x S), for
-the cold write (:mod:`pp_islanded.results`) and the result writer
-(:mod:`pp_islanded.result_writer`).
+the :class:`~pp_islanded.results.steps.Steps` of S solved steps (every column rows x S), for
+the cold write (:mod:`pp_islanded.results.solved`) and the result writer
+(:mod:`pp_islanded.results.writer`).
 """
 
 from __future__ import annotations
@@ -15,12 +15,12 @@ import pandas as pd
 from pandapower.auxiliary import pandapowerNet
 
 from pp_islanded.model import IslandModel
+from pp_islanded.results.totals import CONSUMERS, GENERATORS, island_totals
 from pp_islanded.sparse import group_sum
-from pp_islanded.totals import CONSUMERS, GENERATORS, island_totals
 
 if TYPE_CHECKING:
-    from pp_islanded.result_steps import Steps
-    from pp_islanded.results import Solved
+    from pp_islanded.results.solved import Solved
+    from pp_islanded.results.steps import Steps
 
 RES_DROOP_COLUMNS = {
     "p_mw": "float64",
