@@ -177,7 +177,7 @@ class BlockSolver:
         if entry is None or entry.start is None:
             solver.block_reason = "no cached model"
             return None
-        features = unsupported(entry.model, solver.options, rows=True)
+        features = unsupported(entry.model, solver.options)
         if features:
             solver.block_reason = features
             return None

@@ -27,14 +27,13 @@ from pp_islanded.model import DroopState
 PQ_SIGN = {"load": 1.0, "sgen": -1.0, "storage": 1.0}
 
 
-def unsupported(model, options: dict, rows: bool = False) -> str | None:
+def unsupported(model, options: dict) -> str | None:
     """Why the block residual does not model ``model`` (None: it does).
 
     Not covered: a net without droop units, an island without a droop unit or a slack,
     ``enforce_q_lims``. Isochronous (mp = 0) and voltage-holding (nq = 0) units, secondary
     control, ext_grids and PV gens are: their P, Q and signals are the unknowns of held
-    slots (:mod:`pp_islanded.newton.unknowns`). ``rows`` is kept for the callers'
-    signature (no unit feature is refused by row).
+    slots (:mod:`pp_islanded.newton.unknowns`).
     """
     units, top = model.units, model.topology
     count = np.bincount(units.island, minlength=model.n_island)

@@ -253,7 +253,7 @@ class StepSolver:
         for spec, a, b in zip(self.outputs, got, written, strict=True):
             atol = REPRODUCE_ATOL * (100.0 if spec.column.endswith("_percent") else 1.0)
             if a.shape != b.shape or not np.allclose(a, b, rtol=0, atol=atol, equal_nan=True):
-                features = unsupported(model, self.options, rows=True)
+                features = unsupported(model, self.options)
                 self.block_reason = (
                     f"the fast path does not reproduce {spec.key} of the first step"
                     + (f" (the model has {features})" if features else "")

@@ -208,7 +208,7 @@ class Engine:
                 return
         solved = write_results(net, model, sol)
         if entry is not None and entry.writer is None and entry.model is model:
-            entry.writer = setup_writer(net, solved, sol) or False  # False: tried, none fits
+            entry.writer = setup_writer(net, solved) or False  # False: tried, none fits
 
     # ------------------------------------------------------------------ batch steps
     def solve_step(self, net: pandapowerNet, options: dict) -> tuple | None:

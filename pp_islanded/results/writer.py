@@ -465,10 +465,10 @@ def _refill(old: pd.DataFrame, cols: dict) -> pd.DataFrame | None:
         return None
 
 
-def setup_writer(net: pandapowerNet, solved: Solved, sol=None) -> FastWriter | None:
-    """A :class:`FastWriter` for the net just written cold from ``solved`` (the solution
-    ``sol``'s, which it holds) where it reproduces every table that write left (else None:
-    the recycle path keeps the cold writer)."""
+def setup_writer(net: pandapowerNet, solved: Solved) -> FastWriter | None:
+    """A :class:`FastWriter` for the net just written cold from ``solved`` where it
+    reproduces every table that write left (else None: the recycle path keeps the cold
+    writer)."""
     if uncovered(net) or pd.options.mode.copy_on_write is True:
         return None
     writer = FastWriter(net, solved.model)

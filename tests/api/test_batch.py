@@ -429,7 +429,7 @@ def test_the_block_covers_held_slots_and_virtual_impedances(cigre):
     cigre.droop.loc[2, "mp_hz_per_mw"] = 0.0
     cigre.droop.loc[4, ["r_virtual_ohm", "x_virtual_ohm"]] = [0.01, 0.05]
     ppi.runpp_droop(cigre)
-    assert unsupported(Engine.of(cigre).entry.model, {}, rows=True) is None
+    assert unsupported(Engine.of(cigre).entry.model, {}) is None
 
 
 def test_secondary_control_every_step_equals_a_separate_runpp_droop(cigre, profiles):
