@@ -38,7 +38,8 @@ DEFAULT_OUTPUT: tuple[str, ...] = (
     "res_line.loading_percent",
 )
 
-#: Profile tables the fast path updates (others, e.g. ext_grid.vm_pu: runpp_droop per step).
+#: Profile tables the fast path updates (others, e.g. ext_grid.vm_pu: the engine's pipeline
+#: per step).
 FAST_TABLES = ("load", "sgen", "storage", "droop")
 
 #: The fast path takes over where its re-solve of the first step gives the columns

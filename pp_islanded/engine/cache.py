@@ -75,7 +75,7 @@ class Entry:
     start: dict | None = None
     floor: float = 0.0  # the mismatch [MVA] the cold solve reached, x10
     writer: object = (
-        None  # result_writer.FastWriter of this topology (None: not tried, False: none)
+        None  # results.writer.FastWriter of this topology (None: not tried, False: none)
     )
     snapshot: Snapshot | None = None  # the net's tables the model was last updated from
 
