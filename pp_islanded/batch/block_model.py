@@ -133,7 +133,7 @@ class BlockModel:
         # per droop row position: the unit it is (-1: out of service)
         n_rows = len(net.droop) if "droop" in net else 0
         self.unit_of_row = np.full(n_rows, -1, dtype=np.int64)
-        self.unit_of_row[self.fast.droop_pos] = np.arange(len(u.bus))
+        self.unit_of_row[self.fast.writer.droop_pos] = np.arange(len(u.bus))
         self.n_unit_island = np.bincount(u.island, minlength=self.ni)
 
     def _injections(self, model, net, private) -> None:

@@ -41,7 +41,6 @@ class FastPath:
         if not entry.writer:
             raise ValueError("no result writer covers the net")
         self.writer = entry.writer
-        model = entry.model
         self.options = options
         self.columns = columns
         # each logged column's rows in its table as the writer returns it (-1: missing)
@@ -52,15 +51,9 @@ class FastPath:
                 self.rows[spec.key] = index.get_indexer(columns[spec.key])
             elif len(columns[spec.key]):  # (an empty table logs nothing)
                 raise ValueError(f"the result writer has no {spec.key}")
-        lookups = entry.private["_pd2ppc_lookups"]
-        self.lookup = np.asarray(lookups["bus"])
-        self.n_ppc = model.ppc["bus"].shape[0]
-        droop = net.get("droop")
-        self.droop_pos = (
-            droop.index.get_indexer(model.units.index)
-            if droop is not None and len(model.units.index)
-            else np.zeros(0, dtype=np.int64)
-        )
+        self.want: dict[str, set[str]] = {}  # the logged columns per result table
+        for spec in self.specs:
+            self.want.setdefault(spec.table, set()).add(spec.column)
 
     def solve(self) -> list[np.ndarray] | None:
         """Solve the step written into the net; None where the warm solve failed (the
@@ -74,14 +67,6 @@ class FastPath:
         solved = solved_ppc(self.net, model, sol, self.writer.unit_pos)
         tables = self.writer.step_values(self.net, steps_of_solved(solved), self.want)
         return [column[0] for column in self.logged(tables, 1)]
-
-    @property
-    def want(self) -> dict[str, set[str]]:
-        """The logged columns per result table."""
-        out: dict[str, set[str]] = {}
-        for spec in self.specs:
-            out.setdefault(spec.table, set()).add(spec.column)
-        return out
 
     def logged(self, tables: dict, steps: int) -> list[np.ndarray]:
         """The logged columns (steps x columns each, NaN at rows the tables lack) of the
