@@ -127,14 +127,13 @@ class BlockModel:
         self.u = u
         self.limited = bool(u.limits.any)
         # slots held by units or secondary control (their unknowns ride in the chunk)
-        self.holds = bool(u.iso.any() or u.vfix.any() or model.secondary.any)
+        self.holds = bool(u.has_iso or u.has_vfix or model.secondary.any)
         self._steps_model = None  # (set-points, model) of the last chunk seen
         self.C = u.C.tocsr()
         # per droop row position: the unit it is (-1: out of service)
         n_rows = len(net.droop) if "droop" in net else 0
         self.unit_of_row = np.full(n_rows, -1, dtype=np.int64)
         self.unit_of_row[self.fast.writer.droop_pos] = np.arange(len(u.bus))
-        self.n_unit_island = np.bincount(u.island, minlength=self.ni)
 
     def _injections(self, model, net, private) -> None:
         """Linear maps from the profiled p, q and scaling to the loads' ZIP shares."""
